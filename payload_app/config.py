@@ -1,0 +1,124 @@
+"""Configuration: TOML profiles validated by frozen pydantic models, with env overrides.
+
+Each stage owns its settings model (``payload_app/<stage>/settings.py``); :class:`PayloadConfig`
+only composes them. Loading order: model defaults, then the TOML file, then environment
+variables ``PAYLOAD_<SECTION>__<KEY>[__<SUBKEY>...]`` (values parsed as TOML literals when they
+parse, else taken as strings). Any problem raises :class:`ConfigError` carrying one line per
+problem: ``file: key.path = value: what is allowed``.
+"""
+
+from __future__ import annotations
+
+import os
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from pydantic import Field, ValidationError
+
+from payload_app.control.settings import ControlSettings
+from payload_app.detect.settings import DetectorSettings
+from payload_app.geo.settings import GeoSettings
+from payload_app.mavlink.settings import LinkSettings, TelemetrySettings, TimeSyncSettings
+from payload_app.report.settings import ReportSettings
+from payload_app.sensors.settings import SensorSettings
+from payload_app.service.settings import ServiceSettings
+from payload_app.settings_base import Settings
+from payload_app.track.settings import TrackerSettings
+
+ENV_PREFIX = "PAYLOAD_"
+
+
+class PayloadConfig(Settings):
+    """The whole payload configuration: one section per stage."""
+
+    service: ServiceSettings = Field(default_factory=ServiceSettings)
+    link: LinkSettings = Field(default_factory=LinkSettings)
+    timesync: TimeSyncSettings = Field(default_factory=TimeSyncSettings)
+    telemetry: TelemetrySettings = Field(default_factory=TelemetrySettings)
+    sensors: SensorSettings = Field(default_factory=SensorSettings)
+    detector: DetectorSettings = Field(default_factory=DetectorSettings)
+    geo: GeoSettings = Field(default_factory=GeoSettings)
+    tracker: TrackerSettings = Field(default_factory=TrackerSettings)
+    control: ControlSettings = Field(default_factory=ControlSettings)
+    report: ReportSettings = Field(default_factory=ReportSettings)
+
+
+class ConfigError(Exception):
+    """Invalid configuration; ``problems`` holds one human-readable line per problem."""
+
+    def __init__(self, problems: list[str]) -> None:
+        super().__init__("\n".join(problems))
+        self.problems = problems
+
+
+def _parse_env_value(raw: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        return raw
+
+
+def env_overrides(environ: Mapping[str, str]) -> dict[str, Any]:
+    """Nested dict from ``PAYLOAD_SECTION__KEY=value`` variables (names lower-cased)."""
+    out: dict[str, Any] = {}
+    for name, raw in environ.items():
+        if not name.startswith(ENV_PREFIX) or "__" not in name:
+            continue
+        path = [p.lower() for p in name[len(ENV_PREFIX) :].split("__")]
+        node = out
+        for part in path[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                break
+        else:
+            node[path[-1]] = _parse_env_value(raw)
+    return out
+
+
+def _merge(base: dict[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    merged = dict(base)
+    for key, value in over.items():
+        if isinstance(value, Mapping) and isinstance(merged.get(key), dict):
+            merged[key] = _merge(merged[key], value)
+        else:
+            merged[key] = value
+    return merged
+
+
+def _describe(error: Mapping[str, Any], source: str) -> str:
+    loc = ".".join(str(p) for p in error["loc"]) or "(top level)"
+    if error["type"] == "extra_forbidden":
+        return f"{source}: {loc}: unknown key (value {error['input']!r}); check the spelling"
+    if error["type"] == "missing":
+        return f"{source}: {loc}: required key is missing"
+    return f"{source}: {loc} = {error['input']!r}: {error['msg']}"
+
+
+def config_from_mapping(data: Mapping[str, Any], source: str = "<config>") -> PayloadConfig:
+    try:
+        return PayloadConfig.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError([_describe(e, source) for e in exc.errors()]) from None
+
+
+def load_config(path: str | Path | None, environ: Mapping[str, str] | None = None) -> PayloadConfig:
+    """Load and validate a profile; ``path=None`` means defaults plus environment only."""
+    data: dict[str, Any] = {}
+    source = "<defaults>"
+    if path is not None:
+        source = str(path)
+        try:
+            data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise ConfigError([f"{source}: file not found"]) from None
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError([f"{source}: cannot read: {exc}"]) from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError([f"{source}: not valid TOML: {exc}"]) from None
+    overrides = env_overrides(os.environ if environ is None else environ)
+    if overrides:
+        data = _merge(data, overrides)
+        source = f"{source} (+env)"
+    return config_from_mapping(data, source)

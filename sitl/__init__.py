@@ -1,0 +1,1 @@
+"""Software-in-the-loop: autopilot stub, UDP hub, synthetic tri-modal world."""

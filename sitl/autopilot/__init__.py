@@ -1,0 +1,1 @@
+"""Autopilot stub: a scripted pymavlink vehicle for SITL."""

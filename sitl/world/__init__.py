@@ -1,0 +1,1 @@
+"""Synthetic tri-modal world: roads, vehicles, clutter, and the RGB/thermal/event renderer."""
