@@ -20,11 +20,13 @@ COMMAND_MODULES: tuple[str, ...] = (
     "payload_app.service.cli",  # run, check-config, install-units
     "payload_app.mavlink.cli",  # (link tools)
     "payload_app.sensors.cli",  # calibrate
-    "payload_app.detect.cli",  # detector params, train, eval, ablate, export
+    "payload_app.detect.cli",  # detector params, export
+    "payload_app.detect.experiment_cli",  # train, eval, ablate
     "payload_app.geo.cli",  # geo locate
     "payload_app.track.cli",  # eval-track
     "payload_app.report.cli",  # export, gcs
-    "sitl.cli",  # sitl hub/autopilot/run, dataset synth/preview
+    "sitl.cli",  # sitl hub, sitl autopilot, sitl run
+    "sitl.world.cli",  # dataset synth, dataset preview
     "payload_app.bench",  # bench <target>
 )
 
