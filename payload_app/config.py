@@ -10,12 +10,17 @@ problem: ``file: key.path = value: what is allowed``.
 from __future__ import annotations
 
 import os
-import tomllib
+import sys
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from pydantic import Field, ValidationError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # Jetson images still ship Python 3.10
+    import tomli as tomllib
 
 from payload_app.control.settings import ControlSettings
 from payload_app.detect.settings import DetectorSettings

@@ -52,7 +52,7 @@ class Modality(IntFlag):
         return out
 
     def names(self) -> list[str]:
-        return [m.name.lower() for m in (Modality.RGB, Modality.THERMAL, Modality.EVENT) if m in self and m.name]
+        return [str(m.name).lower() for m in (Modality.RGB, Modality.THERMAL, Modality.EVENT) if m in self]
 
 
 @dataclass(frozen=True)

@@ -44,6 +44,9 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from payload_app.service import install
+
+    install.register(sub)
     p = sub.add_parser("check-config", help="validate configuration files (exit 0 valid, 2 invalid)")
     p.add_argument("files", nargs="+", type=Path, metavar="FILE")
     p.add_argument("-q", "--quiet", action="store_true", help="print problems only")
