@@ -1,0 +1,207 @@
+"""Training augmentation for 5-channel detection samples, seeded per sample.
+
+Every transform maps ``(image (5, H, W) float [0, 1], boxes (N, 4) xyxy px, labels (N,),
+rng: numpy Generator) -> (image, boxes, labels)``; random parameters come only from ``rng``
+(the dataset seeds it from ``(seed, epoch, index)``), so runs are reproducible with any
+number of loader workers. Geometry uses ``torchvision.transforms.v2.functional`` on the
+image and its :class:`~torchvision.tv_tensors.BoundingBoxes` together, so boxes stay
+consistent with pixels.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torchvision import tv_tensors
+from torchvision.transforms.v2 import functional as F
+
+# Channel groups of the 5-channel frame (see payload_app.types).
+MODALITY_CHANNELS: dict[str, tuple[int, ...]] = {"rgb": (0, 1, 2), "thermal": (3,), "event": (4,)}
+
+Sample = tuple[torch.Tensor, torch.Tensor, torch.Tensor]
+
+
+def _boxes(boxes: torch.Tensor, hw: tuple[int, int]) -> tv_tensors.BoundingBoxes:
+    return tv_tensors.BoundingBoxes(boxes.reshape(-1, 4), format="XYXY", canvas_size=hw)
+
+
+def _clip_and_filter(
+    boxes: torch.Tensor, labels: torch.Tensor, hw: tuple[int, int], min_side_px: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Clip xyxy boxes to the (H, W) canvas; drop boxes with a side under ``min_side_px``."""
+    h, w = hw
+    boxes = boxes.clone()
+    boxes[:, 0::2] = boxes[:, 0::2].clamp(0, w)
+    boxes[:, 1::2] = boxes[:, 1::2].clamp(0, h)
+    keep = ((boxes[:, 2] - boxes[:, 0]) >= min_side_px) & ((boxes[:, 3] - boxes[:, 1]) >= min_side_px)
+    return boxes[keep], labels[keep]
+
+
+@dataclass(frozen=True)
+class Resize:
+    """Deterministic resize to ``size_hw`` (pixels, H, W); boxes scaled with the image."""
+
+    size_hw: tuple[int, int]
+
+    def __post_init__(self) -> None:
+        if len(self.size_hw) != 2 or min(self.size_hw) < 16:
+            raise ValueError(f"input size {self.size_hw}; need (H, W) with both >= 16 px")
+
+    def __call__(
+        self, image: torch.Tensor, boxes: torch.Tensor, labels: torch.Tensor, rng: np.random.Generator
+    ) -> Sample:
+        size = [int(self.size_hw[0]), int(self.size_hw[1])]
+        if list(image.shape[-2:]) == size:
+            return image, boxes, labels
+        hw = (int(image.shape[-2]), int(image.shape[-1]))
+        out_boxes = F.resize(_boxes(boxes, hw), size)
+        return F.resize(image, size, antialias=True), out_boxes.as_subclass(torch.Tensor), labels
+
+
+@dataclass(frozen=True)
+class HorizontalFlip:
+    """Mirror left-right with probability ``p``."""
+
+    p: float = 0.5
+
+    def __call__(
+        self, image: torch.Tensor, boxes: torch.Tensor, labels: torch.Tensor, rng: np.random.Generator
+    ) -> Sample:
+        if rng.random() >= self.p:
+            return image, boxes, labels
+        hw = (int(image.shape[-2]), int(image.shape[-1]))
+        return F.horizontal_flip(image), F.horizontal_flip(_boxes(boxes, hw)).as_subclass(torch.Tensor), labels
+
+
+@dataclass(frozen=True)
+class ScaleJitter:
+    """Resize by a factor drawn uniformly from ``[low, high]`` (small: e.g. 0.9-1.1)."""
+
+    low: float = 0.9
+    high: float = 1.1
+    min_box_side_px: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not 0 < self.low <= self.high:
+            raise ValueError(f"scale jitter range [{self.low}, {self.high}]; need 0 < low <= high")
+
+    def __call__(
+        self, image: torch.Tensor, boxes: torch.Tensor, labels: torch.Tensor, rng: np.random.Generator
+    ) -> Sample:
+        factor = float(rng.uniform(self.low, self.high))
+        h, w = int(image.shape[-2]), int(image.shape[-1])
+        size = [max(16, round(h * factor)), max(16, round(w * factor))]
+        out_image = F.resize(image, size, antialias=True)
+        out_boxes = F.resize(_boxes(boxes, (h, w)), size).as_subclass(torch.Tensor)
+        out_boxes, labels = _clip_and_filter(out_boxes, labels, (size[0], size[1]), self.min_box_side_px)
+        return out_image, out_boxes, labels
+
+
+@dataclass(frozen=True)
+class RgbPhotometric:
+    """Brightness/contrast/saturation/hue jitter on the RGB channels only (0-2).
+
+    Thermal and event channels carry physical meaning (temperature, event counts) and are
+    left untouched. Each factor is drawn from ``[1 - x, 1 + x]``; hue from ``[-hue, hue]``.
+    """
+
+    brightness: float = 0.2
+    contrast: float = 0.2
+    saturation: float = 0.2
+    hue: float = 0.02
+    p: float = 0.8
+
+    def __call__(
+        self, image: torch.Tensor, boxes: torch.Tensor, labels: torch.Tensor, rng: np.random.Generator
+    ) -> Sample:
+        if rng.random() >= self.p:
+            return image, boxes, labels
+        rgb = image[:3]
+        rgb = F.adjust_brightness(rgb, float(rng.uniform(1 - self.brightness, 1 + self.brightness)))
+        rgb = F.adjust_contrast(rgb, float(rng.uniform(1 - self.contrast, 1 + self.contrast)))
+        rgb = F.adjust_saturation(rgb, float(rng.uniform(1 - self.saturation, 1 + self.saturation)))
+        if self.hue > 0:
+            rgb = F.adjust_hue(rgb, float(rng.uniform(-self.hue, self.hue)))
+        return torch.cat([rgb.clamp(0, 1), image[3:]], dim=0), boxes, labels
+
+
+@dataclass(frozen=True)
+class ModalityDropout:
+    """With probability ``p`` zero one modality (a failed sensor), chosen among ``modalities``.
+
+    Never zeroes the last remaining modality (at least two must be listed).
+    """
+
+    p: float = 0.1
+    modalities: tuple[str, ...] = ("rgb", "thermal", "event")
+
+    def __post_init__(self) -> None:
+        unknown = [m for m in self.modalities if m not in MODALITY_CHANNELS]
+        if unknown:
+            raise ValueError(f"modality dropout: unknown modalities {unknown}; allowed {sorted(MODALITY_CHANNELS)}")
+
+    def __call__(
+        self, image: torch.Tensor, boxes: torch.Tensor, labels: torch.Tensor, rng: np.random.Generator
+    ) -> Sample:
+        if len(self.modalities) < 2 or rng.random() >= self.p:
+            return image, boxes, labels
+        name = self.modalities[int(rng.integers(len(self.modalities)))]
+        image = image.clone()
+        image[list(MODALITY_CHANNELS[name])] = 0.0
+        return image, boxes, labels
+
+
+@dataclass(frozen=True)
+class Compose:
+    """Apply transforms in order with one generator."""
+
+    transforms: tuple[object, ...]
+
+    def __call__(
+        self, image: torch.Tensor, boxes: torch.Tensor, labels: torch.Tensor, rng: np.random.Generator
+    ) -> Sample:
+        for t in self.transforms:
+            image, boxes, labels = t(image, boxes, labels, rng)  # type: ignore[operator]
+        return image, boxes, labels
+
+
+@dataclass(frozen=True)
+class AugmentConfig:
+    """Which augmentations training uses (the published code used none: ``enabled=False``)."""
+
+    enabled: bool = True
+    hflip_p: float = 0.5
+    scale_low: float = 0.9
+    scale_high: float = 1.1
+    photometric_p: float = 0.8
+    modality_dropout_p: float = 0.1
+
+
+def build_transform(
+    *,
+    train: bool,
+    input_size_hw: tuple[int, int] | None = None,
+    augment: AugmentConfig | None = None,
+    modalities: Sequence[str] = ("rgb", "thermal", "event"),
+) -> Compose:
+    """The sample transform: optional fixed resize, then (training only) augmentation.
+
+    Modality dropout only draws from ``modalities`` (the inputs the model actually uses).
+    """
+    steps: list[object] = []
+    if input_size_hw is not None:
+        steps.append(Resize(tuple(input_size_hw)))  # type: ignore[arg-type]
+    aug = augment or AugmentConfig()
+    if train and aug.enabled:
+        if aug.scale_low != 1.0 or aug.scale_high != 1.0:
+            steps.append(ScaleJitter(aug.scale_low, aug.scale_high))
+        if aug.hflip_p > 0:
+            steps.append(HorizontalFlip(aug.hflip_p))
+        if aug.photometric_p > 0 and "rgb" in modalities:
+            steps.append(RgbPhotometric(p=aug.photometric_p))
+        if aug.modality_dropout_p > 0 and len(modalities) >= 2:
+            steps.append(ModalityDropout(aug.modality_dropout_p, tuple(modalities)))
+    return Compose(tuple(steps))

@@ -1,0 +1,85 @@
+"""Augmentation keeps boxes consistent with pixels, touches only RGB photometrically, is seeded."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from payload_app.detect.augment import (
+    AugmentConfig,
+    HorizontalFlip,
+    ModalityDropout,
+    Resize,
+    RgbPhotometric,
+    ScaleJitter,
+    build_transform,
+)
+
+
+def _scene(h: int = 48, w: int = 64) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    image = torch.zeros(5, h, w)
+    boxes = torch.tensor([[5.0, 8.0, 21.0, 20.0], [40.0, 30.0, 60.0, 44.0]])
+    for x0, y0, x1, y1 in boxes.int().tolist():
+        image[3, y0:y1, x0:x1] = 1.0  # hot rectangle exactly under each box
+    image[:3] = 0.5
+    return image, boxes, torch.tensor([1, 1])
+
+
+def _mass_inside(image: torch.Tensor, boxes: torch.Tensor) -> float:
+    """Fraction of the thermal channel's mass inside the boxes (1.0 = boxes match pixels)."""
+    inside = torch.zeros_like(image[3], dtype=torch.bool)
+    for x0, y0, x1, y1 in boxes.round().int().tolist():
+        inside[y0:y1, x0:x1] = True
+    return float(image[3][inside].sum() / image[3].sum())
+
+
+def test_flip_moves_boxes_with_pixels() -> None:
+    image, boxes, labels = _scene()
+    out, out_boxes, _ = HorizontalFlip(p=1.0)(image, boxes, labels, np.random.default_rng(0))
+    assert out_boxes[0].tolist() == [64 - 21.0, 8.0, 64 - 5.0, 20.0]
+    assert _mass_inside(out, out_boxes) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_scale_jitter_and_resize_keep_boxes_on_the_objects(seed: int) -> None:
+    image, boxes, labels = _scene()
+    rng = np.random.default_rng(seed)
+    out, out_boxes, out_labels = ScaleJitter(0.8, 1.25)(image, boxes, labels, rng)
+    assert len(out_labels) == 2
+    assert _mass_inside(out, out_boxes) > 0.9
+    out, out_boxes, _ = Resize((96, 128))(image, boxes, labels, rng)
+    assert out.shape[-2:] == (96, 128)
+    assert out_boxes[0].tolist() == [10.0, 16.0, 42.0, 40.0]
+
+
+def test_photometric_changes_rgb_only_and_modality_dropout_zeroes_one_stream() -> None:
+    image, boxes, labels = _scene()
+    out, _, _ = RgbPhotometric(p=1.0)(image, boxes, labels, np.random.default_rng(1))
+    assert not torch.equal(out[:3], image[:3])
+    assert torch.equal(out[3:], image[3:])
+    zeroed = set()
+    for seed in range(20):
+        out, _, _ = ModalityDropout(p=1.0)(image, boxes, labels, np.random.default_rng(seed))
+        zeroed.update(name for name, ch in {"rgb": [0, 1, 2], "thermal": [3]}.items() if out[ch].abs().sum() == 0)
+    assert zeroed == {"rgb", "thermal"}
+    with pytest.raises(ValueError, match="unknown modalities"):
+        ModalityDropout(modalities=("rgb", "lidar"))
+
+
+def test_pipeline_is_deterministic_for_a_seed() -> None:
+    image, boxes, labels = _scene()
+    transform = build_transform(train=True, augment=AugmentConfig(modality_dropout_p=0.5))
+    a = transform(image, boxes, labels, np.random.default_rng([0, 1, 2]))
+    b = transform(image, boxes, labels, np.random.default_rng([0, 1, 2]))
+    assert all(torch.equal(x, y) for x, y in zip(a, b, strict=True))
+    eval_transform = build_transform(train=False, input_size_hw=(48, 64))
+    out = eval_transform(image, boxes, labels, np.random.default_rng(0))
+    assert torch.equal(out[0], image) and torch.equal(out[1], boxes)
+
+
+def test_bad_parameters_are_rejected() -> None:
+    with pytest.raises(ValueError, match="scale jitter"):
+        ScaleJitter(1.2, 0.8)
+    with pytest.raises(ValueError, match="input size"):
+        Resize((8, 8))
