@@ -1,20 +1,126 @@
-"""Settings of the trigger and the three cameras."""
+"""Settings of the trigger, the three cameras, assembly and recording (``[sensors]`` section)."""
 
 from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from payload_app.settings_base import Settings
 
 
 class TriggerSettings(Settings):
+    """When frame sets are taken.
+
+    ``time``: every ``1 / rate_hz`` seconds. ``distance``: every ``distance_m`` metres of
+    horizontal travel (positions supplied by the caller). ``command``: only on capture commands
+    (``start_capture``); commands also work in the other modes and then take precedence.
+    """
+
     mode: Literal["time", "distance", "command"] = "time"
     rate_hz: float = Field(30.0, gt=0, le=120)
     distance_m: float = Field(10.0, gt=0)
+    min_interval_ms: float = Field(20.0, ge=0, le=10_000)
+    """Distance and command triggers closer than this to the previous trigger are deferred."""
+    stall_resync_periods: float = Field(3.0, ge=1.0, le=100.0)
+    """A loop stall longer than this many periods re-anchors the schedule (no burst of triggers)."""
+
+
+class OpenCVCameraSettings(Settings):
+    """An OpenCV ``VideoCapture`` camera (V4L2 device or a video file).
+
+    ``device``: ``/dev/videoN``, a bare index ``"N"``, or a file path (tests, replay).
+    ``fourcc``: pixel format to request (``MJPG``, ``YUYV``, ``Y16``); empty keeps the driver's.
+    ``y16``: raw 16-bit thermal counts (``CAP_PROP_CONVERT_RGB = 0``); the AGC maps them to 8 bits.
+    """
+
+    device: str = ""
+    width_px: int | None = Field(None, gt=0, le=8192)
+    height_px: int | None = Field(None, gt=0, le=8192)
+    fps: float | None = Field(None, gt=0, le=240)
+    fourcc: str = Field("", max_length=4)
+    y16: bool = False
+    buffer_frames: int = Field(1, ge=1, le=16)
+
+
+class EventCameraSettings(Settings):
+    """A Prophesee-style EVT 3.0 event source and its binning to a polarity frame.
+
+    ``device``: a ``.raw`` recording, a FIFO or a character device streaming EVT 3.0 words.
+    ``clock``: ``arrival`` maps sensor microseconds to local time by the earliest arrival seen
+    (live streams); ``replay`` puts the first event at the first trigger (recordings).
+    """
+
+    device: str = ""
+    window_ms: float = Field(33.3, gt=0, le=1000)
+    clock: Literal["arrival", "replay"] = "replay"
+    sensor_width_px: int = Field(640, gt=0, le=4096)
+    sensor_height_px: int = Field(480, gt=0, le=4096)
+    chunk_bytes: int = Field(65536, ge=512, le=64 * 1024 * 1024)
+    read_timeout_ms: float = Field(100.0, gt=0, le=10_000)
+    normalize_percentile: float = Field(99.0, gt=0, le=100)
+    """Per-window scale: this percentile of |ON - OFF| over active pixels maps to full swing."""
+
+
+class AgcSettings(Settings):
+    """Histogram (percentile) AGC from 16-bit thermal counts to 8 bits, like FLIR's linear AGC."""
+
+    low_percentile: float = Field(1.0, ge=0, lt=50)
+    high_percentile: float = Field(99.0, gt=50, le=100)
+    min_span_counts: float = Field(64.0, gt=0)
+    """Smallest count range stretched to 0..255 (keeps a uniform scene from amplifying noise)."""
+    smoothing: float = Field(0.2, gt=0, le=1)
+    """EMA weight of the newest frame's limits (1 = no temporal smoothing)."""
+
+
+class CaptureSettings(Settings):
+    """Frame-set collection: how long to wait for each camera, and reconnect backoff."""
+
+    frame_timeout_ms: float = Field(80.0, gt=0, le=5000)
+    """After the trigger, a frame set is assembled with whatever arrived within this time."""
+    retry_initial_s: float = Field(0.5, gt=0, le=60)
+    retry_max_s: float = Field(10.0, gt=0, le=600)
+    pending_sets: int = Field(4, ge=1, le=64)
+    """Frame sets in collection at once; beyond this the oldest is dropped (counted)."""
+
+    @model_validator(mode="after")
+    def _backoff_order(self) -> CaptureSettings:
+        if self.retry_max_s < self.retry_initial_s:
+            raise ValueError(f"retry_max_s ({self.retry_max_s}) must be >= retry_initial_s ({self.retry_initial_s})")
+        return self
+
+
+class RecordSettings(Settings):
+    """Optional recording of frame sets in the paper's dataset layout plus ``frames.jsonl``."""
+
+    enabled: bool = False
+    dir: str = "out/recordings"
+    min_free_mb: float = Field(500.0, ge=0)
+    queue_frames: int = Field(16, ge=1, le=1024)
 
 
 class SensorSettings(Settings):
+    """The ``[sensors]`` section.
+
+    ``source``: ``synthetic`` (SITL world cameras, supplied by the caller), ``opencv`` (V4L2 RGB and
+    thermal plus the EVT 3.0 event device) or ``replay`` (``replay_dir``: a recorded session or
+    the paper's dataset directory with ``images/*.npy``).
+    """
+
     source: Literal["synthetic", "opencv", "replay"] = "synthetic"
+    calibration_file: str = "config/calibration/sitl.toml"
+    replay_dir: str = ""
+    replay_loop: bool = False
     trigger: TriggerSettings = Field(default_factory=TriggerSettings)
+    rgb: OpenCVCameraSettings = Field(default_factory=OpenCVCameraSettings)
+    thermal: OpenCVCameraSettings = Field(default_factory=lambda: OpenCVCameraSettings(y16=True))
+    event: EventCameraSettings = Field(default_factory=EventCameraSettings)
+    agc: AgcSettings = Field(default_factory=AgcSettings)
+    capture: CaptureSettings = Field(default_factory=CaptureSettings)
+    record: RecordSettings = Field(default_factory=RecordSettings)
+
+    @model_validator(mode="after")
+    def _replay_needs_dir(self) -> SensorSettings:
+        if self.source == "replay" and not self.replay_dir:
+            raise ValueError("source = 'replay' needs replay_dir (a session or dataset directory)")
+        return self

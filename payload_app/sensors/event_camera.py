@@ -1,0 +1,159 @@
+"""The event camera as a :class:`~payload_app.sensors.camera.Camera`: EVT 3.0 in, polarity frames out.
+
+For each trigger the events of the window centred at the trigger time are binned into an
+(H, W) uint8 frame (encoding in :mod:`payload_app.sensors.events`).
+
+Sensor clock -> local time (``clock`` setting):
+
+* ``arrival`` (live stream): ``offset = min over chunks(t_mono_at_read - t_sensor_newest)``,
+  the least-delayed arrival seen; an event at sensor time ``s`` happened at local
+  ``s + offset - latency``, ``latency`` being the calibration's transport latency.
+* ``replay`` (recording): the first event is put at the start of the first trigger's window,
+  and sensor time then advances with local time.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import BinaryIO
+
+from payload_app.sensors.camera import CameraError, RawFrame
+from payload_app.sensors.events import EventBuffer, EventWindow, bin_polarity
+from payload_app.sensors.evt3_stream import Evt3FormatError, Evt3Reader
+from payload_app.sensors.settings import EventCameraSettings
+from payload_app.types import Modality
+
+
+class SensorClock:
+    """Maps local ``time.monotonic_ns()`` to sensor microseconds (see module doc)."""
+
+    def __init__(self, mode: str, latency_ns: int = 0) -> None:
+        if mode not in ("arrival", "replay"):
+            raise ValueError(f"event clock mode {mode!r}; allowed: arrival, replay")
+        self.mode = mode
+        self.latency_ns = latency_ns
+        self.offset_ns: int | None = None
+        """local_ns = sensor_us * 1000 + offset_ns - latency_ns, once known."""
+
+    def observe_arrival(self, t_mono_ns: int, newest_sensor_us: int) -> None:
+        if self.mode == "arrival":
+            offset = t_mono_ns - newest_sensor_us * 1000
+            self.offset_ns = offset if self.offset_ns is None else min(self.offset_ns, offset)
+
+    def anchor_replay(self, first_sensor_us: int, window_start_mono_ns: int) -> None:
+        if self.mode == "replay" and self.offset_ns is None:
+            self.offset_ns = window_start_mono_ns - first_sensor_us * 1000 + self.latency_ns
+
+    def sensor_us(self, t_mono_ns: int) -> int | None:
+        if self.offset_ns is None:
+            return None
+        return (t_mono_ns + self.latency_ns - self.offset_ns) // 1000
+
+
+def open_device(path: str) -> BinaryIO:
+    """Open a ``.raw`` file, FIFO or character device for unbuffered binary reading."""
+    p = Path(path)
+    if not p.exists():
+        raise CameraError(f"event device {path!r} does not exist")
+    try:
+        return open(p, "rb", buffering=0)
+    except OSError as exc:
+        raise CameraError(f"cannot open event device {path!r}: {exc}") from exc
+
+
+class EventCamera:
+    """An EVT 3.0 event source implementing the Camera protocol.
+
+    ``opener`` returns a fresh binary stream on each ``open()`` (default: open
+    ``settings.device``); tests pass a pipe or an in-memory file.
+    """
+
+    modality = Modality.EVENT
+
+    def __init__(
+        self,
+        settings: EventCameraSettings,
+        *,
+        latency_ns: int = 0,
+        opener: Callable[[], BinaryIO] | None = None,
+        name: str = "event",
+    ) -> None:
+        self._s = settings
+        self.name = name
+        self._latency_ns = latency_ns
+        self._opener = opener or (lambda: open_device(settings.device))
+        self._window_us = max(1, round(settings.window_ms * 1000.0))
+        self._stream: BinaryIO | None = None
+        self._reader: Evt3Reader | None = None
+        self._buffer = EventBuffer()
+        self._clock = SensorClock(settings.clock, latency_ns)
+        self._eof = False
+        self._seq = 0
+        self.events_decoded = 0
+
+    def open(self) -> None:
+        self.close()
+        self._stream = self._opener()
+        self._reader = Evt3Reader(
+            self._stream,
+            default_size_wh=(self._s.sensor_width_px, self._s.sensor_height_px),
+            chunk_bytes=self._s.chunk_bytes,
+        )
+        self._buffer = EventBuffer()
+        self._clock = SensorClock(self._s.clock, self._latency_ns)
+        self._eof = False
+        self._seq = 0
+
+    def close(self) -> None:
+        if self._stream is not None:
+            with contextlib.suppress(OSError):
+                self._stream.close()
+        self._stream = None
+        self._reader = None
+
+    def _pull(self, timeout_s: float) -> bool:
+        """Decode one more chunk into the buffer; False when nothing came (timeout or EOF)."""
+        assert self._reader is not None
+        try:
+            batch = self._reader.read_batch(timeout_s)
+        except EOFError:
+            self._eof = True
+            return False
+        except (Evt3FormatError, OSError) as exc:
+            raise CameraError(f"{self.name}: {exc}") from exc
+        if batch is None:
+            return False
+        if len(batch):
+            self._clock.observe_arrival(time.monotonic_ns(), int(batch.t_us[-1]))
+            self._buffer.append(batch)
+            self.events_decoded += len(batch)
+        return True
+
+    def read(self, t_trigger_mono_ns: int) -> RawFrame:
+        if self._reader is None:
+            raise CameraError(f"{self.name}: not open")
+        deadline = time.monotonic() + self._s.read_timeout_ms / 1000.0
+        while self._clock.offset_ns is None and self._buffer.newest_us is None and not self._eof:
+            if not self._pull(max(0.0, deadline - time.monotonic())) and time.monotonic() >= deadline:
+                break
+        if self._clock.offset_ns is None and self._buffer.oldest_us is not None:
+            self._clock.anchor_replay(self._buffer.oldest_us, t_trigger_mono_ns - self._window_us * 500)
+        centre_us = self._clock.sensor_us(t_trigger_mono_ns)
+        if centre_us is None:
+            raise CameraError(f"{self.name}: no events received within {self._s.read_timeout_ms} ms")
+        window = EventWindow.centred(centre_us, self._window_us)
+        while not self._eof and (self._buffer.newest_us or -1) < window.end_us:
+            if not self._pull(max(0.0, deadline - time.monotonic())) and time.monotonic() >= deadline:
+                break
+        if self._eof and (self._buffer.newest_us or -1) < window.start_us:
+            raise CameraError(f"{self.name}: event stream ended")
+        assert self._reader is not None
+        width, height = self._reader.size_wh
+        image = bin_polarity(self._buffer.window(window), (height, width), self._s.normalize_percentile)
+        self._buffer.drop_before(window.start_us)
+        frame = RawFrame(Modality.EVENT, t_trigger_mono_ns, image, self._seq)
+        self._seq += 1
+        return frame

@@ -1,0 +1,104 @@
+"""Event binning: window edges, encoding, and the EventCamera over a .raw recording and a pipe."""
+
+from __future__ import annotations
+
+import io
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from payload_app.sensors.camera import CameraError
+from payload_app.sensors.event_camera import EventCamera
+from payload_app.sensors.events import NEUTRAL, EventArrays, EventBuffer, EventWindow, bin_polarity
+from payload_app.sensors.settings import EventCameraSettings
+from tests.sensors.evt3_encoder import encode_evt3, metavision_header
+
+
+def _arrays(events: list[tuple[int, int, int, int]]) -> EventArrays:
+    x, y, p, t = (np.asarray(c) for c in zip(*events, strict=True))
+    return EventArrays(x.astype(np.uint16), y.astype(np.uint16), p.astype(np.uint8), t.astype(np.int64))
+
+
+def test_window_is_half_open_at_the_half_width_edges() -> None:
+    centre, width = 1_000_000, 33_400  # half width 16.7 ms
+    w = EventWindow.centred(centre, width)
+    events = _arrays(
+        [(1, 0, 1, centre - 16_701), (0, 0, 1, centre - 16_700), (2, 0, 1, centre + 16_699), (3, 0, 1, centre + 16_700)]
+    )
+    inside = events.select(w)
+    assert inside.x.tolist() == [0, 2]  # leading edge in, trailing edge out
+    nxt = events.select(EventWindow.centred(centre + width, width))
+    assert nxt.x.tolist() == [3]  # the trailing-edge event belongs to the next window
+
+
+def test_polarity_encoding_and_normalisation() -> None:
+    events = _arrays([(1, 0, 1, 0)] * 4 + [(2, 0, 0, 0)] * 2 + [(3, 0, 1, 0), (3, 0, 0, 0)] + [(9, 9, 1, 0)])
+    frame = bin_polarity(events, (4, 5), normalize_percentile=100)
+    assert frame.dtype == np.uint8 and frame.shape == (4, 5)
+    assert frame[0, 1] == 255  # +4 is the window's maximum
+    assert frame[0, 2] == NEUTRAL - 64  # -2 of 4 -> -63.5 -> rint
+    assert frame[0, 3] == NEUTRAL  # ON and OFF cancel
+    assert frame[0, 0] == NEUTRAL  # no events; (9, 9) outside the frame is ignored
+    assert (bin_polarity(EventArrays.empty(), (2, 2)) == NEUTRAL).all()
+
+
+def test_bad_shapes_and_widths_are_rejected() -> None:
+    with pytest.raises(ValueError, match="positive"):
+        bin_polarity(EventArrays.empty(), (0, 5))
+    with pytest.raises(ValueError, match="width must be > 0"):
+        EventWindow.centred(0, 0)
+
+
+def test_buffer_prunes_old_events() -> None:
+    buf = EventBuffer()
+    buf.append(_arrays([(0, 0, 1, 10), (1, 0, 1, 20)]))
+    buf.append(_arrays([(2, 0, 1, 30)]))
+    buf.drop_before(20)
+    assert len(buf) == 2 and buf.newest_us == 30 and buf.oldest_us == 10
+
+
+def _recording(tmp_path: Path) -> Path:
+    # 3 windows of 10 ms: window k has k+1 ON events at pixel (k, 0); t0 = 5 ms
+    events = [(k, 0, 1, 5_000 + 10_000 * k + 100 * i) for k in range(3) for i in range(k + 1)]
+    path = tmp_path / "rec.raw"
+    path.write_bytes(encode_evt3(events, header=metavision_header(16, 8)))
+    return path
+
+
+def test_event_camera_replays_a_raw_recording_window_by_window(tmp_path: Path) -> None:
+    path = _recording(tmp_path)
+    cam = EventCamera(EventCameraSettings(device=str(path), window_ms=10.0, clock="replay"))
+    cam.open()
+    t0 = 1_000_000_000
+    frames = [cam.read(t0 + k * 10_000_000) for k in range(3)]
+    for k, f in enumerate(frames):
+        assert f.image.shape == (8, 16) and f.seq == k and f.t_mono_ns == t0 + k * 10_000_000
+        assert f.image[0, k] == 255 and (np.delete(f.image.ravel(), k) == NEUTRAL).all()
+    with pytest.raises(CameraError, match="ended"):
+        cam.read(t0 + 10 * 10_000_000)
+    cam.close()
+
+
+def test_event_camera_missing_device_and_silent_stream() -> None:
+    cam = EventCamera(EventCameraSettings(device="/nonexistent/evt.raw"))
+    with pytest.raises(CameraError, match="does not exist"):
+        cam.open()
+    r_fd, w_fd = os.pipe()
+    cam = EventCamera(EventCameraSettings(read_timeout_ms=30), opener=lambda: os.fdopen(r_fd, "rb", buffering=0))
+    cam.open()
+    try:
+        with pytest.raises(CameraError, match="no events"):
+            cam.read(0)
+    finally:
+        cam.close()
+        os.close(w_fd)
+
+
+def test_event_camera_rejects_other_formats() -> None:
+    data = b"% format EVT21;width=4;height=4\n% end\n" + b"\x00" * 64
+    cam = EventCamera(EventCameraSettings(), opener=lambda: io.BytesIO(data))
+    cam.open()
+    with pytest.raises(CameraError, match="only EVT3"):
+        cam.read(0)
