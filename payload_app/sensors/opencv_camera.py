@@ -86,10 +86,10 @@ class OpenCVCamera:
     ) -> None:
         if modality not in (Modality.RGB, Modality.THERMAL):
             raise ValueError(f"OpenCVCamera modality must be RGB or THERMAL, got {modality!r}")
+        self.name = name or modality.names()[0]
         if not settings.device:
-            raise ValueError(f"{name or modality.name.lower()}: OpenCV camera needs a device (empty)")
+            raise ValueError(f"{self.name}: OpenCV camera needs a device (empty)")
         self.modality = modality
-        self.name = name or modality.name.lower()
         self._s = settings
         self._latency_ns = latency_ns
         self._cap: cv2.VideoCapture | None = None
@@ -104,7 +104,7 @@ class OpenCVCamera:
             raise CameraError(f"{self.name}: cannot open {s.device!r}")
         fourcc = "Y16 " if s.y16 and not s.fourcc else s.fourcc
         if fourcc:
-            cap.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter_fourcc(*fourcc.ljust(4)))
+            cap.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter.fourcc(*fourcc.ljust(4)))
         if s.y16:
             cap.set(cv2.CAP_PROP_CONVERT_RGB, 0)
         if s.width_px:
