@@ -1,0 +1,223 @@
+"""Scenario files: what the simulated vehicle flies, how its autopilot behaves, what goes wrong.
+
+A scenario is a TOML file with the sections ``origin``, ``mission`` (with ``mission.survey``),
+``autopilot`` (with ``autopilot.rates``), ``faults`` and ``world``. Every section is a frozen
+pydantic model with ``extra="forbid"``; :func:`load_scenario` turns any problem into a
+:class:`ScenarioError` with one line per problem: ``file: key.path = value: what is allowed``.
+
+Frames and units: local positions are metres in the NED frame whose origin is the home point
+``origin`` on the ground (``alt_amsl_m`` is the ground height above mean sea level); headings are
+degrees clockwise from north; rates are Hz; times in ``faults`` are seconds of sim time (since the
+autopilot stub started).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Literal
+
+import tomllib
+from pydantic import Field, ValidationError, field_validator, model_validator
+
+from payload_app.settings_base import Settings
+from sitl.world.settings import WorldSettings
+
+GRAVITY_M_S2 = 9.80665
+MAX_TURN_BANK_DEG = 35.0
+"""Steepest bank a survey turn may need (keeps a nadir camera within ~35 deg off nadir)."""
+
+
+class OriginSettings(Settings):
+    """Home position on the ground: the origin of the local NED frame."""
+
+    lat_deg: float = Field(47.397742, ge=-90.0, le=90.0)
+    lon_deg: float = Field(8.545594, ge=-180.0, le=180.0)
+    alt_amsl_m: float = Field(488.0, ge=-500.0, le=9000.0)
+    """Ground height at home above mean sea level (also used as ellipsoidal height: the
+    simulated world has zero geoid separation)."""
+
+
+class SurveySettings(Settings):
+    """A lawnmower survey over a rectangle (local metres about home).
+
+    Lanes run along ``heading_deg`` (length ``length_m``) and are stacked ``lane_spacing_m``
+    apart across the rectangle's ``width_m``, joined by half-circle turns of radius
+    ``lane_spacing_m / 2`` outside the rectangle. The first lane starts at the corner on the
+    left-hand side (seen along ``heading_deg``) and runs along the heading.
+    """
+
+    centre_north_m: float = 150.0
+    centre_east_m: float = 0.0
+    length_m: float = Field(200.0, gt=0.0, le=20000.0)
+    width_m: float = Field(100.0, ge=0.0, le=20000.0)
+    heading_deg: float = Field(10.0, ge=-360.0, le=360.0)
+    lane_spacing_m: float = Field(50.0, gt=0.0, le=5000.0)
+    alt_agl_m: float = Field(100.0, gt=0.0, le=3000.0)
+    ground_speed_m_s: float = Field(10.0, gt=0.0, le=60.0)
+
+    @property
+    def lane_count(self) -> int:
+        return math.floor(self.width_m / self.lane_spacing_m + 1e-9) + 1
+
+    @property
+    def turn_bank_deg(self) -> float:
+        """Bank of a coordinated half-circle turn at ground speed: atan(v^2 / (g r))."""
+        radius_m = self.lane_spacing_m / 2.0
+        return math.degrees(math.atan(self.ground_speed_m_s**2 / (GRAVITY_M_S2 * radius_m)))
+
+    @model_validator(mode="after")
+    def _turns_flyable(self) -> SurveySettings:
+        if self.lane_count > 1 and self.turn_bank_deg > MAX_TURN_BANK_DEG:
+            raise ValueError(
+                f"ground_speed_m_s={self.ground_speed_m_s} with lane_spacing_m={self.lane_spacing_m} "
+                f"needs {self.turn_bank_deg:.1f} deg of bank in the lane-end turns; allowed <= "
+                f"{MAX_TURN_BANK_DEG} deg (fly slower or space the lanes wider)"
+            )
+        return self
+
+
+class MissionSettings(Settings):
+    """The flight: (take-off,) climb, transit, survey, return to launch, land.
+
+    ``start_alt_agl_m > 0`` starts the stub already airborne and armed above home (handy for a
+    short demo); 0 starts it disarmed on the ground.
+    """
+
+    start_alt_agl_m: float = Field(0.0, ge=0.0, le=3000.0)
+    takeoff_alt_agl_m: float = Field(20.0, gt=0.0, le=3000.0)
+    climb_rate_m_s: float = Field(3.0, gt=0.0, le=20.0)
+    descent_rate_m_s: float = Field(2.0, gt=0.0, le=20.0)
+    transit_speed_m_s: float = Field(8.0, gt=0.0, le=60.0)
+    acceleration_m_s2: float = Field(2.0, gt=0.0, le=10.0)
+    hover_s: float = Field(2.0, ge=0.0, le=60.0)
+    """Dwell at each stop between legs (the vehicle yaws to the next leg meanwhile)."""
+    ground_s: float = Field(2.0, ge=0.0, le=600.0)
+    """Time on the ground before take-off and after landing."""
+    survey: SurveySettings = Field(default_factory=SurveySettings)
+    return_to_launch: bool = True
+    rtl_alt_agl_m: float | None = Field(None, gt=0.0, le=3000.0)
+    """Altitude of the flight back home; None: the survey altitude."""
+
+
+class TelemetryRatesSettings(Settings):
+    """Default stream rates in Hz (0 = off); SET_MESSAGE_INTERVAL changes them at run time."""
+
+    heartbeat_hz: float = Field(1.0, ge=0.0, le=100.0)
+    attitude_hz: float = Field(50.0, ge=0.0, le=400.0)
+    attitude_quaternion_hz: float = Field(50.0, ge=0.0, le=400.0)
+    global_position_int_hz: float = Field(10.0, ge=0.0, le=400.0)
+    system_time_hz: float = Field(1.0, ge=0.0, le=100.0)
+
+
+DEFAULT_PARAMS: dict[str, float] = {
+    "SYSID_THISMAV": 1.0,
+    "WPNAV_SPEED": 1000.0,
+    "RTL_ALT": 10000.0,
+    "BATT_CAPACITY": 5200.0,
+    "SR0_EXTRA1": 50.0,
+    "SR0_POSITION": 10.0,
+}
+
+
+class AutopilotSettings(Settings):
+    """Identity, clock, streams, sensor noise and attitude wobble of the simulated autopilot."""
+
+    system_id: int = Field(1, ge=1, le=255)
+    component_id: int = Field(1, ge=1, le=255)
+    vehicle_type: Literal["quadrotor", "fixed_wing"] = "quadrotor"
+    firmware: Literal["ardupilot", "px4"] = "ardupilot"
+    boot_offset_ms: float = Field(123456.0, ge=0.0, le=4.0e9)
+    """``time_boot_ms`` when the stub starts (so it differs from the payload's clock)."""
+    reboot_boot_ms: float = Field(0.0, ge=0.0, le=4.0e9)
+    """``time_boot_ms`` at the instant of a reboot fault (the clock restarts from it)."""
+    rates: TelemetryRatesSettings = Field(default_factory=TelemetryRatesSettings)
+    truth_rate_hz: float = Field(50.0, gt=0.0, le=400.0)
+    """Rate at which the stub records its true state (``stub.truth``)."""
+    attitude_noise_deg: float = Field(0.0, ge=0.0, le=20.0)
+    """Gaussian noise (1 sigma, each axis) added to the SENT attitude; the truth stays clean."""
+    altitude_noise_m: float = Field(0.0, ge=0.0, le=100.0)
+    position_noise_m: float = Field(0.0, ge=0.0, le=100.0)
+    """Horizontal noise (1 sigma, north and east) on the sent latitude/longitude."""
+    wobble_amplitude_deg: float = Field(0.5, ge=0.0, le=10.0)
+    """Peak of the deterministic attitude wobble (part of the TRUE attitude)."""
+    wobble_frequency_hz: float = Field(0.4, gt=0.0, le=20.0)
+    params: dict[str, float] = Field(default_factory=lambda: dict(DEFAULT_PARAMS))
+    """Parameter table served over the parameter protocol (REAL32 values)."""
+
+    @field_validator("params")
+    @classmethod
+    def _param_names(cls, params: dict[str, float]) -> dict[str, float]:
+        for name in params:
+            if not 1 <= len(name) <= 16 or not name.isascii():
+                raise ValueError(f"parameter name {name!r}: allowed 1..16 ASCII characters")
+        return params
+
+
+class FaultSettings(Settings):
+    """Link and autopilot faults. Times are seconds of sim time since the stub started."""
+
+    latency_ms: float = Field(0.0, ge=0.0, le=10000.0)
+    """One-way delay applied to every packet the autopilot sends (TIMESYNC answers too)."""
+    jitter_ms: float = Field(0.0, ge=0.0, le=10000.0)
+    """Extra delay drawn uniformly from [0, jitter_ms] per packet (order is preserved)."""
+    loss_fraction: float = Field(0.0, ge=0.0, lt=1.0)
+    link_drop_at_s: float | None = Field(None, ge=0.0)
+    link_drop_s: float = Field(0.0, ge=0.0, le=3600.0)
+    reboot_at_s: float | None = Field(None, ge=0.0)
+    reboot_silence_s: float = Field(2.0, ge=0.0, le=600.0)
+    """How long the autopilot is silent while it reboots."""
+
+
+class Scenario(Settings):
+    """One SITL scenario file."""
+
+    name: str = "unnamed"
+    description: str = ""
+    duration_s: float | None = Field(None, gt=0.0)
+    """How long ``payload-app sitl autopilot`` runs by default; None: until landed."""
+    origin: OriginSettings = Field(default_factory=OriginSettings)
+    mission: MissionSettings = Field(default_factory=MissionSettings)
+    autopilot: AutopilotSettings = Field(default_factory=AutopilotSettings)
+    faults: FaultSettings = Field(default_factory=FaultSettings)
+    world: WorldSettings = Field(default_factory=WorldSettings)
+
+
+class ScenarioError(ValueError):
+    """Invalid scenario; ``problems`` holds one ``file: key = value: reason`` line per problem."""
+
+    def __init__(self, problems: list[str]) -> None:
+        super().__init__("\n".join(problems))
+        self.problems = problems
+
+
+def _describe(error: Mapping[str, Any], source: str) -> str:
+    loc = ".".join(str(p) for p in error["loc"]) or "(top level)"
+    if error["type"] == "extra_forbidden":
+        return f"{source}: {loc}: unknown key (value {error['input']!r}); check the spelling"
+    if error["type"] == "missing":
+        return f"{source}: {loc}: required key is missing"
+    return f"{source}: {loc} = {error['input']!r}: {error['msg']}"
+
+
+def scenario_from_mapping(data: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
+    """Validate an already parsed scenario (e.g. a dict built by a test)."""
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as exc:
+        raise ScenarioError([_describe(e, source) for e in exc.errors()]) from None
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario TOML file; raises :class:`ScenarioError` naming file and key."""
+    source = str(path)
+    try:
+        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ScenarioError([f"{source}: scenario file not found"]) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError([f"{source}: cannot read: {exc}"]) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError([f"{source}: not valid TOML: {exc}"]) from None
+    return scenario_from_mapping(data, source)

@@ -1,0 +1,100 @@
+"""UdpHub: real UDP sockets on 127.0.0.1."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+import time
+from collections.abc import Callable, Iterator
+
+import pytest
+
+from sitl.hub import UdpHub
+
+
+def _client() -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.settimeout(1.0)
+    return s
+
+
+def _drain(s: socket.socket, wait_s: float = 0.3) -> list[bytes]:
+    out: list[bytes] = []
+    s.settimeout(wait_s)
+    try:
+        while True:
+            out.append(s.recv(65535))
+    except TimeoutError:
+        return out
+
+
+@pytest.fixture
+def hub(free_udp_port: Callable[[], int]) -> Iterator[UdpHub]:
+    with UdpHub("127.0.0.1", free_udp_port(), peer_timeout_s=0.5) as h:
+        yield h
+
+
+def test_every_datagram_reaches_every_other_peer(hub: UdpHub) -> None:
+    peers = [_client() for _ in range(3)]
+    dest = ("127.0.0.1", hub.port)
+    for i, s in enumerate(peers):  # register all three
+        s.sendto(f"hello {i}".encode(), dest)
+    time.sleep(0.1)
+    for s in peers:
+        _drain(s, 0.1)
+    for i, s in enumerate(peers):
+        s.sendto(f"msg {i}".encode(), dest)
+    received = [sorted(_drain(s)) for s in peers]
+    for i, got in enumerate(received):
+        expected = sorted(f"msg {j}".encode() for j in range(3) if j != i)
+        assert got == expected, f"peer {i} got {got}"
+    counters = hub.peers()
+    assert len(counters) == 3
+    for s in peers:
+        c = counters[s.getsockname()]
+        assert c.rx_datagrams == 2
+        assert c.tx_datagrams >= 2
+        s.close()
+
+
+def test_silent_peers_are_forgotten(hub: UdpHub) -> None:
+    a, b = _client(), _client()
+    dest = ("127.0.0.1", hub.port)
+    b.sendto(b"b joins", dest)
+    time.sleep(0.7)  # longer than peer_timeout_s
+    a.sendto(b"a talks", dest)
+    assert _drain(b, 0.2) == []
+    assert set(hub.peers()) == {a.getsockname()}
+    a.close()
+    b.close()
+
+
+def test_bad_arguments_are_named() -> None:
+    with pytest.raises(ValueError, match="port=70000"):
+        UdpHub(port=70000)
+    with pytest.raises(ValueError, match="peer_timeout_s=0"):
+        UdpHub(port=0, peer_timeout_s=0)
+
+
+def test_port_in_use_raises(hub: UdpHub) -> None:
+    with pytest.raises(OSError):
+        UdpHub("127.0.0.1", hub.port).start()
+
+
+def test_asyncio_use_and_port_zero() -> None:
+    async def main() -> list[bytes]:
+        async with UdpHub("127.0.0.1", 0) as h:
+            assert h.port != 0
+            a, b = _client(), _client()
+            a.setblocking(False)
+            b.sendto(b"join", ("127.0.0.1", h.port))
+            await asyncio.sleep(0.05)
+            a.sendto(b"x", ("127.0.0.1", h.port))
+            await asyncio.sleep(0.05)
+            got = _drain(b, 0.1)
+            a.close()
+            b.close()
+            return got
+
+    assert asyncio.run(main()) == [b"x"]
