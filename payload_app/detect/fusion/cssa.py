@@ -51,7 +51,7 @@ def _mean_max(x: Tensor) -> Tensor:
 def straight_through_keep(scores: Tensor, tau: float) -> Tensor:
     """Hard mask ``scores >= tau`` (forward) with the identity gradient of ``scores`` (backward)."""
     hard = (scores >= tau).to(scores.dtype)
-    return hard + scores - scores.detach()
+    return hard + (scores - scores.detach())  # exactly the hard mask in the forward pass
 
 
 @register_fusion("cssa")
