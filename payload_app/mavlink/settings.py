@@ -3,26 +3,41 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from payload_app.settings_base import Settings
 
 
 class LinkSettings(Settings):
     """MAVLink connection. ``url``: ``udpin:HOST:PORT``, ``udpout:HOST:PORT``, ``tcp:HOST:PORT``,
-    or a serial device path (``/dev/ttyTHS1``) with ``baud``."""
+    or a serial device (``/dev/ttyTHS1`` or ``serial:/dev/ttyTHS1[:BAUD]``) with ``baud``."""
 
     url: str = "udpout:127.0.0.1:14550"
     baud: int = Field(921600, gt=0)
-    dialect: str = "common"
+    dialect: str = "payload_app"
+    """pymavlink dialect: ``payload_app`` (private: common + PAYLOAD_*) or a bundled one."""
+    default_system_id: int = Field(1, ge=1, le=255)
+    """System id we send with until the autopilot's is known (then we use the autopilot's)."""
+    autopilot_system_id: int = Field(0, ge=0, le=255)
+    """Only accept this autopilot system id; 0 = the first autopilot heartbeat seen."""
+    autopilot_component_id: int = Field(1, ge=1, le=255)
     supervisor_component_id: int = Field(191, ge=1, le=255)
     camera_component_ids: tuple[int, ...] = (100, 101, 102)
     heartbeat_hz: float = Field(1.0, gt=0, le=10)
     autopilot_timeout_s: float = Field(3.0, gt=0)
+    reboot_backstep_ms: float = Field(500.0, ge=0)
+    """A step back of more than this in an autopilot ``time_boot_ms`` means it rebooted."""
     tx_queue_size: int = Field(512, ge=1)
+    tx_overflow: Literal["drop_oldest", "reject_new"] = "drop_oldest"
+    command_timeout_s: float = Field(1.0, gt=0)
+    command_retries: int = Field(3, ge=0, le=20)
     signing_key_file: Path | None = None
+    """32-byte MAVLink 2 signing key (raw or 64 hex digits); unset = no signing."""
+    signing_link_id: int = Field(0, ge=0, le=255)
     tlog_file: Path | None = None
+    """Record all traffic in pymavlink tlog format; unset = no tlog."""
     message_rates_hz: dict[str, float] = Field(
         default_factory=lambda: {
             "ATTITUDE_QUATERNION": 50.0,
@@ -33,6 +48,25 @@ class LinkSettings(Settings):
             "DISTANCE_SENSOR": 10.0,
         }
     )
+    """Message rates asked of the autopilot (MAV_CMD_SET_MESSAGE_INTERVAL); 0 disables a message."""
+
+    @field_validator("camera_component_ids")
+    @classmethod
+    def _check_components(cls, value: tuple[int, ...]) -> tuple[int, ...]:
+        bad = [c for c in value if not 1 <= c <= 255]
+        if bad:
+            raise ValueError(f"component ids must be 1..255, got {bad}")
+        if len(set(value)) != len(value):
+            raise ValueError(f"camera component ids must be distinct, got {list(value)}")
+        return value
+
+    @field_validator("message_rates_hz")
+    @classmethod
+    def _check_rates(cls, value: dict[str, float]) -> dict[str, float]:
+        bad = {k: v for k, v in value.items() if not 0 <= v <= 1000}
+        if bad:
+            raise ValueError(f"message rates must be 0..1000 Hz (0 disables), got {bad}")
+        return value
 
 
 class TimeSyncSettings(Settings):
@@ -42,9 +76,13 @@ class TimeSyncSettings(Settings):
     max_rtt_ms: float = Field(10.0, gt=0)
     alpha_gain_initial: float = Field(0.05, gt=0, le=1)
     alpha_gain_final: float = Field(0.003, gt=0, le=1)
+    beta_gain_initial: float = Field(0.05, gt=0, le=1)
+    beta_gain_final: float = Field(0.003, gt=0, le=1)
     convergence_window: int = Field(250, ge=1)
     max_consecutive_high_deviation: int = Field(5, ge=1)
     max_deviation_ms: float = Field(100.0, gt=0)
+    request_timeout_s: float = Field(1.0, gt=0)
+    """Outstanding requests older than this are forgotten (their replies are ignored)."""
 
 
 class TelemetrySettings(Settings):
@@ -53,3 +91,5 @@ class TelemetrySettings(Settings):
     history_s: float = Field(30.0, gt=0)
     stale_after_ms: float = Field(500.0, gt=0)
     max_extrapolation_ms: float = Field(100.0, ge=0)
+    reboot_backstep_ms: float = Field(500.0, ge=0)
+    """A step back of more than this in ``time_boot_ms`` clears the histories (autopilot reboot)."""

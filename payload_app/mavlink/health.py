@@ -1,0 +1,62 @@
+"""Link health snapshot and autopilot connection events (frozen values)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+
+@dataclass(frozen=True)
+class LinkHealth:
+    """State of a :class:`~payload_app.mavlink.link.MavlinkLink` at one instant.
+
+    ``autopilot_sysid`` is None until an autopilot HEARTBEAT was seen; ``since_heartbeat_s`` is
+    the local (monotonic) time since the last one. ``system_id`` is the id we send with.
+    Counters are totals since the link started.
+    """
+
+    url: str
+    system_id: int
+    autopilot_sysid: int | None
+    connected: bool
+    since_heartbeat_s: float | None
+    rx_packets: int
+    tx_packets: int
+    rx_bytes: int
+    tx_bytes: int
+    bad_crc: int
+    garbage_bytes: int
+    truncated: int
+    unknown_ids: int
+    unsigned_dropped: int
+    bad_signature: int
+    misaddressed: int
+    other_system_rx: int
+    tx_dropped: int
+    tx_failed: int
+    callback_errors: int
+    autopilot_losses: int
+    autopilot_reboots: int
+    signing: bool
+
+
+class AutopilotState(str, Enum):
+    """What happened to the autopilot connection."""
+
+    FOUND = "found"
+    """First heartbeat of the autopilot (its system id is now known)."""
+    LOST = "lost"
+    """No heartbeat for ``autopilot_timeout_s``."""
+    RECOVERED = "recovered"
+    """Heartbeats are back after a loss."""
+    REBOOTED = "rebooted"
+    """The autopilot's boot clock went backwards: its time and histories restart."""
+
+
+@dataclass(frozen=True)
+class AutopilotEvent:
+    """One autopilot connection event; ``t_mono_ns`` is the local monotonic time it was seen."""
+
+    state: AutopilotState
+    sysid: int
+    t_mono_ns: int

@@ -1,0 +1,260 @@
+"""Byte transports under the MAVLink link: UDP (in/out), TCP client and serial.
+
+Every transport delivers received bytes to ``on_bytes(data, is_datagram)`` on the event loop
+thread (``is_datagram`` tells the parser a packet cannot continue past ``data``) and offers a
+non-blocking ``write(data) -> bool`` that returns False when the bytes could not be handed to
+the OS (no peer yet, disconnected, device error). None of them raises on network trouble: they
+log, count and retry.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import threading
+from collections.abc import Callable
+from typing import Any, Protocol
+
+from payload_app.mavlink.urls import LinkUrl
+
+_log = logging.getLogger(__name__)
+
+OnBytes = Callable[[bytes, bool], None]
+
+RECONNECT_DELAY_S = 1.0
+
+
+class Transport(Protocol):
+    """What :class:`~payload_app.mavlink.link.MavlinkLink` needs from a byte transport."""
+
+    write_errors: int
+
+    async def open(self, on_bytes: OnBytes) -> None: ...
+
+    def write(self, data: bytes) -> bool: ...
+
+    async def close(self) -> None: ...
+
+
+class _DatagramProtocol(asyncio.DatagramProtocol):
+    def __init__(self, owner: UdpTransport) -> None:
+        self._owner = owner
+
+    def datagram_received(self, data: bytes, addr: tuple[str | Any, int]) -> None:
+        self._owner._received(data, addr)
+
+    def error_received(self, exc: Exception) -> None:
+        self._owner.write_errors += 1
+        _log.debug("UDP error on %s: %s", self._owner.url, exc)
+
+
+class UdpTransport:
+    """``udpin``: bind HOST:PORT and answer the latest sender. ``udpout``: send to HOST:PORT from an
+    ephemeral port (a hub or router learns us from the first datagram we send)."""
+
+    def __init__(self, url: LinkUrl) -> None:
+        if url.kind not in ("udpin", "udpout"):
+            raise ValueError(f"UdpTransport cannot serve {url}")
+        self.url = url
+        self.peer: tuple[str, int] | None = (url.host, url.port) if url.kind == "udpout" else None
+        self.write_errors = 0
+        self._transport: asyncio.DatagramTransport | None = None
+        self._on_bytes: OnBytes | None = None
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        if self._transport is None:
+            return None
+        host, port = self._transport.get_extra_info("sockname")[:2]
+        return str(host), int(port)
+
+    async def open(self, on_bytes: OnBytes) -> None:
+        self._on_bytes = on_bytes
+        loop = asyncio.get_running_loop()
+        if self.url.kind == "udpin":
+            local: tuple[str, int] = (self.url.host, self.url.port)
+        else:
+            local = ("127.0.0.1" if self.url.host in ("127.0.0.1", "localhost") else "0.0.0.0", 0)
+        transport, _ = await loop.create_datagram_endpoint(lambda: _DatagramProtocol(self), local_addr=local)
+        self._transport = transport
+
+    def _received(self, data: bytes, addr: tuple[Any, int]) -> None:
+        if self.url.kind == "udpin":
+            self.peer = (str(addr[0]), int(addr[1]))
+        elif self.peer is not None and (str(addr[0]), int(addr[1])) != self.peer:
+            return  # udpout: only the configured remote talks to us
+        if self._on_bytes is not None:
+            self._on_bytes(data, True)
+
+    def write(self, data: bytes) -> bool:
+        if self._transport is None or self.peer is None or self._transport.is_closing():
+            return False
+        try:
+            self._transport.sendto(data, self.peer)
+        except OSError as exc:
+            self.write_errors += 1
+            _log.debug("UDP send to %s failed: %s", self.peer, exc)
+            return False
+        return True
+
+    async def close(self) -> None:
+        if self._transport is not None:
+            self._transport.close()
+            self._transport = None
+
+
+class TcpTransport:
+    """TCP client to HOST:PORT that reconnects every second while the server is away."""
+
+    def __init__(self, url: LinkUrl) -> None:
+        if url.kind != "tcp":
+            raise ValueError(f"TcpTransport cannot serve {url}")
+        self.url = url
+        self.write_errors = 0
+        self.connects = 0
+        self._writer: asyncio.StreamWriter | None = None
+        self._task: asyncio.Task[None] | None = None
+        self._connected = asyncio.Event()
+
+    async def open(self, on_bytes: OnBytes) -> None:
+        self._task = asyncio.create_task(self._run(on_bytes), name=f"mavlink-tcp-{self.url.port}")
+
+    async def wait_connected(self, timeout_s: float) -> bool:
+        with contextlib.suppress(asyncio.TimeoutError):
+            await asyncio.wait_for(self._connected.wait(), timeout_s)
+        return self._connected.is_set()
+
+    async def _run(self, on_bytes: OnBytes) -> None:
+        while True:
+            try:
+                reader, writer = await asyncio.open_connection(self.url.host, self.url.port)
+            except OSError as exc:
+                _log.debug("TCP connect to %s failed: %s", self.url, exc)
+                await asyncio.sleep(RECONNECT_DELAY_S)
+                continue
+            self._writer = writer
+            self.connects += 1
+            self._connected.set()
+            _log.info("MAVLink TCP connected to %s:%d", self.url.host, self.url.port)
+            try:
+                while data := await reader.read(65536):
+                    on_bytes(data, False)
+            except OSError as exc:
+                _log.warning("MAVLink TCP %s: %s", self.url, exc)
+            finally:
+                self._connected.clear()
+                self._writer = None
+                writer.close()
+            _log.warning("MAVLink TCP %s closed; reconnecting", self.url)
+            await asyncio.sleep(RECONNECT_DELAY_S)
+
+    def write(self, data: bytes) -> bool:
+        if self._writer is None or self._writer.is_closing():
+            return False
+        self._writer.write(data)
+        return True
+
+    async def close(self) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+            self._task = None
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+
+
+class SerialTransport:
+    """Serial device (pyserial) read by a daemon thread that hands bytes to the event loop;
+    reopens the device every second after an error (e.g. a USB adapter unplugged)."""
+
+    WRITE_TIMEOUT_S = 0.05
+
+    def __init__(self, url: LinkUrl) -> None:
+        if url.kind != "serial":
+            raise ValueError(f"SerialTransport cannot serve {url}")
+        self.url = url
+        self.write_errors = 0
+        self._port: Any = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._lock = threading.Lock()
+
+    def _open_port(self) -> Any:
+        import serial  # pyserial
+
+        return serial.Serial(self.url.device, self.url.baud, timeout=0.1, write_timeout=self.WRITE_TIMEOUT_S)
+
+    async def open(self, on_bytes: OnBytes) -> None:
+        loop = asyncio.get_running_loop()
+        try:
+            port = self._open_port()
+        except Exception as exc:  # device absent: keep trying in the thread
+            _log.warning("serial %s: %s; retrying", self.url.device, exc)
+            port = None
+        with self._lock:
+            self._port = port
+        self._thread = threading.Thread(
+            target=self._read_loop, args=(loop, on_bytes), name=f"mavlink-serial-{self.url.device}", daemon=True
+        )
+        self._thread.start()
+
+    def _read_loop(self, loop: asyncio.AbstractEventLoop, on_bytes: OnBytes) -> None:
+        while not self._stop.is_set():
+            with self._lock:
+                port = self._port
+            if port is None:
+                try:
+                    port = self._open_port()
+                except Exception:
+                    self._stop.wait(RECONNECT_DELAY_S)
+                    continue
+                with self._lock:
+                    self._port = port
+            try:
+                data = port.read(max(1, port.in_waiting))
+            except Exception as exc:
+                _log.warning("serial %s read failed: %s; reopening", self.url.device, exc)
+                with self._lock:
+                    self._port = None
+                with contextlib.suppress(Exception):
+                    port.close()
+                self._stop.wait(RECONNECT_DELAY_S)
+                continue
+            if data and not loop.is_closed():
+                loop.call_soon_threadsafe(on_bytes, bytes(data), False)
+
+    def write(self, data: bytes) -> bool:
+        with self._lock:
+            port = self._port
+        if port is None:
+            return False
+        try:
+            port.write(data)
+        except Exception as exc:
+            self.write_errors += 1
+            _log.debug("serial %s write failed: %s", self.url.device, exc)
+            return False
+        return True
+
+    async def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            await asyncio.to_thread(self._thread.join, 1.0)
+            self._thread = None
+        with self._lock:
+            port, self._port = self._port, None
+        if port is not None:
+            with contextlib.suppress(Exception):
+                port.close()
+
+
+def make_transport(url: LinkUrl) -> UdpTransport | TcpTransport | SerialTransport:
+    """The transport for a parsed URL."""
+    if url.kind in ("udpin", "udpout"):
+        return UdpTransport(url)
+    if url.kind == "tcp":
+        return TcpTransport(url)
+    return SerialTransport(url)
