@@ -130,18 +130,23 @@ class RgbPhotometric:
 
 @dataclass(frozen=True)
 class ModalityDropout:
-    """With probability ``p`` zero one modality (a failed sensor), chosen among ``modalities``.
+    """With probability ``p`` blank one modality (a failed sensor), chosen among ``modalities``.
 
-    Never zeroes the last remaining modality (at least two must be listed).
+    The blanked channels are set to ``fill5`` (per channel, [0, 1] units); pass the model's
+    normalization mean so they are exactly 0 after normalization, as the model's own
+    modality masking does. Default: 0. Needs at least two modalities (never blanks the last).
     """
 
     p: float = 0.1
     modalities: tuple[str, ...] = ("rgb", "thermal", "event")
+    fill5: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         unknown = [m for m in self.modalities if m not in MODALITY_CHANNELS]
         if unknown:
             raise ValueError(f"modality dropout: unknown modalities {unknown}; allowed {sorted(MODALITY_CHANNELS)}")
+        if len(self.fill5) != 5:
+            raise ValueError(f"modality dropout: fill5 needs 5 values (R, G, B, T, E), got {len(self.fill5)}")
 
     def __call__(
         self, image: torch.Tensor, boxes: torch.Tensor, labels: torch.Tensor, rng: np.random.Generator
@@ -150,7 +155,8 @@ class ModalityDropout:
             return image, boxes, labels
         name = self.modalities[int(rng.integers(len(self.modalities)))]
         image = image.clone()
-        image[list(MODALITY_CHANNELS[name])] = 0.0
+        for c in MODALITY_CHANNELS[name]:
+            image[c] = float(self.fill5[c])
         return image, boxes, labels
 
 
@@ -186,10 +192,12 @@ def build_transform(
     input_size_hw: tuple[int, int] | None = None,
     augment: AugmentConfig | None = None,
     modalities: Sequence[str] = ("rgb", "thermal", "event"),
+    fill5: Sequence[float] | None = None,
 ) -> Compose:
     """The sample transform: optional fixed resize, then (training only) augmentation.
 
-    Modality dropout only draws from ``modalities`` (the inputs the model actually uses).
+    Modality dropout only draws from ``modalities`` (the inputs the model actually uses) and
+    fills with ``fill5`` (the normalization mean, so a blanked stream normalizes to 0).
     """
     steps: list[object] = []
     if input_size_hw is not None:
@@ -203,5 +211,6 @@ def build_transform(
         if aug.photometric_p > 0 and "rgb" in modalities:
             steps.append(RgbPhotometric(p=aug.photometric_p))
         if aug.modality_dropout_p > 0 and len(modalities) >= 2:
-            steps.append(ModalityDropout(aug.modality_dropout_p, tuple(modalities)))
+            fill = tuple(float(v) for v in fill5) if fill5 is not None else (0.0,) * 5
+            steps.append(ModalityDropout(aug.modality_dropout_p, tuple(modalities), fill))
     return Compose(tuple(steps))

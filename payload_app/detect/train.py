@@ -1,0 +1,499 @@
+"""Detector training: the paper's schedule, validation each epoch, checkpoints, logs, resume.
+
+Defaults follow the paper (REFERENCE.md section 1): SGD momentum 0.9, weight decay 1e-4,
+learning rate 0.02 per global batch of 16 (scaled linearly), 500-iteration linear warm-up
+then cosine to zero, 15 epochs, AMP on CUDA. ``optimizer="adamw"`` (lr 1e-3) is the faster
+choice for small CPU models. Outputs in ``out_dir``: ``last.pt`` (with optimizer, scheduler
+and scaler state for ``resume``), ``best.pt`` (best validation mAP), ``epochs.csv`` (one row
+per epoch), ``steps.csv`` (every ``log_every`` steps), ``tensorboard/``, ``curves.png``,
+``dataset_report.txt`` and ``splits.json``. Under ``torchrun`` every rank trains its shard
+(DistributedDataParallel); rank 0 validates, logs and writes files.
+"""
+
+from __future__ import annotations
+
+import csv
+import functools
+import json
+import logging
+import math
+import random
+import time
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+from payload_app.detect import distributed as ddp
+from payload_app.detect.augment import AugmentConfig, build_transform
+from payload_app.detect.checkpoint import load_checkpoint, save_checkpoint
+from payload_app.detect.config import DetectorConfig
+from payload_app.detect.data import (
+    ChannelStats,
+    DatasetIndex,
+    DetectionDataset,
+    NormalizationMode,
+    SplitSpec,
+    collate_detection,
+    compute_channel_stats,
+    resolve_splits,
+)
+from payload_app.detect.evaluate import METRIC_NAMES, EvalResult, evaluate_model
+from payload_app.detect.model import TriModalFasterRCNN, build_from_config
+
+log = logging.getLogger(__name__)
+
+PAPER_BASE_LR = 0.02
+PAPER_BASE_BATCH = 16
+ADAMW_DEFAULT_LR = 1e-3
+WARMUP_START_FACTOR = 1e-3
+MAX_CONSECUTIVE_BAD_STEPS = 20
+
+
+class TrainingError(RuntimeError):
+    """Training cannot start or continue (bad data split, diverged loss, bad resume file)."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Schedule, data handling and outputs of one training run (model: :class:`DetectorConfig`).
+
+    ``lr=None`` means 0.02 x global batch / 16 for SGD, 1e-3 for AdamW. ``max_iters`` caps the
+    optimizer steps (the cosine then spans ``min(max_iters, epochs x steps per epoch)``).
+    ``input_size_hw`` resizes frames (and boxes) before the model, e.g. (160, 208) on CPU;
+    None keeps the native size. ``device`` is ``auto``, ``cpu``, ``cuda`` or ``cuda:N``.
+    """
+
+    data_dir: Path
+    out_dir: Path
+    epochs: int = 15
+    max_iters: int | None = None
+    batch_size: int = 2
+    workers: int = 2
+    device: str = "auto"
+    seed: int = 0
+    optimizer: Literal["sgd", "adamw"] = "sgd"
+    lr: float | None = None
+    momentum: float = 0.9
+    weight_decay: float = 1e-4
+    warmup_iters: int = 500
+    grad_clip_norm: float | None = 10.0
+    amp: bool = True
+    input_size_hw: tuple[int, int] | None = None
+    split: SplitSpec = field(default_factory=SplitSpec)
+    normalization: NormalizationMode = "paper"
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    validate: bool = True
+    log_every: int = 10
+    progress: bool = True
+    tensorboard: bool = True
+    resume: Path | None = None
+
+    def __post_init__(self) -> None:
+        checks = [
+            (self.epochs >= 1, f"epochs={self.epochs}; must be >= 1"),
+            (self.max_iters is None or self.max_iters >= 1, f"max_iters={self.max_iters}; must be >= 1"),
+            (self.batch_size >= 1, f"batch_size={self.batch_size}; must be >= 1"),
+            (self.workers >= 0, f"workers={self.workers}; must be >= 0"),
+            (self.optimizer in ("sgd", "adamw"), f"optimizer={self.optimizer!r}; allowed 'sgd' or 'adamw'"),
+            (self.lr is None or self.lr > 0, f"lr={self.lr}; must be > 0"),
+            (self.warmup_iters >= 0, f"warmup_iters={self.warmup_iters}; must be >= 0"),
+            (self.grad_clip_norm is None or self.grad_clip_norm > 0, f"grad_clip_norm={self.grad_clip_norm}"),
+            (self.log_every >= 1, f"log_every={self.log_every}; must be >= 1"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise ValueError(message)
+
+    def base_lr(self, world_size: int = 1) -> float:
+        if self.lr is not None:
+            return self.lr
+        if self.optimizer == "adamw":
+            return ADAMW_DEFAULT_LR
+        return PAPER_BASE_LR * self.batch_size * world_size / PAPER_BASE_BATCH
+
+    def to_dict(self) -> dict[str, Any]:
+        """Primitives only (stored in checkpoints and ``train_config.json``)."""
+        data = asdict(self)
+        for key in ("data_dir", "out_dir", "resume"):
+            data[key] = None if data[key] is None else str(data[key])
+        data["input_size_hw"] = None if self.input_size_hw is None else list(self.input_size_hw)
+        data["split"]["fractions"] = list(self.split.fractions)
+        return data
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """Where the run ended: checkpoints, best validation mAP and per-epoch history."""
+
+    out_dir: Path
+    last_checkpoint: Path
+    best_checkpoint: Path
+    best_map: float | None
+    steps: int
+    history: tuple[dict[str, float], ...]
+
+
+def warmup_cosine_factor(step: int, *, warmup_iters: int, total_iters: int) -> float:
+    """LR multiplier: linear from 1e-3 to 1 over ``warmup_iters``, then cosine to 0 at ``total_iters``."""
+    if warmup_iters > 0 and step < warmup_iters:
+        alpha = step / warmup_iters
+        return WARMUP_START_FACTOR * (1 - alpha) + alpha
+    span = max(1, total_iters - warmup_iters)
+    progress = min(1.0, (step - warmup_iters) / span)
+    return 0.5 * (1.0 + math.cos(math.pi * progress))
+
+
+def build_optimizer(model: torch.nn.Module, cfg: TrainConfig, world_size: int) -> torch.optim.Optimizer:
+    params = [p for p in model.parameters() if p.requires_grad]
+    lr = cfg.base_lr(world_size)
+    if cfg.optimizer == "adamw":
+        return torch.optim.AdamW(params, lr=lr, weight_decay=cfg.weight_decay)
+    return torch.optim.SGD(params, lr=lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
+
+
+def _seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def _metrics_row(result: EvalResult | None) -> dict[str, float]:
+    if result is None:
+        return {}
+    row = {f"val_{k}": getattr(result.overall, k) for k in METRIC_NAMES}
+    for condition, m in result.by_condition.items():
+        row[f"val_{condition}_map"] = m.map
+        row[f"val_{condition}_map50"] = m.map50
+    return {k: (float("nan") if v is None else float(v)) for k, v in row.items()}
+
+
+class _CsvLog:
+    """Append rows to a CSV whose columns grow with the first rows' keys."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.rows: list[dict[str, Any]] = []
+        if path.exists():
+            with path.open(newline="") as f:
+                self.rows = list(csv.DictReader(f))
+
+    def append(self, row: Mapping[str, Any]) -> None:
+        self.rows.append(dict(row))
+        columns: list[str] = []
+        for r in self.rows:
+            columns += [k for k in r if k not in columns]
+        tmp = self.path.with_suffix(".tmp")
+        with tmp.open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=columns)
+            writer.writeheader()
+            writer.writerows(self.rows)
+        tmp.replace(self.path)
+
+
+@dataclass
+class _Progress:
+    """Mutable loop state restored on resume."""
+
+    epoch: int = 0
+    step: int = 0
+    best_map: float | None = None
+    history: list[dict[str, float]] = field(default_factory=list)
+
+
+def _restore(
+    path: Path,
+    cfg: TrainConfig,
+    device: torch.device,
+) -> tuple[TriModalFasterRCNN, DetectorConfig, ChannelStats, dict[str, Any]]:
+    loaded = load_checkpoint(path, map_location=device)
+    state = loaded.extra.get("train_state")
+    if not isinstance(state, dict):
+        raise TrainingError(f"{path}: checkpoint has no training state (use a last.pt written by train)")
+    stats = ChannelStats(
+        tuple(loaded.normalization.mean),  # type: ignore[arg-type]
+        tuple(loaded.normalization.std),  # type: ignore[arg-type]
+        str(loaded.extra.get("normalization_mode", cfg.normalization)),
+    )
+    return loaded.model, loaded.config, stats, state
+
+
+def train(model_config: DetectorConfig, cfg: TrainConfig) -> TrainResult:
+    """Train a detector on ``cfg.data_dir`` (see the module docstring for outputs).
+
+    With ``cfg.resume`` set, the model config, normalization, optimizer, scheduler, scaler,
+    epoch and step come from that checkpoint and ``model_config`` is ignored.
+    Raises :class:`TrainingError` for an empty training split or a diverged loss.
+    """
+    ctx, device = ddp.init_distributed(cfg.device)
+    try:
+        return _train(model_config, cfg, ctx, device)
+    finally:
+        ddp.shutdown(ctx)
+
+
+def _train(model_config: DetectorConfig, cfg: TrainConfig, ctx: ddp.DistContext, device: torch.device) -> TrainResult:
+    _seed_everything(cfg.seed)
+    out = Path(cfg.out_dir)
+    if ctx.is_main:
+        out.mkdir(parents=True, exist_ok=True)
+    index = DatasetIndex(cfg.data_dir)
+    splits = resolve_splits(index, cfg.split)
+    if not splits["train"]:
+        raise TrainingError(f"{cfg.data_dir}: the training split is empty ({index.report().summary(5)})")
+    progress = _Progress()
+    resume_state: dict[str, Any] | None = None
+    if cfg.resume is not None:
+        model, model_config, stats, resume_state = _restore(Path(cfg.resume), cfg, device)
+        progress = _Progress(
+            int(resume_state["epoch"]) + 1,
+            int(resume_state["step"]),
+            resume_state.get("best_map"),
+            list(resume_state.get("history", [])),
+        )
+        log.info("resuming from %s at epoch %d, step %d", cfg.resume, progress.epoch, progress.step)
+    else:
+        stats = compute_channel_stats(index, splits["train"], mode=cfg.normalization, seed=cfg.seed)
+        model = build_from_config(model_config)
+        model.set_normalization(stats.mean5, stats.std5)
+    model.to(device)
+    if ctx.is_main:
+        (out / "dataset_report.txt").write_text(index.report().summary(max_lines=200) + "\n")
+        (out / "splits.json").write_text(json.dumps(splits, indent=1) + "\n")
+        (out / "train_config.json").write_text(
+            json.dumps(
+                {"train": cfg.to_dict(), "model": model_config.to_dict(), "normalization": stats.to_dict()}, indent=2
+            )
+            + "\n"
+        )
+        log.info("%s", index.report().summary(max_lines=10))
+        log.info("splits: %s", {k: len(v) for k, v in splits.items()})
+
+    modalities = tuple(model_config.modalities)
+    train_set = DetectionDataset(
+        index,
+        splits["train"],
+        build_transform(
+            train=True, input_size_hw=cfg.input_size_hw, augment=cfg.augment, modalities=modalities, fill5=stats.mean5
+        ),
+        seed=cfg.seed,
+    )
+    val_set = DetectionDataset(index, splits["val"], build_transform(train=False, input_size_hw=cfg.input_size_hw))
+    sampler = ddp.train_sampler(train_set, ctx, cfg.seed)
+    loader = DataLoader(
+        train_set,
+        batch_size=cfg.batch_size,
+        sampler=sampler,
+        num_workers=cfg.workers,
+        collate_fn=collate_detection,
+        drop_last=len(train_set) >= cfg.batch_size * ctx.world_size,
+        persistent_workers=False,
+    )
+    steps_per_epoch = max(1, len(loader))
+    total_iters = cfg.epochs * steps_per_epoch
+    if cfg.max_iters is not None:
+        total_iters = min(total_iters, cfg.max_iters)
+    warmup = min(cfg.warmup_iters, total_iters)
+
+    net = ddp.wrap_model(model, ctx, device)
+    optimizer = build_optimizer(net, cfg, ctx.world_size)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(
+        optimizer, functools.partial(warmup_cosine_factor, warmup_iters=warmup, total_iters=total_iters)
+    )
+    use_amp = cfg.amp and device.type == "cuda"
+    scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
+    if resume_state is not None:
+        optimizer.load_state_dict(resume_state["optimizer"])
+        scheduler.load_state_dict(resume_state["scheduler"])
+        if use_amp and resume_state.get("scaler"):
+            scaler.load_state_dict(resume_state["scaler"])
+
+    epochs_csv = _CsvLog(out / "epochs.csv") if ctx.is_main else None
+    steps_csv = _CsvLog(out / "steps.csv") if ctx.is_main else None
+    writer = None
+    if ctx.is_main and cfg.tensorboard:
+        from torch.utils.tensorboard import SummaryWriter
+
+        writer = SummaryWriter(str(out / "tensorboard"))
+
+    last_path, best_path = out / "last.pt", out / "best.pt"
+    bad_steps = 0
+    n_epochs = math.ceil(total_iters / steps_per_epoch)
+    try:
+        for epoch in range(progress.epoch, n_epochs):
+            if progress.step >= total_iters:
+                break
+            net.train()
+            ddp.set_sampler_epoch(sampler, epoch, cfg.seed)
+            train_set.set_epoch(epoch)
+            sums: dict[str, float] = {}
+            counted = 0
+            images_seen = 0
+            t_epoch = time.perf_counter()
+            bar = tqdm(
+                loader,
+                desc=f"epoch {epoch + 1}/{n_epochs}",
+                disable=not (cfg.progress and ctx.is_main),
+                dynamic_ncols=True,
+                leave=False,
+            )
+            for images, targets in bar:
+                if progress.step >= total_iters:
+                    break
+                if not images:
+                    continue
+                t_step = time.perf_counter()
+                images = [im.to(device, non_blocking=True) for im in images]
+                targets = [{k: v.to(device) for k, v in t.items()} for t in targets]
+                with torch.autocast(device.type, dtype=torch.float16, enabled=use_amp):
+                    loss_dict = net(images, targets)
+                loss = sum(loss_dict.values())
+                assert isinstance(loss, torch.Tensor)
+                if not torch.isfinite(loss):
+                    bad_steps += 1
+                    log.warning("step %d: non-finite loss %s; step skipped", progress.step, float(loss))
+                    if bad_steps >= MAX_CONSECUTIVE_BAD_STEPS:
+                        raise TrainingError(f"loss diverged: {bad_steps} consecutive non-finite steps; lower the lr")
+                    optimizer.zero_grad(set_to_none=True)
+                    continue
+                bad_steps = 0
+                optimizer.zero_grad(set_to_none=True)
+                scaler.scale(loss).backward()
+                if cfg.grad_clip_norm is not None:
+                    scaler.unscale_(optimizer)
+                    torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.grad_clip_norm)
+                scaler.step(optimizer)
+                scaler.update()
+                scheduler.step()
+                progress.step += 1
+                values = {"loss": float(loss.detach()), **{k: float(v.detach()) for k, v in loss_dict.items()}}
+                for k, v in values.items():
+                    sums[k] = sums.get(k, 0.0) + v
+                counted += 1
+                images_seen += len(images) * ctx.world_size
+                rate = len(images) * ctx.world_size / max(1e-9, time.perf_counter() - t_step)
+                bar.set_postfix(
+                    loss=f"{values['loss']:.3f}", img_s=f"{rate:.1f}", lr=f"{scheduler.get_last_lr()[0]:.2e}"
+                )
+                if progress.step % cfg.log_every == 0 or progress.step == total_iters:
+                    values = ddp.mean_across_ranks(values, ctx, device)
+                    if steps_csv is not None:
+                        lr = scheduler.get_last_lr()[0]
+                        steps_csv.append(
+                            {"step": progress.step, "epoch": epoch + 1, "lr": lr, "images_per_s": rate, **values}
+                        )
+                    if writer is not None:
+                        for k, v in values.items():
+                            writer.add_scalar(f"train/{k}", v, progress.step)
+                        writer.add_scalar("train/lr", scheduler.get_last_lr()[0], progress.step)
+                        writer.add_scalar("train/images_per_s", rate, progress.step)
+            bar.close()
+            epoch_s = time.perf_counter() - t_epoch
+            means = ddp.mean_across_ranks({k: v / max(1, counted) for k, v in sums.items()}, ctx, device)
+            ddp.barrier(ctx)
+            if ctx.is_main:
+                result = (
+                    evaluate_model(model, val_set, device=device, batch_size=cfg.batch_size)
+                    if cfg.validate and len(val_set)
+                    else None
+                )
+                row: dict[str, float] = {
+                    "epoch": float(epoch + 1),
+                    "step": float(progress.step),
+                    "lr": float(scheduler.get_last_lr()[0]),
+                    "epoch_s": epoch_s,
+                    "images_per_s": images_seen / max(1e-9, epoch_s),
+                    **{f"train_{k}": v for k, v in means.items()},
+                    **_metrics_row(result),
+                }
+                progress.history.append(row)
+                assert epochs_csv is not None
+                epochs_csv.append(row)
+                if writer is not None:
+                    for k, v in row.items():
+                        if k.startswith("val_") and math.isfinite(v):
+                            writer.add_scalar(f"val/{k[4:]}", v, progress.step)
+                    writer.flush()
+                current = None if result is None else result.overall.map
+                improved = current is not None and (progress.best_map is None or current > progress.best_map)
+                if improved:
+                    progress.best_map = current
+                metrics = {k: v for k, v in row.items() if math.isfinite(v)}
+                extra_common = {
+                    "normalization_mode": stats.mode,
+                    "train_config": cfg.to_dict(),
+                    "data_dir": str(cfg.data_dir),
+                    "epoch": epoch,
+                }
+                state = {
+                    "epoch": epoch,
+                    "step": progress.step,
+                    "best_map": progress.best_map,
+                    "history": progress.history,
+                    "optimizer": optimizer.state_dict(),
+                    "scheduler": scheduler.state_dict(),
+                    "scaler": scaler.state_dict() if use_amp else {},
+                }
+                norm = (stats.mean5, stats.std5)
+                save_checkpoint(
+                    last_path, model, model_config, normalization=norm, metrics=metrics,
+                    extra={**extra_common, "train_state": state},
+                )  # fmt: skip
+                if improved or not best_path.exists():
+                    save_checkpoint(
+                        best_path, model, model_config, normalization=norm, metrics=metrics, extra=extra_common
+                    )
+                log.info(
+                    "epoch %d/%d: loss %.4f, val mAP %s, %.1f images/s",
+                    epoch + 1,
+                    n_epochs,
+                    means.get("loss", float("nan")),
+                    "n/a" if current is None else f"{100 * current:.2f}",
+                    row["images_per_s"],
+                )
+            ddp.barrier(ctx)
+    finally:
+        if writer is not None:
+            writer.close()
+    if ctx.is_main:
+        from payload_app.detect.plots import plot_training_curves
+
+        try:
+            plot_training_curves(out, out / "curves.png")
+        except (OSError, ValueError) as exc:
+            log.warning("training curves not plotted: %s", exc)
+    return TrainResult(
+        out_dir=out,
+        last_checkpoint=last_path,
+        best_checkpoint=best_path,
+        best_map=progress.best_map,
+        steps=progress.step,
+        history=tuple(progress.history),
+    )
+
+
+def tiny_cpu_config(**overrides: Any) -> DetectorConfig:
+    """A seconds-per-step model for tests and CPU smoke runs (``mit_tiny``, 16-ch FPN, few proposals)."""
+    base: dict[str, Any] = dict(
+        backbone="mit_tiny",
+        fpn_channels=16,
+        box_head_dim=32,
+        drop_path_rate=0.0,
+        rpn_pre_nms_top_n_train=100,
+        rpn_post_nms_top_n_train=50,
+        rpn_pre_nms_top_n_test=100,
+        rpn_post_nms_top_n_test=50,
+        box_batch_size_per_image=32,
+    )
+    base.update(overrides)
+    return DetectorConfig.from_dict(base)
+
+
+def with_overrides(cfg: TrainConfig, **changes: Any) -> TrainConfig:
+    """A copy of ``cfg`` with fields replaced (validated again)."""
+    return replace(cfg, **changes)

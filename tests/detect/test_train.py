@@ -1,0 +1,105 @@
+"""Training on a handful of generated frames: the loss falls, checkpoints load and resume."""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+import math
+from pathlib import Path
+
+import pytest
+import torch
+
+from payload_app.detect.augment import AugmentConfig
+from payload_app.detect.checkpoint import load_checkpoint
+from payload_app.detect.data import SplitSpec
+from payload_app.detect.train import TrainConfig, TrainingError, tiny_cpu_config, train, warmup_cosine_factor
+from tests.detect.test_data_toy import make_toy_dataset
+
+
+def _cfg(data: Path, out: Path, **kw: object) -> TrainConfig:
+    base: dict[str, object] = dict(
+        data_dir=data,
+        out_dir=out,
+        epochs=1,
+        batch_size=2,
+        workers=0,
+        device="cpu",
+        optimizer="adamw",
+        lr=2e-3,
+        warmup_iters=2,
+        split=SplitSpec("random", fractions=(0.75, 0.25, 0.0)),
+        augment=AugmentConfig(enabled=False),
+        log_every=1,
+        progress=False,
+        tensorboard=False,
+    )
+    base.update(kw)
+    return TrainConfig(**base)  # type: ignore[arg-type]
+
+
+def _steps(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_schedule_is_linear_warmup_then_cosine() -> None:
+    f = [warmup_cosine_factor(s, warmup_iters=10, total_iters=110) for s in range(111)]
+    assert f[0] == pytest.approx(1e-3) and f[5] == pytest.approx(0.5005) and f[10] == pytest.approx(1.0)
+    assert f[60] == pytest.approx(0.5) and f[110] == pytest.approx(0.0, abs=1e-12)
+    assert all(a >= b for a, b in itertools.pairwise(f[10:]))
+    assert TrainConfig(Path("d"), Path("o"), batch_size=4).base_lr() == pytest.approx(0.005)  # 0.02 x 4/16
+    assert TrainConfig(Path("d"), Path("o"), batch_size=4).base_lr(world_size=4) == pytest.approx(0.02)
+
+
+def test_loss_decreases_and_checkpoint_is_complete(tmp_path: Path) -> None:
+    data = make_toy_dataset(tmp_path / "ds", n_frames=8)
+    torch.manual_seed(0)
+    # One batch of all 6 training frames, no augmentation: the same batch 12 times.
+    result = train(tiny_cpu_config(), _cfg(data, tmp_path / "run", epochs=12, batch_size=6))
+    losses = [float(r["loss"]) for r in _steps(tmp_path / "run" / "steps.csv")]
+    assert len(losses) == 12
+    assert sum(losses[-3:]) / 3 < 0.7 * sum(losses[:3]) / 3
+    assert result.steps == 12 and len(result.history) == 12
+    assert math.isfinite(result.history[-1]["val_map"])
+    ckpt = load_checkpoint(result.best_checkpoint)
+    assert ckpt.config.backbone == "mit_tiny"
+    mean, std = ckpt.normalization.mean, ckpt.normalization.std
+    assert mean[:3] == pytest.approx((0.485, 0.456, 0.406)) and 0.1 < mean[3] < 0.5 and std[4] > 0
+    assert "val_map" in ckpt.metrics and "train_state" not in ckpt.extra
+    last = load_checkpoint(result.last_checkpoint)
+    assert last.extra["train_state"]["step"] == 12
+    for name in ("epochs.csv", "steps.csv", "curves.png", "dataset_report.txt", "splits.json", "train_config.json"):
+        assert (tmp_path / "run" / name).exists(), name
+    splits = json.loads((tmp_path / "run" / "splits.json").read_text())
+    assert len(splits["train"]) == 6 and len(splits["val"]) == 2
+
+
+def test_resume_continues_from_last_checkpoint(tmp_path: Path) -> None:
+    data = make_toy_dataset(tmp_path / "ds", n_frames=6)
+    first = train(tiny_cpu_config(), _cfg(data, tmp_path / "run", epochs=1, max_iters=None))
+    assert first.steps == 2
+    resumed = train(
+        tiny_cpu_config(backbone="mit_small"),  # ignored: the checkpoint's config wins
+        _cfg(data, tmp_path / "run", epochs=2, resume=first.last_checkpoint),
+    )
+    assert resumed.steps == 4 and len(resumed.history) == 2
+    assert [r["epoch"] for r in resumed.history] == [1.0, 2.0]
+    assert load_checkpoint(resumed.last_checkpoint).config.backbone == "mit_tiny"
+    assert [int(r["step"]) for r in _steps(tmp_path / "run" / "steps.csv")] == [1, 2, 3, 4]
+
+
+def test_max_iters_caps_the_run_and_bad_inputs_fail_clearly(tmp_path: Path) -> None:
+    data = make_toy_dataset(tmp_path / "ds", n_frames=6)
+    capped = train(tiny_cpu_config(), _cfg(data, tmp_path / "cap", epochs=5, max_iters=3, validate=False))
+    assert capped.steps == 3 and capped.best_map is None
+    with pytest.raises(ValueError, match="batch_size"):
+        _cfg(data, tmp_path / "x", batch_size=0)
+    with pytest.raises(ValueError, match="optimizer"):
+        _cfg(data, tmp_path / "x", optimizer="lbfgs")
+    (data / "train.txt").write_text("frame_99999\n")
+    with pytest.raises(TrainingError, match="training split is empty"):
+        train(tiny_cpu_config(), _cfg(data, tmp_path / "empty", split=SplitSpec("files")))
+    with pytest.raises(TrainingError, match="no training state"):
+        train(tiny_cpu_config(), _cfg(data, tmp_path / "r", split=SplitSpec("random"), resume=capped.best_checkpoint))
