@@ -90,7 +90,8 @@ class MultiStreamBackbone(nn.Module):
             }
         )
 
-    def _encoder(self, index: int) -> MiTEncoder:
+    def encoder(self, index: int) -> MiTEncoder:
+        """The MiT encoder of stream ``index`` (0 = RGB)."""
         encoder = self.encoders[index]
         assert isinstance(encoder, MiTEncoder)
         return encoder
@@ -116,7 +117,7 @@ class MultiStreamBackbone(nn.Module):
         streams = [x[:, list(group)] for group in self.channel_groups]
         out: OrderedDict[str, Tensor] = OrderedDict()
         for i in range(4):
-            maps = [self._encoder(k).stage(i, s) for k, s in enumerate(streams)]
+            maps = [self.encoder(k).stage(i, s) for k, s in enumerate(streams)]
             if i + 1 in self.stages:
                 tap, streams = self._fuse(i + 1, maps)
             else:

@@ -52,13 +52,13 @@ def test_reference_form_feeds_rectified_streams_paper_form_the_fused_map() -> No
     paper = MultiStreamBackbone(backbone="mit_tiny", stages=(1,), form="paper", drop_path_rate=0.0).eval()
     paper.load_state_dict(ref.state_dict(), strict=False)  # encoders are identical in both forms
     with torch.no_grad():
-        s1_a = ref.encoders[0].stage(0, x[:, :3])
-        s1_b = ref.encoders[1].stage(0, x[:, 3:])
+        s1_a = ref.encoder(0).stage(0, x[:, :3])
+        s1_b = ref.encoder(1).stage(0, x[:, 3:])
         _, r_a, r_b = ref.fusions["1"](s1_a, s1_b)
-        expected_ref = (ref.encoders[0].stage(1, r_a) + ref.encoders[1].stage(1, r_b)) / 2
+        expected_ref = (ref.encoder(0).stage(1, r_a) + ref.encoder(1).stage(1, r_b)) / 2
         assert torch.allclose(ref(x)["1"], expected_ref, atol=1e-5)
         fused_p, _, _ = paper.fusions["1"](s1_a, s1_b)
-        expected_paper = (paper.encoders[0].stage(1, fused_p) + paper.encoders[1].stage(1, fused_p)) / 2
+        expected_paper = (paper.encoder(0).stage(1, fused_p) + paper.encoder(1).stage(1, fused_p)) / 2
         assert torch.allclose(paper(x)["1"], expected_paper, atol=1e-5)
 
 

@@ -1,0 +1,64 @@
+"""Detector commands: ``payload-app detector params`` and ``payload-app export-model``.
+
+(``export-model`` is named so it does not clash with the flight-record ``payload-app export``.)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import asdict
+from pathlib import Path
+
+from payload_app.detect.fusion import FORMS, FUSIONS
+from payload_app.detect.mit import MIT_SPECS
+
+
+def _params(args: argparse.Namespace) -> int:
+    from payload_app.detect.params import PAPER_BACKBONES, format_table, params_table
+
+    backbones = tuple(args.backbone) if args.backbone else PAPER_BACKBONES
+    kwargs = {"fusion": args.fusion, "form": args.form, "streams": args.streams}
+    rows = params_table(backbones, **kwargs)
+    is_paper_config = (args.fusion, args.form, args.streams) == ("mage_bite", "reference", "dual")
+    if args.json:
+        print(json.dumps([{**asdict(r), "total": r.total} for r in rows], indent=2))
+    else:
+        print(format_table(rows, paper=is_paper_config))
+        if is_paper_config:
+            print("Paper Table 1 rows 'B3'/'B4' have depths 3,8,27,3 and 3,6,40,3 (MiT-B4/B5); MiT-B3 is not listed.")
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    from payload_app.detect.checkpoint import CheckpointError
+    from payload_app.detect.export import ExportError, describe, export_checkpoint
+
+    try:
+        report = export_checkpoint(args.checkpoint, args.format, args.out, height=args.height, width=args.width)
+    except (CheckpointError, ExportError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    print(json.dumps(describe(report), indent=2))
+    return 0 if report.parity_ok else 3
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    det = sub.add_parser("detector", help="detector model tools")
+    det_sub = det.add_subparsers(dest="detector_command", metavar="SUBCOMMAND", required=True)
+    p = det_sub.add_parser("params", help="parameter counts of B0-B5 beside the paper's Table 1")
+    p.add_argument("--backbone", action="append", choices=sorted(MIT_SPECS), help="repeatable (default B0-B5)")
+    p.add_argument("--fusion", default="mage_bite", choices=sorted(FUSIONS))
+    p.add_argument("--form", default="reference", choices=FORMS)
+    p.add_argument("--streams", default="dual", choices=("dual", "triple"))
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.set_defaults(handler=_params)
+
+    e = sub.add_parser("export-model", help="export a detector checkpoint to TorchScript or ONNX (with parity check)")
+    e.add_argument("--checkpoint", type=Path, required=True, help="checkpoint written by training")
+    e.add_argument("--format", choices=("torchscript", "onnx"), required=True)
+    e.add_argument("--out", type=Path, required=True, help="output file")
+    e.add_argument("--height", type=int, default=301, help="input height in pixels (default 301)")
+    e.add_argument("--width", type=int, default=391, help="input width in pixels (default 391)")
+    e.set_defaults(handler=_export)
