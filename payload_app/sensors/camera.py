@@ -26,6 +26,14 @@ class CameraError(RuntimeError):
     """
 
 
+class FrameUnavailable(CameraError):
+    """No frame for this one trigger, but the camera itself is fine (no reconnect needed).
+
+    E.g. a replayed frame set that lacked this modality. The frame source answers the trigger
+    without a frame and keeps the camera connected.
+    """
+
+
 @dataclass(frozen=True, eq=False)
 class RawFrame:
     """One exposure of one sensor at its native resolution.

@@ -1,0 +1,208 @@
+"""The frame source: trigger -> three capture threads -> assembly -> an async stream of FrameSets.
+
+Usage::
+
+    async with FrameSource(cameras, trigger, assembler, settings.capture) as source:
+        async for frame_set in source:
+            ...
+
+For each trigger every camera is asked for its frame; the frame set is assembled as soon as
+all have answered, or ``frame_timeout_ms`` after the trigger with what has arrived (the rest
+is marked missing: a degraded frame set). Frame sets come out in trigger order. At most
+``pending_sets`` are in collection; if the consumer falls behind, the oldest waiting one is
+dropped and counted. Disconnected cameras are retried by their capture threads and reported
+in :meth:`FrameSource.health`; the stream never stops because of a camera.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import contextlib
+import logging
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from types import TracebackType
+
+from payload_app.sensors.assemble import Assembler
+from payload_app.sensors.camera import Camera, RawFrame
+from payload_app.sensors.capture import CameraHealth, CaptureThread
+from payload_app.sensors.settings import CaptureSettings
+from payload_app.sensors.trigger import Trigger, TriggerScheduler
+from payload_app.types import FrameSet, Modality, VehicleState
+
+log = logging.getLogger(__name__)
+
+StateAt = Callable[[float], "VehicleState | None"]
+"""``state_at(t_boot_ms)``: the interpolated vehicle state at an autopilot time (telemetry)."""
+
+
+@dataclass(frozen=True)
+class SourceHealth:
+    """Counters of the frame source and a health snapshot of each camera."""
+
+    cameras: tuple[CameraHealth, ...]
+    sets: int
+    degraded_sets: int
+    dropped_sets: int
+    triggers_missed: int
+    boot_clock_jumps: int
+    assembly_errors: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def all_connected(self) -> bool:
+        return all(c.connected for c in self.cameras)
+
+
+@dataclass(eq=False)
+class _Pending:
+    trigger: Trigger
+    expected: int
+    frames: dict[Modality, RawFrame] = field(default_factory=dict)
+    answered: int = 0
+    dropped: bool = False
+    done: asyncio.Event = field(default_factory=asyncio.Event)
+
+
+class FrameSource:
+    """Async iterator of assembled :class:`~payload_app.types.FrameSet` (see module doc)."""
+
+    def __init__(
+        self,
+        cameras: Sequence[Camera],
+        trigger: TriggerScheduler,
+        assembler: Assembler,
+        settings: CaptureSettings,
+        *,
+        state_at: StateAt | None = None,
+    ) -> None:
+        modalities = [c.modality for c in cameras]
+        if len(set(modalities)) != len(modalities):
+            raise ValueError(f"one camera per modality; got {[m.names()[0] for m in modalities]}")
+        self._cameras = list(cameras)
+        self.trigger = trigger
+        self._assembler = assembler
+        self._s = settings
+        self._state_at = state_at
+        self._threads: list[CaptureThread] = []
+        self._pending: collections.deque[_Pending] = collections.deque()
+        self._by_seq: dict[int, _Pending] = {}
+        self._ready = asyncio.Event()
+        self._task: asyncio.Task[None] | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._sets = self._degraded = self._dropped = 0
+
+    # -- lifecycle ----------------------------------------------------------------------------
+    async def __aenter__(self) -> FrameSource:
+        self._loop = asyncio.get_running_loop()
+        self._threads = [CaptureThread(c, self._deliver_threadsafe, self._s) for c in self._cameras]
+        for t in self._threads:
+            t.start()
+        self._task = asyncio.create_task(self._trigger_loop(), name="frame-source-trigger")
+        return self
+
+    async def __aexit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+        await asyncio.gather(*(asyncio.to_thread(t.stop) for t in self._threads))
+        self._threads = []
+
+    # -- producer -----------------------------------------------------------------------------
+    async def _trigger_loop(self) -> None:
+        while True:
+            trig = await self.trigger.next()
+            pending = _Pending(trig, expected=len(self._threads))
+            if pending.expected == 0:
+                pending.done.set()
+            self._pending.append(pending)
+            self._by_seq[trig.seq] = pending
+            while len(self._pending) > self._s.pending_sets:
+                old = self._pending.popleft()
+                self._by_seq.pop(old.trigger.seq, None)
+                old.dropped = True
+                self._dropped += 1
+            for t in self._threads:
+                t.request(trig.seq, trig.t_mono_ns)
+            self._ready.set()
+
+    def _deliver_threadsafe(self, seq: int, modality: Modality, frame: RawFrame | None) -> None:
+        loop = self._loop
+        if loop is not None and not loop.is_closed():
+            with contextlib.suppress(RuntimeError):  # loop closing during shutdown
+                loop.call_soon_threadsafe(self._deliver, seq, modality, frame)
+
+    def _deliver(self, seq: int, modality: Modality, frame: RawFrame | None) -> None:
+        pending = self._by_seq.get(seq)
+        if pending is None:
+            if frame is not None:
+                for t in self._threads:
+                    if t.camera.modality == modality:
+                        t.count_late()
+            return
+        if frame is not None:
+            pending.frames[modality] = frame
+        pending.answered += 1
+        if pending.answered >= pending.expected:
+            pending.done.set()
+
+    # -- consumer -----------------------------------------------------------------------------
+    def __aiter__(self) -> FrameSource:
+        return self
+
+    async def __anext__(self) -> FrameSet:
+        if self._task is None:
+            raise RuntimeError("FrameSource must be entered (async with) before iterating")
+        if self._task.done():
+            exc = self._task.exception()
+            raise RuntimeError(f"frame source trigger loop ended: {exc!r}") from exc
+        while True:
+            while not self._pending:
+                self._ready.clear()
+                await self._ready.wait()
+            pending = self._pending[0]
+            deadline_ns = pending.trigger.t_mono_ns + round(self._s.frame_timeout_ms * 1e6)
+            timeout_s = max(0.0, (deadline_ns - self.trigger.now_ns()) / 1e9)
+            with contextlib.suppress(asyncio.TimeoutError):
+                await asyncio.wait_for(pending.done.wait(), timeout_s)
+            if pending.dropped:
+                continue  # the producer gave up on it while we waited: take the next one
+            self._pending.popleft()
+            self._by_seq.pop(pending.trigger.seq, None)
+            return await asyncio.to_thread(self._assemble, pending)
+
+    def _assemble(self, pending: _Pending) -> FrameSet:
+        trig = pending.trigger
+        state = None
+        if self._state_at is not None and trig.t_boot_ms is not None:
+            try:
+                state = self._state_at(trig.t_boot_ms)
+            except Exception:  # telemetry trouble must not stop the frames
+                log.exception("state_at(%.1f) failed", trig.t_boot_ms)
+        fs = self._assembler.assemble(
+            pending.frames,
+            seq=trig.seq,
+            t_mono_ns=trig.t_mono_ns,
+            t_boot_ms=trig.t_boot_ms,
+            t_unix_s=trig.t_unix_s,
+            state=state,
+        )
+        self._sets += 1
+        if fs.degraded:
+            self._degraded += 1
+        return fs
+
+    def health(self) -> SourceHealth:
+        errors = {m.names()[0]: e for m, e in self._assembler.last_error.items() if e}
+        return SourceHealth(
+            tuple(t.health() for t in self._threads),
+            self._sets,
+            self._degraded,
+            self._dropped,
+            self.trigger.stats.missed,
+            self.trigger.stamper.boot_jumps,
+            errors,
+        )
