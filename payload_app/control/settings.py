@@ -7,7 +7,53 @@ from pydantic import Field
 from payload_app.settings_base import Settings
 
 
+class CameraIdentity(Settings):
+    """What one camera component (MAVLink compid 100-102) says about itself in CAMERA_INFORMATION."""
+
+    component_id: int = Field(ge=100, le=105)
+    model_name: str = Field(max_length=32)
+    vendor_name: str = Field("payload_app", max_length=32)
+    focal_length_mm: float = Field(float("nan"))
+    sensor_size_h_mm: float = Field(float("nan"))
+    sensor_size_v_mm: float = Field(float("nan"))
+    resolution_h_px: int = Field(391, ge=0, le=65535)
+    resolution_v_px: int = Field(301, ge=0, le=65535)
+
+
+def _default_cameras() -> tuple[CameraIdentity, ...]:
+    return (
+        CameraIdentity(component_id=100, model_name="RGB"),
+        CameraIdentity(component_id=101, model_name="Thermal LWIR"),
+        CameraIdentity(component_id=102, model_name="Event"),
+    )
+
+
 class ControlSettings(Settings):
+    """Mission control: camera protocol on the camera components, commands and parameters on 191.
+
+    The first four keys are the defaults of the persisted parameters (``DET_ENABLE``,
+    ``DET_MIN_CONF``, ``TRK_CONFIRM_HITS``, ``ADSB_MIRROR``); once a ground station sets a
+    parameter, the persisted value wins over these.
+    """
+
     detection_enabled_at_start: bool = False
     min_confidence: float = Field(0.5, ge=0, le=1)
     track_confirm_hits: int = Field(3, ge=1, le=50)
+    adsb_mirror_at_start: bool = False
+    supervisor_component_id: int = Field(191, ge=1, le=255)
+    cameras: tuple[CameraIdentity, ...] = Field(default_factory=_default_cameras, min_length=1, max_length=6)
+    """Camera components; they all drive the one synchronized trigger."""
+    firmware_version: int = Field(0x00010000, ge=0)
+    """CAMERA_INFORMATION ``firmware_version`` (0xDDCCBBAA: AA major, BB minor...)."""
+    parameters_file: str = Field("parameters.json", min_length=1)
+    """File name of the persisted parameters inside the service state directory."""
+    statustext_min_interval_s: float = Field(1.0, ge=1.0, le=60)
+    """STATUSTEXT is queued and sent at most once per this interval (never faster than 1 Hz)."""
+    statustext_queue_size: int = Field(64, ge=1, le=10_000)
+    """Queued STATUSTEXT beyond this are dropped oldest-first and counted."""
+    degraded_after_s: float = Field(3.0, gt=0, le=120)
+    """A sensor or telemetry silent for this long makes the detection state DEGRADED."""
+    min_capture_interval_s: float = Field(0.1, gt=0, le=60)
+    """IMAGE_START_CAPTURE with a shorter interval is refused (DENIED)."""
+    max_message_interval_hz: float = Field(20.0, gt=0, le=100)
+    """SET_MESSAGE_INTERVAL faster than this is refused (DENIED)."""

@@ -2,12 +2,50 @@
 
 from __future__ import annotations
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from payload_app.settings_base import Settings
 
 
 class ReportSettings(Settings):
+    """Reports over MAVLink, their bandwidth budget, the optional ADS-B mirror and the flight record."""
+
     report_rate_hz: float = Field(2.0, gt=0, le=50)
+    """How often each confirmed track is re-reported (PAYLOAD_TRACK_REPORT), per track, Hz."""
     bandwidth_bytes_s: float = Field(2880.0, gt=0)
-    """Default: 40 % of a 57.6 kbit/s radio (7200 B/s)."""
+    """Everything the payload sends must fit this; default 40 % of a 57.6 kbit/s radio (7200 B/s)."""
+    burst_bytes: float = Field(1200.0, gt=0)
+    """Token-bucket depth: the largest burst the budget lets through at once, bytes."""
+    reserved_bytes_s: float = Field(160.0, ge=0)
+    """Share of the budget kept for heartbeats, ACKs, parameters and STATUSTEXT, bytes/s."""
+    primary_track_rate_hz: float = Field(1.0, gt=0, le=20)
+    """Rate of CAMERA_TRACKING_GEO_STATUS / CAMERA_TRACKING_IMAGE_STATUS for the primary track."""
+    fov_status_rate_hz: float = Field(0.5, ge=0, le=10)
+    """Rate of CAMERA_FOV_STATUS (0 disables it)."""
+    statustext_min_interval_s: float = Field(1.0, ge=1.0)
+    """STATUSTEXT is queued and sent at most once per this interval (never faster than 1 Hz)."""
+    camera_component_id: int = Field(100, ge=1, le=255)
+    """Component id the camera reports (263, 271, 275, 276) are sent from."""
+    supervisor_component_id: int = Field(191, ge=1, le=255)
+    """Component id PAYLOAD_TRACK_REPORT and STATUSTEXT are sent from."""
+    adsb_mirror_enabled: bool = False
+    """Mirror tracks as ADSB_VEHICLE (SIMULATED flag, private ICAO range) on ``adsb_mirror_url``."""
+    adsb_mirror_url: str | None = None
+    """GCS-only endpoint for the ADS-B mirror (``udpout:HOST:PORT``); never the autopilot link."""
+    adsb_icao_base: int = Field(0xF00000, ge=0xF00000, le=0xFFF000)
+    """First ICAO address of the private range; track ``i`` uses ``base + i % 4096``."""
+    store_batch_rows: int = Field(256, ge=1, le=100_000)
+    """Rows per SQLite transaction of the flight-record writer thread."""
+    store_flush_interval_s: float = Field(0.5, gt=0, le=60)
+    """Longest time a queued row waits before its transaction commits, seconds."""
+    store_queue_size: int = Field(100_000, ge=100)
+    """Bound of the writer queue; rows beyond it are dropped and counted."""
+
+    @field_validator("adsb_mirror_url")
+    @classmethod
+    def _url_shape(cls, value: str | None) -> str | None:
+        if value is not None and not value.startswith(("udpout:", "udpin:", "udp:", "tcp:")):
+            raise ValueError(
+                f"adsb_mirror_url {value!r}: allowed forms udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT"
+            )
+        return value

@@ -1,0 +1,83 @@
+"""What mission control drives and talks through: small Protocols the pipeline satisfies.
+
+* :class:`MessageLink` - the MAVLink link (``payload_app.mavlink.link.MavlinkLink`` satisfies it).
+* :class:`CaptureController` - the synchronized trigger of the three cameras.
+* :class:`DetectorControl` - the detector runtime (switch, warm-up state, profiles) and the
+  health of its inputs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any, Protocol, runtime_checkable
+
+MessageCallback = Callable[[Any], None]
+"""Receives a decoded pymavlink message (``get_type()``, ``get_srcSystem()``, ``get_signed()``...)."""
+
+
+@runtime_checkable
+class MessageLink(Protocol):
+    """The subset of the MAVLink link that control and reports use."""
+
+    @property
+    def system_id(self) -> int:
+        """The system id we send with (the autopilot's once known)."""
+        ...
+
+    def subscribe(
+        self, msg_type: str, callback: MessageCallback, *, component: int | None = None
+    ) -> Callable[[], None]:
+        """Call ``callback(msg)`` for every received ``msg_type`` addressed to us; returns the unsubscribe."""
+        ...
+
+    def send(self, msg: Any, *, component_id: int | None = None) -> bool:
+        """Queue ``msg`` for sending from ``component_id`` (None: the supervisor); False when dropped."""
+        ...
+
+
+@runtime_checkable
+class CaptureController(Protocol):
+    """The camera trigger: all cameras fire together, one timestamp per trigger."""
+
+    def start_capture(self, interval_s: float, count: int) -> None:
+        """Start capturing: ``count`` frame sets (0 = until stopped) every ``interval_s`` seconds
+        (``interval_s`` is ignored when ``count == 1``). Raises ``ValueError`` for a bad request."""
+        ...
+
+    def stop_capture(self) -> None:
+        """Stop capturing (harmless when idle)."""
+        ...
+
+
+@runtime_checkable
+class DetectorControl(Protocol):
+    """The detector runtime as control sees it."""
+
+    def set_detection_enabled(self, enabled: bool) -> None:
+        """Start (load and warm up the model if needed) or stop running detection."""
+        ...
+
+    def detector_ready(self) -> bool:
+        """True once the model is loaded and has run once (warm)."""
+        ...
+
+    def missing_inputs(self) -> Sequence[str]:
+        """Names of inputs that are missing now (``"thermal"``, ``"telemetry"``...); empty when all work."""
+        ...
+
+    def profiles(self) -> Sequence[str]:
+        """Names of the selectable detector profiles, index = MAV_CMD_USER_1 ``param2``."""
+        ...
+
+    def select_profile(self, index: int) -> None:
+        """Switch to profile ``index``; raises ``ValueError`` when it does not exist."""
+        ...
+
+
+@runtime_checkable
+class MessageRates(Protocol):
+    """Who sends the tracking messages and lets a ground station change their rate."""
+
+    def set_message_interval(self, message_id: int, interval_us: float) -> bool:
+        """SET_MESSAGE_INTERVAL semantics: -1 stop, 0 default, > 0 period in us. False: not ours."""
+        ...

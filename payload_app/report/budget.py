@@ -1,0 +1,139 @@
+"""Bandwidth budget for reports: a token bucket and the order in which tracks get the bytes.
+
+The radio budget (``ReportSettings.bandwidth_bytes_s``) covers everything the payload sends. The
+link's own traffic (heartbeats of four components, ACKs, parameters, STATUSTEXT) is paid from a
+fixed reserve (``reserved_bytes_s``); reports spend the rest through :class:`TokenBucket`.
+:class:`TrackScheduler` decides which tracks go first: new and changed tracks (state change,
+first report, loss), then the others round-robin (least recently sent first), each at most at
+``report_rate_hz`` unless it changed.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+
+from payload_app.types import Track
+
+REPORTED_STATES = ("confirmed", "coasting", "lost")
+
+
+class TokenBucket:
+    """Classic token bucket in bytes: ``rate_bytes_s`` refill, at most ``burst_bytes`` banked.
+
+    ``clock`` returns seconds (monotonic). Not thread-safe; use from one asyncio loop.
+    """
+
+    def __init__(self, rate_bytes_s: float, burst_bytes: float, *, clock: Callable[[], float] = time.monotonic):
+        if not rate_bytes_s > 0:
+            raise ValueError(f"rate_bytes_s {rate_bytes_s!r}: must be > 0")
+        if not burst_bytes > 0:
+            raise ValueError(f"burst_bytes {burst_bytes!r}: must be > 0")
+        self.rate_bytes_s = float(rate_bytes_s)
+        self.burst_bytes = float(burst_bytes)
+        self._clock = clock
+        self._tokens = float(burst_bytes)
+        self._t_s = clock()
+        self.spent_bytes = 0
+        self.refused = 0
+
+    def _refill(self) -> None:
+        now = self._clock()
+        self._tokens = min(self.burst_bytes, self._tokens + (now - self._t_s) * self.rate_bytes_s)
+        self._t_s = now
+
+    def available(self) -> float:
+        """Bytes that may be sent right now."""
+        self._refill()
+        return self._tokens
+
+    def try_consume(self, n_bytes: int) -> bool:
+        """Take ``n_bytes`` if they are available (True), else leave the bucket as is (False)."""
+        if n_bytes < 0:
+            raise ValueError(f"n_bytes {n_bytes!r}: must be >= 0")
+        self._refill()
+        if n_bytes > self._tokens:
+            self.refused += 1
+            return False
+        self._tokens -= n_bytes
+        self.spent_bytes += n_bytes
+        return True
+
+
+@dataclass
+class _Entry:
+    track: Track
+    last_sent_s: float | None = None
+    sent_state: str | None = None
+    changed_s: float = 0.0
+
+    @property
+    def changed(self) -> bool:
+        return self.sent_state != self.track.state
+
+
+class TrackScheduler:
+    """Which track reports are due, in priority order.
+
+    Call :meth:`update` with the tracker's output every frame (tentative tracks are ignored), then
+    iterate :meth:`due` and call :meth:`mark_sent` for each report actually sent. A lost track is
+    reported once (if it was ever reported) and then forgotten; so is a track that vanishes from
+    the tracker's output without being reported lost.
+    """
+
+    def __init__(self, report_rate_hz: float) -> None:
+        self.set_rate_hz(report_rate_hz)
+        self._entries: dict[int, _Entry] = {}
+
+    def set_rate_hz(self, report_rate_hz: float) -> None:
+        if not report_rate_hz > 0:
+            raise ValueError(f"report_rate_hz {report_rate_hz!r}: must be > 0")
+        self.period_s = 1.0 / report_rate_hz
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def update(self, tracks: Iterable[Track], now_s: float) -> None:
+        """Take the tracker's full current output; tracks absent from it are forgotten."""
+        seen: set[int] = set()
+        for track in tracks:
+            if track.state not in REPORTED_STATES:
+                continue
+            seen.add(track.track_id)
+            entry = self._entries.get(track.track_id)
+            if entry is None:
+                if track.state == "lost":
+                    continue  # never reported: nothing to retract
+                self._entries[track.track_id] = _Entry(track, changed_s=now_s)
+                continue
+            if track.state != entry.track.state:
+                entry.changed_s = now_s
+            entry.track = track
+        for track_id in [t for t, e in self._entries.items() if t not in seen and e.track.state != "lost"]:
+            del self._entries[track_id]
+
+    def is_first_report(self, track_id: int) -> bool:
+        entry = self._entries.get(track_id)
+        return entry is None or entry.sent_state is None
+
+    def due(self, now_s: float) -> Iterator[Track]:
+        """Tracks to report now: changed ones (oldest change first), then round-robin by age."""
+        changed = sorted((e for e in self._entries.values() if e.changed), key=lambda e: e.changed_s)
+        periodic = sorted(
+            (e for e in self._entries.values()
+             if not e.changed and e.last_sent_s is not None and now_s - e.last_sent_s >= self.period_s),
+            key=lambda e: e.last_sent_s or 0.0,
+        )
+        for entry in (*changed, *periodic):
+            yield entry.track
+
+    def mark_sent(self, track: Track, now_s: float) -> None:
+        entry = self._entries.get(track.track_id)
+        if entry is None:
+            return
+        if track.state == "lost":
+            del self._entries[track.track_id]
+            return
+        entry.last_sent_s = now_s
+        entry.sent_state = track.state

@@ -1,0 +1,81 @@
+"""Flight-record SQLite schema and the conversion of domain values to table rows.
+
+Four tables, one row per item, all times kept in the time base they came in:
+
+* ``frame_sets``: the interpolated vehicle pose of every assembled frame set (``t_boot_ms`` is
+  autopilot boot time in ms, ``t_mono_ns`` local ``time.monotonic_ns()``; quaternion ``q_ned_frd``
+  scalar first; velocity NED m/s; altitudes AMSL / above home in m).
+* ``detections``: detector boxes in common-plane pixels (x_min, y_min, x_max, y_max) with their
+  geolocation when known (WGS84 degrees, AMSL m, horizontal accuracy m).
+* ``tracks``: track snapshots (local NED metres, covariance m^2, WGS84 position).
+* ``reports``: every report message sent (name, id, bytes on the wire, track id when it has one).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from payload_app.types import Detection, FrameSet, GeoTarget, Track
+
+SCHEMA_VERSION = 1
+
+DDL: tuple[str, ...] = (
+    """CREATE TABLE IF NOT EXISTS frame_sets (
+        seq INTEGER NOT NULL, t_mono_ns INTEGER NOT NULL, t_boot_ms REAL, t_unix_s REAL,
+        modalities INTEGER NOT NULL, lat_deg REAL, lon_deg REAL, alt_amsl_m REAL, alt_rel_home_m REAL,
+        q_w REAL, q_x REAL, q_y REAL, q_z REAL, vel_n_m_s REAL, vel_e_m_s REAL, vel_d_m_s REAL,
+        stale INTEGER)""",
+    """CREATE TABLE IF NOT EXISTS detections (
+        frame_seq INTEGER, t_boot_ms REAL, x_min_px REAL NOT NULL, y_min_px REAL NOT NULL,
+        x_max_px REAL NOT NULL, y_max_px REAL NOT NULL, score REAL NOT NULL, class_id INTEGER NOT NULL,
+        modalities INTEGER NOT NULL, lat_deg REAL, lon_deg REAL, alt_amsl_m REAL, h_acc_m REAL)""",
+    """CREATE TABLE IF NOT EXISTS tracks (
+        t_boot_ms REAL NOT NULL, track_id INTEGER NOT NULL, class_id INTEGER NOT NULL, state TEXT NOT NULL,
+        lat_deg REAL NOT NULL, lon_deg REAL NOT NULL, alt_amsl_m REAL NOT NULL, north_m REAL, east_m REAL,
+        vel_n_m_s REAL, vel_e_m_s REAL, cov_nn_m2 REAL, cov_ne_m2 REAL, cov_ee_m2 REAL,
+        best_score REAL, last_score REAL, hits INTEGER, modalities INTEGER)""",
+    """CREATE TABLE IF NOT EXISTS reports (
+        t_mono_ns INTEGER NOT NULL, t_unix_s REAL NOT NULL, msg_name TEXT NOT NULL, msg_id INTEGER NOT NULL,
+        n_bytes INTEGER NOT NULL, track_id INTEGER)""",
+    "CREATE INDEX IF NOT EXISTS tracks_by_id ON tracks (track_id, t_boot_ms)",
+)
+
+COLUMNS: dict[str, int] = {"frame_sets": 17, "detections": 13, "tracks": 18, "reports": 6}
+"""Number of columns of each table (the row tuples below match them)."""
+
+
+def insert_sql(table: str) -> str:
+    if table not in COLUMNS:
+        raise ValueError(f"unknown flight-record table {table!r}; allowed: {', '.join(COLUMNS)}")
+    return f"INSERT INTO {table} VALUES ({', '.join('?' * COLUMNS[table])})"
+
+
+def frame_set_row(frame_set: FrameSet) -> tuple[Any, ...]:
+    s = frame_set.state
+    pose: tuple[Any, ...] = (None,) * 12
+    if s is not None:
+        pose = (s.lat_deg, s.lon_deg, s.alt_amsl_m, s.alt_rel_home_m, *s.q_ned_frd, *s.vel_ned_m_s, int(s.stale))
+    return (frame_set.seq, frame_set.t_mono_ns, frame_set.t_boot_ms, frame_set.t_unix_s,
+            int(frame_set.modalities), *pose)
+
+
+def detection_row(item: Detection | GeoTarget, frame_seq: int | None, t_boot_ms: float | None) -> tuple[Any, ...]:
+    det = item.detection if isinstance(item, GeoTarget) else item
+    geo: tuple[Any, ...] = (None, None, None, None)
+    if isinstance(item, GeoTarget):
+        geo = (item.lat_deg, item.lon_deg, item.alt_amsl_m, item.h_acc_m)
+        t_boot_ms = item.t_boot_ms if t_boot_ms is None else t_boot_ms
+    return (frame_seq, t_boot_ms, *det.box_xyxy_px, det.score, det.class_id, int(det.modalities), *geo)
+
+
+def track_row(track: Track) -> tuple[Any, ...]:
+    (cnn, cne), (_, cee) = track.cov_ne_m2
+    return (track.t_boot_ms, track.track_id, track.class_id, track.state, track.lat_deg, track.lon_deg,
+            track.alt_amsl_m, track.pos_ned_m[0], track.pos_ned_m[1], track.vel_ned_m_s[0],
+            track.vel_ned_m_s[1], cnn, cne, cee, track.best_score, track.last_score, track.hits,
+            int(track.modalities))
+
+
+def report_row(t_mono_ns: int, t_unix_s: float, msg_name: str, msg_id: int, n_bytes: int,
+               track_id: int | None) -> tuple[Any, ...]:
+    return (t_mono_ns, t_unix_s, msg_name, msg_id, n_bytes, track_id)

@@ -1,0 +1,111 @@
+"""Flight record: one writer thread, batched transactions, flush/close, manifest, kill -9 safety."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from payload_app.report.settings import ReportSettings
+from payload_app.report.store import SessionStore, new_session_dir, read_rows
+from payload_app.types import Detection
+from tests.report.factories import make_frame_set, make_track
+
+
+def test_rows_of_every_table_are_committed_and_readable(tmp_path: Path) -> None:
+    store = SessionStore.create(ReportSettings(), tmp_path, manifest={"profile": "test", "model": "tiny"})
+    store.record_frame_set(make_frame_set(0))
+    store.record_frame_set(make_frame_set(1, with_pose=False))
+    store.record_detections([Detection((1.0, 2.0, 30.0, 40.0), 0.9)], frame_seq=1, t_boot_ms=10_100.0)
+    store.record_tracks([make_track(7), make_track(8, state="coasting")])
+    store.record_report("PAYLOAD_TRACK_REPORT", 53100, 73, 7)
+    assert store.flush()
+    assert store.stats().committed == {"frame_sets": 2, "detections": 1, "tracks": 2, "reports": 1}
+    tracks = read_rows(store.session_dir, "tracks")
+    assert [r["track_id"] for r in tracks] == [7, 8] and tracks[1]["state"] == "coasting"
+    poses = read_rows(store.session_dir, "frame_sets")
+    assert poses[0]["q_w"] == pytest.approx(0.9238795) and poses[1]["lat_deg"] is None
+    store.close()
+    manifest = json.loads((store.session_dir / "manifest.json").read_text())
+    assert manifest["profile"] == "test" and manifest["ended_utc"] is not None
+    assert manifest["rows"]["tracks"] == 2
+
+
+def test_close_drains_everything_queued(tmp_path: Path) -> None:
+    settings = ReportSettings(store_batch_rows=50, store_flush_interval_s=5.0)
+    with SessionStore(settings, tmp_path / "s") as store:
+        store.record_tracks(make_track(i) for i in range(1234))
+    assert len(read_rows(tmp_path / "s", "tracks")) == 1234
+    journal = sqlite3.connect(tmp_path / "s" / "record.sqlite").execute("PRAGMA journal_mode").fetchone()[0]
+    assert journal == "wal"
+
+
+def test_closed_store_refuses_rows(tmp_path: Path) -> None:
+    store = SessionStore(ReportSettings(store_queue_size=100), tmp_path / "s")
+    store.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        store.record_tracks([make_track(1)])
+    store.close()  # idempotent
+
+
+def test_bad_table_and_missing_session_are_named(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="unknown flight-record table 'nope'"):
+        read_rows(tmp_path, "nope")
+    with pytest.raises(FileNotFoundError, match="session directory"):
+        read_rows(tmp_path, "tracks")
+
+
+def test_session_dirs_are_unique(tmp_path: Path) -> None:
+    a, b = new_session_dir(tmp_path, 0.0), new_session_dir(tmp_path, 0.0)
+    assert a != b and a.parent == b.parent == tmp_path / "sessions"
+
+
+WRITER = textwrap.dedent(
+    """
+    import sys, time
+    from pathlib import Path
+    from payload_app.report.settings import ReportSettings
+    from payload_app.report.store import SessionStore
+    from tests.report.factories import make_track
+    store = SessionStore(ReportSettings(store_flush_interval_s=0.05), Path(sys.argv[1]))
+    n = 0
+    while True:
+        store.record_tracks([make_track(n + i) for i in range(50)])
+        n += 50
+        if store.flush():
+            print(n, flush=True)  # n rows are committed now
+        time.sleep(0.002)
+    """
+)
+
+
+def test_kill_minus_9_loses_no_committed_row(tmp_path: Path) -> None:
+    session = tmp_path / "killed"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", WRITER, str(session)], stdout=subprocess.PIPE, text=True,
+        cwd=Path(__file__).resolve().parents[2], env={**os.environ, "PYTHONPATH": str(Path.cwd())},
+    )
+    committed = 0
+    try:
+        assert proc.stdout is not None
+        deadline = time.monotonic() + 30
+        while committed < 2000 and time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            committed = int(line)
+        assert committed >= 2000, "writer subprocess did not commit"
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    rows = read_rows(session, "tracks")
+    assert len(rows) >= committed
+    assert sorted(r["track_id"] for r in rows)[:committed] == list(range(committed))
