@@ -11,8 +11,9 @@ Modes (``TriggerSettings.mode``):
 
 In every mode :meth:`~TriggerScheduler.start_capture` starts a commanded capture (``count``
 frame sets, one every ``interval_s``; ``count = 0`` runs until :meth:`stop_capture`), which
-replaces the mode's own schedule while it runs. Triggers are never closer together than
-``min_interval_ms`` (a request inside that gap is deferred, not lost).
+replaces the mode's own schedule while it runs. Distance and command triggers never come
+sooner than ``min_interval_ms`` after the previous trigger of any kind (a request inside
+that gap is deferred, not lost); the time schedule keeps its own cadence.
 
 The core (:meth:`poll`) is pure given ``now_ns``; :meth:`next` is the asyncio driver. All
 methods must be called from the event loop's thread.
@@ -172,17 +173,15 @@ class TriggerScheduler:
 
     def poll(self, now_ns: int) -> Trigger | None:
         """The trigger due at ``now_ns``, or None. Advances the schedule when it fires."""
-        if self._last_fire_ns is not None and now_ns - self._last_fire_ns < self._min_gap_ns:
-            return None
+        gap_ok = self._last_fire_ns is None or now_ns - self._last_fire_ns >= self._min_gap_ns
         reason: TriggerReason | None = None
-        capture = False
         if self._capture is not None:
-            if self._capture_due(now_ns):
-                reason, capture = "command", True
+            if gap_ok and self._capture_due(now_ns):
+                reason = "command"
         elif self._s.mode == "time":
             if self._time_due(now_ns):
                 reason = "time"
-        elif self._s.mode == "distance" and self._distance_due:
+        elif self._s.mode == "distance" and self._distance_due and gap_ok:
             self._distance_due = False
             self._ref_position = self._last_position
             reason = "distance"
@@ -190,7 +189,7 @@ class TriggerScheduler:
             return None
         self._last_fire_ns = now_ns
         stamp = self.stamper.stamp(now_ns)
-        trig = Trigger(self._seq, now_ns, reason, stamp.t_boot_ms, stamp.t_unix_s, capture)
+        trig = Trigger(self._seq, now_ns, reason, stamp.t_boot_ms, stamp.t_unix_s, capture=reason == "command")
         self._seq += 1
         self.stats.fired += 1
         self.stats.by_reason[reason] += 1
@@ -198,16 +197,14 @@ class TriggerScheduler:
 
     def next_due_ns(self, now_ns: int) -> int | None:
         """Earliest instant a trigger may fire (None: waiting for a position or command)."""
-        candidates: list[int] = []
+        if self._capture is None and self._s.mode == "time":
+            return self._next_time_ns if self._next_time_ns is not None else now_ns
         if self._capture is not None:
-            candidates.append(self._capture.next_ns)
-        elif self._s.mode == "time":
-            candidates.append(self._next_time_ns if self._next_time_ns is not None else now_ns)
+            due = self._capture.next_ns
         elif self._distance_due:
-            candidates.append(now_ns)
-        if not candidates:
+            due = now_ns
+        else:
             return None
-        due = min(candidates)
         if self._last_fire_ns is not None:
             due = max(due, self._last_fire_ns + self._min_gap_ns)
         return due
