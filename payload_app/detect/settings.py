@@ -1,16 +1,47 @@
-"""Settings of the detector runtime on the payload."""
+"""Settings of the detector runtime on the payload (``[detector]`` in the TOML profile)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from payload_app.settings_base import Settings
 
 
 class DetectorSettings(Settings):
+    """How the payload runs its detector (see :class:`payload_app.detect.runtime.DetectorRuntime`).
+
+    The proposal defaults (500 before NMS, 100 after) make MiT-B0 about 2x faster on a 2-core CPU
+    than the training-time 1000/1000 (measured in ``payload-app bench detector``); a frame of the
+    common plane holds a few dozen vehicles at most, far fewer than 100 proposals.
+    """
+
     checkpoint: Path | None = None
-    device: str = "cpu"
+    """Detector checkpoint (``save_checkpoint`` format). Required unless ``untrained_preset`` is set."""
+    untrained_preset: str | None = None
+    """Build this preset with random weights when no checkpoint is given (smoke tests only)."""
+    device: str = "auto"
+    """``auto`` (CUDA when available), ``cpu``, ``cuda`` or ``cuda:N``."""
+    half_precision: bool = True
+    """Run in fp16 on CUDA (ignored on CPU)."""
     score_threshold: float = Field(0.5, ge=0, le=1)
-    proposals: int = Field(300, ge=1, le=5000)
+    """Detections scoring below this are dropped."""
+    proposals: int = Field(100, ge=1, le=5000)
+    """RPN proposals kept after NMS per image (test time)."""
+    pre_nms_proposals: int = Field(500, ge=1, le=10000)
+    """RPN proposals per FPN level before NMS (test time)."""
+    max_detections: int = Field(100, ge=1, le=1000)
+    """Detections per frame at most."""
+    threads: int | None = Field(None, ge=1, le=256)
+    """torch intra-op threads of the worker (None: torch's default)."""
+    warmup_runs: int = Field(2, ge=0, le=50)
+    """Inference runs on a blank frame at start-up (first-call allocation and kernel selection)."""
+
+    @field_validator("device")
+    @classmethod
+    def _valid_device(cls, value: str) -> str:
+        ok = value in ("auto", "cpu", "cuda") or (value.startswith("cuda:") and value[5:].isdigit())
+        if not ok:
+            raise ValueError(f"device must be auto, cpu, cuda or cuda:N, got {value!r}")
+        return value

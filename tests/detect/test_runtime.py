@@ -1,0 +1,121 @@
+"""The detector runtime: checkpoint loading, worker thread, Detection outputs, masking, errors."""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from pydantic import ValidationError
+
+from payload_app.detect import CheckpointError, save_checkpoint
+from payload_app.detect.runtime import DetectorRuntime, DetectorUnavailable
+from payload_app.detect.settings import DetectorSettings
+from payload_app.types import Detection, FrameSet, Modality
+from tests.detect.test_models_support import tiny_detector
+
+
+def _frame(seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).integers(0, 256, size=(301, 391, 5), dtype=np.uint8)
+
+
+@pytest.fixture
+def checkpoint(tmp_path: Path) -> Path:
+    model = tiny_detector()
+    return save_checkpoint(tmp_path / "tiny.pt", model, model.config, normalization=model.normalization)
+
+
+def _settings(checkpoint: Path, **kw: object) -> DetectorSettings:
+    base: dict[str, object] = {"checkpoint": checkpoint, "device": "cpu", "score_threshold": 0.0, "warmup_runs": 1}
+    return DetectorSettings.model_validate({**base, **kw})
+
+
+def test_async_detect_returns_detections_on_the_worker_thread(checkpoint: Path) -> None:
+    async def run() -> list[Detection]:
+        async with DetectorRuntime(_settings(checkpoint)) as runtime:
+            frame = FrameSet(seq=1, t_mono_ns=0, image=_frame(), modalities=Modality.RGB | Modality.THERMAL)
+            detections = await runtime.detect(frame)
+            assert runtime.latency is not None and runtime.latency.count == 1
+            return detections
+
+    detections = asyncio.run(run())
+    assert detections and all(isinstance(d, Detection) for d in detections)
+    for d in detections:
+        x0, y0, x1, y1 = d.box_xyxy_px
+        assert 0 <= x0 < x1 <= 391 and 0 <= y0 < y1 <= 301
+        assert d.modalities == Modality.RGB | Modality.THERMAL and d.class_id == 1
+
+
+def test_sync_detect_masks_a_failed_sensor_and_thresholds(checkpoint: Path) -> None:
+    image = _frame()
+    changed = image.copy()
+    changed[..., 4] = 255 - changed[..., 4]
+    with DetectorRuntime(_settings(checkpoint)) as runtime:
+        masked_a = runtime.detect_sync(image, Modality.RGB | Modality.THERMAL)
+        masked_b = runtime.detect_sync(changed, Modality.RGB | Modality.THERMAL)
+        assert masked_a == masked_b
+        assert runtime.detect_sync(image, Modality.NONE) == []
+    with DetectorRuntime(_settings(checkpoint, score_threshold=0.99)) as strict:
+        assert all(d.score >= 0.99 for d in strict.detect_sync(image))
+
+
+def test_worker_is_a_single_named_thread(checkpoint: Path) -> None:
+    with DetectorRuntime(_settings(checkpoint)) as runtime:
+        runtime.detect_sync(_frame())
+        names = [t.name for t in threading.enumerate() if t.name.startswith("detector")]
+    assert len(names) == 1
+    assert not [t for t in threading.enumerate() if t.name.startswith("detector")]
+
+
+def test_proposals_and_threshold_are_applied(checkpoint: Path) -> None:
+    model = tiny_detector()
+    with DetectorRuntime(_settings(checkpoint, proposals=7, pre_nms_proposals=30), model=model):
+        assert model.rpn.post_nms_top_n() == 7 and model.rpn.pre_nms_top_n() == 30
+        assert model.roi_heads.score_thresh == 0.0
+
+
+def test_inference_failure_yields_no_detections(checkpoint: Path) -> None:
+    model = tiny_detector()
+    with DetectorRuntime(_settings(checkpoint, warmup_runs=0), model=model) as runtime:
+        model.rpn.head.conv[0][0] = torch.nn.Conv2d(3, 32, 3)  # breaks the graph: wrong input width
+        assert runtime.detect_sync(_frame()) == []
+        assert runtime.errors == 1
+
+
+def test_bad_frames_are_rejected(checkpoint: Path) -> None:
+    with DetectorRuntime(_settings(checkpoint)) as runtime:
+        with pytest.raises(ValueError, match=r"uint8 array of shape \(301, 391, 5\)"):
+            runtime.detect_sync(np.zeros((301, 391, 3), dtype=np.uint8))
+        with pytest.raises(ValueError, match="uint8"):
+            runtime.detect_sync(np.zeros((301, 391, 5), dtype=np.float32))
+
+
+def test_not_started_missing_and_unset_checkpoints(tmp_path: Path) -> None:
+    with pytest.raises(DetectorUnavailable, match="not started"):
+        DetectorRuntime(DetectorSettings()).detect_sync(_frame())
+    with pytest.raises(CheckpointError, match="not found"):
+        DetectorRuntime(_settings(tmp_path / "none.pt")).start()
+    with pytest.raises(DetectorUnavailable, match="checkpoint is not set"):
+        DetectorRuntime(DetectorSettings(device="cpu")).start()
+
+
+def test_untrained_preset_for_smoke_runs() -> None:
+    settings = DetectorSettings(device="cpu", untrained_preset="test_tiny", warmup_runs=0)
+    with DetectorRuntime(settings) as runtime:
+        assert isinstance(runtime.detect_sync(_frame()), list)
+
+
+def test_bad_settings() -> None:
+    with pytest.raises(ValidationError, match="device must be auto, cpu, cuda or cuda:N"):
+        DetectorSettings(device="tpu")
+    with pytest.raises(ValidationError):
+        DetectorSettings(proposals=0)
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the no-GPU error")
+def test_cuda_without_gpu_is_a_clear_error(checkpoint: Path) -> None:
+    with pytest.raises(ValueError, match="CUDA is not available"):
+        DetectorRuntime(_settings(checkpoint, device="cuda")).start()
