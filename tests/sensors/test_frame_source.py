@@ -1,0 +1,148 @@
+"""FrameSource end to end with real threads and asyncio: full sets, a camera that disappears and
+comes back, a camera that hangs, and the 5-channel content."""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+
+import numpy as np
+import pytest
+
+from payload_app.sensors.assemble import Assembler
+from payload_app.sensors.calibration import identity_rig
+from payload_app.sensors.camera import Camera, CameraError, RawFrame
+from payload_app.sensors.pattern_camera import PatternCamera
+from payload_app.sensors.settings import CaptureSettings, TriggerSettings
+from payload_app.sensors.source import FrameSource
+from payload_app.sensors.trigger import TriggerScheduler
+from payload_app.types import FrameSet, Modality
+
+PLANE = (391, 301)
+FAST_RETRY = CaptureSettings(frame_timeout_ms=60, retry_initial_s=0.05, retry_max_s=0.2)
+
+
+class UnpluggableCamera:
+    """A real pattern camera behind a 'cable': while unplugged, open and read fail like a lost USB device."""
+
+    def __init__(self, inner: PatternCamera) -> None:
+        self.inner = inner
+        self.modality = inner.modality
+        self.name = inner.name
+        self.plugged = threading.Event()
+        self.plugged.set()
+
+    def open(self) -> None:
+        if not self.plugged.is_set():
+            raise CameraError(f"{self.name}: /dev/video9: No such device")
+        self.inner.open()
+
+    def read(self, t_trigger_mono_ns: int) -> RawFrame:
+        if not self.plugged.is_set():
+            raise CameraError(f"{self.name}: VIDIOC_DQBUF: No such device")
+        return self.inner.read(t_trigger_mono_ns)
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+class HangingCamera(PatternCamera):
+    """Answers only after ``delay_s`` (a stuck driver)."""
+
+    def __init__(self, delay_s: float) -> None:
+        super().__init__(Modality.EVENT, PLANE)
+        self.delay_s = delay_s
+
+    def read(self, t_trigger_mono_ns: int) -> RawFrame:
+        threading.Event().wait(self.delay_s)
+        return super().read(t_trigger_mono_ns)
+
+
+def _cameras() -> list[Camera]:
+    return [PatternCamera(m, PLANE) for m in (Modality.RGB, Modality.THERMAL, Modality.EVENT)]
+
+
+async def _take(source: FrameSource, n: int) -> list[FrameSet]:
+    return [await asyncio.wait_for(source.__anext__(), 5.0) for _ in range(n)]
+
+
+def test_full_frame_sets_in_order_with_content() -> None:
+    async def main() -> list[FrameSet]:
+        trigger = TriggerScheduler(TriggerSettings(rate_hz=40))
+        async with FrameSource(_cameras(), trigger, Assembler(identity_rig()), FAST_RETRY) as source:
+            sets = await _take(source, 8)
+            health = source.health()
+        assert health.all_connected and all(c.frames >= 8 for c in health.cameras)
+        return sets
+
+    sets = asyncio.run(main())
+    assert [fs.seq for fs in sets] == sorted(fs.seq for fs in sets)
+    assert all(fs.modalities == Modality.ALL and fs.image.shape == (301, 391, 5) for fs in sets)
+    fs = sets[-1]
+    row = fs.image[150]
+    square = row[:, 0] == 230  # the square in RGB ...
+    assert square.any() and (row[square, 3] == 255).all()  # ... is the hot (saturated) one in thermal
+    assert (fs.image[..., 4] != 128).any()
+
+
+def test_camera_disappears_and_comes_back() -> None:
+    flaky = UnpluggableCamera(PatternCamera(Modality.THERMAL, PLANE))
+    cams: list[Camera] = [PatternCamera(Modality.RGB, PLANE), flaky, PatternCamera(Modality.EVENT, PLANE)]
+
+    async def main() -> None:
+        trigger = TriggerScheduler(TriggerSettings(rate_hz=50))
+        async with FrameSource(cams, trigger, Assembler(identity_rig()), FAST_RETRY) as source:
+            assert all(fs.modalities == Modality.ALL for fs in await _take(source, 5))
+            flaky.plugged.clear()
+            sets = await _take(source, 20)
+            down = source.health().cameras[1]
+            assert not down.connected and down.errors >= 1 and "No such device" in (down.last_error or "")
+            assert down.retries >= 1  # backoff reconnects were attempted while unplugged
+            tail = sets[-10:]
+            assert all(fs.modalities == Modality.RGB | Modality.EVENT for fs in tail)  # degraded, not stalled
+            assert all(not fs.image[..., 3].any() for fs in tail)  # thermal channel zeroed
+            flaky.plugged.set()
+            recovered = [fs for fs in await _take(source, 40) if fs.modalities == Modality.ALL]
+            assert recovered, "thermal never came back"
+            health = source.health()
+            assert health.cameras[1].connected and health.degraded_sets >= 10
+
+    asyncio.run(main())
+
+
+def test_hanging_camera_does_not_stall_the_stream() -> None:
+    cams: list[Camera] = [PatternCamera(Modality.RGB, PLANE), PatternCamera(Modality.THERMAL, PLANE),
+                          HangingCamera(delay_s=0.3)]  # fmt: skip
+
+    async def main() -> None:
+        trigger = TriggerScheduler(TriggerSettings(rate_hz=30))
+        settings = CaptureSettings(frame_timeout_ms=50)
+        async with FrameSource(cams, trigger, Assembler(identity_rig()), settings) as source:
+            loop = asyncio.get_running_loop()
+            t0 = loop.time()
+            sets = await _take(source, 12)
+            elapsed = loop.time() - t0
+            health = source.health()
+        assert elapsed < 1.5  # ~0.4 s at 30 Hz; a stalled stream would take > 3 s
+        missing_event = [fs for fs in sets if Modality.EVENT not in fs.modalities]
+        assert len(missing_event) >= 8 and all(Modality.RGB in fs.modalities for fs in sets)
+        assert health.cameras[2].drops >= 1  # busy camera: triggers replaced or frames late
+
+    asyncio.run(main())
+
+
+def test_duplicate_modalities_rejected() -> None:
+    cams: list[Camera] = [PatternCamera(Modality.RGB, PLANE), PatternCamera(Modality.RGB, PLANE)]
+    with pytest.raises(ValueError, match="one camera per modality"):
+        FrameSource(cams, TriggerScheduler(TriggerSettings()), Assembler(identity_rig()), CaptureSettings())
+
+
+def test_pattern_camera_shapes() -> None:
+    for m, shape, dtype in ((Modality.RGB, (48, 64, 3), np.uint8), (Modality.THERMAL, (48, 64), np.uint16),
+                            (Modality.EVENT, (48, 64), np.uint8)):  # fmt: skip
+        cam = PatternCamera(m, (64, 48))
+        cam.open()
+        f = cam.read(0)
+        assert f.image.shape == shape and f.image.dtype == dtype
+    with pytest.raises(ValueError, match="smaller than the square"):
+        PatternCamera(Modality.RGB, (8, 8))
