@@ -220,13 +220,12 @@ class Trajectory:
             self.scenario.origin.alt_amsl_m,
         )
         h = RATE_STEP_S
+        n = len(t)
         t_before, t_after = np.clip(t - h, 0.0, self._t_max), np.clip(t + h, 0.0, self._t_max)
-        rot = self._rotation(t, -pos[:, 2])
-        rates = body_rates_frd_rad_s(
-            self._rotation(t_before, -self._pos(t_before)[:, 2]),
-            self._rotation(t_after, -self._pos(t_after)[:, 2]),
-            np.maximum(t_after - t_before, h)[:, None],
-        )
+        t_all = np.concatenate([t, t_before, t_after])  # one batched evaluation for the rates
+        rot_all = self._rotation(t_all, -self._pos(t_all)[:, 2])
+        rot = rot_all[:n]
+        rates = body_rates_frd_rad_s(rot_all[n : 2 * n], rot_all[2 * n :], np.maximum(t_after - t_before, h)[:, None])
         return TrueStates(
             t_s=t_req,
             pos_ned_m=pos,
