@@ -22,6 +22,13 @@ class ClockMapper(Protocol):
     def boot_ms_from_mono_ns(self, t_mono_ns: int) -> float | None: ...
 
 
+@runtime_checkable
+class UtcMapper(Protocol):
+    """Optional extra of a clock mapper: UTC of an autopilot instant (e.g. from SYSTEM_TIME / GPS)."""
+
+    def unix_s_from_boot_ms(self, t_boot_ms: float) -> float | None: ...
+
+
 @dataclass(frozen=True)
 class Stamp:
     """One instant in the three time bases: local ns, autopilot boot ms (or None), Unix seconds."""
@@ -39,6 +46,9 @@ class Stamper:
     * UTC moving more than ``unix_jump_s`` away from monotonic progress (NTP step, GPS time
       set) counts a ``unix_jump``.
     Local monotonic time never jumps; it is the time base everything is keyed by.
+
+    UTC comes from the mapper when it is also a :class:`UtcMapper` and answers (autopilot GPS
+    time: right even when the companion computer's clock is not), else from the local clock.
     """
 
     def __init__(
@@ -70,6 +80,9 @@ class Stamper:
         if last is not None and last.t_boot_ms is not None and t_boot_ms is not None and t_boot_ms < last.t_boot_ms:
             self.boot_jumps += 1
             log.warning("autopilot boot time went back %.0f ms -> %.0f ms", last.t_boot_ms, t_boot_ms)
-        stamp = Stamp(t_mono_ns, t_boot_ms, (t_mono_ns + offset) / 1e9)
+        t_unix_s = (t_mono_ns + offset) / 1e9
+        if t_boot_ms is not None and isinstance(self.mapper, UtcMapper):
+            t_unix_s = self.mapper.unix_s_from_boot_ms(t_boot_ms) or t_unix_s
+        stamp = Stamp(t_mono_ns, t_boot_ms, t_unix_s)
         self._last = stamp
         return stamp

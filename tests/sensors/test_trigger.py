@@ -155,3 +155,18 @@ def test_async_driver_paces_real_time() -> None:
     times = asyncio.run(main())
     span_ms = (times[-1] - times[0]) / 1e6
     assert times == sorted(times) and 45.0 <= span_ms <= 150.0, span_ms  # 5 periods of 10 ms (loaded CPU)
+
+
+class GpsTimeMapper(OffsetMapper):
+    """A mapper that also knows UTC (as TimeSync does from SYSTEM_TIME)."""
+
+    def unix_s_from_boot_ms(self, t_boot_ms: float) -> float | None:
+        return 1_800_000_000.0 + t_boot_ms / 1e3
+
+
+def test_utc_from_the_autopilot_when_the_mapper_has_it() -> None:
+    clock = FakeClock()
+    stamper = Stamper(GpsTimeMapper(origin_ns=clock.t), unix_ns=lambda: 0, mono_ns=clock)
+    clock.t += 2_000 * MS
+    assert stamper.stamp(clock.t).t_unix_s == pytest.approx(1_800_000_002.0)
+    assert Stamper(None, unix_ns=lambda: 5 * 10**9, mono_ns=clock).stamp(clock.t).t_unix_s == pytest.approx(5.0)

@@ -1,0 +1,98 @@
+"""``payload-app calibrate``: fit a camera's homography into the common plane from point pairs.
+
+Example::
+
+    payload-app calibrate --pairs thermal_pairs.csv --camera thermal \\
+        --base config/calibration/paper_payload.example.toml --out config/calibration/mine.toml
+
+The camera's intrinsics and distortion (if the base file has them) are kept and used to
+undistort the source points first; the homography and the fit's reprojection error are
+reported and written. Exit status 0 on success, 2 on bad input (the message says what).
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+from pathlib import Path
+
+from payload_app.sensors.calibration import (
+    CalibrationError,
+    CameraCalibration,
+    RigCalibration,
+    load_calibration,
+    save_calibration,
+)
+from payload_app.sensors.homography_fit import fit_homography, load_pairs
+
+_MODALITIES = ("rgb", "thermal", "event")
+
+
+def _size(text: str) -> tuple[int, int]:
+    m = re.fullmatch(r"(\d+)x(\d+)", text.strip())
+    if not m:
+        raise argparse.ArgumentTypeError(f"size {text!r} is not WIDTHxHEIGHT, e.g. 640x512")
+    return int(m.group(1)), int(m.group(2))
+
+
+def _base_rig(args: argparse.Namespace) -> RigCalibration:
+    if args.base is not None:
+        return load_calibration(args.base)
+    if args.out.exists():
+        return load_calibration(args.out)
+    return RigCalibration()
+
+
+def _camera_entry(rig: RigCalibration, args: argparse.Namespace) -> CameraCalibration:
+    existing = rig.cameras.get(args.camera)
+    if existing is not None:
+        return existing
+    modality = args.modality or (args.camera if args.camera in _MODALITIES else None)
+    if modality is None:
+        raise ValueError(f"camera {args.camera!r} is new: give --modality ({', '.join(_MODALITIES)})")
+    if args.size is None:
+        raise ValueError(f"camera {args.camera!r} is new: give its native --size WIDTHxHEIGHT")
+    return CameraCalibration(modality=modality, width_px=args.size[0], height_px=args.size[1])
+
+
+def calibrate(args: argparse.Namespace) -> int:
+    try:
+        rig = _base_rig(args)
+        camera = _camera_entry(rig, args)
+        src, dst = load_pairs(args.pairs)
+        fit = fit_homography(src, dst, ransac_px=args.ransac_px, camera=camera)
+    except (CalibrationError, ValueError) as exc:
+        print(f"calibrate: {exc}", file=sys.stderr)
+        return 2
+    h = tuple(tuple(float(v) for v in row) for row in fit.homography)
+    updates: dict[str, object] = {"homography": h}
+    if args.latency_ms is not None:
+        updates["latency_ms"] = args.latency_ms
+    new_camera = CameraCalibration.model_validate({**camera.model_dump(), **updates})
+    new_rig = RigCalibration(plane=rig.plane, cameras={**rig.cameras, args.camera: new_camera})
+    comment = (
+        f"camera {args.camera}: homography from {args.pairs.name} ({fit.n_inliers}/{fit.n_pairs} inliers, "
+        f"RMS {fit.rms_px:.3f} px, max {fit.max_px:.3f} px)"
+    )
+    try:
+        save_calibration(new_rig, args.out, comment=comment)
+    except OSError as exc:
+        print(f"calibrate: cannot write {args.out}: {exc}", file=sys.stderr)
+        return 2
+    print(comment)
+    print(f"wrote {args.out}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("calibrate", help="fit a camera's homography into the common plane from point pairs")
+    p.add_argument("--pairs", type=Path, required=True, help="CSV u_src,v_src,u_dst,v_dst (or JSON list)")
+    p.add_argument("--camera", required=True, help="camera name in the calibration file (e.g. thermal)")
+    p.add_argument("--out", type=Path, required=True, help="calibration file to write (.toml or .json)")
+    p.add_argument("--base", type=Path, default=None, help="start from this calibration (default: --out if present)")
+    p.add_argument("--modality", choices=_MODALITIES, default=None, help="for a new camera not named after one")
+    p.add_argument("--size", type=_size, default=None, help="native WIDTHxHEIGHT of a new camera")
+    p.add_argument("--ransac-px", type=float, default=3.0, help="RANSAC inlier threshold, plane pixels")
+    p.add_argument("--latency-ms", type=float, default=None, help="also set the camera's latency (ms)")
+    p.set_defaults(handler=calibrate)
