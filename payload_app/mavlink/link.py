@@ -351,6 +351,9 @@ class MavlinkLink:
     def _handle(self, msg: Any) -> None:
         if self._tlog is not None:
             self._tlog.write(msg.get_msgbuf())
+        if msg.get_type().startswith("UNKNOWN_"):  # id not in the dialect: no header was decoded
+            self._dispatcher.dispatch(msg)
+            return
         src = msg.get_srcSystem()
         if src == self._system_id and msg.get_srcComponent() in self._encoders:
             self._counts["own_echo"] += 1

@@ -52,3 +52,24 @@ def enable_signing(mav: Any, key: bytes, *, link_id: int = 0, sign_outgoing: boo
     mav.signing.link_id = link_id
     mav.signing.timestamp = signing_timestamp_now()
     mav.signing.allow_unsigned_callback = None
+    _keep_stream_timestamps_on_bad_signature(mav)
+
+
+def _keep_stream_timestamps_on_bad_signature(mav: Any) -> None:
+    """pymavlink records a stream's timestamp before it checks the signature, so one forged
+    packet with a future timestamp would make every later genuine packet of that stream look
+    replayed. Undo the record when the signature does not verify."""
+    original = mav.check_signature
+
+    def check_signature(msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+        stream = (msgbuf[-13], src_system, src_component)
+        before = mav.signing.stream_timestamps.get(stream)
+        ok = bool(original(msgbuf, src_system, src_component))
+        if not ok:
+            if before is None:
+                mav.signing.stream_timestamps.pop(stream, None)
+            else:
+                mav.signing.stream_timestamps[stream] = before
+        return ok
+
+    mav.check_signature = check_signature
