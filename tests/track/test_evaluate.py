@@ -1,0 +1,115 @@
+"""Run scoring: exact metrics on hand-made runs, an identity swap, the ceiling, bad files, the CLI."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import pytest
+
+from payload_app.track import cli
+from payload_app.track.evaluate import EvalInputError, evaluate_run_dir, load_run, score_run
+from tests.track.geojson_run import point, write
+from tests.track.scenario import run_scenario
+
+T0 = 1_700_000_000.0
+
+
+def two_vehicle_run(run: Path, swap_at: int | None = None, offset_m: float = 0.0, n: int = 20) -> None:
+    """Vehicles 7 and 9 drive east 30 m apart; tracks 1 and 2 report them (swapping ids at swap_at)."""
+    truth, reports, dets = [], [], []
+    for k in range(n):
+        t = T0 + 0.1 * k
+        for vid, north in ((7, 0.0), (9, 30.0)):
+            truth.append(point(north, 1.0 * k, vehicle_id=vid, t_unix_s=t))
+            tid = 1 if vid == 7 else 2
+            if swap_at is not None and k >= swap_at:
+                tid = 3 - tid
+            reports.append(point(north + offset_m, 1.0 * k, track_id=tid, t_unix_s=t, h_acc_m=1.0))
+            dets.append(point(north, 1.0 * k + 2.0 * offset_m, t_unix_s=t))
+    write(run / "truth.geojson", truth)
+    write(run / "reports.geojson", reports)
+    write(run / "detections.geojson", dets)
+
+
+def test_perfect_reports_score_one(tmp_path: Path) -> None:
+    two_vehicle_run(tmp_path)
+    m = score_run(load_run(tmp_path))
+    assert m["tracking"]["MOTA"] == pytest.approx(1.0) and m["tracking"]["IDF1"] == pytest.approx(1.0)
+    assert m["tracking"]["HOTA"] == pytest.approx(1.0) and m["tracking"]["IDSW"] == 0
+    assert m["reports"]["cep50_m"] == pytest.approx(0.0, abs=1e-6) and m["reports"]["n"] == 40
+
+
+def test_offsets_show_in_cep_and_similarity(tmp_path: Path) -> None:
+    two_vehicle_run(tmp_path, offset_m=1.5)
+    m = score_run(load_run(tmp_path))
+    assert m["reports"]["cep50_m"] == pytest.approx(1.5, abs=1e-3)
+    assert m["detections"]["cep50_m"] == pytest.approx(3.0, abs=1e-3)
+    assert m["tracking"]["MOTA"] == pytest.approx(1.0)  # 1.5 m is within the 2.5 m match distance
+    assert 0.6 < m["tracking"]["HOTA"] < 0.8  # HOTA integrates localisation (similarity 0.7)
+
+
+def test_identity_swap_costs_idf1_but_not_the_ceiling(tmp_path: Path) -> None:
+    two_vehicle_run(tmp_path, swap_at=10)
+    m = score_run(load_run(tmp_path))
+    assert m["tracking"]["IDSW"] == 2
+    assert m["tracking"]["IDF1"] == pytest.approx(0.5)
+    assert m["tracking"]["MOTA"] == pytest.approx(1.0 - 2 / 40)
+    ceiling = m["tracking_perfect_ids"]
+    assert ceiling["IDF1"] == pytest.approx(1.0) and ceiling["MOTA"] == pytest.approx(1.0)
+
+
+def test_missing_track_reports_are_false_negatives(tmp_path: Path) -> None:
+    two_vehicle_run(tmp_path)
+    doc = json.loads((tmp_path / "reports.geojson").read_text())
+    doc["features"] = [f for f in doc["features"] if f["properties"]["track_id"] == 1]
+    (tmp_path / "reports.geojson").write_text(json.dumps(doc))
+    m = score_run(load_run(tmp_path))
+    assert m["tracking"]["MOTA"] == pytest.approx(0.5) and m["tracking"]["CLR_FN"] == 20
+
+
+def test_bad_inputs_name_the_file_and_feature(tmp_path: Path) -> None:
+    with pytest.raises(EvalInputError, match=r"truth\.geojson: file not found"):
+        load_run(tmp_path)
+    write(tmp_path / "truth.geojson", [point(0, 0, vehicle_id=1, t_unix_s=T0), point(0, 0, t_unix_s=T0)])
+    write(tmp_path / "reports.geojson", [])
+    with pytest.raises(EvalInputError, match=r"feature 1: missing or bad 'vehicle_id'"):
+        load_run(tmp_path)
+    (tmp_path / "truth.geojson").write_text("{not json")
+    with pytest.raises(EvalInputError, match="not readable GeoJSON"):
+        load_run(tmp_path)
+
+
+def test_eval_track_cli_writes_json_and_png(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    two_vehicle_run(tmp_path, offset_m=0.5)
+    parser = argparse.ArgumentParser()
+    cli.register(parser.add_subparsers())
+    args = parser.parse_args(["eval-track", "--run", str(tmp_path)])
+    assert args.handler(args) == 0
+    out = capsys.readouterr().out
+    assert "MOTA" in out and "ceiling" in out
+    metrics = json.loads((tmp_path / "metrics_track.json").read_text())
+    assert metrics["reports"]["cep50_m"] == pytest.approx(0.5, abs=1e-3)
+    png = (tmp_path / "track_eval.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+    args = parser.parse_args(["eval-track", "--run", str(tmp_path / "nope")])
+    assert args.handler(args) == 2
+
+
+def test_scored_scenario_run_is_plausible(tmp_path: Path) -> None:
+    result = run_scenario(duration_s=10.0, seed=4)
+    truth, reports, dets = [], [], []
+    for f in result.frames:
+        t = T0 + f.t_s
+        truth += [point(ne[0], ne[1], vehicle_id=v, t_unix_s=t) for v, ne in enumerate(f.truth_ne_m)]
+        dets += [point(tg.pos_ned_m[0], tg.pos_ned_m[1], t_unix_s=t) for tg in f.targets]
+        reports += [point(tr.pos_ned_m[0], tr.pos_ned_m[1], track_id=tr.track_id, t_unix_s=t)
+                    for tr in f.tracks if tr.state == "confirmed"]
+    write(tmp_path / "truth.geojson", truth)
+    write(tmp_path / "reports.geojson", reports)
+    write(tmp_path / "detections.geojson", dets)
+    m = evaluate_run_dir(tmp_path)
+    print(json.dumps({k: m[k] for k in ("detections", "reports", "tracking", "tracking_perfect_ids")}))
+    assert m["reports"]["cep50_m"] < m["detections"]["cep50_m"] < 3.0
+    assert m["tracking_perfect_ids"]["IDF1"] >= m["tracking"]["IDF1"] > 0.3
