@@ -13,6 +13,7 @@ from scipy.spatial.transform import Rotation
 from sitl.scenario import GRAVITY_M_S2
 
 GRAVITY_NED_M_S2 = np.array([0.0, 0.0, GRAVITY_M_S2])
+FIXED_WING_MAX_PITCH_DEG = 25.0
 
 
 def multirotor_attitude(acc_ned_m_s2: np.ndarray, yaw_rad: np.ndarray) -> Rotation:
@@ -32,12 +33,15 @@ def multirotor_attitude(acc_ned_m_s2: np.ndarray, yaw_rad: np.ndarray) -> Rotati
 
 
 def fixed_wing_attitude(vel_ned_m_s: np.ndarray, acc_ned_m_s2: np.ndarray, yaw_rad: np.ndarray) -> Rotation:
-    """Yaw = ``yaw_rad``, pitch = flight-path angle, bank = atan(lateral acceleration / g).
+    """Yaw = ``yaw_rad``, pitch = flight-path angle (limited to +-``FIXED_WING_MAX_PITCH_DEG``),
+    bank = atan(lateral acceleration / g).
 
     Shapes: velocity and acceleration (N, 3), yaw (N,). Angle of attack and sideslip are zero.
+    The path itself is the mission's (legs start and end at rest); only the attitude differs.
     """
     ground_speed = np.hypot(vel_ned_m_s[:, 0], vel_ned_m_s[:, 1])
-    pitch = np.arctan2(-vel_ned_m_s[:, 2], np.maximum(ground_speed, 1e-3))
+    limit = np.radians(FIXED_WING_MAX_PITCH_DEG)
+    pitch = np.clip(np.arctan2(-vel_ned_m_s[:, 2], np.maximum(ground_speed, 1e-3)), -limit, limit)
     lateral = -np.sin(yaw_rad) * acc_ned_m_s2[:, 0] + np.cos(yaw_rad) * acc_ned_m_s2[:, 1]
     roll = np.arctan2(lateral, GRAVITY_M_S2 - acc_ned_m_s2[:, 2])
     return Rotation.from_euler("ZYX", np.column_stack([yaw_rad, pitch, roll]))

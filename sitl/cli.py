@@ -1,0 +1,135 @@
+"""``payload-app sitl ...``: run the SITL pieces on their own.
+
+``sitl hub`` serves the UDP hub; ``sitl autopilot`` flies a scenario with the autopilot stub.
+Each sub-subcommand is one ``add_*_parser`` function listed in :data:`SUBCOMMANDS`; adding one
+(e.g. ``sitl run``) is a new function and a new entry.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from sitl.autopilot.stub import AutopilotStub, StubStatus
+from sitl.hub import UdpHub
+from sitl.scenario import ScenarioError, load_scenario
+
+DEFAULT_URL = "udpout:127.0.0.1:14550"
+
+
+def _positive(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be > 0")
+    return value
+
+
+def _run_until(duration_s: float | None, status_every_s: float, report: Callable[[], None]) -> None:
+    """Call ``report`` every ``status_every_s`` until ``duration_s`` (None: until Ctrl-C)."""
+    end = None if duration_s is None else time.monotonic() + duration_s
+    next_report = time.monotonic() + status_every_s
+    while end is None or time.monotonic() < end:
+        wake = next_report if end is None else min(next_report, end)
+        time.sleep(max(0.0, wake - time.monotonic()))
+        if time.monotonic() >= next_report:
+            report()
+            next_report += status_every_s
+
+
+# -- sitl hub ------------------------------------------------------------------------------
+def run_hub(args: argparse.Namespace) -> int:
+    try:
+        hub = UdpHub(args.host, args.port, peer_timeout_s=args.peer_timeout).start()
+    except (OSError, ValueError) as exc:
+        print(f"sitl hub: cannot listen on {args.host}:{args.port}: {exc}", file=sys.stderr)
+        return 1
+    print(f"sitl hub: listening on udp {args.host}:{hub.port}; connect with udpout:{args.host}:{hub.port}")
+
+    def report() -> None:
+        peers = hub.peers()
+        parts = [f"{a[0]}:{a[1]} rx={c.rx_datagrams} tx={c.tx_datagrams}" for a, c in sorted(peers.items())]
+        print(f"sitl hub: {len(peers)} peer(s)" + ("; " + ", ".join(parts) if parts else ""), flush=True)
+
+    try:
+        _run_until(args.duration, args.status_every, report)
+    finally:
+        hub.stop()
+    return 0
+
+
+def add_hub_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser("hub", help="UDP hub: copies every datagram to every other peer")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=14550, help="UDP port (default 14550)")
+    p.add_argument("--peer-timeout", type=_positive, default=10.0, help="forget peers silent this long (s)")
+    p.add_argument("--duration", type=_positive, default=None, help="stop after this many seconds")
+    p.add_argument("--status-every", type=_positive, default=5.0, help="status line period (s)")
+    p.set_defaults(handler=run_hub)
+
+
+# -- sitl autopilot ------------------------------------------------------------------------
+def format_status(s: StubStatus) -> str:
+    return (
+        f"t={s.t_s:7.1f} s boot={s.t_boot_ms:10.0f} ms {s.phase:<8} lat={s.lat_deg:.7f} lon={s.lon_deg:.7f} "
+        f"alt_rel={s.alt_rel_home_m:6.1f} m link={'up' if s.link_up else 'DOWN'} tx={s.tx_packets} "
+        f"lost={s.tx_lost} rx={s.rx_messages} cmds={s.commands} reboots={s.reboots}"
+    )
+
+
+def run_autopilot(args: argparse.Namespace) -> int:
+    try:
+        scenario = load_scenario(args.scenario)
+    except ScenarioError as exc:
+        print(f"sitl autopilot: {exc}", file=sys.stderr)
+        return 2
+    try:
+        stub = AutopilotStub(scenario, url=args.url, seed=args.seed, truth_path=args.truth)
+    except ValueError as exc:
+        print(f"sitl autopilot: {exc}", file=sys.stderr)
+        return 2
+    duration = args.duration or scenario.duration_s or stub.trajectory.duration_s
+    try:
+        stub.start()
+    except OSError as exc:
+        print(f"sitl autopilot: cannot open {args.url}: {exc}", file=sys.stderr)
+        return 1
+    print(f"sitl autopilot: scenario {scenario.name!r} on {stub.url} for {duration:.0f} s", flush=True)
+    try:
+        _run_until(duration, args.status_every, lambda: print(format_status(stub.status()), flush=True))
+    finally:
+        stub.stop()
+    return 0
+
+
+def add_autopilot_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser("autopilot", help="fly a scenario with the autopilot stub")
+    p.add_argument("--scenario", type=Path, required=True, help="scenario TOML (config/scenarios/*.toml)")
+    p.add_argument("--url", default=DEFAULT_URL, help=f"connection (default {DEFAULT_URL})")
+    p.add_argument("--duration", type=_positive, default=None, help="seconds (default: the scenario's)")
+    p.add_argument("--seed", type=int, default=0, help="wobble, noise and link-fault seed")
+    p.add_argument("--truth", type=Path, default=None, help="also write the true state to this .jsonl")
+    p.add_argument("--status-every", type=_positive, default=5.0, help="status line period (s)")
+    p.set_defaults(handler=run_autopilot)
+
+
+SUBCOMMANDS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (  # type: ignore[type-arg]
+    add_hub_parser,
+    add_autopilot_parser,
+)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add ``sitl`` with its sub-subcommands to the ``payload-app`` parser."""
+    parser = subparsers.add_parser("sitl", help="software in the loop: UDP hub, autopilot stub")
+    sitl_sub = parser.add_subparsers(dest="sitl_command", metavar="SITL_COMMAND")
+    for add in SUBCOMMANDS:
+        add(sitl_sub)
+
+    def show_help(_: argparse.Namespace) -> int:
+        parser.print_help()
+        return 2
+
+    parser.set_defaults(handler=show_help)
