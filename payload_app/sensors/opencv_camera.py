@@ -89,7 +89,7 @@ class OpenCVCamera:
         self.name = name or modality.names()[0]
         if not settings.device:
             raise ValueError(f"{self.name}: OpenCV camera needs a device (empty)")
-        self.modality = modality
+        self.modality: Modality = modality
         self._s = settings
         self._latency_ns = latency_ns
         self._cap: cv2.VideoCapture | None = None

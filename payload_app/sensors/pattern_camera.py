@@ -27,7 +27,7 @@ class PatternCamera:
         width, height = size_wh
         if width < square_px or height < square_px:
             raise ValueError(f"pattern size {size_wh} is smaller than the square ({square_px} px)")
-        self.modality = modality
+        self.modality: Modality = modality
         self.name = f"pattern-{modality.names()[0]}"
         self.size_wh = size_wh
         self._speed = speed_px_s
@@ -35,8 +35,7 @@ class PatternCamera:
         self._t0_ns: int | None = None
         self._seq = 0
         self._open = False
-        u = np.linspace(0.0, 1.0, width, dtype=np.float32)
-        self._gradient = np.broadcast_to(u, (height, width))
+        self._background = self._render_background()
 
     def open(self) -> None:
         self._open, self._seq, self._t0_ns = True, 0, None
@@ -52,20 +51,28 @@ class PatternCamera:
         travel = width - self._square
         return int(self._speed * (t_mono_ns - self._t0_ns) / 1e9) % max(travel, 1)
 
-    def render(self, t_mono_ns: int) -> np.ndarray:
+    def _render_background(self) -> np.ndarray:
         width, height = self.size_wh
+        gradient = np.broadcast_to(np.linspace(0.0, 1.0, width, dtype=np.float32), (height, width))
+        if self.modality == Modality.RGB:
+            return np.repeat((gradient * 120).astype(np.uint8)[..., None], 3, axis=2)
+        if self.modality == Modality.THERMAL:
+            return (30_000 + gradient * 400).astype(np.uint16)
+        return np.full((height, width), NEUTRAL, np.uint8)
+
+    def render(self, t_mono_ns: int) -> np.ndarray:
+        """The scene at local time ``t_mono_ns`` (a fresh array, native size)."""
+        height = self.size_wh[1]
         x0, s = self.square_x0(t_mono_ns), self._square
         y0 = (height - s) // 2
+        img = self._background.copy()
         if self.modality == Modality.RGB:
-            img = np.empty((height, width, 3), np.uint8)
-            img[...] = (self._gradient * 120)[..., None].astype(np.uint8)
             img[y0 : y0 + s, x0 : x0 + s] = (230, 200, 40)
             return img
         if self.modality == Modality.THERMAL:
-            img16 = (30_000 + self._gradient * 400).astype(np.uint16)
-            img16[y0 : y0 + s, x0 : x0 + s] += 1_500
-            return img16
-        ev = np.full((height, width), NEUTRAL, np.uint8)
+            img[y0 : y0 + s, x0 : x0 + s] += 1_500
+            return img
+        ev = img
         edge = max(1, s // 8)
         ev[y0 : y0 + s, x0 + s - edge : x0 + s] = 255
         ev[y0 : y0 + s, x0 : x0 + edge] = 1
