@@ -1,0 +1,80 @@
+"""Bandwidth budget: token bucket, priorities, and 200 tracks within the radio budget over UDP."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import pytest
+
+from payload_app.report.budget import TokenBucket, TrackScheduler
+from payload_app.report.settings import ReportSettings
+from tests.report.factories import make_track
+from tests.report.rig import report_rig
+
+
+class ManualClock:
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def test_token_bucket_refills_at_rate_up_to_burst() -> None:
+    clock = ManualClock()
+    bucket = TokenBucket(100.0, 250.0, clock=clock)
+    assert bucket.try_consume(200) and not bucket.try_consume(100)
+    clock.t = 0.5
+    assert bucket.available() == pytest.approx(100.0)
+    clock.t = 100.0
+    assert bucket.available() == pytest.approx(250.0)  # capped at the burst
+    assert bucket.refused == 1 and bucket.spent_bytes == 200
+    with pytest.raises(ValueError, match="rate_bytes_s 0"):
+        TokenBucket(0, 10)
+    with pytest.raises(ValueError, match="n_bytes -1"):
+        bucket.try_consume(-1)
+
+
+def test_scheduler_new_and_changed_first_then_round_robin() -> None:
+    sched = TrackScheduler(report_rate_hz=1.0)
+    sched.update([make_track(i) for i in range(4)] + [make_track(9, state="tentative")], now_s=0.0)
+    assert [t.track_id for t in sched.due(0.0)] == [0, 1, 2, 3]  # tentative never reported
+    for i, t in enumerate(list(sched.due(0.0))):
+        sched.mark_sent(t, 0.1 * i)
+    assert list(sched.due(0.5)) == []  # all reported within the period
+    sched.update([make_track(0), make_track(1), make_track(2, state="coasting"), make_track(3)], now_s=1.35)
+    assert [t.track_id for t in sched.due(1.35)] == [2, 0, 1, 3]  # changed first, then oldest first
+    sched.update([make_track(0), make_track(1, state="lost")], now_s=1.4)  # 2, 3 vanished
+    due = list(sched.due(1.4))
+    assert [t.track_id for t in due] == [1, 0]
+    for t in due:
+        sched.mark_sent(t, 1.4)
+    assert len(sched) == 1  # lost track forgotten once reported
+    sched.update([make_track(7, state="lost")], now_s=2.0)
+    assert list(sched.due(2.0)) == [] and len(sched) == 0  # never reported: nothing to retract
+
+
+def test_200_tracks_fit_the_radio_budget_over_udp() -> None:
+    settings = ReportSettings()  # 2880 B/s: 40 % of a 57.6 kbit/s radio
+
+    async def scenario() -> tuple[float, set[int], dict[str, int]]:
+        async with report_rig(settings) as rig:
+            await rig.gcs.wait_for("HEARTBEAT", 1)
+            tx0, t0 = rig.link.health().tx_bytes, time.monotonic()
+            tracks = [make_track(i, north_m=float(i)) for i in range(200)]
+            while (elapsed := time.monotonic() - t0) < 6.5:
+                if elapsed > 3.0 and len(tracks) == 200:
+                    tracks.append(make_track(999))  # a new track amid the backlog
+                rig.sink.on_tracks(tracks, t_unix_s=time.time())
+                await asyncio.sleep(0.1)
+            elapsed = time.monotonic() - t0
+            sent = rig.link.health().tx_bytes - tx0  # everything: heartbeats, reports, ...
+            await asyncio.sleep(0.2)
+            return sent / elapsed, set(rig.gcs.vehicles()), dict(rig.gcs.message_counts)
+
+    rate, ids, counts = asyncio.run(scenario())
+    assert rate <= settings.bandwidth_bytes_s + settings.burst_bytes / 6.5
+    assert rate >= 0.8 * settings.bandwidth_bytes_s  # the budget is used, not wasted
+    assert ids == set(range(200)) | {999}  # round robin reached every track
+    assert counts["CAMERA_TRACKING_GEO_STATUS"] >= 5 and counts["HEARTBEAT"] >= 4 * 6

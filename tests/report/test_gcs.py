@@ -1,0 +1,123 @@
+"""Ground tool: every report type decoded over real UDP; GeoJSON, PNG map, live table, CLI."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from payload_app.mavlink.link import MavlinkLink
+from payload_app.mavlink.settings import LinkSettings
+from payload_app.report.adsb_mirror import AdsbMirror
+from payload_app.report.gcs import GroundTool
+from payload_app.report.settings import ReportSettings
+from payload_app.report.sink import ReportSink
+from payload_app.report.store import SessionStore, read_rows
+from tests.control.harness import free_udp_port
+from tests.report.factories import LAT0_DEG, make_frame_set, make_track
+from tests.report.rig import D, report_rig
+
+
+def test_ground_tool_receives_and_decodes_every_report_type(tmp_path: Path) -> None:
+    mirror_port = free_udp_port()
+    settings = ReportSettings(primary_track_rate_hz=5.0, fov_status_rate_hz=5.0, adsb_mirror_enabled=True,
+                              adsb_mirror_url=f"udpout:127.0.0.1:{mirror_port}")
+
+    async def scenario() -> None:
+        store = SessionStore(settings, tmp_path / "session")
+        async with GroundTool(f"udpin:127.0.0.1:{mirror_port}", dialect=D) as map_gcs:
+            mirror_link = MavlinkLink(LinkSettings(url=settings.adsb_mirror_url or "", message_rates_hz={},
+                                                   camera_component_ids=()), dialect=D)
+            async with mirror_link:
+                mirror = AdsbMirror(settings, mirror_link, D, autopilot_url="udpout:127.0.0.1:14550")
+                async with report_rig(settings, store=store, mirror=mirror) as rig:
+                    for k in range(6):
+                        rig.sink.on_frame_set(make_frame_set(k))
+                        tracks = [make_track(1, north_m=5.0 * k), make_track(2, east_m=3.0 * k),
+                                  make_track(3, state="tentative")]
+                        if k >= 3:
+                            tracks[0] = make_track(1, state="coasting", north_m=5.0 * k)
+                        if k == 5:
+                            tracks[1] = make_track(2, state="lost")
+                        rig.sink.on_tracks(tracks, t_unix_s=1_765_000_000.0 + k)
+                        await asyncio.sleep(0.25)
+                    await asyncio.sleep(0.3)
+                    gcs = rig.gcs
+                    counts = gcs.message_counts
+                    assert counts["CAMERA_IMAGE_CAPTURED"] == 6 and counts["CAMERA_FOV_STATUS"] >= 3
+                    assert counts["CAMERA_TRACKING_GEO_STATUS"] >= 3 and counts["CAMERA_TRACKING_IMAGE_STATUS"] >= 3
+                    assert counts["ADSB_VEHICLE"] == 0  # never on the autopilot path
+                    states = [(r.track_id, r.state) for r in gcs.reports if r.msg_type == "PAYLOAD_TRACK_REPORT"]
+                    assert (1, "new") in states and (1, "coasting") in states and (2, "lost") in states
+                    assert all(tid != 3 for tid, _ in states)  # tentative tracks are not reported
+                    assert set(gcs.vehicles()) == {1}  # 2 was lost
+                    geo = [r for r in gcs.reports if r.msg_type == "CAMERA_TRACKING_GEO_STATUS"]
+                    assert geo[0].lat_deg == pytest.approx(LAT0_DEG, abs=1e-3) and geo[-1].state == "coasting"
+                    images = [r for r in gcs.reports if r.msg_type == "CAMERA_IMAGE_CAPTURED"]
+                    assert [r.state for r in images] == [f"image {k}" for k in range(6)]
+                    assert images[0].alt_amsl_m == pytest.approx(588.0)
+                    table = gcs.table()
+                    assert "h_acc_m" in table.splitlines()[0] and any(ln.split()[0] == "1" for ln in table.splitlines())
+                    gcs.write_geojson(tmp_path / "reports.geojson")
+                    gcs.write_map(tmp_path / "map.png")
+                await map_gcs.wait_for("ADSB_VEHICLE", 2)
+                adsb = [r for r in map_gcs.reports if r.msg_type == "ADSB_VEHICLE"]
+                assert {r.track_id for r in adsb} <= {0xF00001, 0xF00002}
+        store.close()
+        assert len(read_rows(tmp_path / "session", "reports")) == sum(rig.sink.sent.values())
+
+    asyncio.run(scenario())
+    doc = json.loads((tmp_path / "reports.geojson").read_text())
+    props = [f["properties"] for f in doc["features"]]
+    assert props and all({"track_id", "t_unix_s", "h_acc_m"} <= set(p) for p in props)
+    track_props = [p for p in props if p["msg_type"] == "PAYLOAD_TRACK_REPORT"]
+    assert track_props[0]["t_unix_s"] == pytest.approx(1_765_000_000.0)
+    assert math.isclose(track_props[0]["h_acc_m"], 2.0329, rel_tol=1e-3)
+    assert (tmp_path / "map.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.slow  # a subprocess importing the whole CLI (torch): ~15 s on 2 shared cores
+def test_gcs_cli_writes_geojson_and_map(tmp_path: Path) -> None:
+    port = free_udp_port()
+    gj, png = tmp_path / "reports.geojson", tmp_path / "tracks.png"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "payload_app", "gcs", "--listen", f"udpin:127.0.0.1:{port}", "--duration", "4",
+         "--geojson", str(gj), "--map", str(png), "--refresh", "0.5"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+
+    async def send() -> None:
+        link = MavlinkLink(LinkSettings(url=f"udpout:127.0.0.1:{port}", message_rates_hz={}), dialect=D)
+        async with link:
+            sink = ReportSink(ReportSettings(report_rate_hz=10.0), link, D)
+            t0 = time.monotonic()
+            k = 0
+            while time.monotonic() - t0 < 2.0:
+                sink.on_tracks([make_track(5, north_m=2.0 * k), make_track(6, east_m=2.0 * k)], t_unix_s=time.time())
+                k += 1
+                await asyncio.sleep(0.1)
+
+    assert proc.stdout is not None
+    first = proc.stdout.readline()  # the first table: the tool is listening
+    asyncio.run(send())
+    out, err = proc.communicate(timeout=30)
+    out = first + out
+    assert proc.returncode == 0, err
+    assert "reports" in out and "lat_deg" in out
+    features = json.loads(gj.read_text())["features"]
+    track_ids = {f["properties"]["track_id"] for f in features if f["properties"]["msg_type"] == "PAYLOAD_TRACK_REPORT"}
+    assert track_ids == {5, 6}
+    assert png.stat().st_size > 1000
+
+
+def test_gcs_cli_refuses_bad_arguments() -> None:
+    from payload_app.cli import main
+
+    assert main(["gcs", "--listen", "carrier-pigeon:1", "--duration", "1"]) == 2
+    assert main(["gcs", "--listen", "udpin:127.0.0.1:14999", "--duration", "0"]) == 2
