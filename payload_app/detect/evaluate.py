@@ -248,3 +248,61 @@ def write_eval_report(
     json_path.write_text(json.dumps({**(extra or {}), **result.to_dict()}, indent=2) + "\n")
     md_path.write_text(result.to_markdown())
     return json_path, md_path
+
+
+@dataclass(frozen=True)
+class CheckpointEval:
+    """Result of :func:`evaluate_checkpoint`: metrics, which split was used, model size."""
+
+    result: EvalResult
+    split: str
+    frames: int
+    parameters: int
+
+
+def evaluate_checkpoint(
+    checkpoint: str | Path,
+    data_dir: str | Path,
+    *,
+    split: str = "test",
+    device: torch.device | str = "cpu",
+    batch_size: int = 2,
+    input_size_hw: tuple[int, int] | None = None,
+) -> CheckpointEval:
+    """Evaluate a saved detector on one split of ``data_dir``.
+
+    The split is the one the checkpoint was trained with: split files when the dataset has
+    them, else the split rule and seed stored in the checkpoint (``train_config``), so a
+    computed test split never overlaps the frames it was trained on. ``split="all"`` uses
+    every usable frame. An empty test split falls back to ``val`` (logged). The input size
+    defaults to the training one. Raises ``ValueError`` for an unknown split name.
+    """
+    from payload_app.detect.augment import build_transform
+    from payload_app.detect.checkpoint import load_checkpoint
+    from payload_app.detect.data import SPLIT_NAMES, DatasetIndex, SplitSpec, resolve_splits
+
+    if split not in (*SPLIT_NAMES, "all"):
+        raise ValueError(f"split {split!r}; allowed: {', '.join((*SPLIT_NAMES, 'all'))}")
+    loaded = load_checkpoint(checkpoint, map_location=device)
+    train_cfg = loaded.extra.get("train_config") or {}
+    spec_data = dict(train_cfg.get("split") or {})
+    if "fractions" in spec_data:
+        spec_data["fractions"] = tuple(spec_data["fractions"])
+    spec = SplitSpec(**spec_data)
+    if input_size_hw is None and train_cfg.get("input_size_hw"):
+        input_size_hw = (int(train_cfg["input_size_hw"][0]), int(train_cfg["input_size_hw"][1]))
+    index = DatasetIndex(data_dir)
+    if split == "all":
+        stems = index.stems
+    else:
+        splits = resolve_splits(index, spec)
+        stems = splits[split]
+        if not stems and split == "test":
+            log.warning("%s: the test split is empty; evaluating on val", data_dir)
+            split, stems = "val", splits["val"]
+    if not stems:
+        raise ValueError(f"{data_dir}: split {split!r} has no usable frames")
+    dataset = DetectionDataset(index, stems, build_transform(train=False, input_size_hw=input_size_hw))
+    result = evaluate_model(loaded.model, dataset, device=device, batch_size=batch_size)
+    parameters = sum(p.numel() for p in loaded.model.parameters())
+    return CheckpointEval(result, split, len(stems), parameters)

@@ -20,7 +20,7 @@ import math
 import random
 import time
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -67,6 +67,8 @@ class TrainConfig:
     optimizer steps (the cosine then spans ``min(max_iters, epochs x steps per epoch)``).
     ``input_size_hw`` resizes frames (and boxes) before the model, e.g. (160, 208) on CPU;
     None keeps the native size. ``device`` is ``auto``, ``cpu``, ``cuda`` or ``cuda:N``.
+    ``train_condition`` keeps only ``day`` or ``night`` frames (manifest tags) in the train and
+    val splits (the paper's day-only / night-only study); the test split is left whole.
     """
 
     data_dir: Path
@@ -85,6 +87,7 @@ class TrainConfig:
     grad_clip_norm: float | None = 10.0
     amp: bool = True
     input_size_hw: tuple[int, int] | None = None
+    train_condition: Literal["day", "night"] | None = None
     split: SplitSpec = field(default_factory=SplitSpec)
     normalization: NormalizationMode = "paper"
     augment: AugmentConfig = field(default_factory=AugmentConfig)
@@ -105,6 +108,10 @@ class TrainConfig:
             (self.warmup_iters >= 0, f"warmup_iters={self.warmup_iters}; must be >= 0"),
             (self.grad_clip_norm is None or self.grad_clip_norm > 0, f"grad_clip_norm={self.grad_clip_norm}"),
             (self.log_every >= 1, f"log_every={self.log_every}; must be >= 1"),
+            (
+                self.train_condition in (None, "day", "night"),
+                f"train_condition={self.train_condition!r}; allowed 'day', 'night' or none",
+            ),
         ]
         for ok, message in checks:
             if not ok:
@@ -125,6 +132,35 @@ class TrainConfig:
         data["input_size_hw"] = None if self.input_size_hw is None else list(self.input_size_hw)
         data["split"]["fractions"] = list(self.split.fractions)
         return data
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any]) -> TrainConfig:
+        """Build from primitives (a grid file's ``[schedule]``, :meth:`to_dict` output).
+
+        ``split`` and ``augment`` may be tables of :class:`SplitSpec` / :class:`AugmentConfig`
+        fields. Raises ``ValueError`` naming an unknown key and the allowed ones.
+        """
+        allowed = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - allowed)
+        if unknown:
+            raise ValueError(f"unknown training keys {unknown}; allowed: {', '.join(sorted(allowed))}")
+        values = dict(data)
+        for key, kind in (("split", SplitSpec), ("augment", AugmentConfig)):
+            if isinstance(values.get(key), Mapping):
+                sub = dict(values[key])
+                known = {f.name for f in fields(kind)}
+                bad = sorted(set(sub) - known)
+                if bad:
+                    raise ValueError(f"unknown {key} keys {bad}; allowed: {', '.join(sorted(known))}")
+                if "fractions" in sub:
+                    sub["fractions"] = tuple(sub["fractions"])
+                values[key] = kind(**sub)
+        for key in ("data_dir", "out_dir", "resume"):
+            if values.get(key) is not None:
+                values[key] = Path(values[key])
+        if values.get("input_size_hw") is not None:
+            values["input_size_hw"] = tuple(values["input_size_hw"])
+        return cls(**values)
 
 
 @dataclass(frozen=True)
@@ -244,6 +280,9 @@ def _train(model_config: DetectorConfig, cfg: TrainConfig, ctx: ddp.DistContext,
         out.mkdir(parents=True, exist_ok=True)
     index = DatasetIndex(cfg.data_dir)
     splits = resolve_splits(index, cfg.split)
+    if cfg.train_condition is not None:
+        for name in ("train", "val"):
+            splits[name] = [s for s in splits[name] if index.records[s].condition == cfg.train_condition]
     if not splits["train"]:
         raise TrainingError(f"{cfg.data_dir}: the training split is empty ({index.report().summary(5)})")
     progress = _Progress()
@@ -478,9 +517,14 @@ def _train(model_config: DetectorConfig, cfg: TrainConfig, ctx: ddp.DistContext,
 
 
 def tiny_cpu_config(**overrides: Any) -> DetectorConfig:
-    """A seconds-per-step model for tests and CPU smoke runs (``mit_tiny``, 16-ch FPN, few proposals)."""
-    base: dict[str, Any] = dict(
-        backbone="mit_tiny",
+    """A ~1.8 M-parameter model at well under 0.1 s a step on small inputs, for tests and smoke runs.
+
+    The ``test_tiny`` preset with a 16-channel FPN and 50 training proposals (it learns the
+    toy data in a dozen steps; the preset's 20 proposals learn more slowly).
+    """
+    from payload_app.detect.presets import preset
+
+    tuned: dict[str, Any] = dict(
         fpn_channels=16,
         box_head_dim=32,
         drop_path_rate=0.0,
@@ -488,10 +532,10 @@ def tiny_cpu_config(**overrides: Any) -> DetectorConfig:
         rpn_post_nms_top_n_train=50,
         rpn_pre_nms_top_n_test=100,
         rpn_post_nms_top_n_test=50,
-        box_batch_size_per_image=32,
+        box_detections_per_img=100,
+        min_score=0.05,
     )
-    base.update(overrides)
-    return DetectorConfig.from_dict(base)
+    return DetectorConfig.from_dict(preset("test_tiny", **{**tuned, **overrides}))
 
 
 def with_overrides(cfg: TrainConfig, **changes: Any) -> TrainConfig:
