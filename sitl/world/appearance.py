@@ -1,0 +1,125 @@
+"""How things look: illumination per time of day (visible light) and apparent temperatures (LWIR).
+
+Visible: scene radiance = reflectance (linear, 0..1) x light; the camera multiplies by its gain,
+adds noise and applies an sRGB-like gamma. At night sunlight is gone: only a faint ambient, the
+street-light pools and vehicle lamps remain, at high gain (noisy).
+
+Thermal: every surface gets an *apparent* temperature in degrees C (what a radiometric LWIR
+camera reports, emissivity and sky reflection folded in): asphalt stays warm after sunset, roofs
+and car bodies radiate to the cold sky at night, glass mirrors the sky (cold), running engines
+and exhausts are hot and cool exponentially after the engine stops.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+TIMES_OF_DAY: tuple[str, ...] = ("day", "dusk", "night")
+
+
+@dataclass(frozen=True)
+class Illumination:
+    """Visible-light conditions of one time of day.
+
+    ``scene_light`` scales reflectance to radiance (1 = daylight); ``gain`` is the camera's
+    exposure gain (auto exposure runs out of range at night); ``exposure_s`` sets motion blur;
+    ``lamps`` scales street lights and vehicle lamps (0 in daylight).
+    """
+
+    name: str
+    scene_light: float
+    gain: float
+    exposure_s: float
+    lamps: float
+    sky_rgb: tuple[float, float, float]
+    ambient_c: float
+
+
+ILLUMINATION: dict[str, Illumination] = {
+    "day": Illumination("day", 1.0, 1.0, 0.002, 0.0, (0.60, 0.72, 0.90), 24.0),
+    "dusk": Illumination("dusk", 0.16, 2.2, 0.012, 0.6, (0.35, 0.25, 0.30), 18.0),
+    "night": Illumination("night", 0.003, 6.0, 0.03, 1.0, (0.01, 0.01, 0.02), 11.0),
+}
+
+
+def illumination(time_of_day: str) -> Illumination:
+    try:
+        return ILLUMINATION[time_of_day]
+    except KeyError:
+        raise ValueError(f"time_of_day {time_of_day!r} is unknown; allowed: {', '.join(TIMES_OF_DAY)}") from None
+
+
+# Ground materials of the orthographic rasters (uint8 ids).
+GRASS, ASPHALT, CONCRETE, PAINT, SOIL, LOT = 0, 1, 2, 3, 4, 5
+GROUND_TEMP_C: dict[str, tuple[float, ...]] = {
+    #        grass asphalt concrete paint soil  lot
+    "day": (27.0, 43.0, 36.0, 38.0, 33.0, 45.0),
+    "dusk": (18.0, 29.0, 25.0, 26.0, 21.0, 30.0),
+    "night": (8.0, 16.5, 14.0, 14.0, 10.0, 16.0),
+}
+SHADOW_COOLING_C = {"day": 9.0, "dusk": 2.0, "night": 0.0}
+
+ENGINE_TAU_S = 1200.0
+EXHAUST_TAU_S = 300.0
+
+
+def building_temp_c(time_of_day: str, roof_dark: bool) -> tuple[float, float]:
+    """(roof, wall) apparent temperature of a building."""
+    roof = {"day": (52.0, 38.0), "dusk": (24.0, 19.0), "night": (4.0, 3.0)}[time_of_day]
+    wall = {"day": 31.0, "dusk": 22.0, "night": 14.0}[time_of_day]
+    return (roof[0] if roof_dark else roof[1]), wall
+
+
+def clutter_temp_c(material: str, time_of_day: str, rng_value: float) -> float:
+    """Apparent temperature of hot clutter (``unit``, ``pipe``, ``hotbox``); ``rng_value`` in [0, 1)."""
+    ambient = ILLUMINATION[time_of_day].ambient_c
+    if material == "unit":
+        return ambient + 18.0 + 22.0 * rng_value
+    if material == "pipe":
+        return 50.0 + 25.0 * rng_value
+    if material == "hotbox":
+        return ambient + 15.0 + 25.0 * rng_value
+    return ambient
+
+
+def tree_temp_c(time_of_day: str) -> float:
+    return {"day": 24.0, "dusk": 18.0, "night": 10.0}[time_of_day]
+
+
+def paint_temp_c(time_of_day: str, paint_rgb: tuple[float, float, float]) -> float:
+    """Body panels: sun-heated by day (dark paint more), below ambient at night (sky cooling)."""
+    darkness = 1.0 - (paint_rgb[0] + paint_rgb[1] + paint_rgb[2]) / 3.0
+    if time_of_day == "day":
+        return 30.0 + 22.0 * darkness
+    if time_of_day == "dusk":
+        return 18.0 + 3.0 * darkness
+    return 6.0
+
+
+def glass_temp_c(time_of_day: str) -> float:
+    """Windows reflect the cold sky in LWIR."""
+    return {"day": 12.0, "dusk": 5.0, "night": -6.0}[time_of_day]
+
+
+def vehicle_part_temp_c(role: str, time_of_day: str, paint_rgb: tuple[float, float, float],
+                        engine_off_s: float) -> float:
+    """Apparent temperature of a vehicle part (see :class:`sitl.world.vehicles.Part` roles)."""
+    body = paint_temp_c(time_of_day, paint_rgb)
+    ambient = ILLUMINATION[time_of_day].ambient_c
+    running = engine_off_s <= 0.0
+    if role == "engine":
+        heat = 38.0 if running else 38.0 * float(np.exp(-engine_off_s / ENGINE_TAU_S))
+        return body + heat
+    if role == "exhaust":
+        heat = 95.0 if running else 95.0 * float(np.exp(-engine_off_s / EXHAUST_TAU_S))
+        return ambient + heat
+    if role == "glass":
+        cabin = 6.0 if running else 6.0 * float(np.exp(-engine_off_s / ENGINE_TAU_S))
+        return glass_temp_c(time_of_day) + cabin
+    if role == "cargo":
+        return ambient + {"day": 9.0, "dusk": 1.0, "night": -3.0}[time_of_day]
+    if role == "unit":
+        return ambient + (12.0 if running else 0.0)
+    return body

@@ -1,0 +1,84 @@
+"""Where the dataset writer's camera is: random passes over the world, or a scenario's true flight.
+
+A :class:`CameraPath` yields, per dataset sequence, a pose function ``pose_at(t_s)`` (the pose
+must be known inside the exposure / event window around each frame time) and the sim times of
+the sequence's frames.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from payload_app.geo.camera import CameraModel
+from sitl.world.poses import random_pass
+from sitl.world.rasterize import CameraPose, PoseAt
+from sitl.world.world import World
+
+
+@dataclass(frozen=True)
+class SequencePlan:
+    """One contiguous block of dataset frames: pose function, frame times (s) and time of day."""
+
+    index: int
+    pose_at: PoseAt
+    times_s: tuple[float, ...]
+    time_of_day: str
+
+
+def times_of_day(n_sequences: int, night_fraction: float, dusk_fraction: float, rng: np.random.Generator) -> list[str]:
+    """Exactly ``round(n * night_fraction)`` night sequences, about ``dusk_fraction`` of the rest dusk."""
+    if not 0.0 <= night_fraction <= 1.0:
+        raise ValueError(f"night_fraction = {night_fraction}: allowed range is [0, 1]")
+    n_night = round(n_sequences * night_fraction)
+    n_dusk = round((n_sequences - n_night) * dusk_fraction)
+    tods = ["night"] * n_night + ["dusk"] * n_dusk + ["day"] * (n_sequences - n_night - n_dusk)
+    return [tods[i] for i in rng.permutation(n_sequences)]
+
+
+def random_passes(world: World, n_frames: int, seq_len: int, frame_interval_s: float, tods: Sequence[str],
+                  seed: int) -> list[SequencePlan]:
+    """Passes at 60-150 m, 0-30 deg off nadir, random headings, centred near streets."""
+    plans = []
+    horizon = world.settings.traffic.horizon_s
+    edges = world.roads.edges
+    n_seq = len(tods)
+    for s in range(n_seq):
+        rng = np.random.default_rng([seed, 2001, s])
+        n = min(seq_len, n_frames - s * seq_len)
+        duration = max(n - 1, 0) * frame_interval_s
+        t0 = float(rng.uniform(30.0, max(horizon - duration - 30.0, 31.0)))
+        edge = edges[int(rng.integers(len(edges)))]
+        k = int(rng.integers(len(edge.centre_ne_m) - 1))
+        f = float(rng.random())
+        centre = edge.centre_ne_m[k] * (1 - f) + edge.centre_ne_m[k + 1] * f + rng.normal(0, 25.0, 2)
+        fp = random_pass(rng, world.settings.size_m, t0, duration, centre_ne_m=centre)
+        plans.append(SequencePlan(s, fp.pose_at, tuple(t0 + j * frame_interval_s for j in range(n)), tods[s]))
+    return plans
+
+
+def trajectory_passes(trajectory: object, camera: CameraModel, n_frames: int, seq_len: int, tods: Sequence[str],
+                      min_alt_m: float = 30.0) -> list[SequencePlan]:
+    """Frames evenly spread over the part of a scenario's true flight above ``min_alt_m``.
+
+    ``trajectory`` is a :class:`sitl.autopilot.trajectory.Trajectory` (``duration_s`` and
+    ``state_at(t_s)`` returning ``pos_ned_m`` and ``q_ned_frd``); the camera pose adds the mount
+    lever arm of ``camera``.
+    """
+    duration = float(getattr(trajectory, "duration_s"))  # noqa: B009
+    grid = np.arange(0.0, duration, 0.1)
+    states = [trajectory.state_at(float(t)) for t in grid]  # type: ignore[attr-defined]
+    airborne = grid[[-s.pos_ned_m[2] >= min_alt_m for s in states]]
+    if airborne.size == 0:
+        raise ValueError(f"the scenario never flies above {min_alt_m} m; no frames to render")
+    times = np.linspace(airborne[0], airborne[-1], n_frames)
+
+    def pose_at(t_s: float) -> CameraPose:
+        st = trajectory.state_at(t_s)  # type: ignore[attr-defined]
+        pos = camera.camera_position_ned(st.pos_ned_m, st.q_ned_frd)
+        return CameraPose(tuple(float(x) for x in pos), tuple(st.q_ned_frd))  # type: ignore[arg-type]
+
+    return [SequencePlan(s, pose_at, tuple(float(t) for t in times[s * seq_len:(s + 1) * seq_len]), tods[s])
+            for s in range(len(tods))]

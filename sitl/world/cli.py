@@ -1,0 +1,97 @@
+"""``payload-app dataset synth`` and ``payload-app dataset preview``."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+from payload_app.geo.frames import GeoOrigin
+from payload_app.geo.geolocate import build_camera
+from payload_app.geo.settings import GeoSettings
+from sitl.world.dataset import write_dataset
+from sitl.world.preview import write_preview
+from sitl.world.renderer import Renderer
+from sitl.world.settings import WorldSettings
+from sitl.world.world import World
+
+log = logging.getLogger(__name__)
+
+
+def _synth(args: argparse.Namespace) -> int:
+    trajectory = None
+    if args.scenario is not None:
+        from sitl.autopilot.trajectory import Trajectory
+        from sitl.scenario import ScenarioError, load_scenario
+
+        try:
+            scenario = load_scenario(args.scenario)
+        except ScenarioError as exc:
+            log.error("%s", exc)
+            return 2
+        settings = scenario.world.model_copy(update={"seed": args.seed})
+        origin = GeoOrigin(scenario.origin.lat_deg, scenario.origin.lon_deg, scenario.origin.alt_amsl_m)
+        world = World(settings, origin)
+        trajectory = Trajectory(scenario, seed=args.seed)
+    else:
+        world = World(WorldSettings(seed=args.seed))
+    renderer = Renderer(world, build_camera(GeoSettings()))
+    try:
+        summary = write_dataset(
+            args.out, args.frames, renderer, seed=args.seed, night_fraction=args.night_fraction,
+            seq_len=args.seq_len, trajectory=trajectory, workers=args.workers, progress=not args.no_progress,
+        )
+    except ValueError as exc:
+        log.error("%s", exc)
+        return 2
+    print(f"wrote {summary.frames} frames ({summary.night_frames} night, {summary.boxes} boxes) to {summary.out_dir} "
+          f"in {summary.wall_s:.1f} s: {summary.frames_per_s:.1f} frames/s wall, "
+          f"{summary.frames / max(summary.cpu_s, 1e-9):.1f} frames per CPU-second")
+    return 0
+
+
+def _preview(args: argparse.Namespace) -> int:
+    out = args.out or Path(args.dir) / "preview.png"
+    try:
+        path = write_preview(args.dir, out, args.frames)
+    except (ValueError, OSError) as exc:
+        log.error("%s", exc)
+        return 2
+    print(f"wrote {path}")
+    return 0
+
+
+def _fraction(text: str) -> float:
+    value = float(text)
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"{value} is outside [0, 1]")
+    return value
+
+
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} must be >= 1")
+    return value
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("dataset", help="synthetic tri-modal datasets: write and preview")
+    dsub = p.add_subparsers(dest="dataset_command", metavar="ACTION", required=True)
+
+    s = dsub.add_parser("synth", help="render a synthetic dataset in the paper's layout")
+    s.add_argument("--out", type=Path, required=True, help="output directory")
+    s.add_argument("--frames", type=_positive, required=True, help="number of frames")
+    s.add_argument("--seed", type=int, default=0, help="world and sampling seed (same seed: same bytes)")
+    s.add_argument("--night-fraction", type=_fraction, default=0.39, help="fraction of night sequences (paper 0.39)")
+    s.add_argument("--scenario", type=Path, default=None, help="fly the scenario's true trajectory instead")
+    s.add_argument("--seq-len", type=_positive, default=20, help="frames per sequence (split unit)")
+    s.add_argument("--workers", type=_positive, default=1, help="render processes")
+    s.add_argument("--no-progress", action="store_true", help="no progress bar")
+    s.set_defaults(handler=_synth)
+
+    v = dsub.add_parser("preview", help="PNG mosaic of RGB, thermal and event with boxes")
+    v.add_argument("dir", type=Path, help="dataset directory")
+    v.add_argument("--out", type=Path, default=None, help="PNG file (default DIR/preview.png)")
+    v.add_argument("--frames", type=_positive, default=8, help="frames in the mosaic")
+    v.set_defaults(handler=_preview)

@@ -1,0 +1,249 @@
+"""One render pass: the ground by ray casting into the ortho rasters, then the solids by painter's order.
+
+Ground: every pixel's ray (from the payload's own :class:`~payload_app.geo.camera.CameraModel`)
+meets the terrain; the hit points index the orthographic rasters through ``cv2.remap``. Solids:
+all vertices are projected in one call of ``CameraModel.project_ned``; each prism is filled as
+its silhouette (convex hull of its 2K vertices, side colour) and then its top face, far objects
+first. Outputs are linear radiance (H, W, 3) float32, and for a full pass also the apparent
+temperature (H, W) float32 in degrees C and an id buffer (H, W) int32 (vehicle id + 1, 0 else).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from payload_app.geo.camera import CameraModel
+from sitl.world import appearance as ap
+from sitl.world.ortho import LUMA_WEIGHTS, OrthoRasters
+from sitl.world.scene import LightPool, SceneObject, static_objects, vehicle_object
+from sitl.world.traffic import VehiclePose
+from sitl.world.world import World
+
+SHIFT = 3
+SCALE = float(1 << SHIFT)
+SIDE_SHADE = 0.62
+SKY_TEMP_C = -30.0
+
+
+@dataclass(frozen=True)
+class CameraPose:
+    """Where the camera is: ``pos_ned_m`` (camera position, local NED metres of the world origin)
+    and the vehicle attitude ``q_ned_frd`` (w, x, y, z), or a gimbal's ``gimbal_q_ned_cam``
+    (camera FRD -> NED) that replaces mount and attitude, as in :class:`CameraModel`."""
+
+    pos_ned_m: tuple[float, float, float]
+    q_ned_frd: tuple[float, float, float, float]
+    gimbal_q_ned_cam: tuple[float, float, float, float] | None = None
+
+
+PoseAt = Callable[[float], CameraPose]
+"""Camera pose as a function of sim time ``t_s`` (needed inside the exposure / event window)."""
+
+
+@dataclass(eq=False)
+class PassResult:
+    """Buffers of one pass (see module doc); ``silhouettes`` maps vehicle id -> (M, 2) projected vertices."""
+
+    radiance: np.ndarray
+    ground_ned_m: np.ndarray
+    temperature_c: np.ndarray | None = None
+    ids: np.ndarray | None = None
+    silhouettes: dict[int, np.ndarray] = field(default_factory=dict)
+
+
+class Rasterizer:
+    """Draws ``world`` as seen by ``camera``; static solids are cached per time of day."""
+
+    def __init__(self, world: World, camera: CameraModel, rasters: OrthoRasters) -> None:
+        self.world = world
+        self.camera = camera
+        self.rasters = rasters
+        self._static: dict[str, tuple[list[SceneObject], np.ndarray]] = {}
+
+    def static_for(self, time_of_day: str) -> tuple[list[SceneObject], np.ndarray]:
+        if time_of_day not in self._static:
+            objs = static_objects(self.world, time_of_day)
+            centres = np.array([o.centre_ned_m for o in objs]).reshape(-1, 3)
+            self._static[time_of_day] = (objs, centres)
+        return self._static[time_of_day]
+
+    def _sample(self, raster: np.ndarray, res_m: float, ne: np.ndarray) -> np.ndarray:
+        px = self.rasters.to_px(ne, res_m)
+        c = np.clip(np.round(px[..., 0]).astype(int), 0, raster.shape[1] - 1)
+        r = np.clip(np.round(px[..., 1]).astype(int), 0, raster.shape[0] - 1)
+        return raster[r, c]
+
+    def _ground_hits(self, pos: np.ndarray, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(H, W) float32 north and east of each pixel's ground hit, and its validity (below horizon)."""
+        if self.world.terrain.is_flat:
+            rd = rays[..., 2]
+            valid = rd > 1e-6
+            t = np.float32(-pos[2]) / np.where(valid, rd, np.float32(1.0))
+            valid &= t > 0
+            t = np.where(valid, t, np.float32(0.0))
+            return np.float32(pos[0]) + t * rays[..., 0], np.float32(pos[1]) + t * rays[..., 1], valid
+        h, w = rays.shape[:2]
+        pts = self.world.terrain.intersect(pos, rays.reshape(-1, 3))
+        valid = np.isfinite(pts[:, 0])
+        pts[~valid] = 0.0
+        pts = pts.astype(np.float32)
+        return pts[:, 0].reshape(h, w), pts[:, 1].reshape(h, w), valid.reshape(h, w)
+
+    @staticmethod
+    def _view_bounds(north: np.ndarray, east: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """North/east bounding box (lo, hi) of the ground seen, from the image border, plus a margin."""
+        border = np.concatenate([
+            np.stack([north[0], east[0], valid[0]], 1), np.stack([north[-1], east[-1], valid[-1]], 1),
+            np.stack([north[:, 0], east[:, 0], valid[:, 0]], 1), np.stack([north[:, -1], east[:, -1], valid[:, -1]], 1),
+        ])
+        ok = border[border[:, 2] > 0, :2]
+        if not len(ok):
+            return np.zeros(2), np.zeros(2)
+        return ok.min(axis=0) - 40.0, ok.max(axis=0) + 40.0
+
+    def render_pass(self, pose: CameraPose, vehicles: list[VehiclePose], time_of_day: str, full: bool) -> PassResult:
+        """Render the scene with ``vehicles`` at their poses.
+
+        ``full``: linear RGB radiance (H, W, 3) plus temperature and ids; else only the
+        luminance (H, W) (event-camera sub-frames).
+        """
+        cam, ras = self.camera, self.rasters
+        illum = ap.illumination(time_of_day)
+        h, w = cam.intrinsics.height_px, cam.intrinsics.width_px
+        pos = np.asarray(pose.pos_ned_m, dtype=np.float64)
+        rays = cam.grid_rays_ned(pose.q_ned_frd, pose.gimbal_q_ned_cam)
+        north, east, valid = self._ground_hits(pos, rays)
+        # level of detail from the ground sampling distance at the image centre
+        cy, cx = h // 2, w // 2
+        gsd = float(np.hypot(north[cy, cx + 1] - north[cy, cx], east[cy, cx + 1] - east[cy, cx]))
+        res = ras.res_m
+        far = gsd > 1.6 * res
+        if full:
+            albedo_src, albedo_res = (ras.albedo_half, 2 * res) if far else (ras.albedo, res)
+        else:
+            albedo_src, albedo_res = (ras.luma_half, 2 * res) if far else (ras.luma, res)
+        half = np.float32(ras.half_m)
+        map_x = (east + half) * np.float32(1 / albedo_res) - np.float32(0.5)
+        map_y = (half - north) * np.float32(1 / albedo_res) - np.float32(0.5)
+        albedo = cv2.remap(albedo_src, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+        albedo = albedo.astype(np.float32) * np.float32(1 / 255)
+        map2_x = (east + half) * np.float32(0.5 / res) - np.float32(0.5)
+        map2_y = (half - north) * np.float32(0.5 / res) - np.float32(0.5)
+        light = np.full((h, w), illum.scene_light, np.float32)
+        if time_of_day == "day":
+            shadow = cv2.remap(ras.shadow, map2_x, map2_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+            light *= 1.0 - 0.72 * shadow
+        if illum.lamps > 0:
+            lamps = cv2.remap(ras.lamps, map2_x, map2_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+            light += illum.lamps * lamps
+
+        # objects in view, far to near
+        objs, centres = self.static_for(time_of_day)
+        lo, hi = self._view_bounds(north, east, valid)
+        keep = np.flatnonzero(np.all((centres[:, :2] >= lo) & (centres[:, :2] <= hi), axis=1))
+        drawn: list[SceneObject] = [objs[i] for i in keep]
+        pools: list[LightPool] = []
+        for p in vehicles:
+            if lo[0] - 10 <= p.north_m <= hi[0] + 10 and lo[1] - 10 <= p.east_m <= hi[1] + 10:
+                under = float(self.world.ground_down_m(p.north_m, p.east_m))
+                obj, pool = vehicle_object(self.world.spec(p.vehicle_id), p, under, time_of_day, illum.lamps)
+                drawn.append(obj)
+                pools.extend(pool)
+        if pools:
+            pool_buf = np.zeros((h, w), np.float32)
+            verts = np.concatenate([pl.polygon_ned_m for pl in pools])
+            uv, _ = cam.project_ned(verts, pos, pose.q_ned_frd, pose.gimbal_q_ned_cam)
+            for k, pl in enumerate(pools):
+                q = uv[4 * k: 4 * k + 4]
+                if np.isfinite(q).all():
+                    cv2.fillConvexPoly(pool_buf, _fixed(q), float(pl.irradiance), cv2.LINE_AA, SHIFT)
+            light += pool_buf
+        radiance = albedo * (light[..., None] if full else light)
+        sky = ~valid
+        if sky.any():
+            sky_rgb = np.array(illum.sky_rgb, np.float32) * max(illum.scene_light, 0.02)
+            radiance[sky] = sky_rgb if full else float(sky_rgb @ LUMA_WEIGHTS)
+
+        temperature = ids = None
+        if full:
+            temp_src = ras.temperature(time_of_day)
+            temperature = cv2.remap(temp_src, map2_x, map2_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+            temperature[sky] = SKY_TEMP_C
+            ids = np.zeros((h, w), np.int32)
+        ground = np.empty((0, 0, 3), np.float32)
+        if full:
+            down = self.world.ground_down_m(north, east) if not self.world.terrain.is_flat else np.zeros_like(north)
+            ground = np.stack([north, east, down.astype(np.float32)], axis=-1)
+            ground[~valid] = np.nan
+        result = PassResult(radiance, ground, temperature, ids)
+        self._draw_objects(drawn, pose, time_of_day, result)
+        return result
+
+    def _draw_objects(self, drawn: list[SceneObject], pose: CameraPose, time_of_day: str, out: PassResult) -> None:
+        if not drawn:
+            return
+        cam, ras = self.camera, self.rasters
+        illum = ap.illumination(time_of_day)
+        luma = out.radiance.ndim == 2
+        pos = np.asarray(pose.pos_ned_m, dtype=np.float64)
+        centres = np.array([o.centre_ned_m for o in drawn])
+        order = np.argsort(-np.linalg.norm(centres - pos, axis=1), kind="stable")
+        verts = np.concatenate([s.verts_ned_m for o in drawn for s in o.solids])
+        uv, _ = cam.project_ned(verts, pos, pose.q_ned_frd, pose.gimbal_q_ned_cam)
+        starts = np.cumsum([0] + [len(s.verts_ned_m) for o in drawn for s in o.solids])
+        bad = ~np.isfinite(uv).all(axis=1)
+        bad[~bad] = np.abs(uv[~bad]).max(axis=1) > 1e5
+        bad_cum = np.concatenate([[0], np.cumsum(bad)])
+        solid_bad = (bad_cum[starts[1:]] - bad_cum[starts[:-1]]) > 0
+        fixed_all = np.round(np.nan_to_num(uv) * SCALE).astype(np.int32)
+        first_solid = np.cumsum([0] + [len(o.solids) for o in drawn])
+        # light on each object: scene light, daytime shadow and street lamps at its position
+        light = np.full(len(drawn), illum.scene_light, np.float32)
+        if time_of_day == "day":
+            light *= 1.0 - 0.72 * self._sample(ras.shadow, 2 * ras.res_m, centres[:, :2])
+        if illum.lamps > 0:
+            light += illum.lamps * self._sample(ras.lamps, 2 * ras.res_m, centres[:, :2])
+        for i in order:
+            obj = drawn[i]
+            label_value = obj.label + 1 if obj.label >= 0 else 0
+            hull_pts = []
+            for j, solid in enumerate(obj.solids):
+                k = first_solid[i] + j
+                if solid_bad[k]:
+                    continue
+                q = uv[starts[k]: starts[k + 1]]
+                fixed = fixed_all[starts[k]: starts[k + 1]]
+                hull = cv2.convexHull(fixed)
+                top = fixed[len(fixed) // 2:]
+                gain = 1.0 if solid.emissive else float(light[i])
+                side_gain = gain if solid.emissive else gain * SIDE_SHADE
+                if luma:
+                    top_rgb: tuple[float, ...] = (gain * _luma(solid.top_rgb),)
+                    side_rgb: tuple[float, ...] = (side_gain * _luma(solid.side_rgb),)
+                else:
+                    top_rgb = tuple(c * gain for c in solid.top_rgb)
+                    side_rgb = tuple(c * side_gain for c in solid.side_rgb)
+                cv2.fillConvexPoly(out.radiance, hull, side_rgb, cv2.LINE_8, SHIFT)
+                cv2.fillConvexPoly(out.radiance, top, top_rgb, cv2.LINE_8, SHIFT)
+                if out.temperature_c is not None:
+                    cv2.fillConvexPoly(out.temperature_c, hull, float(solid.side_temp_c), cv2.LINE_8, SHIFT)
+                    cv2.fillConvexPoly(out.temperature_c, top, float(solid.top_temp_c), cv2.LINE_8, SHIFT)
+                if out.ids is not None:
+                    cv2.fillConvexPoly(out.ids, hull, label_value, cv2.LINE_8, SHIFT)
+                if obj.label >= 0 and not solid.emissive:
+                    hull_pts.append(q)
+            if obj.label >= 0 and hull_pts:
+                out.silhouettes[obj.label] = np.concatenate(hull_pts)
+
+
+def _luma(rgb: tuple[float, float, float]) -> float:
+    return 0.2126 * rgb[0] + 0.7152 * rgb[1] + 0.0722 * rgb[2]
+
+
+def _fixed(uv: np.ndarray) -> np.ndarray:
+    """Float pixel coordinates -> int32 fixed point for OpenCV drawing with ``shift=SHIFT``."""
+    return np.round(uv * SCALE).astype(np.int32)

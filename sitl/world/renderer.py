@@ -1,0 +1,173 @@
+"""The tri-modal renderer: one frame time -> aligned RGB, thermal and event images plus truth.
+
+For a frame at sim time ``t_s`` the scene is rendered at ``events.substeps`` sub-times spanning
+the event window centred at ``t_s`` (the middle one, at ``t_s``, is a full pass with
+temperatures and vehicle ids). Then, as the three sensors would:
+
+* RGB: radiance x camera gain, motion blur along the image motion during the exposure,
+  a square-root tone curve (close to sRGB gamma, cheaper), noise growing with gain; uint8 (H, W, 3).
+* Thermal: apparent temperature + fixed-pattern and temporal noise (NETD), optics blur and
+  bolometer lag blur; Y16 counts in centi-kelvin (``(T + 273.15) * 100``, as radiometric
+  FLIR cores report) and 8 bits through the payload's percentile AGC.
+* Event: log-luminance change over the sub-steps (:mod:`sitl.world.event_sim`), binned with
+  the payload's encoding (128 neutral, ON brighter, OFF darker).
+
+All images are in the common plane of the camera model (301 x 391 by default).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from payload_app.geo.camera import CameraModel
+from payload_app.sensors.agc import agc_linear, percentile_limits
+from payload_app.sensors.events import EventArrays, bin_polarity
+from payload_app.types import FRAME_CHANNELS
+from sitl.world import appearance as ap
+from sitl.world.event_sim import EventSimulator
+from sitl.world.ortho import OrthoRasters
+from sitl.world.rasterize import CameraPose, PassResult, PoseAt, Rasterizer
+from sitl.world.settings import RenderSettings
+from sitl.world.truth import TruthBox, truth_boxes
+from sitl.world.world import World
+
+LUMA = np.array([0.2126, 0.7152, 0.0722], np.float32)
+BOLOMETER_LAG_S = 0.008
+
+
+@dataclass(frozen=True, eq=False)
+class RenderedFrame:
+    """One tri-modal frame at sim time ``t_s``.
+
+    ``rgb`` (H, W, 3) uint8; ``thermal_counts`` (H, W) uint16 centi-kelvin; ``thermal`` (H, W)
+    uint8 after AGC; ``event`` (H, W) uint8 polarity frame of ``events``; ``truth`` every vehicle
+    drawn; ``pose`` the camera pose at ``t_s``.
+    """
+
+    t_s: float
+    time_of_day: str
+    rgb: np.ndarray
+    thermal_counts: np.ndarray
+    thermal: np.ndarray
+    event: np.ndarray
+    events: EventArrays
+    truth: tuple[TruthBox, ...]
+    pose: CameraPose
+
+    def stacked(self) -> np.ndarray:
+        """The paper's 5-channel array (H, W, 5) uint8: RGB 0-2, thermal 3, event 4."""
+        out = np.empty((*self.rgb.shape[:2], FRAME_CHANNELS), np.uint8)
+        out[..., :3] = self.rgb
+        out[..., 3] = self.thermal
+        out[..., 4] = self.event
+        return out
+
+
+def _line_kernel(d_px: np.ndarray) -> np.ndarray | None:
+    length = float(np.hypot(*d_px))
+    if length < 0.4:
+        return None
+    half = int(np.ceil(length / 2)) + 1
+    k = np.zeros((2 * half + 1, 2 * half + 1), np.float32)
+    c = np.array([half, half], float)
+    a, b = np.round((c - d_px / 2) * 8).astype(int), np.round((c + d_px / 2) * 8).astype(int)
+    cv2.line(k, (int(a[0]), int(a[1])), (int(b[0]), int(b[1])), 1.0, 1, cv2.LINE_AA, 3)
+    return k / max(float(k.sum()), 1e-9)
+
+
+class Renderer:
+    """Renders ``world`` through ``camera``; deterministic given the ``rng`` passed to :meth:`render`."""
+
+    def __init__(self, world: World, camera: CameraModel, settings: RenderSettings | None = None,
+                 rasters: OrthoRasters | None = None) -> None:
+        self.world = world
+        self.camera = camera
+        self.settings = settings or world.settings.render
+        self.rasters = rasters or OrthoRasters(world, self.settings.raster_m_px)
+        self.rasterizer = Rasterizer(world, camera, self.rasters)
+        shape = (camera.intrinsics.height_px, camera.intrinsics.width_px)
+        self.shape_hw = shape
+        self.events = EventSimulator(self.settings.events, shape, world.settings.seed)
+        fpn_rng = np.random.default_rng([world.settings.seed, 12])
+        self._thermal_fpn = (0.12 * fpn_rng.standard_normal(shape[1])[None, :]
+                             + 0.05 * fpn_rng.standard_normal(shape)).astype(np.float32)
+
+    def with_camera(self, camera: CameraModel) -> Renderer:
+        """A renderer sharing this one's world rasters, for another camera model."""
+        return Renderer(self.world, camera, self.settings, self.rasters)
+
+    def sub_times_s(self, t_s: float) -> np.ndarray:
+        es = self.settings.events
+        return t_s - es.window_s / 2 + np.arange(es.substeps) * (es.window_s / (es.substeps - 1))
+
+    def render(self, pose_at: PoseAt, t_s: float, time_of_day: str, rng: np.random.Generator) -> RenderedFrame:
+        """Render the frame at sim time ``t_s`` (the camera pose comes from ``pose_at``)."""
+        illum = ap.illumination(time_of_day)
+        times = self.sub_times_s(t_s)
+        mid = len(times) // 2 if len(times) % 2 else -1
+        vehicles = self.world.vehicles_at(t_s)
+        passes: list[PassResult] = []
+        for k, t in enumerate(times):
+            moved = [v.advanced(float(t) - t_s) for v in vehicles]
+            passes.append(self.rasterizer.render_pass(pose_at(float(t)), moved, time_of_day, full=(k == mid)))
+        full = passes[mid] if mid >= 0 else self.rasterizer.render_pass(pose_at(t_s), vehicles, time_of_day, True)
+        pose = pose_at(t_s)
+        assert full.temperature_c is not None and full.ids is not None
+
+        log_frames = [self.events.log_intensity(p.radiance @ LUMA if p.radiance.ndim == 3 else p.radiance)
+                      for p in passes]
+        times_us = np.round(times * 1e6).astype(np.int64)
+        events = self.events.simulate(log_frames, times_us, rng, darkness=1.0 - min(illum.scene_light * 4, 1.0))
+        event = bin_polarity(events, self.shape_hw)
+
+        rgb = self._rgb(full, pose_at, t_s, illum, rng)
+        counts = self._thermal_counts(full, pose_at, t_s, rng)
+        agc = self.settings.agc
+        low, high = percentile_limits(counts, agc.low_percentile, agc.high_percentile)
+        thermal = agc_linear(counts, low, high, agc.min_span_counts)
+
+        truths = {tr.vehicle_id: tr for tr in self.world.truth_at(t_s, set(full.silhouettes))}
+        boxes = truth_boxes(full.ids, full.silhouettes, truths, self.settings.min_visible_px,
+                            self.settings.max_occlusion)
+        return RenderedFrame(t_s, time_of_day, rgb, counts, thermal, event, events, tuple(boxes), pose)
+
+    def image_motion_px(self, pose_at: PoseAt, t_s: float, span_s: float, ground_ned_m: np.ndarray) -> np.ndarray:
+        """Image displacement (du, dv) of the ground point at the image centre over ``span_s``."""
+        h, w = self.shape_hw
+        point = ground_ned_m[h // 2, w // 2]
+        if not np.isfinite(point).all() or span_s <= 0:
+            return np.zeros(2)
+        uv = []
+        for t in (t_s - span_s / 2, t_s + span_s / 2):
+            p = pose_at(t)
+            q, _ = self.camera.project_ned(point[None], p.pos_ned_m, p.q_ned_frd, p.gimbal_q_ned_cam)
+            uv.append(q[0])
+        d = uv[1] - uv[0]
+        return d if np.isfinite(d).all() else np.zeros(2)
+
+    def _rgb(self, full: PassResult, pose_at: PoseAt, t_s: float, illum: ap.Illumination,
+             rng: np.random.Generator) -> np.ndarray:
+        lin: np.ndarray = full.radiance * np.float32(illum.gain)
+        if self.settings.motion_blur:
+            kernel = _line_kernel(self.image_motion_px(pose_at, t_s, illum.exposure_s, full.ground_ned_m))
+            if kernel is not None:
+                lin = cv2.filter2D(lin, -1, kernel, borderType=cv2.BORDER_REFLECT)
+        img = np.sqrt(np.clip(lin, 0.0, 1.0)) * np.float32(255.0)
+        sigma = self.settings.rgb_noise_sigma * float(np.sqrt(illum.gain))
+        img += rng.standard_normal(img.shape, dtype=np.float32) * np.float32(sigma)
+        return np.clip(img + 0.5, 0, 255).astype(np.uint8)
+
+    def _thermal_counts(self, full: PassResult, pose_at: PoseAt, t_s: float, rng: np.random.Generator) -> np.ndarray:
+        assert full.temperature_c is not None
+        temp: np.ndarray = full.temperature_c + self._thermal_fpn
+        if self.settings.thermal_blur_px > 0:
+            temp = cv2.GaussianBlur(temp, (0, 0), self.settings.thermal_blur_px)
+        if self.settings.motion_blur:
+            kernel = _line_kernel(self.image_motion_px(pose_at, t_s, BOLOMETER_LAG_S, full.ground_ned_m))
+            if kernel is not None:
+                temp = cv2.filter2D(temp, -1, kernel, borderType=cv2.BORDER_REFLECT)
+        temp += rng.standard_normal(temp.shape, dtype=np.float32) * np.float32(self.settings.thermal_netd_c)
+        return np.clip((temp + 273.15) * 100.0 + 0.5, 0, 65535).astype(np.uint16)

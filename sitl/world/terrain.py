@@ -1,0 +1,76 @@
+"""Ground height of the world and the intersection of rays with it.
+
+Heights are metres *up* above the origin's height; NED ``down`` of a ground point is
+``-height_m(n, e)``. The terrain is flat, a plane, or a smooth random height grid
+(bicubic interpolation of random samples) - always gentle enough for a fixed-point ray march.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.interpolate import RectBivariateSpline
+
+from sitl.world.settings import TerrainSettings
+
+
+class Terrain:
+    """``height_m(north_m, east_m)`` over a square world of side ``size_m`` centred on the origin."""
+
+    def __init__(self, settings: TerrainSettings, size_m: float, rng: np.random.Generator) -> None:
+        self.settings = settings
+        self._slope = np.tan(np.radians([settings.slope_north_deg, settings.slope_east_deg]))
+        self._spline: RectBivariateSpline | None = None
+        if settings.kind == "grid":
+            n_cells = max(4, int(np.ceil(size_m * 1.5 / settings.grid_cell_m)) + 1)
+            axis = np.linspace(-0.75 * size_m, 0.75 * size_m, n_cells)
+            heights = rng.uniform(-1.0, 1.0, (n_cells, n_cells)) * settings.grid_amplitude_m
+            self._spline = RectBivariateSpline(axis, axis, heights, kx=3, ky=3)
+
+    @property
+    def is_flat(self) -> bool:
+        return self.settings.kind == "flat" or (
+            self.settings.kind == "slope" and not self._slope.any()
+        )
+
+    def height_m(self, north_m: np.ndarray | float, east_m: np.ndarray | float) -> np.ndarray:
+        """Ground height (m, up) at the given points; output has the broadcast shape of the inputs."""
+        n = np.asarray(north_m, dtype=np.float64)
+        e = np.asarray(east_m, dtype=np.float64)
+        if self.settings.kind == "slope":
+            return n * self._slope[0] + e * self._slope[1]
+        if self._spline is not None:
+            shape = np.broadcast(n, e).shape
+            nb, eb = np.broadcast_to(n, shape).ravel(), np.broadcast_to(e, shape).ravel()
+            return np.asarray(self._spline.ev(nb, eb)).reshape(shape)
+        return np.zeros(np.broadcast(n, e).shape)
+
+    def intersect(self, origin_ned_m: np.ndarray, rays_ned: np.ndarray, iterations: int = 4) -> np.ndarray:
+        """Ground points hit by rays.
+
+        ``origin_ned_m`` (3,) is the ray origin (camera position), ``rays_ned`` (N, 3) the ray
+        directions in NED. Returns (N, 3) NED points; rays that do not point below the horizon
+        get NaN. A plane is solved exactly, a height grid by a few fixed-point iterations.
+        """
+        o = np.asarray(origin_ned_m, dtype=np.float64)
+        r = np.asarray(rays_ned, dtype=np.float64)
+        down = r[:, 2]
+        valid = down > 1e-6
+        safe_down = np.where(valid, down, 1.0)
+        if self.settings.kind == "slope":
+            # plane: d = -(a n + b e)  ->  o_d + t r_d = -a (o_n + t r_n) - b (o_e + t r_e)
+            a, b = self._slope
+            num = -(o[2] + a * o[0] + b * o[1])
+            den = r[:, 2] + a * r[:, 0] + b * r[:, 1]
+            valid &= den > 1e-6
+            t = num / np.where(valid, den, 1.0)
+        else:
+            t = (-o[2]) / safe_down  # flat ground at down = 0
+            if self._spline is not None:
+                for _ in range(iterations):
+                    pts = o + t[:, None] * r
+                    ground_down = -self.height_m(pts[:, 0], pts[:, 1])
+                    t = (ground_down - o[2]) / safe_down
+        valid &= t > 0
+        pts = o + t[:, None] * r
+        pts[~valid] = np.nan
+        return pts
