@@ -1,0 +1,75 @@
+"""Conformance: MAVSDK 4's camera client discovers and drives our camera components via a UDP hub."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from pathlib import Path
+
+import pytest
+
+from payload_app.control.parameters import ParameterTable, payload_parameters
+from payload_app.control.server import ControlServer
+from payload_app.control.settings import ControlSettings
+from payload_app.control.timed_capture import TimedCapture
+from payload_app.mavlink.link import MavlinkLink
+from payload_app.mavlink.settings import LinkSettings
+from payload_app.report.settings import ReportSettings
+from payload_app.report.sink import ReportSink
+from sitl.hub import UdpHub
+from tests.control.harness import D, WarmingDetector, free_udp_port
+from tests.report.factories import make_frame_set
+
+mavsdk_asyncio = pytest.importorskip("mavsdk.asyncio")
+camera_plugin = pytest.importorskip("mavsdk.asyncio.plugins.camera")
+
+
+async def _first_system(sdk: object, timeout_s: float) -> object:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        systems = await sdk.get_systems()  # type: ignore[attr-defined]
+        if systems:
+            return systems[0]
+        await asyncio.sleep(0.1)
+    raise TimeoutError("MAVSDK found no system")
+
+
+def test_mavsdk_discovers_cameras_reads_information_and_drives_capture(tmp_path: Path) -> None:
+    async def scenario() -> None:
+        port = free_udp_port()
+        async with UdpHub("127.0.0.1", port):
+            link = MavlinkLink(LinkSettings(url=f"udpout:127.0.0.1:{port}", message_rates_hz={}), dialect=D)
+            async with link:
+                sink = ReportSink(ReportSettings(), link, D)
+                capture = TimedCapture(lambda index, t_ns: sink.on_frame_set(make_frame_set(index)))
+                params = ParameterTable(payload_parameters(ControlSettings(), ReportSettings()), None)
+                server = ControlServer(ControlSettings(), link, D, capture=capture, detector=WarmingDetector(),
+                                       params=params, storage_dir=tmp_path,
+                                       images_captured=lambda: sink.images_captured)
+                config = mavsdk_asyncio.Configuration.create_with_component_type(
+                    mavsdk_asyncio.ComponentType.GROUND_STATION)
+                async with server, sink, mavsdk_asyncio.Mavsdk(config) as sdk:
+                    await sdk.add_any_connection(f"udpout://127.0.0.1:{port}")
+                    camera = camera_plugin.CameraAsync(await _first_system(sdk, 10.0))
+                    deadline = time.monotonic() + 10
+                    while len((cams := await camera.camera_list()).cameras) < 3:
+                        assert time.monotonic() < deadline, "MAVSDK did not list three cameras"
+                        await asyncio.sleep(0.2)
+                    models = {c.component_id: c.model_name for c in cams.cameras}
+                    assert models == {100: "RGB", 101: "Thermal LWIR", 102: "Event"}
+                    assert all(c.vendor_name == "payload_app" and c.horizontal_resolution_px == 391
+                               for c in cams.cameras)
+
+                    ok = camera_plugin.CameraResult.SUCCESS
+                    assert await camera.take_photo(100) == ok
+                    assert await camera.start_photo_interval(100, 0.25) == ok
+                    await asyncio.sleep(1.0)
+                    assert await camera.stop_photo_interval(100) == ok
+                    shots = capture.shots
+                    await asyncio.sleep(0.4)
+                    assert capture.shots == shots >= 4  # 1 single + about 4 at 4 Hz, then stopped
+                    assert await camera.start_video(101) == ok and capture.capturing
+                    assert await camera.stop_video(101) == ok and not capture.capturing
+                    assert server.counters.handler_failures == 0 and sink.images_captured == capture.shots
+
+    asyncio.run(scenario())
