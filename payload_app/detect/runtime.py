@@ -144,7 +144,10 @@ class DetectorRuntime:
         model.set_proposals(pre_nms_top_n=s.pre_nms_proposals, post_nms_top_n=s.proposals)
         model.roi_heads.score_thresh = s.score_threshold
         model.roi_heads.detections_per_img = s.max_detections
-        self._model = model.to(device=self._device, dtype=self._dtype)
+        model = model.to(device=self._device, dtype=self._dtype)
+        if s.channels_last:
+            model = model.to(memory_format=torch.channels_last)
+        self._model = model
         blank = np.zeros((FRAME_HEIGHT_PX, FRAME_WIDTH_PX, FRAME_CHANNELS), dtype=np.uint8)
         for _ in range(s.warmup_runs):
             self._infer(blank, Modality.ALL)
