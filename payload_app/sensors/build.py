@@ -66,21 +66,24 @@ def build_frame_source(
     cameras: Sequence[Camera] | None = None,
     rig: RigCalibration | None = None,
     state_at: StateAt | None = None,
+    session_dir: str | Path | None = None,
 ) -> FrameSource:
     """Trigger + cameras + assembly as one :class:`FrameSource` (enter it with ``async with``).
 
     ``clock`` is the autopilot time mapper (``TimeSync``); ``state_at(t_boot_ms)`` the telemetry
     interpolation for each frame set's pose; ``cameras``/``rig`` override what the settings name.
+    With ``record.enabled`` frame sets are recorded into ``session_dir`` (default ``record.dir``).
     """
     rig = rig if rig is not None else load_rig(settings)
     cams = list(cameras) if cameras is not None else build_cameras(settings, rig)
     trigger = TriggerScheduler(settings.trigger, clock)
     assembler = Assembler(rig, ThermalAgc(settings.agc))
-    return FrameSource(cams, trigger, assembler, settings.capture, state_at=state_at)
+    recorder = build_recorder(settings, session_dir)
+    return FrameSource(cams, trigger, assembler, settings.capture, state_at=state_at, recorder=recorder)
 
 
 def build_recorder(settings: SensorSettings, session_dir: str | Path | None = None) -> Recorder | None:
-    """A started-on-demand :class:`Recorder` when ``record.enabled``, else None."""
+    """A :class:`Recorder` (started by the frame source) when ``record.enabled``, else None."""
     if not settings.record.enabled:
         return None
     return Recorder(settings.record, session_dir if session_dir is not None else settings.record.dir)

@@ -12,6 +12,11 @@ is marked missing: a degraded frame set). Frame sets come out in trigger order. 
 ``pending_sets`` are in collection; if the consumer falls behind, the oldest waiting one is
 dropped and counted. Disconnected cameras are retried by their capture threads and reported
 in :meth:`FrameSource.health`; the stream never stops because of a camera.
+
+With a :class:`~payload_app.sensors.record.Recorder` every frame set is also queued for
+recording (never blocking); the recorder is started and closed with the source.
+:meth:`FrameSource.trigger_of` gives the trigger behind a recent frame set (``capture`` tells
+whether a capture command asked for it).
 """
 
 from __future__ import annotations
@@ -27,12 +32,14 @@ from types import TracebackType
 from payload_app.sensors.assemble import Assembler
 from payload_app.sensors.camera import Camera, RawFrame
 from payload_app.sensors.capture import CameraHealth, CaptureThread
+from payload_app.sensors.record import Recorder, RecorderStatus
 from payload_app.sensors.settings import CaptureSettings
 from payload_app.sensors.trigger import Trigger, TriggerScheduler
 from payload_app.types import FrameSet, Modality, VehicleState
 
 log = logging.getLogger(__name__)
 
+_RECENT_TRIGGERS = 256
 StateAt = Callable[[float], "VehicleState | None"]
 """``state_at(t_boot_ms)``: the interpolated vehicle state at an autopilot time (telemetry)."""
 
@@ -48,6 +55,7 @@ class SourceHealth:
     triggers_missed: int
     boot_clock_jumps: int
     assembly_errors: dict[str, str] = field(default_factory=dict)
+    recorder: RecorderStatus | None = None
 
     @property
     def all_connected(self) -> bool:
@@ -75,6 +83,7 @@ class FrameSource:
         settings: CaptureSettings,
         *,
         state_at: StateAt | None = None,
+        recorder: Recorder | None = None,
     ) -> None:
         modalities = [c.modality for c in cameras]
         if len(set(modalities)) != len(modalities):
@@ -84,6 +93,8 @@ class FrameSource:
         self._assembler = assembler
         self._s = settings
         self._state_at = state_at
+        self._recorder = recorder
+        self._recent: collections.OrderedDict[int, Trigger] = collections.OrderedDict()
         self._threads: list[CaptureThread] = []
         self._pending: collections.deque[_Pending] = collections.deque()
         self._by_seq: dict[int, _Pending] = {}
@@ -95,6 +106,8 @@ class FrameSource:
     # -- lifecycle ----------------------------------------------------------------------------
     async def __aenter__(self) -> FrameSource:
         self._loop = asyncio.get_running_loop()
+        if self._recorder is not None:
+            self._recorder.start()
         self._threads = [CaptureThread(c, self._deliver_threadsafe, self._s) for c in self._cameras]
         for t in self._threads:
             t.start()
@@ -110,6 +123,8 @@ class FrameSource:
                 await self._task
         await asyncio.gather(*(asyncio.to_thread(t.stop) for t in self._threads))
         self._threads = []
+        if self._recorder is not None:
+            await asyncio.to_thread(self._recorder.close)
 
     # -- producer -----------------------------------------------------------------------------
     async def _trigger_loop(self) -> None:
@@ -120,6 +135,9 @@ class FrameSource:
                 pending.done.set()
             self._pending.append(pending)
             self._by_seq[trig.seq] = pending
+            self._recent[trig.seq] = trig
+            while len(self._recent) > _RECENT_TRIGGERS:
+                self._recent.popitem(last=False)
             while len(self._pending) > self._s.pending_sets:
                 old = self._pending.popleft()
                 self._by_seq.pop(old.trigger.seq, None)
@@ -193,7 +211,13 @@ class FrameSource:
         self._sets += 1
         if fs.degraded:
             self._degraded += 1
+        if self._recorder is not None:
+            self._recorder.submit(fs)
         return fs
+
+    def trigger_of(self, seq: int) -> Trigger | None:
+        """The trigger of one of the last frame sets (by ``FrameSet.seq``), None if too old."""
+        return self._recent.get(seq)
 
     def health(self) -> SourceHealth:
         errors = {m.names()[0]: e for m, e in self._assembler.last_error.items() if e}
@@ -205,4 +229,5 @@ class FrameSource:
             self.trigger.stats.missed,
             self.trigger.stamper.boot_jumps,
             errors,
+            self._recorder.status if self._recorder is not None else None,
         )

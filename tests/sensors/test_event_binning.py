@@ -102,3 +102,36 @@ def test_event_camera_rejects_other_formats() -> None:
     cam.open()
     with pytest.raises(CameraError, match="only EVT3"):
         cam.read(0)
+
+
+def test_live_stream_arrival_clock_maps_sensor_time_to_local_time() -> None:
+    """A writer streams one event column per 10 ms in real time (sensor clock 5 s ahead)."""
+    import threading
+    import time
+
+    r_fd, w_fd = os.pipe()
+    base_ns = time.monotonic_ns()
+    sensor_offset_us = 5_000_000
+
+    def writer() -> None:
+        for k in range(16):
+            time.sleep(max(0.0, (base_ns + k * 10_000_000 - time.monotonic_ns()) / 1e9))
+            t_us = sensor_offset_us + k * 10_000
+            os.write(w_fd, encode_evt3([(k, 2, 1, t_us)], header=metavision_header(32, 8) if k == 0 else None))
+        os.close(w_fd)
+
+    thread = threading.Thread(target=writer)
+    thread.start()
+    cam = EventCamera(
+        EventCameraSettings(window_ms=20.0, clock="arrival", read_timeout_ms=500),
+        opener=lambda: os.fdopen(r_fd, "rb", buffering=0),
+    )
+    cam.open()
+    try:
+        time.sleep(0.03)
+        frame = cam.read(base_ns + 85_000_000)  # window 75..95 ms: the columns written at 80 and 90 ms
+    finally:
+        thread.join()
+        cam.close()
+    active = set(np.nonzero((frame.image != NEUTRAL).any(axis=0))[0].tolist())
+    assert active & {8, 9} and active <= {7, 8, 9}, active

@@ -132,3 +132,25 @@ def test_bad_replay_inputs(tmp_path: Path) -> None:
     cam = DatasetReplay(tmp_path).cameras()[0]
     with pytest.raises(CameraError, match=r"expected \(H, W, 5\) uint8"):
         cam.read(0)
+
+
+def test_frame_source_records_commanded_captures(tmp_path: Path) -> None:
+    from payload_app.sensors.pattern_camera import PatternCamera
+
+    cams = [PatternCamera(m, (391, 301)) for m in (Modality.RGB, Modality.THERMAL, Modality.EVENT)]
+    recorder = Recorder(RecordSettings(enabled=True, min_free_mb=0), tmp_path / "s5")
+
+    async def main() -> None:
+        trigger = TriggerScheduler(TriggerSettings(mode="command"))
+        source = FrameSource(cams, trigger, Assembler(identity_rig()), CaptureSettings(), recorder=recorder)
+        async with source:
+            source.trigger.start_capture(interval_s=0.05, count=3)
+            sets = [await asyncio.wait_for(source.__anext__(), 5.0) for _ in range(3)]
+            for fs in sets:
+                trig = source.trigger_of(fs.seq)
+                assert trig is not None and trig.capture and trig.t_mono_ns == fs.t_mono_ns
+        assert source.health().recorder is not None
+
+    asyncio.run(main())
+    assert recorder.status.written == 3
+    assert len((tmp_path / "s5/frames.jsonl").read_text().splitlines()) == 3
