@@ -206,6 +206,7 @@ class AutopilotStub:
             self._require_clock().reboot(now, self.scenario.autopilot.reboot_boot_ms)
             assert self._scheduler is not None
             self._scheduler.reset(now)
+            self._mav.seq = 0  # a fresh boot numbers its packets from 0 again
             self._go_silent(now, silence)
         log.info("stub: rebooted (silent %.1f s)", silence)
 

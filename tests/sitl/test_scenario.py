@@ -61,3 +61,8 @@ def test_missing_and_invalid_files(tmp_path: Path) -> None:
 def test_bad_param_name() -> None:
     with pytest.raises(ScenarioError, match=r"autopilot\.params"):
         scenario_from_mapping({"autopilot": {"params": {"A_NAME_LONGER_THAN_16": 1.0}}})
+
+
+def test_defaults_file_documents_the_model_defaults() -> None:
+    documented = load_scenario(SCENARIOS / "defaults.toml")
+    assert documented.model_dump(exclude={"name"}) == Scenario().model_dump(exclude={"name"})

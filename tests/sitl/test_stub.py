@@ -231,3 +231,15 @@ def test_scenario_faults_and_truth_file(hub: UdpHub, tmp_path: Path) -> None:
     sample = on_disk[len(on_disk) // 2]
     state = stub.trajectory.state_at(sample.t_s)
     assert sample.lat_deg == state.lat_deg and sample.q_ned_frd == state.q_ned_frd
+
+
+def test_udpin_answers_the_last_sender(free_udp_port: Callable[[], int], demo: Scenario) -> None:
+    port = free_udp_port()
+    with AutopilotStub(demo, url=f"udpin://127.0.0.1:{port}", seed=1) as stub:
+        ground = GroundPeer(port)  # udpout straight to the stub, no hub
+        ground.mav.timesync_send(0, 555)
+        reply = ground.wait_for("TIMESYNC", 1.0, lambda m: m.ts1 == 555)
+        assert reply is not None
+        assert ground.wait_for("ATTITUDE", 1.0) is not None
+        ground.close()
+        assert stub.status().rx_messages >= 2

@@ -136,3 +136,14 @@ def test_full_mission_takes_off_and_lands() -> None:
 def test_unknown_phase_is_named(traj: Trajectory) -> None:
     with pytest.raises(ValueError, match="no phase 'cruise'"):
         traj.phase_named("cruise")
+
+
+def test_fixed_wing_pitch_follows_flight_path_and_banks_in_turns() -> None:
+    plane = load_scenario(DEMO.parent / "px4_plane.toml")
+    ap = plane.autopilot.model_copy(update={"wobble_amplitude_deg": 0.0})
+    traj = Trajectory(plane.model_copy(update={"autopilot": ap}))
+    survey = traj.phase_named("survey")
+    s = traj.states_at(np.arange(survey.t_start_s + 2, survey.t_end_s - 2, 0.1))
+    rpy = np.degrees(s.roll_pitch_yaw_rad)
+    np.testing.assert_allclose(rpy[:, 1], 0.0, atol=1e-6)  # level flight: zero flight-path angle
+    assert 20.0 < np.abs(rpy[:, 0]).max() < 26.0  # 18 m/s on a 75 m radius: 23.8 deg
