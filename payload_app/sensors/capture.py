@@ -49,6 +49,8 @@ class CameraHealth:
     last_error: str | None
     last_frame_mono_ns: int | None
     next_retry_in_s: float | None
+    last_skew_ms: float | None = None
+    """Exposure time of the last frame minus its trigger time, ms (latency compensation included)."""
 
 
 class CaptureThread:
@@ -69,6 +71,7 @@ class CaptureThread:
         self._frames = self._drops = self._errors = self._retries = 0
         self._last_error: str | None = None
         self._last_frame_ns: int | None = None
+        self._last_skew_ms: float | None = None
 
     # -- control (any thread) -----------------------------------------------------------------
     def start(self) -> None:
@@ -104,7 +107,7 @@ class CaptureThread:
             wait = max(0.0, self._next_retry_mono - time.monotonic()) if not self._connected else None
             return CameraHealth(
                 self.name, self.camera.modality, self._connected, self._frames, self._drops, self._errors,
-                self._retries, self._last_error, self._last_frame_ns, wait,
+                self._retries, self._last_error, self._last_frame_ns, wait, self._last_skew_ms,
             )  # fmt: skip
 
     # -- the thread ---------------------------------------------------------------------------
@@ -166,6 +169,7 @@ class CaptureThread:
                     with self._cond:
                         self._frames += 1
                         self._last_frame_ns = frame.t_mono_ns
+                        self._last_skew_ms = (frame.t_mono_ns - t_ns) / 1e6
             self._deliver(seq, self.camera.modality, frame)
         try:
             self.camera.close()

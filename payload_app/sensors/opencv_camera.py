@@ -1,7 +1,9 @@
 """RGB and thermal cameras through OpenCV ``VideoCapture`` (V4L2 on the Jetson, files in tests).
 
-``device`` forms: ``/dev/videoN`` or ``"N"`` (V4L2 backend), a video file, or an image-sequence
-pattern such as ``frames/%05d.png`` (16-bit PNGs give Y16 counts). The camera free-runs; each
+``device`` forms: ``/dev/videoN`` or ``"N"`` (V4L2 backend), a video file, an image-sequence
+pattern such as ``frames/%05d.png`` (16-bit PNGs give Y16 counts), or ``gst:PIPELINE`` for a
+GStreamer pipeline ending in ``appsink`` (Jetson CSI cameras through ``nvarguscamerasrc``;
+needs an OpenCV built with GStreamer, which the PyPI wheels are not). The camera free-runs; each
 ``read`` returns the next frame from the driver (``buffer_frames = 1`` keeps it fresh) stamped
 ``t_mono_ns = time of arrival - latency`` with the latency from calibration.
 
@@ -62,6 +64,8 @@ def to_gray8(frame: np.ndarray) -> np.ndarray:
 
 
 def _open_capture(device: str) -> cv2.VideoCapture:
+    if device.startswith("gst:"):
+        return cv2.VideoCapture(device[4:], cv2.CAP_GSTREAMER)
     if device.isdigit():
         return cv2.VideoCapture(int(device), cv2.CAP_V4L2)
     if device.startswith("/dev/"):

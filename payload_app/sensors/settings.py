@@ -29,7 +29,8 @@ class TriggerSettings(Settings):
 class OpenCVCameraSettings(Settings):
     """An OpenCV ``VideoCapture`` camera (V4L2 device or a video file).
 
-    ``device``: ``/dev/videoN``, a bare index ``"N"``, or a file path (tests, replay).
+    ``device``: ``/dev/videoN``, a bare index ``"N"``, a file path or image pattern (tests,
+    replay), or ``gst:PIPELINE`` (GStreamer, e.g. Jetson CSI cameras).
     ``fourcc``: pixel format to request (``MJPG``, ``YUYV``, ``Y16``); empty keeps the driver's.
     ``y16``: raw 16-bit thermal counts (``CAP_PROP_CONVERT_RGB = 0``); the AGC maps them to 8 bits.
     """

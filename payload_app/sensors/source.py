@@ -56,6 +56,8 @@ class SourceHealth:
     boot_clock_jumps: int
     assembly_errors: dict[str, str] = field(default_factory=dict)
     recorder: RecorderStatus | None = None
+    no_state_sets: int = 0
+    """Frame sets for which ``state_at`` had no vehicle state (telemetry unavailable)."""
 
     @property
     def all_connected(self) -> bool:
@@ -101,7 +103,8 @@ class FrameSource:
         self._ready = asyncio.Event()
         self._task: asyncio.Task[None] | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
-        self._sets = self._degraded = self._dropped = 0
+        self._sets = self._degraded = self._dropped = self._no_state = 0
+        self._last_state_error = ""
 
     # -- lifecycle ----------------------------------------------------------------------------
     async def __aenter__(self) -> FrameSource:
@@ -192,14 +195,21 @@ class FrameSource:
             self._by_seq.pop(pending.trigger.seq, None)
             return await asyncio.to_thread(self._assemble, pending)
 
+    def _state(self, trig: Trigger) -> VehicleState | None:
+        if self._state_at is None or trig.t_boot_ms is None:
+            return None
+        try:
+            return self._state_at(trig.t_boot_ms)
+        except Exception as exc:  # telemetry trouble (TelemetryUnavailable, ...) must not stop the frames
+            self._no_state += 1
+            if str(exc) != self._last_state_error:
+                self._last_state_error = str(exc)
+                log.warning("no vehicle state at t_boot_ms %.1f: %s", trig.t_boot_ms, exc)
+            return None
+
     def _assemble(self, pending: _Pending) -> FrameSet:
         trig = pending.trigger
-        state = None
-        if self._state_at is not None and trig.t_boot_ms is not None:
-            try:
-                state = self._state_at(trig.t_boot_ms)
-            except Exception:  # telemetry trouble must not stop the frames
-                log.exception("state_at(%.1f) failed", trig.t_boot_ms)
+        state = self._state(trig)
         fs = self._assembler.assemble(
             pending.frames,
             seq=trig.seq,
@@ -230,4 +240,5 @@ class FrameSource:
             self.trigger.stamper.boot_jumps,
             errors,
             self._recorder.status if self._recorder is not None else None,
+            self._no_state,
         )

@@ -73,6 +73,7 @@ def test_full_frame_sets_in_order_with_content() -> None:
             sets = await _take(source, 8)
             health = source.health()
         assert health.all_connected and all(c.frames >= 8 for c in health.cameras)
+        assert all(c.last_skew_ms == 0.0 for c in health.cameras)  # pattern cameras expose at the trigger
         return sets
 
     sets = asyncio.run(main())

@@ -154,3 +154,29 @@ def test_frame_source_records_commanded_captures(tmp_path: Path) -> None:
     asyncio.run(main())
     assert recorder.status.written == 3
     assert len((tmp_path / "s5/frames.jsonl").read_text().splitlines()) == 3
+
+
+def test_missing_telemetry_leaves_state_empty_and_is_counted() -> None:
+    from payload_app.sensors.pattern_camera import PatternCamera
+
+    class NoTelemetry(Exception):
+        pass
+
+    def state_at(t_boot_ms: float) -> VehicleState | None:
+        raise NoTelemetry(f"no attitude at {t_boot_ms:.0f} ms")
+
+    class Mapper:
+        def boot_ms_from_mono_ns(self, t_mono_ns: int) -> float | None:
+            return t_mono_ns / 1e6
+
+    cams = [PatternCamera(m, (391, 301)) for m in (Modality.RGB, Modality.THERMAL, Modality.EVENT)]
+
+    async def main() -> None:
+        trigger = TriggerScheduler(TriggerSettings(rate_hz=50), Mapper())
+        source = FrameSource(cams, trigger, Assembler(identity_rig()), CaptureSettings(), state_at=state_at)
+        async with source:
+            sets = [await asyncio.wait_for(source.__anext__(), 5.0) for _ in range(3)]
+        assert all(fs.state is None and fs.t_boot_ms is not None for fs in sets)
+        assert source.health().no_state_sets == 3
+
+    asyncio.run(main())
