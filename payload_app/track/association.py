@@ -28,12 +28,15 @@ def pair_costs(
     pred_pos_ne_m: np.ndarray, pred_cov_ne_m2: np.ndarray, meas_pos_ne_m: np.ndarray, meas_cov_ne_m2: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """``(cost (T, J), d2 (T, J))`` for T predictions (T, 2)/(T, 2, 2) and J measurements (J, 2)/(J, 2, 2)."""
-    s = pred_cov_ne_m2[:, None, :, :] + meas_cov_ne_m2[None, :, :, :]  # (T, J, 2, 2)
-    d = meas_pos_ne_m[None, :, :] - pred_pos_ne_m[:, None, :]  # (T, J, 2)
-    a, b, c = s[..., 0, 0], s[..., 0, 1], s[..., 1, 1]
+    pc, mc = pred_cov_ne_m2, meas_cov_ne_m2
+    a = pc[:, 0, 0][:, None] + mc[:, 0, 0][None, :]  # S = P_t + R_j, element by element, (T, J)
+    b = pc[:, 0, 1][:, None] + mc[:, 0, 1][None, :]
+    c = pc[:, 1, 1][:, None] + mc[:, 1, 1][None, :]
+    dn = meas_pos_ne_m[:, 0][None, :] - pred_pos_ne_m[:, 0][:, None]
+    de = meas_pos_ne_m[:, 1][None, :] - pred_pos_ne_m[:, 1][:, None]
     det = a * c - b * b
     with np.errstate(divide="ignore", invalid="ignore"):
-        d2 = (c * d[..., 0] ** 2 - 2.0 * b * d[..., 0] * d[..., 1] + a * d[..., 1] ** 2) / det
+        d2 = (c * dn * dn - 2.0 * b * dn * de + a * de * de) / det
         cost = d2 + np.log(det)
     bad = ~(np.isfinite(d2) & (det > 0))
     d2[bad] = np.inf

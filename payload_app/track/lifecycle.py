@@ -12,7 +12,6 @@ from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
 
 from payload_app.track.settings import TrackerSettings
 from payload_app.types import GeoTarget, Modality, Track
@@ -29,6 +28,9 @@ class TrackState(str, Enum):
 class TrackRecord:
     """Mutable tracker-internal record; :meth:`snapshot` gives the public frozen :class:`Track`.
 
+    The filter state lives in the tracker's :class:`~payload_app.track.kalman.KalmanBank` (row i
+    for record i).
+
     ``anchor`` is the last associated target: the tracker converts the track's NED offset from
     it to geodetic (exact to millimetres for the tens of metres a track moves between detections),
     so the tracker needs no knowledge of the geolocator's origin.
@@ -36,7 +38,6 @@ class TrackRecord:
 
     track_id: int
     class_id: int
-    kf: KalmanFilter
     t_boot_ms: float
     anchor: GeoTarget
     state: TrackState = TrackState.TENTATIVE
@@ -49,14 +50,6 @@ class TrackRecord:
     last_seen_boot_ms: float = 0.0
     in_view: bool = True
     updated: bool = True
-
-    @property
-    def pos_ne_m(self) -> np.ndarray:
-        return np.asarray(self.kf.x[:2], dtype=float)
-
-    @property
-    def cov_ne_m2(self) -> np.ndarray:
-        return np.asarray(self.kf.P[:2, :2], dtype=float)
 
     def hit(self, target: GeoTarget, settings: TrackerSettings) -> None:
         """Book an associated detection (the filter update is done by the tracker)."""
@@ -89,18 +82,18 @@ class TrackRecord:
         timed_out = unseen_s > settings.coast_timeout_s
         self.state = TrackState.LOST if missed_in_view or timed_out else TrackState.COASTING
 
-    def snapshot(self, lat_deg: float, lon_deg: float) -> Track:
-        """Frozen public view; the caller converts positions to geodetic in one batch."""
-        pos = self.pos_ne_m
-        cov = self.cov_ne_m2
+    def snapshot(self, x: np.ndarray, p: np.ndarray, lat_deg: float, lon_deg: float) -> Track:
+        """Frozen public view from the filter state ``x`` (4,), ``p`` (4, 4) and its geodetic position."""
+        n, e, vn, ve = x.tolist()
+        (c00, c01), (c10, c11) = p[:2, :2].tolist()
         return Track(
             track_id=self.track_id,
             class_id=self.class_id,
             state=self.state.value,
             t_boot_ms=self.t_boot_ms,
-            pos_ned_m=(float(pos[0]), float(pos[1])),
-            cov_ne_m2=((float(cov[0, 0]), float(cov[0, 1])), (float(cov[1, 0]), float(cov[1, 1]))),
-            vel_ned_m_s=(float(self.kf.x[2]), float(self.kf.x[3])),
+            pos_ned_m=(n, e),
+            cov_ne_m2=((c00, c01), (c10, c11)),
+            vel_ned_m_s=(vn, ve),
             lat_deg=lat_deg,
             lon_deg=lon_deg,
             alt_amsl_m=float(self.anchor.alt_amsl_m),

@@ -17,13 +17,14 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 import pymap3d
 
 from payload_app.track.association import Assignment, assign, chi2_gate, pair_costs
-from payload_app.track.kalman import cv_process_noise, cv_transition, new_filter
+from payload_app.track.kalman import KalmanBank
 from payload_app.track.lifecycle import TrackRecord, TrackState
 from payload_app.track.settings import TrackerSettings
 from payload_app.types import GeoTarget, Track
@@ -39,22 +40,37 @@ class Footprint(Protocol):
         ...
 
 
-def _target_arrays(targets: Sequence[GeoTarget], floor_m: float) -> tuple[np.ndarray, np.ndarray]:
-    pos = np.array([t.pos_ned_m[:2] for t in targets], dtype=float).reshape(-1, 2)
-    cov = np.array([t.cov_ne_m2 for t in targets], dtype=float).reshape(-1, 2, 2)
-    return pos, cov + floor_m**2 * np.eye(2)[None]
+@dataclass(frozen=True)
+class _Measurements:
+    """One frame's usable targets as arrays: ``pos`` (J, 2), ``cov`` (J, 2, 2) incl. the floor."""
 
+    targets: list[GeoTarget]
+    pos: np.ndarray
+    cov: np.ndarray
+    score: np.ndarray
+    class_id: np.ndarray
 
-def _usable(target: GeoTarget) -> bool:
-    cov = np.asarray(target.cov_ne_m2, dtype=float)
-    return bool(
-        np.all(np.isfinite(target.pos_ned_m[:2]))
-        and np.all(np.isfinite(cov))
-        and cov[0, 0] >= 0
-        and cov[1, 1] >= 0
-        and cov[0, 0] * cov[1, 1] - cov[0, 1] * cov[1, 0] >= 0
-        and np.isfinite(target.detection.score)
-    )
+    @classmethod
+    def from_targets(cls, targets: Sequence[GeoTarget], floor_m: float) -> tuple[_Measurements, int]:
+        """Usable targets (finite position, finite positive semi-definite covariance, finite score)
+        and the number dropped."""
+        if not targets:
+            empty = np.zeros(0)
+            return cls([], np.zeros((0, 2)), np.zeros((0, 2, 2)), empty, empty.astype(int)), 0
+        pos = np.array([t.pos_ned_m[:2] for t in targets], dtype=float)
+        cov = np.array([t.cov_ne_m2 for t in targets], dtype=float)
+        score = np.array([t.detection.score for t in targets], dtype=float)
+        det = cov[:, 0, 0] * cov[:, 1, 1] - cov[:, 0, 1] * cov[:, 1, 0]
+        ok = (np.isfinite(pos).all(axis=1) & np.isfinite(cov).all(axis=(1, 2)) & np.isfinite(score)
+              & (cov[:, 0, 0] >= 0) & (cov[:, 1, 1] >= 0) & (det >= 0))
+        kept = [t for t, good in zip(targets, ok, strict=True) if good]
+        cls_ids = np.array([t.detection.class_id for t in kept], dtype=int)
+        meas = cls(kept, pos[ok], cov[ok] + floor_m**2 * np.eye(2)[None], score[ok], cls_ids)
+        return meas, int((~ok).sum())
+
+    def subset(self, idx: np.ndarray) -> _Measurements:
+        return _Measurements([self.targets[i] for i in idx], self.pos[idx], self.cov[idx], self.score[idx],
+                             self.class_id[idx])
 
 
 class Tracker:
@@ -64,20 +80,22 @@ class Tracker:
         self.settings = settings
         self._gate_d2 = chi2_gate(settings.gate_probability)
         self._records: list[TrackRecord] = []
+        self._bank = KalmanBank()
         self._next_id = 1
         self._t_boot_ms: float | None = None
         self.dropped_targets = 0
-        """Targets ignored because their position or covariance was not usable."""
+        """Targets ignored because their position, covariance or score was not usable."""
 
     def reset(self) -> None:
         """Forget every track (e.g. after an autopilot reboot); ids keep counting up."""
         self._records.clear()
+        self._bank = KalmanBank()
         self._t_boot_ms = None
 
     @property
     def tracks(self) -> list[Track]:
         """The live tracks as of the last update."""
-        return self._snapshots(self._records)
+        return self._snapshots()
 
     def update(
         self, targets: Sequence[GeoTarget], t_boot_ms: float, footprint: Footprint | None = None
@@ -93,97 +111,92 @@ class Tracker:
             return self.tracks
         dt_s = 0.0 if self._t_boot_ms is None else (t_boot_ms - self._t_boot_ms) / 1000.0
         self._t_boot_ms = t_boot_ms
-        self._predict(dt_s, t_boot_ms)
-
-        usable = [t for t in targets if _usable(t)]
-        self.dropped_targets += len(targets) - len(usable)
-        high = [t for t in usable if t.detection.score >= s.high_score]
-        low = [t for t in usable if s.low_score <= t.detection.score < s.high_score]
-
-        records = self._records
-        for r in records:
+        self._bank.predict(dt_s, s.accel_sigma_m_s2)
+        for r in self._records:
+            r.t_boot_ms = t_boot_ms
             r.updated = False
-        first = self._associate(records, high)
-        leftover = [records[i] for i in first.unmatched_tracks if records[i].state is not TrackState.TENTATIVE]
+
+        meas, dropped = _Measurements.from_targets(targets, s.min_meas_sigma_m)
+        self.dropped_targets += dropped
+        high = meas.subset(np.flatnonzero(meas.score >= s.high_score))
+        low = meas.subset(np.flatnonzero((meas.score >= s.low_score) & (meas.score < s.high_score)))
+
+        all_rows = np.arange(len(self._records))
+        first = self._associate(all_rows, high)
+        leftover = np.array([all_rows[i] for i in first.unmatched_tracks
+                             if self._records[all_rows[i]].state is not TrackState.TENTATIVE], dtype=int)
         self._associate(leftover, low)
 
-        unmatched = [r for r in records if not r.updated]
-        if unmatched:
+        unmatched = np.array([i for i, r in enumerate(self._records) if not r.updated], dtype=int)
+        if len(unmatched):
             if footprint is None:
                 in_view = np.ones(len(unmatched), dtype=bool)
             else:
-                in_view = np.asarray(footprint.contains(np.array([r.pos_ne_m for r in unmatched])), dtype=bool)
-            for r, seen in zip(unmatched, in_view, strict=True):
-                r.no_hit(bool(seen), t_boot_ms, s)
+                in_view = np.asarray(footprint.contains(self._bank.pos_ne_m[unmatched]), dtype=bool)
+            for i, seen in zip(unmatched, in_view, strict=True):
+                self._records[i].no_hit(bool(seen), t_boot_ms, s)
 
-        for j in first.unmatched_measurements:
-            self._birth(high[j], t_boot_ms)
+        self._births(high.subset(np.asarray(first.unmatched_measurements, dtype=int)), t_boot_ms)
 
-        out = self._snapshots(self._records)
-        self._records = [r for r in self._records if r.state is not TrackState.LOST]
+        out = self._snapshots()
+        alive = np.array([r.state is not TrackState.LOST for r in self._records], dtype=bool)
+        if not alive.all():
+            self._records = [r for r, a in zip(self._records, alive, strict=True) if a]
+            self._bank.keep(alive)
         return out
 
     # ---- steps ----------------------------------------------------------------------------------
-    def _predict(self, dt_s: float, t_boot_ms: float) -> None:
-        if not self._records:
-            return
-        if dt_s > 0:
-            f = cv_transition(dt_s)
-            q = cv_process_noise(dt_s, self.settings.accel_sigma_m_s2)
-            for r in self._records:
-                r.kf.predict(F=f, Q=q)
-        for r in self._records:
-            r.t_boot_ms = t_boot_ms
-
-    def _associate(self, records: list[TrackRecord], targets: list[GeoTarget]) -> Assignment:
-        """Gate, assign and update matched tracks with their targets."""
-        pos_t = np.array([r.pos_ne_m for r in records]).reshape(-1, 2)
-        cov_t = np.array([r.cov_ne_m2 for r in records]).reshape(-1, 2, 2)
-        pos_m, cov_m = _target_arrays(targets, self.settings.min_meas_sigma_m)
-        cost, d2 = pair_costs(pos_t, cov_t, pos_m, cov_m)
-        classes_t = np.array([r.class_id for r in records])
-        classes_m = np.array([t.detection.class_id for t in targets])
-        allowed = classes_t[:, None] == classes_m[None, :]
-        result = assign(cost, d2, self._gate_d2, allowed)
-        for i, j in result.pairs:
-            rec = records[i]
-            rec.kf.update(pos_m[j], R=cov_m[j])
-            rec.hit(targets[j], self.settings)
+    def _associate(self, rows: np.ndarray, meas: _Measurements) -> Assignment:
+        """Gate, assign (Hungarian) and update the matched tracks ``rows`` with their targets."""
+        bank = self._bank
+        cost, d2 = pair_costs(bank.pos_ne_m[rows], bank.cov_ne_m2[rows], meas.pos, meas.cov)
+        classes = np.array([self._records[i].class_id for i in rows], dtype=int)
+        result = assign(cost, d2, self._gate_d2, classes[:, None] == meas.class_id[None, :])
+        if result.pairs:
+            pair_rows = np.array([rows[i] for i, _ in result.pairs], dtype=int)
+            pair_meas = np.array([j for _, j in result.pairs], dtype=int)
+            bank.update(pair_rows, meas.pos[pair_meas], meas.cov[pair_meas])
+            for r, j in zip(pair_rows, pair_meas, strict=True):
+                self._records[r].hit(meas.targets[j], self.settings)
         return result
 
-    def _birth(self, target: GeoTarget, t_boot_ms: float) -> None:
+    def _births(self, meas: _Measurements, t_boot_ms: float) -> None:
         s = self.settings
-        if len(self._records) >= s.max_tracks:
-            log.warning("tracker: %d live tracks (max_tracks); new track refused", len(self._records))
+        room = max(0, s.max_tracks - len(self._records))
+        if len(meas.targets) > room:
+            log.warning("tracker: %d live tracks (max_tracks = %d); %d new tracks refused",
+                        len(self._records), s.max_tracks, len(meas.targets) - room)
+            meas = meas.subset(np.arange(room))
+        if not meas.targets:
             return
-        pos, cov = _target_arrays([target], s.min_meas_sigma_m)
-        rec = TrackRecord(
-            track_id=self._next_id,
-            class_id=target.detection.class_id,
-            kf=new_filter(pos[0], cov[0], s.init_speed_sigma_m_s),
-            t_boot_ms=t_boot_ms,
-            anchor=target,
-            state=TrackState.CONFIRMED if s.confirm_hits <= 1 else TrackState.TENTATIVE,
-            best_score=target.detection.score,
-            last_score=target.detection.score,
-            modalities=target.detection.modalities,
-            first_seen_boot_ms=target.t_boot_ms,
-            last_seen_boot_ms=target.t_boot_ms,
-        )
-        self._next_id += 1
-        self._records.append(rec)
+        self._bank.append(meas.pos, meas.cov, s.init_speed_sigma_m_s)
+        for target in meas.targets:
+            score = target.detection.score
+            self._records.append(TrackRecord(
+                track_id=self._next_id,
+                class_id=target.detection.class_id,
+                t_boot_ms=t_boot_ms,
+                anchor=target,
+                state=TrackState.CONFIRMED if s.confirm_hits <= 1 else TrackState.TENTATIVE,
+                best_score=score,
+                last_score=score,
+                modalities=target.detection.modalities,
+                first_seen_boot_ms=target.t_boot_ms,
+                last_seen_boot_ms=target.t_boot_ms,
+            ))
+            self._next_id += 1
 
-    @staticmethod
-    def _snapshots(records: list[TrackRecord]) -> list[Track]:
+    def _snapshots(self) -> list[Track]:
         """Public tracks; geodetic positions from each track's anchor target in one pymap3d call."""
+        records = self._records
         if not records:
             return []
-        pos = np.array([r.pos_ne_m for r in records])
-        anchor_ne = np.array([r.anchor.pos_ned_m[:2] for r in records])
-        lat0 = np.array([r.anchor.lat_deg for r in records])
-        lon0 = np.array([r.anchor.lon_deg for r in records])
-        alt0 = np.array([r.anchor.alt_amsl_m for r in records])
-        d = pos - anchor_ne
-        lat, lon, _ = pymap3d.ned2geodetic(d[:, 0], d[:, 1], np.zeros(len(d)), lat0, lon0, alt0)
-        lat, lon = np.atleast_1d(lat), np.atleast_1d(lon)
-        return [r.snapshot(float(la), float(lo)) for r, la, lo in zip(records, lat, lon, strict=True)]
+        pos = self._bank.pos_ne_m
+        anchors = np.array([(*r.anchor.pos_ned_m[:2], r.anchor.lat_deg, r.anchor.lon_deg, r.anchor.alt_amsl_m)
+                            for r in records])
+        d = pos - anchors[:, :2]
+        lat, lon, _ = pymap3d.ned2geodetic(d[:, 0], d[:, 1], np.zeros(len(d)), anchors[:, 2], anchors[:, 3],
+                                           anchors[:, 4])
+        lat, lon = np.atleast_1d(lat).tolist(), np.atleast_1d(lon).tolist()
+        x, p = self._bank.x, self._bank.p
+        return [r.snapshot(x[i], p[i], lat[i], lon[i]) for i, r in enumerate(records)]
