@@ -89,6 +89,13 @@ def _add_schedule_args(p: argparse.ArgumentParser, *, defaults: bool) -> None:
     s.add_argument("--split-fractions", type=parse_fractions, default=None, help="train,val,test (0.8,0.1,0.1)")
     s.add_argument("--block-len", type=int, default=None, help="frames per contiguous block (sequence split)")
     s.add_argument("--guard-frames", type=int, default=None, help="frames dropped at block edges")
+    g.add_argument(
+        "--ddp-find-unused",
+        dest="ddp_find_unused_parameters",
+        action="store_true",
+        default=None,
+        help="torchrun: let DDP handle parameters without gradients",
+    )
     o = p.add_argument_group("logging")
     o.add_argument("--log-every", type=int, default=d(10), help="steps between steps.csv rows")
     o.add_argument("--no-progress", dest="progress", action="store_false", default=None)
@@ -115,6 +122,7 @@ def schedule_from_args(args: argparse.Namespace) -> dict[str, Any]:
         "log_every": args.log_every,
         "progress": args.progress,
         "tensorboard": args.tensorboard,
+        "ddp_find_unused_parameters": args.ddp_find_unused_parameters,
     }
     out = {k: v for k, v in direct.items() if v is not None}
     if args.grad_clip is not None:
@@ -203,6 +211,8 @@ def _train(args: argparse.Namespace) -> int:
         result = train(model_cfg, TrainConfig.from_mapping(schedule))
     except _expected_errors() as exc:
         return _fail(str(exc))
+    if not result.is_main:
+        return 0
     best = "n/a" if result.best_map is None else f"{100 * result.best_map:.2f}"
     print(f"trained {result.steps} steps; best val mAP {best}")
     print(f"checkpoints: {result.best_checkpoint} (best), {result.last_checkpoint} (last)")

@@ -67,6 +67,7 @@ class TrainConfig:
     optimizer steps (the cosine then spans ``min(max_iters, epochs x steps per epoch)``).
     ``input_size_hw`` resizes frames (and boxes) before the model, e.g. (160, 208) on CPU;
     None keeps the native size. ``device`` is ``auto``, ``cpu``, ``cuda`` or ``cuda:N``.
+    ``ddp_find_unused_parameters``: set it if DDP reports parameters without gradients.
     ``train_condition`` keeps only ``day`` or ``night`` frames (manifest tags) in the train and
     val splits (the paper's day-only / night-only study); the test split is left whole.
     """
@@ -96,6 +97,7 @@ class TrainConfig:
     progress: bool = True
     tensorboard: bool = True
     resume: Path | None = None
+    ddp_find_unused_parameters: bool = False
 
     def __post_init__(self) -> None:
         checks = [
@@ -170,6 +172,7 @@ class TrainResult:
     out_dir: Path
     last_checkpoint: Path
     best_checkpoint: Path
+    is_main: bool
     best_map: float | None
     steps: int
     history: tuple[dict[str, float], ...]
@@ -339,7 +342,7 @@ def _train(model_config: DetectorConfig, cfg: TrainConfig, ctx: ddp.DistContext,
         total_iters = min(total_iters, cfg.max_iters)
     warmup = min(cfg.warmup_iters, total_iters)
 
-    net = ddp.wrap_model(model, ctx, device)
+    net = ddp.wrap_model(model, ctx, device, find_unused_parameters=cfg.ddp_find_unused_parameters)
     optimizer = build_optimizer(net, cfg, ctx.world_size)
     scheduler = torch.optim.lr_scheduler.LambdaLR(
         optimizer, functools.partial(warmup_cosine_factor, warmup_iters=warmup, total_iters=total_iters)
@@ -499,6 +502,7 @@ def _train(model_config: DetectorConfig, cfg: TrainConfig, ctx: ddp.DistContext,
     finally:
         if writer is not None:
             writer.close()
+    progress.best_map, progress.history = ddp.broadcast_object((progress.best_map, progress.history), ctx)
     if ctx.is_main:
         from payload_app.detect.plots import plot_training_curves
 
@@ -510,6 +514,7 @@ def _train(model_config: DetectorConfig, cfg: TrainConfig, ctx: ddp.DistContext,
         out_dir=out,
         last_checkpoint=last_path,
         best_checkpoint=best_path,
+        is_main=ctx.is_main,
         best_map=progress.best_map,
         steps=progress.step,
         history=tuple(progress.history),
