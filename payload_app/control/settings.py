@@ -51,8 +51,6 @@ class ControlSettings(Settings):
     """STATUSTEXT is queued and sent at most once per this interval (never faster than 1 Hz)."""
     statustext_queue_size: int = Field(64, ge=1, le=10_000)
     """Queued STATUSTEXT beyond this are dropped oldest-first and counted."""
-    degraded_after_s: float = Field(3.0, gt=0, le=120)
-    """A sensor or telemetry silent for this long makes the detection state DEGRADED."""
     min_capture_interval_s: float = Field(0.1, gt=0, le=60)
     """IMAGE_START_CAPTURE with a shorter interval is refused (DENIED)."""
     max_message_interval_hz: float = Field(20.0, gt=0, le=100)

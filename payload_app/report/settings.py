@@ -22,8 +22,6 @@ class ReportSettings(Settings):
     """Rate of CAMERA_TRACKING_GEO_STATUS / CAMERA_TRACKING_IMAGE_STATUS for the primary track."""
     fov_status_rate_hz: float = Field(0.5, ge=0, le=10)
     """Rate of CAMERA_FOV_STATUS (0 disables it)."""
-    statustext_min_interval_s: float = Field(1.0, ge=1.0)
-    """STATUSTEXT is queued and sent at most once per this interval (never faster than 1 Hz)."""
     camera_component_id: int = Field(100, ge=1, le=255)
     """Component id the camera reports (263, 271, 275, 276) are sent from."""
     supervisor_component_id: int = Field(191, ge=1, le=255)
