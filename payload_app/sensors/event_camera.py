@@ -10,6 +10,7 @@ Sensor clock -> local time (``clock`` setting):
   ``s + offset - latency``, ``latency`` being the calibration's transport latency.
 * ``replay`` (recording): the first event is put at the start of the first trigger's window,
   and sensor time then advances with local time.
+* ``auto``: ``replay`` for a regular file, ``arrival`` for a FIFO, pipe or device.
 """
 
 from __future__ import annotations
@@ -89,7 +90,7 @@ class EventCamera:
         self._stream: BinaryIO | None = None
         self._reader: Evt3Reader | None = None
         self._buffer = EventBuffer()
-        self._clock = SensorClock(settings.clock, latency_ns)
+        self._clock = SensorClock("replay", latency_ns)
         self._eof = False
         self._seq = 0
         self.events_decoded = 0
@@ -103,9 +104,17 @@ class EventCamera:
             chunk_bytes=self._s.chunk_bytes,
         )
         self._buffer = EventBuffer()
-        self._clock = SensorClock(self._s.clock, self._latency_ns)
+        mode = self._s.clock
+        if mode == "auto":
+            mode = "arrival" if self._reader.is_live else "replay"
+        self._clock = SensorClock(mode, self._latency_ns)
         self._eof = False
         self._seq = 0
+
+    @property
+    def clock_mode(self) -> str:
+        """``arrival`` or ``replay``: how sensor time is being mapped (decided at ``open``)."""
+        return self._clock.mode
 
     def close(self) -> None:
         if self._stream is not None:

@@ -116,6 +116,11 @@ class Evt3Reader:
             self._fd, self._waitable = None, False
 
     @property
+    def is_live(self) -> bool:
+        """True for a FIFO, pipe, socket or device (data arrives over time), False for a regular file."""
+        return self._waitable
+
+    @property
     def size_wh(self) -> tuple[int, int]:
         """Sensor (width, height) in pixels (from the header, else the default)."""
         return (self.header.width_px, self.header.height_px) if self.header else self._default_size

@@ -49,12 +49,13 @@ class EventCameraSettings(Settings):
 
     ``device``: a ``.raw`` recording, a FIFO or a character device streaming EVT 3.0 words.
     ``clock``: ``arrival`` maps sensor microseconds to local time by the earliest arrival seen
-    (live streams); ``replay`` puts the first event at the first trigger (recordings).
+    (live streams); ``replay`` puts the first event at the first trigger (recordings); ``auto``
+    picks ``replay`` for a regular file and ``arrival`` for a FIFO, pipe or device.
     """
 
     device: str = ""
     window_ms: float = Field(33.3, gt=0, le=1000)
-    clock: Literal["arrival", "replay"] = "replay"
+    clock: Literal["auto", "arrival", "replay"] = "auto"
     sensor_width_px: int = Field(640, gt=0, le=4096)
     sensor_height_px: int = Field(480, gt=0, le=4096)
     chunk_bytes: int = Field(65536, ge=512, le=64 * 1024 * 1024)

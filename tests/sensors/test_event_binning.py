@@ -135,3 +135,17 @@ def test_live_stream_arrival_clock_maps_sensor_time_to_local_time() -> None:
         cam.close()
     active = set(np.nonzero((frame.image != NEUTRAL).any(axis=0))[0].tolist())
     assert active & {8, 9} and active <= {7, 8, 9}, active
+
+
+def test_auto_clock_follows_the_kind_of_stream(tmp_path: Path) -> None:
+    path = _recording(tmp_path)
+    cam = EventCamera(EventCameraSettings(device=str(path), clock="auto"))
+    cam.open()
+    assert cam.clock_mode == "replay"
+    cam.close()
+    r_fd, w_fd = os.pipe()
+    cam = EventCamera(EventCameraSettings(clock="auto"), opener=lambda: os.fdopen(r_fd, "rb", buffering=0))
+    cam.open()
+    assert cam.clock_mode == "arrival"
+    cam.close()
+    os.close(w_fd)
