@@ -21,7 +21,6 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Any
 
 import numpy as np
 
@@ -334,22 +333,21 @@ class AutopilotStub:
         assert self._clock is not None
         ap = self.scenario.autopilot
         t_boot_ms = self._clock.boot_ms_from_mono_ns(now_ns)
-        m: Any = mavlink
-        if msg_id == m.MAVLINK_MSG_ID_HEARTBEAT:
+        if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             flying = state.armed and state.phase not in GROUND_PHASES
             send_heartbeat(self._mav, ap, state.armed, flying)
-        elif msg_id == m.MAVLINK_MSG_ID_ATTITUDE:
+        elif msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
             send_attitude(self._mav, t_boot_ms, self._noise.attitude(state.q_ned_frd), state.rates_frd_rad_s)
-        elif msg_id == m.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
+        elif msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
             rot = self._noise.attitude(state.q_ned_frd)
             send_attitude_quaternion(self._mav, t_boot_ms, rot, state.rates_frd_rad_s)
-        elif msg_id == m.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+        elif msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             send_global_position_int(self._mav, t_boot_ms, self._noise.position(state), state)
-        elif msg_id == m.MAVLINK_MSG_ID_SYSTEM_TIME:
+        elif msg_id == mavlink.MAVLINK_MSG_ID_SYSTEM_TIME:
             send_system_time(self._mav, t_boot_ms, time.time_ns() // 1000)
-        elif msg_id == m.MAVLINK_MSG_ID_HOME_POSITION:
+        elif msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
             send_home_position(self._mav, self.scenario.origin, round(t_boot_ms * 1000))
-        elif msg_id == m.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+        elif msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             send_autopilot_version(self._mav, ap)
         else:
             return False

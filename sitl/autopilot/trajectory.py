@@ -153,6 +153,7 @@ class Trajectory:
         self._segments: list[Segment] = build_timeline(scenario.mission)
         self.duration_s = self._segments[-1].t_end_s
         self.phases: tuple[Phase, ...] = tuple(Phase(s.phase, s.t_start_s, s.t_end_s) for s in self._segments)
+        self._phase_ends_s = np.array([p.t_end_s for p in self.phases])
         self.takeoff_s, self.touchdown_s = self._armed_interval()
 
         t = np.arange(0.0, self.duration_s + TABLE_DT_S, TABLE_DT_S)
@@ -185,10 +186,11 @@ class Trajectory:
 
     def phase_at(self, t_s: float) -> str:
         """Name of the mission phase at sim time ``t_s``."""
-        for phase in self.phases:
-            if t_s < phase.t_end_s:
-                return phase.name
-        return self.phases[-1].name
+        return self.phases[int(self._phase_index(np.atleast_1d(t_s))[0])].name
+
+    def _phase_index(self, t_s: np.ndarray) -> np.ndarray:
+        """Index into :attr:`phases` for each time (the first phase that ends after it)."""
+        return np.minimum(np.searchsorted(self._phase_ends_s, t_s, side="right"), len(self.phases) - 1)
 
     def phase_named(self, name: str) -> Phase:
         """The first phase called ``name``; ValueError listing the phases when there is none."""
@@ -198,7 +200,10 @@ class Trajectory:
         raise ValueError(f"no phase {name!r} in this mission; phases: {[p.name for p in self.phases]}")
 
     def armed_at(self, t_s: float) -> bool:
-        return self.takeoff_s - ARMED_MARGIN_S <= t_s <= self.touchdown_s + ARMED_MARGIN_S
+        return bool(self._armed(np.atleast_1d(t_s))[0])
+
+    def _armed(self, t_s: np.ndarray) -> np.ndarray:
+        return (t_s >= self.takeoff_s - ARMED_MARGIN_S) & (t_s <= self.touchdown_s + ARMED_MARGIN_S)
 
     def _rotation(self, t: np.ndarray, alt_rel_m: np.ndarray) -> Rotation:
         vel, acc, yaw = self._pos(t, 1), self._pos(t, 2), self._yaw(t)
@@ -237,8 +242,8 @@ class Trajectory:
             acc_ned_m_s2=self._pos(t, 2),
             q_ned_frd=quaternion_wxyz(rot),
             rates_frd_rad_s=rates,
-            phase=tuple(self.phase_at(float(x)) for x in t),
-            armed=np.array([self.armed_at(float(x)) for x in t]),
+            phase=tuple(self.phases[i].name for i in self._phase_index(t_req)),
+            armed=self._armed(t_req),
         )
 
     def state_at(self, t_s: float) -> TrueState:
