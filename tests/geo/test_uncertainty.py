@@ -71,3 +71,16 @@ def test_zero_errors_give_zero_covariance() -> None:
 def test_error_model_rejects_negative_sigma() -> None:
     with pytest.raises(ValueError, match="sigma_pixel_px = -1"):
         ErrorModel(sigma_pixel_px=-1.0)
+
+
+@pytest.mark.parametrize(("off_nadir_deg", "expected_m"), [(0.0, 1.75), (45.0, 3.55), (60.0, 7.2)])
+def test_one_degree_pitch_error_matches_reference_figures(off_nadir_deg: float, expected_m: float) -> None:
+    """REFERENCE.md: 1 deg of pitch error at 100 m AGL moves the point 1.75 / 3.55 / 7.2 m."""
+    model = CameraModel(CameraIntrinsics.from_hfov(60.0), CameraMount(pitch_deg=-90.0 + off_nadir_deg))
+    q = quat_from_euler_deg(0, 0, 0)
+    pitch_only = ErrorModel(0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
+    cov = horizontal_covariance(model, np.array([195.0, 150.0]), CAM, np.eye(3), model.r_ned_optical(q), 0.0,
+                                pitch_only)
+    # First order is the tangent (100 m * sec^2 * 1 deg); the reference's finite 1-deg step is a bit larger.
+    assert np.sqrt(cov[0, 0]) == pytest.approx(expected_m, rel=0.04)
+    assert cov[1, 1] == pytest.approx(0.0, abs=1e-9)
