@@ -196,3 +196,41 @@ def test_tx_queue_overflow_is_counted() -> None:
             ap.close()
 
     asyncio.run(main())
+
+
+def test_reboot_is_detected_and_rates_are_asked_again() -> None:
+    rates = {"ATTITUDE": 10.0}
+
+    async def main() -> None:
+        ap = await FakeAutopilot(sysid=1).start()
+        events: list[AutopilotState] = []
+        try:
+            async with MavlinkLink(_settings(f"udpout:127.0.0.1:{ap.port}", message_rates_hz=rates)) as link:
+                link.on_autopilot_state(lambda e: events.append(e.state))
+                assert await wait_for(lambda: len(ap.commands) == 1, 2.0)
+                for t_ms in (50_000, 50_020, 50_040, 300):  # time_boot_ms restarts: a reboot
+                    ap.send(mavcommon.MAVLink_attitude_message(t_ms, 0, 0, 0, 0, 0, 0))
+                assert await wait_for(lambda: len(ap.commands) == 2, 2.0)
+                assert link.health().autopilot_reboots == 1
+        finally:
+            ap.close()
+        assert AutopilotState.REBOOTED in events
+
+    asyncio.run(main())
+
+
+def test_send_is_thread_safe() -> None:
+    async def main() -> None:
+        ap = await FakeAutopilot(sysid=1).start()
+        try:
+            async with MavlinkLink(_settings(f"udpout:127.0.0.1:{ap.port}")) as link:
+                msg = link.dialect.MAVLink_statustext_message(6, b"from a thread", 0, 0)
+                ok = await asyncio.to_thread(lambda: [link.send(msg, component_id=101) for _ in range(20)])
+                assert all(ok)
+                assert await wait_for(lambda: len(ap.of_type("STATUSTEXT")) == 20, 2.0)
+                assert {m.get_srcComponent() for m in ap.of_type("STATUSTEXT")} == {101}
+            assert not link.send(msg)  # closed
+        finally:
+            ap.close()
+
+    asyncio.run(main())
