@@ -15,3 +15,6 @@ class ServiceSettings(Settings):
     state_dir: Path = Path("/var/lib/payload")
     log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
     stop_timeout_s: float = Field(10.0, gt=0)
+    """Bound on a graceful stop (SIGTERM/SIGINT): drain, flush the record, final STATUSTEXT."""
+    inject_hang_after_s: float | None = Field(None, gt=0)
+    """Testing only: block the event loop this long after start, to prove the watchdog restarts us."""

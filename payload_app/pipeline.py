@@ -1,0 +1,168 @@
+"""The payload's data flow in one place.
+
+::
+
+    frame sets (trigger -> 3 cameras -> assembly, pose interpolated at each frame's own time)
+      -> detector (one worker thread)       -> Detections in the common image plane
+      -> geolocation (camera model, pose)   -> GeoTargets on the ground
+      -> tracker (ground-plane Kalman)      -> Tracks
+      -> flight record (SQLite writer thread) and MAVLink reports (bandwidth budget)
+
+:class:`Pipeline` only moves values between stages; each stage is a small Protocol below, built
+and owned by :func:`payload_app.service.supervisor.build_pipeline`. Degradation instead of
+failure: with stale or missing telemetry, detections are recorded but not geolocated, tracked
+or reported (counted as ``no_pose``); a frame set with a missing modality is detected on the
+others (the detector masks it); a detector slower than the trigger makes the frame source drop
+the oldest waiting frame sets (counted there), so latency stays bounded.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import AsyncIterator, Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from payload_app.types import Detection, FrameSet, GeoTarget, Track, VehicleState
+
+log = logging.getLogger(__name__)
+
+
+class Detector(Protocol):
+    async def detect(self, frame_set: FrameSet) -> list[Detection]: ...
+
+
+class Footprint(Protocol):
+    def contains(self, points_ne_m: np.ndarray) -> np.ndarray: ...
+
+
+class Locator(Protocol):
+    def locate_all(
+        self, detections: Sequence[Detection], state: VehicleState
+    ) -> tuple[Sequence[GeoTarget], Sequence[tuple[Detection, Exception]]]: ...
+
+    def footprint(self, state: VehicleState, margin_px: float = 0.0) -> Footprint | None: ...
+
+
+class GroundTracker(Protocol):
+    def update(
+        self, targets: Sequence[GeoTarget], t_boot_ms: float, footprint: Footprint | None = None
+    ) -> list[Track]: ...
+
+
+class Recorder(Protocol):
+    def record_frame_set(self, frame_set: FrameSet) -> None: ...
+
+    def record_detections(
+        self, items: Sequence[Detection | GeoTarget], *, frame_seq: int | None = None, t_boot_ms: float | None = None
+    ) -> None: ...
+
+    def record_tracks(self, tracks: Sequence[Track]) -> None: ...
+
+
+class Reporter(Protocol):
+    def on_frame_set(self, frame_set: FrameSet, *, file_url: str = "") -> int: ...
+
+    def on_tracks(self, tracks: Sequence[Track], *, t_unix_s: float | None = None) -> None: ...
+
+
+class DetectionGate(Protocol):
+    """Whether detection runs now (the pilot's switch and the model's readiness)."""
+
+    def detection_active(self) -> bool: ...
+
+
+class StageBeat(Protocol):
+    def beat(self, name: str, note: str = "") -> None: ...
+
+
+@dataclass
+class PipelineStats:
+    """Counters since start; latencies in milliseconds (trigger -> tracks handed to the reporter)."""
+
+    frame_sets: int = 0
+    detected: int = 0
+    detections: int = 0
+    located: int = 0
+    rejected: int = 0
+    no_pose: int = 0
+    last_tracks: int = 0
+    last_latency_ms: float = float("nan")
+    latencies_ms: list[float] | None = None
+
+    def note_latency(self, ms: float, keep: int = 2000) -> None:
+        self.last_latency_ms = ms
+        if self.latencies_ms is None:
+            self.latencies_ms = []
+        self.latencies_ms.append(ms)
+        del self.latencies_ms[:-keep]
+
+
+def usable_pose(frame_set: FrameSet) -> VehicleState | None:
+    """The frame set's interpolated pose when it is fit for geolocation (present, not stale)."""
+    state = frame_set.state
+    if state is None or state.stale or frame_set.t_boot_ms is None:
+        return None
+    return state
+
+
+class Pipeline:
+    """frame sets -> detector -> geolocation -> tracker -> record + reports (see module doc)."""
+
+    def __init__(
+        self,
+        *,
+        frames: AsyncIterator[FrameSet],
+        detector: Detector,
+        locator: Locator,
+        tracker: GroundTracker,
+        recorder: Recorder,
+        reporter: Reporter,
+        gate: DetectionGate,
+        health: StageBeat,
+    ) -> None:
+        self.frames = frames
+        self.detector = detector
+        self.locator = locator
+        self.tracker = tracker
+        self.recorder = recorder
+        self.reporter = reporter
+        self.gate = gate
+        self.health = health
+        self.stats = PipelineStats()
+
+    async def run(self) -> None:
+        """Process frame sets until the source ends or the task is cancelled."""
+        async for frame_set in self.frames:
+            self.recorder.record_frame_set(frame_set)
+            self.reporter.on_frame_set(frame_set)
+            self.stats.frame_sets += 1
+            self.health.beat("frames")
+            if self.gate.detection_active():
+                await self.process(frame_set)
+
+    async def process(self, frame_set: FrameSet) -> list[Track]:
+        """One frame set through detection, geolocation and tracking; returns the tracks."""
+        detections = await self.detector.detect(frame_set)
+        self.health.beat("detector")
+        self.stats.detected += 1
+        self.stats.detections += len(detections)
+        state = usable_pose(frame_set)
+        if state is None or frame_set.t_boot_ms is None:
+            self.stats.no_pose += 1
+            self.recorder.record_detections(detections, frame_seq=frame_set.seq, t_boot_ms=frame_set.t_boot_ms)
+            return []
+        targets, rejected = self.locator.locate_all(detections, state)
+        self.stats.located += len(targets)
+        self.stats.rejected += len(rejected)
+        self.recorder.record_detections([*targets, *(d for d, _ in rejected)], frame_seq=frame_set.seq,
+                                        t_boot_ms=frame_set.t_boot_ms)
+        tracks = self.tracker.update(targets, frame_set.t_boot_ms, self.locator.footprint(state))
+        self.recorder.record_tracks(tracks)
+        self.reporter.on_tracks(tracks, t_unix_s=frame_set.t_unix_s)
+        self.stats.last_tracks = sum(t.state in ("confirmed", "coasting") for t in tracks)
+        self.stats.note_latency((time.monotonic_ns() - frame_set.t_mono_ns) / 1e6)
+        return tracks

@@ -1,0 +1,95 @@
+"""The detector as mission control sees it: the pilot's switch, warm-up, profiles, missing inputs.
+
+:class:`DetectionSwitch` implements control's ``DetectorControl`` protocol and the pipeline's
+``DetectionGate`` and ``Detector`` protocols around one :class:`DetectorRuntime`. Profiles are
+modality subsets a ground station selects with MAV_CMD_USER_1 (``param1 = 2``, ``param2`` =
+index): the frame set's modality mask is narrowed before detection, so e.g. a pilot can fly
+thermal-only at night without a restart.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import threading
+from collections.abc import Callable, Sequence
+
+from payload_app.detect.runtime import DetectorRuntime
+from payload_app.types import Detection, FrameSet, Modality
+
+log = logging.getLogger(__name__)
+
+PROFILES: dict[str, Modality] = {
+    "tri-modal": Modality.ALL,
+    "rgb+thermal": Modality.RGB | Modality.THERMAL,
+    "thermal+event": Modality.THERMAL | Modality.EVENT,
+    "rgb": Modality.RGB,
+}
+"""Selectable detector profiles, in MAV_CMD_USER_1 ``param2`` order."""
+
+
+class DetectionSwitch:
+    """On/off switch and profile of the detector; ``missing_inputs`` names what is absent now."""
+
+    def __init__(
+        self,
+        runtime: DetectorRuntime,
+        *,
+        missing_inputs: Callable[[], Sequence[str]] = lambda: (),
+        enabled: bool = False,
+    ) -> None:
+        self.runtime = runtime
+        self._missing_inputs = missing_inputs
+        self._enabled = enabled
+        self._ready = threading.Event()
+        self._profile = 0
+        self.load_error: str | None = None
+
+    # ---- warm-up (called by the supervisor in a worker thread) ------------------------------
+    def warm_up(self) -> None:
+        """Load the model and run it once (blocking); raises on a fatal model error."""
+        try:
+            self.runtime.start()
+        except Exception as exc:
+            self.load_error = f"{type(exc).__name__}: {exc}"
+            raise
+        self._ready.set()
+
+    # ---- DetectorControl (mission control) --------------------------------------------------
+    def set_detection_enabled(self, enabled: bool) -> None:
+        if enabled != self._enabled:
+            log.info("detection %s", "on" if enabled else "off")
+        self._enabled = enabled
+
+    def detector_ready(self) -> bool:
+        return self._ready.is_set()
+
+    def missing_inputs(self) -> Sequence[str]:
+        return list(self._missing_inputs())
+
+    def profiles(self) -> Sequence[str]:
+        return list(PROFILES)
+
+    def select_profile(self, index: int) -> None:
+        if not 0 <= index < len(PROFILES):
+            raise ValueError(f"profile {index} does not exist; allowed 0..{len(PROFILES) - 1} ({', '.join(PROFILES)})")
+        self._profile = index
+        log.info("detector profile %s", self.profile_name)
+
+    @property
+    def profile_name(self) -> str:
+        return list(PROFILES)[self._profile]
+
+    # ---- DetectionGate and Detector (pipeline) ----------------------------------------------
+    @property
+    def enabled(self) -> bool:
+        return self._enabled
+
+    def detection_active(self) -> bool:
+        return self._enabled and self._ready.is_set()
+
+    async def detect(self, frame_set: FrameSet) -> list[Detection]:
+        mask = PROFILES[self.profile_name]
+        if frame_set.modalities & ~mask:
+            frame_set = dataclasses.replace(frame_set, modalities=frame_set.modalities & mask)
+        return await self.runtime.detect(frame_set)
