@@ -49,3 +49,18 @@ def test_export_errors(tmp_path: Path) -> None:
         export_model(tiny_detector(), "tflite", tmp_path / "x")
     with pytest.raises(ExportError, match="not found"):
         load_exported(tmp_path / "missing.onnx")
+
+
+def test_cli_export_model(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from payload_app.cli import main
+
+    model = tiny_detector().eval()
+    ckpt = save_checkpoint(tmp_path / "c.pt", model, model.config, normalization=model.normalization)
+    out = tmp_path / "c.ts"
+    argv = ["export-model", "--checkpoint", str(ckpt), "--format", "torchscript", "--out", str(out)]
+    assert main([*argv, "--height", str(H), "--width", str(W)]) == 0
+    assert '"parity_ok": true' in capsys.readouterr().out and out.is_file()
+    (tmp_path / "bad.pt").write_bytes(b"not a checkpoint")
+    argv[2] = str(tmp_path / "bad.pt")
+    assert main(argv) == 1
+    assert "not a readable checkpoint" in capsys.readouterr().err
