@@ -40,7 +40,7 @@ class Illumination:
 ILLUMINATION: dict[str, Illumination] = {
     "day": Illumination("day", 1.0, 1.0, 0.002, 0.0, (0.60, 0.72, 0.90), 24.0),
     "dusk": Illumination("dusk", 0.16, 2.2, 0.012, 0.6, (0.35, 0.25, 0.30), 18.0),
-    "night": Illumination("night", 0.003, 6.0, 0.03, 1.0, (0.01, 0.01, 0.02), 11.0),
+    "night": Illumination("night", 0.0008, 3.0, 0.03, 1.0, (0.01, 0.01, 0.02), 11.0),
 }
 
 
@@ -62,6 +62,9 @@ GROUND_TEMP_C: dict[str, tuple[float, ...]] = {
 SHADOW_COOLING_C = {"day": 9.0, "dusk": 2.0, "night": 0.0}
 
 ENGINE_TAU_S = 1200.0
+BODY_TAU_S = 1800.0
+BODY_WARMTH_C = {"day": 2.0, "dusk": 5.0, "night": 9.0}
+"""Heat of a driven vehicle's panels above their sky-cooled equilibrium (fades after parking)."""
 EXHAUST_TAU_S = 300.0
 
 
@@ -106,9 +109,10 @@ def glass_temp_c(time_of_day: str) -> float:
 def vehicle_part_temp_c(role: str, time_of_day: str, paint_rgb: tuple[float, float, float],
                         engine_off_s: float) -> float:
     """Apparent temperature of a vehicle part (see :class:`sitl.world.vehicles.Part` roles)."""
-    body = paint_temp_c(time_of_day, paint_rgb)
-    ambient = ILLUMINATION[time_of_day].ambient_c
     running = engine_off_s <= 0.0
+    warmth = 1.0 if running else float(np.exp(-engine_off_s / BODY_TAU_S))
+    body = paint_temp_c(time_of_day, paint_rgb) + BODY_WARMTH_C[time_of_day] * warmth
+    ambient = ILLUMINATION[time_of_day].ambient_c
     if role == "engine":
         heat = 38.0 if running else 38.0 * float(np.exp(-engine_off_s / ENGINE_TAU_S))
         return body + heat

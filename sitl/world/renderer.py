@@ -156,7 +156,7 @@ class Renderer:
             if kernel is not None:
                 lin = cv2.filter2D(lin, -1, kernel, borderType=cv2.BORDER_REFLECT)
         img = np.sqrt(np.clip(lin, 0.0, 1.0)) * np.float32(255.0)
-        sigma = self.settings.rgb_noise_sigma * float(np.sqrt(illum.gain))
+        sigma = self.settings.rgb_noise_sigma * float(illum.gain) ** 0.75
         img += rng.standard_normal(img.shape, dtype=np.float32) * np.float32(sigma)
         return np.clip(img + 0.5, 0, 255).astype(np.uint8)
 

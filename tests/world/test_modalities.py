@@ -1,0 +1,74 @@
+"""Illumination and thermal physics: night kills RGB contrast but not thermal contrast."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from payload_app.geo.camera import CameraModel
+from sitl.world.renderer import RenderedFrame, Renderer
+from sitl.world.world import World
+from tests.world.conftest import small_world_settings, static_pose
+
+
+def _contrast(image: np.ndarray, box: tuple[float, float, float, float]) -> float:
+    """|mean inside the (shrunk) box - mean of a ring 3-8 px around it| in 8-bit levels."""
+    x0, y0, x1, y1 = (round(v) for v in box)
+    inner = image[y0 + 2: y1 - 2, x0 + 2: x1 - 2].astype(float)
+    outer = image[y0 - 8: y1 + 8, x0 - 8: x1 + 8].astype(float).copy()
+    outer[5: -5, 5: -5] = np.nan
+    return abs(float(inner.mean()) - float(np.nanmean(outer)))
+
+
+@pytest.fixture(scope="module")
+def frames() -> dict[str, tuple[RenderedFrame, int]]:
+    world = World(small_world_settings(seed=5))
+    grid_n, grid_e = world.roads.grid_north_m, world.roads.grid_east_m
+    north, east = float(grid_n[:2].mean()), float(grid_e[:2].mean())  # middle of a block (grass)
+    # parked two minutes ago: lamps off, engine still hot
+    vid = world.add_parked_vehicle("van", north, east, 0.3, parked_for_s=120.0, paint_rgb=(0.92, 0.92, 0.9))
+    from payload_app.geo.camera import CameraIntrinsics, CameraMount
+
+    camera = CameraModel(CameraIntrinsics.from_hfov(60.0), CameraMount(pitch_deg=-90.0))
+    renderer = Renderer(world, camera)
+    out = {}
+    for tod in ("day", "night"):
+        frame = renderer.render(static_pose(north, east, 60.0), 10.0, tod, np.random.default_rng(4))
+        out[tod] = (frame, vid)
+    return out
+
+
+def test_night_rgb_contrast_falls_thermal_stays(frames: dict[str, tuple[RenderedFrame, int]]) -> None:
+    contrast = {}
+    for tod, (frame, vid) in frames.items():
+        (box,) = [b for b in frame.truth if b.vehicle_id == vid]
+        luma = frame.rgb.astype(float) @ np.array([0.299, 0.587, 0.114])
+        contrast[tod] = (_contrast(luma, box.box_xyxy_px), _contrast(frame.thermal, box.box_xyxy_px))
+    rgb_day, thermal_day = contrast["day"]
+    rgb_night, thermal_night = contrast["night"]
+    assert rgb_day > 60.0
+    assert rgb_night < 0.25 * rgb_day
+    assert thermal_night > 20.0
+    assert thermal_night > 0.5 * thermal_day
+
+
+def test_recently_stopped_engine_is_still_hot(frames: dict[str, tuple[RenderedFrame, int]]) -> None:
+    frame, vid = frames["night"]
+    (box,) = [b for b in frame.truth if b.vehicle_id == vid]
+    x0, y0, x1, y1 = (int(v) for v in box.box_xyxy_px)
+    kelvin = frame.thermal_counts[y0:y1, x0:x1].astype(float) / 100.0 - 273.15
+    ground = np.median(frame.thermal_counts.astype(float) / 100.0 - 273.15)
+    assert kelvin.max() > ground + 25.0  # engine
+    assert frame.thermal_counts.dtype == np.uint16 and frame.thermal.dtype == np.uint8
+
+
+def test_night_rgb_is_dark_and_noisy(frames: dict[str, tuple[RenderedFrame, int]]) -> None:
+    day, night = frames["day"][0].rgb.astype(float), frames["night"][0].rgb.astype(float)
+    assert night.mean() < 0.35 * day.mean()
+    assert frames["night"][0].time_of_day == "night"
+
+
+def test_unknown_time_of_day_is_rejected(nadir_camera: CameraModel) -> None:
+    world = World(small_world_settings())
+    with pytest.raises(ValueError, match="allowed: day, dusk, night"):
+        Renderer(world, nadir_camera).render(static_pose(0, 0, 80), 1.0, "noon", np.random.default_rng(0))
