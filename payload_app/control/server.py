@@ -7,7 +7,10 @@ to every received command, in order:
 1. addressed to another system, or to a component that is not ours -> ignored (counted);
 2. signing required and the message not signed -> COMMAND_ACK DENIED (counted), never executed;
    PARAM_SET is refused the same way (the current value is echoed);
-3. the handler's reply -> COMMAND_ACK (always first), then the messages it produced.
+3. a retransmission (``confirmation`` > 0, same sender, command and params within
+   ``RETRY_WINDOW_S`` of the original) gets the original's ACK again and is not executed twice
+   (a lost ACK must not fire the trigger twice);
+4. the handler's reply -> COMMAND_ACK (always first), then the messages it produced.
 
 Commands to component 0 (broadcast) are handled once: camera commands by the first camera,
 the rest by the supervisor. Any exception in a handler becomes an ACK with FAILED; nothing
@@ -47,6 +50,8 @@ from payload_app.control.statustext import StatusTextOutbox
 
 log = logging.getLogger(__name__)
 
+RETRY_WINDOW_S = 3.0
+
 
 @dataclass
 class ControlCounters:
@@ -58,6 +63,7 @@ class ControlCounters:
     bad_params: int = 0
     unsupported: int = 0
     handler_failures: int = 0
+    retransmissions: int = 0
 
 
 class ControlServer:
@@ -105,6 +111,7 @@ class ControlServer:
         self._primary_camera = settings.cameras[0].component_id
         self._unsubscribe: list[Callable[[], None]] = []
         self._task: asyncio.Task[None] | None = None
+        self._recent: dict[tuple[int, int, int, int], tuple[CommandRequest, float, CommandReply]] = {}
 
     # ---- lifecycle --------------------------------------------------------------------------
     async def __aenter__(self) -> ControlServer:
@@ -188,7 +195,17 @@ class ControlServer:
                         req.source_component)
             self._ack(req, denied("signature required"), component)
             return
-        reply = self._execute(req, component)
+        key = (req.source_system, req.source_component, component, req.command)
+        now = self._clock()
+        previous = self._recent.get(key)
+        if (req.confirmation > 0 and previous is not None and previous[0].params == req.params
+                and now - previous[1] < RETRY_WINDOW_S):
+            self.counters.retransmissions += 1
+            reply = previous[2]
+        else:
+            reply = self._execute(req, component)
+            self._recent = {k: v for k, v in self._recent.items() if now - v[1] < RETRY_WINDOW_S}
+            self._recent[key] = (req, now, reply)
         self._ack(req, reply, component)
         for out in reply.messages:
             self._link.send(out, component_id=component)

@@ -140,3 +140,23 @@ def test_messages_for_other_systems_or_components_are_ignored(tmp_path: Path) ->
             assert len(acks) == 1 and acks[0].get_srcComponent() == 100 and rig.shots == [0]
 
     run(scenario())
+
+
+def test_retransmitted_command_is_acked_again_but_runs_once_and_command_int_works(tmp_path: Path) -> None:
+    async def scenario() -> None:
+        async with control_rig(tmp_path) as rig:
+            c = rig.client
+            for confirmation in (0, 1, 2):  # the GCS lost our ACK twice and retried
+                start = len(c.received)
+                c.send(D.MAVLink_command_long_message(1, 100, 2000, confirmation, 0, 0, 1, 0, 0, 0, 0))
+                ack = await c.expect("COMMAND_ACK", start=start)
+                assert ack.result == ACCEPTED
+            await asyncio.sleep(0.1)
+            assert rig.shots == [0] and rig.server.counters.retransmissions == 2
+            start = len(c.received)
+            c.send(D.MAVLink_command_int_message(1, 100, 0, 512, 0, 0, 259, 0, 0, 0, 0, 0, 0))
+            ack = await c.expect("COMMAND_ACK", start=start)
+            assert ack.command == 512 and ack.result == ACCEPTED
+            await c.expect("CAMERA_INFORMATION", start=start)
+
+    run(scenario())
