@@ -5,7 +5,9 @@ Inputs in the run directory (GeoJSON FeatureCollections of Point features, coord
 
 * ``truth.geojson``: one point per vehicle per frame time, properties ``vehicle_id``, ``t_unix_s``;
 * ``reports.geojson``: one point per received report, properties ``track_id``, ``t_unix_s``
-  (``h_acc_m`` optional);
+  (``h_acc_m`` optional). The ground tool's file mixes message types: when features carry
+  ``msg_type``, only ``PAYLOAD_TRACK_REPORT`` (every track, with its id) is scored; features
+  without a track id and final ``lost`` reports are skipped;
 * ``detections.geojson`` (optional): single geolocated detections, property ``t_unix_s``.
 
 Positions are compared in a local north/east frame (pymap3d) about the first truth point.
@@ -66,7 +68,19 @@ class RunData:
     origin_lat_lon: tuple[float, float]
 
 
-def _read_features(path: Path, id_key: str | None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+REPORT_MSG_TYPE = "PAYLOAD_TRACK_REPORT"
+SKIPPED_STATES = ("lost",)
+
+
+def _is_scored_report(props: dict[str, Any], msg_type: str) -> bool:
+    return (props.get("msg_type", msg_type) == msg_type and props.get("track_id") is not None
+            and props.get("state") not in SKIPPED_STATES)
+
+
+def _read_features(
+    path: Path, id_key: str | None, report_msg_type: str | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Times, ids, latitudes, longitudes of a file's Point features (reports filtered, see module doc)."""
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
@@ -79,10 +93,12 @@ def _read_features(path: Path, id_key: str | None) -> tuple[np.ndarray, np.ndarr
     t, ids, lat, lon = [], [], [], []
     for i, feat in enumerate(features):
         try:
+            props = feat["properties"]
+            if report_msg_type is not None and not _is_scored_report(props, report_msg_type):
+                continue
             geom = feat["geometry"]
             if geom["type"] != "Point":
                 raise EvalInputError(f"{path}: feature {i}: geometry {geom['type']!r}; only Point is scored")
-            props = feat["properties"]
             t.append(float(props["t_unix_s"]))
             ids.append(int(props[id_key]) if id_key is not None else -1)
             lon.append(float(geom["coordinates"][0]))
@@ -103,14 +119,14 @@ def _series(raw: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], lat0: fl
     return PointSeries(t[order], ids[order], ne[order], lat[order], lon[order])
 
 
-def load_run(run_dir: str | Path) -> RunData:
+def load_run(run_dir: str | Path, report_msg_type: str = REPORT_MSG_TYPE) -> RunData:
     """Read ``truth.geojson``, ``reports.geojson`` and the optional ``detections.geojson``."""
     run = Path(run_dir)
     truth_raw = _read_features(run / TRUTH_FILE, "vehicle_id")
     if len(truth_raw[0]) == 0:
         raise EvalInputError(f"{run / TRUTH_FILE}: no truth points")
     lat0, lon0 = float(truth_raw[2][0]), float(truth_raw[3][0])
-    reports = _series(_read_features(run / REPORTS_FILE, "track_id"), lat0, lon0)
+    reports = _series(_read_features(run / REPORTS_FILE, "track_id", report_msg_type), lat0, lon0)
     det_path = run / DETECTIONS_FILE
     detections = _series(_read_features(det_path, None), lat0, lon0) if det_path.exists() else None
     return RunData(_series(truth_raw, lat0, lon0), reports, detections, (lat0, lon0))

@@ -69,6 +69,23 @@ def test_missing_track_reports_are_false_negatives(tmp_path: Path) -> None:
     assert m["tracking"]["MOTA"] == pytest.approx(0.5) and m["tracking"]["CLR_FN"] == 20
 
 
+def test_ground_tool_files_with_mixed_messages_score_track_reports_only(tmp_path: Path) -> None:
+    two_vehicle_run(tmp_path)
+    doc = json.loads((tmp_path / "reports.geojson").read_text())
+    for f in doc["features"]:
+        f["properties"].update(msg_type="PAYLOAD_TRACK_REPORT", state="updated")
+    extra = [point(500.0, 500.0, t_unix_s=T0 + 0.1 * k) for k in range(20)]
+    for f in extra:
+        f["properties"].update(msg_type="CAMERA_TRACKING_GEO_STATUS", track_id=None)
+    lost = point(900.0, 900.0, track_id=1, t_unix_s=T0 + 1.0)
+    lost["properties"].update(msg_type="PAYLOAD_TRACK_REPORT", state="lost")
+    doc["features"] += [*extra, lost]
+    (tmp_path / "reports.geojson").write_text(json.dumps(doc))
+    run = load_run(tmp_path)
+    assert len(run.reports) == 40
+    assert score_run(run)["tracking"]["MOTA"] == pytest.approx(1.0)
+
+
 def test_bad_inputs_name_the_file_and_feature(tmp_path: Path) -> None:
     with pytest.raises(EvalInputError, match=r"truth\.geojson: file not found"):
         load_run(tmp_path)
