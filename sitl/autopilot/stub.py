@@ -290,7 +290,9 @@ class AutopilotStub:
                 state = self.trajectory.state_at(self._clock.sim_time_from_mono_ns(now))
             if state is not None and now >= self._next_truth_ns:
                 self._truth.append(TruthSample.of(state, now, self._clock.boot_ms_from_mono_ns(now)))
-                self._next_truth_ns = max(self._next_truth_ns + self._truth_period_ns, now)
+                self._next_truth_ns += self._truth_period_ns
+                if self._next_truth_ns <= now:  # fell behind: resume the grid from now, no burst
+                    self._next_truth_ns = now + self._truth_period_ns
             if up and state is not None:
                 for msg_id in due:
                     self._send(msg_id, state, now)
