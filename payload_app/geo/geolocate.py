@@ -24,7 +24,8 @@ from enum import Enum
 
 import numpy as np
 
-from payload_app.geo.camera import CameraIntrinsics, CameraModel, CameraMount
+from payload_app.geo.build import build_camera, error_model
+from payload_app.geo.camera import CameraModel
 from payload_app.geo.footprint import GroundFootprint, camera_footprint
 from payload_app.geo.frames import GeoOrigin, geodetic_to_ned, ned_to_geodetic, rotation_from_quat
 from payload_app.geo.settings import GeoSettings
@@ -56,45 +57,6 @@ def _point_box(uv: np.ndarray) -> tuple[float, float, float, float]:
     """A zero-size box at a pixel (for :meth:`Geolocator.locate_pixel` without a detection)."""
     u, v = float(uv[0]), float(uv[1])
     return (u, v, u, v)
-
-
-def build_camera(settings: GeoSettings) -> CameraModel:
-    """Camera model from the ``[geo]`` settings (``fx_px`` given: explicit; else ``hfov_deg``)."""
-    if settings.fx_px is not None:
-        intrinsics = CameraIntrinsics(
-            fx_px=settings.fx_px,
-            fy_px=settings.fy_px if settings.fy_px is not None else settings.fx_px,
-            cx_px=settings.cx_px if settings.cx_px is not None else (settings.width_px - 1) / 2.0,
-            cy_px=settings.cy_px if settings.cy_px is not None else (settings.height_px - 1) / 2.0,
-            width_px=settings.width_px,
-            height_px=settings.height_px,
-            dist=settings.dist,
-        )
-    else:
-        intrinsics = CameraIntrinsics.from_hfov(settings.hfov_deg, settings.width_px, settings.height_px,
-                                                settings.dist)
-    mount = CameraMount(
-        roll_deg=settings.mount_roll_deg,
-        pitch_deg=settings.mount_pitch_deg,
-        yaw_deg=settings.mount_yaw_deg,
-        boresight_roll_deg=settings.boresight_roll_deg,
-        boresight_pitch_deg=settings.boresight_pitch_deg,
-        boresight_yaw_deg=settings.boresight_yaw_deg,
-        offset_frd_m=settings.lever_arm_frd_m,
-    )
-    return CameraModel(intrinsics, mount)
-
-
-def error_model(settings: GeoSettings) -> ErrorModel:
-    yaw = settings.sigma_yaw_deg if settings.sigma_yaw_deg is not None else settings.sigma_attitude_deg
-    return ErrorModel(
-        sigma_pixel_px=settings.sigma_pixel_px,
-        sigma_roll_deg=settings.sigma_attitude_deg,
-        sigma_pitch_deg=settings.sigma_attitude_deg,
-        sigma_yaw_deg=yaw,
-        sigma_altitude_m=settings.sigma_altitude_m,
-        sigma_timing_ms=settings.sigma_timing_ms,
-    )
 
 
 @dataclass(frozen=True)
@@ -261,24 +223,7 @@ class Geolocator:
             raise GeoRejected(GeoRejectReason.ABOVE_HORIZON,
                               f"ray is {depression_deg:.1f} deg below the horizon (< {s.min_depression_deg})")
         cam = p.cam_pos_ned_m
-        if p.ground_down_m - cam[2] <= 0.0:
-            raise GeoRejected(GeoRejectReason.CAMERA_BELOW_GROUND,
-                              f"camera is {cam[2] - p.ground_down_m:.1f} m below the ground model")
-        slant = (p.ground_down_m - point_height_m - cam[2]) / ray[2]
-        plane_down = p.ground_down_m
-        if self._uses_terrain():
-            def surface(ne: np.ndarray) -> np.ndarray:
-                return self._terrain_down_at(ne, p.ground_down_m) - point_height_m
-
-            hit = intersect_ray_with_surface(cam, ray, surface, s.max_range_m)
-            if hit is None:
-                raise GeoRejected(GeoRejectReason.BEYOND_MAX_RANGE,
-                                  f"ray meets no terrain within {s.max_range_m:.0f} m")
-            slant = hit
-            plane_down = float(surface((cam + hit * ray)[None, :2])[0]) + point_height_m
-        if not np.isfinite(slant) or slant <= 0 or slant > s.max_range_m:
-            raise GeoRejected(GeoRejectReason.BEYOND_MAX_RANGE,
-                              f"slant range {slant:.0f} m exceeds max_range_m = {s.max_range_m:.0f}")
+        slant, plane_down = self._intersect(ray, p, point_height_m)
         point = cam + slant * ray
         pos_ned = np.array([point[0], point[1], plane_down])
         cov = horizontal_covariance(self.camera, uv, cam, p.r_ned_frd, p.r_ned_optical,
@@ -301,6 +246,31 @@ class Geolocator:
             v_acc_m=v_acc,
             ground_range_m=float(np.hypot(point[0] - cam[0], point[1] - cam[1])),
         )
+
+    def _intersect(self, ray: np.ndarray, p: CameraPose, point_height_m: float) -> tuple[float, float]:
+        """``(slant_range_m, ground_down_m at the hit)`` of a unit NED ray whose 3-D point lies
+        ``point_height_m`` above the ground; raises :class:`GeoRejected` when there is no sensible hit."""
+        s = self.settings
+        cam = p.cam_pos_ned_m
+        if p.ground_down_m - cam[2] <= 0.0:
+            raise GeoRejected(GeoRejectReason.CAMERA_BELOW_GROUND,
+                              f"camera is {cam[2] - p.ground_down_m:.1f} m below the ground model")
+        slant = (p.ground_down_m - point_height_m - cam[2]) / ray[2]
+        plane_down = p.ground_down_m
+        if self._uses_terrain():
+            def surface(ne: np.ndarray) -> np.ndarray:
+                return self._terrain_down_at(ne, p.ground_down_m) - point_height_m
+
+            hit = intersect_ray_with_surface(cam, ray, surface, s.max_range_m)
+            if hit is None:
+                raise GeoRejected(GeoRejectReason.BEYOND_MAX_RANGE,
+                                  f"ray meets no terrain within {s.max_range_m:.0f} m")
+            slant = hit
+            plane_down = float(surface((cam + hit * ray)[None, :2])[0]) + point_height_m
+        if not np.isfinite(slant) or slant <= 0 or slant > s.max_range_m:
+            raise GeoRejected(GeoRejectReason.BEYOND_MAX_RANGE,
+                              f"slant range {slant:.0f} m exceeds max_range_m = {s.max_range_m:.0f}")
+        return float(slant), float(plane_down)
 
     def _errors_with(self, pose: CameraPose) -> ErrorModel:
         if pose.extra_alt_var_m2 <= 0.0:

@@ -9,7 +9,7 @@ import pytest
 from pydantic import ValidationError
 
 from payload_app.config import ConfigError, config_from_mapping, load_config
-from payload_app.geo.geolocate import build_camera
+from payload_app.geo.build import build_camera
 from payload_app.geo.settings import GeoSettings
 from payload_app.track.settings import TrackerSettings
 
