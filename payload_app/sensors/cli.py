@@ -1,6 +1,6 @@
-"""``payload-app calibrate``: fit a camera's homography into the common plane from point pairs.
+"""Sensor commands: ``payload-app calibrate`` and ``payload-app sensors-check``.
 
-Example::
+``calibrate`` fits a camera's homography into the common plane from point pairs::
 
     payload-app calibrate --pairs thermal_pairs.csv --camera thermal \\
         --base config/calibration/paper_payload.example.toml --out config/calibration/mine.toml
@@ -8,14 +8,23 @@ Example::
 The camera's intrinsics and distortion (if the base file has them) are kept and used to
 undistort the source points first; the homography and the fit's reprojection error are
 reported and written. Exit status 0 on success, 2 on bad input (the message says what).
+
+``sensors-check`` is the bring-up tool: it opens the cameras a profile names, takes a few
+frame sets and prints each camera's health (connected, frames, drops, errors, skew) as JSON;
+``--save DIR`` also records them in the dataset layout. Exit status 0 when every frame set
+was complete, 1 when some were degraded, 2 on a configuration error.
 """
 
 from __future__ import annotations
 
 import argparse
+import asyncio
+import dataclasses
+import json
 import re
 import sys
 from pathlib import Path
+from typing import Any
 
 from payload_app.sensors.calibration import (
     CalibrationError,
@@ -85,6 +94,37 @@ def calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
+async def _check(args: argparse.Namespace) -> dict[str, Any]:
+    from payload_app.config import load_config
+    from payload_app.sensors.build import build_frame_source
+
+    settings = load_config(args.config).sensors
+    if args.save is not None:
+        settings = settings.model_copy(update={"record": settings.record.model_copy(update={"enabled": True})})
+    source = build_frame_source(settings, session_dir=args.save)
+    modalities: list[list[str]] = []
+    async with source:
+        for _ in range(args.frames):
+            fs = await asyncio.wait_for(source.__anext__(), timeout=10.0)
+            modalities.append(fs.modalities.names())
+        health = dataclasses.asdict(source.health())
+    for cam in health["cameras"]:
+        cam["modality"] = cam["modality"].names()
+    return {"frame_sets": modalities, "health": health}
+
+
+def sensors_check(args: argparse.Namespace) -> int:
+    from payload_app.config import ConfigError
+
+    try:
+        report = asyncio.run(_check(args))
+    except (ConfigError, CalibrationError, ValueError) as exc:
+        print(f"sensors-check: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(report, indent=2, default=str))
+    return 0 if report["health"]["degraded_sets"] == 0 else 1
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("calibrate", help="fit a camera's homography into the common plane from point pairs")
     p.add_argument("--pairs", type=Path, required=True, help="CSV u_src,v_src,u_dst,v_dst (or JSON list)")
@@ -96,3 +136,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--ransac-px", type=float, default=3.0, help="RANSAC inlier threshold, plane pixels")
     p.add_argument("--latency-ms", type=float, default=None, help="also set the camera's latency (ms)")
     p.set_defaults(handler=calibrate)
+
+    c = sub.add_parser("sensors-check", help="open the configured cameras, take frame sets, print health")
+    c.add_argument("--config", type=Path, default=None, help="payload profile (default: defaults + env)")
+    c.add_argument("--frames", type=int, default=10, help="frame sets to take")
+    c.add_argument("--save", type=Path, default=None, help="also record them into this directory")
+    c.set_defaults(handler=sensors_check)

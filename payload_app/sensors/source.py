@@ -125,7 +125,6 @@ class FrameSource:
             with contextlib.suppress(asyncio.CancelledError):
                 await self._task
         await asyncio.gather(*(asyncio.to_thread(t.stop) for t in self._threads))
-        self._threads = []
         if self._recorder is not None:
             await asyncio.to_thread(self._recorder.close)
 

@@ -60,3 +60,23 @@ def test_calibrate_bad_inputs(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     assert main([*args, "--modality", "thermal"]) == 2 and "--size" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main([*args, "--size", "big"])
+
+
+def test_sensors_check_on_a_replayed_dataset(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    (tmp_path / "data/images").mkdir(parents=True)
+    for i in range(3):
+        np.save(tmp_path / f"data/images/frame_{i:05d}.npy", np.full((301, 391, 5), 10 * i, np.uint8))
+    profile = tmp_path / "replay.toml"
+    profile.write_text(f'[sensors]\nsource = "replay"\nreplay_dir = "{tmp_path / "data"}"\nreplay_loop = true\n')
+    rc = main(["sensors-check", "--config", str(profile), "--frames", "4", "--save", str(tmp_path / "rec")])
+    out = capsys.readouterr()
+    assert rc == 0, out.err
+    report = json.loads(out.out)
+    assert rc == 0 and report["frame_sets"] == [["rgb", "thermal", "event"]] * 4
+    assert [c["connected"] for c in report["health"]["cameras"]] == [True, True, True]
+    assert len(list((tmp_path / "rec/images").glob("*.npy"))) == 4
+    profile.write_text('[sensors]\nsource = "opencv"\n')
+    assert main(["sensors-check", "--config", str(profile)]) == 2
+    assert "no camera has a device" in capsys.readouterr().err
