@@ -3,7 +3,9 @@
 Answers what QGroundControl and MAVSDK ask a camera: REQUEST_MESSAGE (512) and the legacy
 request commands (521/522/525/527) with COMMAND_ACK then the message; IMAGE_START/STOP_CAPTURE
 (single, interval, count); VIDEO_START/STOP_CAPTURE (continuous detection); DO_DIGICAM_CONTROL
-with param5 = 1 (how ArduPilot missions trigger a MAVLink camera); SET_CAMERA_MODE.
+with param5 = 1 (how ArduPilot missions trigger a MAVLink camera); SET_CAMERA_MODE; and, when a
+:class:`~payload_app.control.protocols.TrackSelection` is given, CAMERA_TRACK_POINT /
+CAMERA_TRACK_RECTANGLE / CAMERA_STOP_TRACKING (the operator picks the primary track on video).
 Times in messages are ``time_boot_ms`` of this process (ms since control started).
 """
 
@@ -26,8 +28,10 @@ from payload_app.control.commands import (
     MavResult,
     denied,
     finite,
+    unit,
     whole,
 )
+from payload_app.control.protocols import TrackSelection
 from payload_app.control.settings import CameraIdentity, ControlSettings
 
 log = logging.getLogger(__name__)
@@ -60,7 +64,7 @@ class CameraComponent:
     def __init__(
         self, identity: CameraIdentity, dialect: ModuleType, settings: ControlSettings, capture: CaptureState,
         *, boot_ms: Callable[[], int], storage_dir: Path, video_interval_s: float = 0.2,
-        on_video: Callable[[bool], None] | None = None,
+        on_video: Callable[[bool], None] | None = None, tracking: TrackSelection | None = None,
     ) -> None:
         self.identity = identity
         self.component_id = identity.component_id
@@ -71,6 +75,7 @@ class CameraComponent:
         self._storage_dir = storage_dir
         self._video_interval_s = video_interval_s
         self._on_video = on_video
+        self._tracking = tracking
 
     # ---- messages ---------------------------------------------------------------------------
     def message(self, message_id: int) -> Any | None:
@@ -82,6 +87,8 @@ class CameraComponent:
                      | d.CAMERA_CAP_FLAGS_CAN_CAPTURE_IMAGE_IN_VIDEO_MODE
                      | d.CAMERA_CAP_FLAGS_CAN_CAPTURE_VIDEO_IN_IMAGE_MODE
                      | d.CAMERA_CAP_FLAGS_HAS_TRACKING_GEO_STATUS)
+            if self._tracking is not None:
+                flags |= d.CAMERA_CAP_FLAGS_HAS_TRACKING_POINT | d.CAMERA_CAP_FLAGS_HAS_TRACKING_RECTANGLE
             return d.MAVLink_camera_information_message(
                 time_boot_ms=self._boot_ms(), vendor_name=_fixed_bytes(ident.vendor_name, 32),
                 model_name=_fixed_bytes(ident.model_name, 32), firmware_version=self._settings.firmware_version,
@@ -125,6 +132,7 @@ class CameraComponent:
     HANDLED = frozenset({
         Cmd.REQUEST_MESSAGE, *_LEGACY_REQUESTS, Cmd.IMAGE_START_CAPTURE, Cmd.IMAGE_STOP_CAPTURE,
         Cmd.VIDEO_START_CAPTURE, Cmd.VIDEO_STOP_CAPTURE, Cmd.DO_DIGICAM_CONTROL, Cmd.SET_CAMERA_MODE,
+        Cmd.CAMERA_TRACK_POINT, Cmd.CAMERA_TRACK_RECTANGLE, Cmd.CAMERA_STOP_TRACKING,
     })
 
     def handle(self, req: CommandRequest) -> CommandReply:
@@ -173,7 +181,29 @@ class CameraComponent:
                 return denied(f"camera mode {mode}: allowed 0 (image) or 1 (video)")
             self._capture.mode = mode
             return CommandReply(MavResult.ACCEPTED)
+        if cmd in (Cmd.CAMERA_TRACK_POINT, Cmd.CAMERA_TRACK_RECTANGLE, Cmd.CAMERA_STOP_TRACKING):
+            return self._tracking_command(req)
         return CommandReply(MavResult.UNSUPPORTED, reason=f"command {cmd} not supported by a camera")
+
+    def _tracking_command(self, req: CommandRequest) -> CommandReply:
+        if self._tracking is None:
+            return CommandReply(MavResult.UNSUPPORTED, reason="no track selection wired to this camera")
+        if req.command == Cmd.CAMERA_STOP_TRACKING:
+            self._tracking.stop_tracking()
+            return CommandReply(MavResult.ACCEPTED)
+        if req.command == Cmd.CAMERA_TRACK_POINT:
+            found = self._tracking.track_point(unit(req, 1, "point x"), unit(req, 2, "point y"),
+                                               unit(req, 3, "radius"))
+        else:
+            x0, y0 = unit(req, 1, "top left x"), unit(req, 2, "top left y")
+            x1, y1 = unit(req, 3, "bottom right x"), unit(req, 4, "bottom right y")
+            if x1 < x0 or y1 < y0:
+                return denied(f"rectangle ({x0:g}, {y0:g})-({x1:g}, {y1:g}): bottom right must not be above or "
+                              "left of top left")
+            found = self._tracking.track_rectangle(x0, y0, x1, y1)
+        if not found:
+            return CommandReply(MavResult.FAILED, reason="no tracked vehicle there")
+        return CommandReply(MavResult.ACCEPTED)
 
     def _reply_with(self, message_id: int) -> CommandReply:
         msg = self.message(message_id)

@@ -35,6 +35,9 @@ class Cmd(IntEnum):
     SET_CAMERA_MODE = 530
     IMAGE_START_CAPTURE = 2000
     IMAGE_STOP_CAPTURE = 2001
+    CAMERA_TRACK_POINT = 2004
+    CAMERA_TRACK_RECTANGLE = 2005
+    CAMERA_STOP_TRACKING = 2010
     VIDEO_START_CAPTURE = 2500
     VIDEO_STOP_CAPTURE = 2501
     USER_1 = 31010
@@ -108,3 +111,11 @@ def whole(request: CommandRequest, n: int, name: str, lo: int, hi: int) -> int:
         raise BadParam(f"command {request.command} param{n} ({name}) = {value!r}: must be a whole number in "
                        f"[{lo}, {hi}]")
     return int(value)
+
+
+def unit(request: CommandRequest, n: int, name: str) -> float:
+    """A normalized image coordinate or size: finite and within [0, 1]."""
+    value = finite(request, n, name)
+    if not 0.0 <= value <= 1.0:
+        raise BadParam(f"command {request.command} param{n} ({name}) = {value!r}: must be within [0, 1]")
+    return value

@@ -4,6 +4,7 @@
 * :class:`CaptureController` - the synchronized trigger of the three cameras.
 * :class:`DetectorControl` - the detector runtime (switch, warm-up state, profiles) and the
   health of its inputs.
+* :class:`MessageRates`, :class:`TrackSelection` - the report sink's rates and primary track.
 """
 
 from __future__ import annotations
@@ -81,3 +82,21 @@ class MessageRates(Protocol):
     def set_message_interval(self, message_id: int, interval_us: float) -> bool:
         """SET_MESSAGE_INTERVAL semantics: -1 stop, 0 default, > 0 period in us. False: not ours."""
         ...
+
+
+@runtime_checkable
+class TrackSelection(Protocol):
+    """Who picks the primary track when the operator points at the video (the report sink).
+
+    Coordinates are normalized image coordinates, 0..1 (x right, y down).
+    """
+
+    def track_point(self, x: float, y: float, radius: float) -> bool:
+        """Select the track at ``(x, y)`` within ``radius``; False when there is none."""
+        ...
+
+    def track_rectangle(self, x0: float, y0: float, x1: float, y1: float) -> bool:
+        """Select the track in the rectangle (top-left, bottom-right); False when there is none."""
+        ...
+
+    def stop_tracking(self) -> None: ...

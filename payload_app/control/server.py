@@ -44,7 +44,13 @@ from payload_app.control.commands import (
 from payload_app.control.detection_control import DetectionSupervisor
 from payload_app.control.param_protocol import ParameterProtocol
 from payload_app.control.parameters import ParameterError, ParameterTable
-from payload_app.control.protocols import CaptureController, DetectorControl, MessageLink, MessageRates
+from payload_app.control.protocols import (
+    CaptureController,
+    DetectorControl,
+    MessageLink,
+    MessageRates,
+    TrackSelection,
+)
 from payload_app.control.settings import ControlSettings
 from payload_app.control.statustext import StatusTextOutbox
 
@@ -70,17 +76,19 @@ class ControlServer:
     """Camera protocol, commands and parameters over ``link`` (an async context manager).
 
     ``capture`` is the trigger; ``detector`` the detector runtime; ``params`` the parameter table
-    (persisted); ``rates`` whoever serves SET_MESSAGE_INTERVAL for the tracking messages (the
-    report sink); ``images_captured`` the session's frame-set count (for CAMERA_CAPTURE_STATUS);
-    ``storage_dir`` the state directory (STORAGE_INFORMATION). ``require_signed``: refuse
-    unsigned commands and parameter sets (set it when the link has a signing key).
+    (persisted); ``rates`` whoever serves SET_MESSAGE_INTERVAL for the tracking messages and
+    ``tracking`` whoever picks the primary track on CAMERA_TRACK_* (both: the report sink);
+    ``images_captured`` the session's frame-set count (for CAMERA_CAPTURE_STATUS); ``storage_dir``
+    the state directory (STORAGE_INFORMATION). ``require_signed``: refuse unsigned commands and
+    parameter sets (set it when the link has a signing key).
     """
 
     def __init__(
         self, settings: ControlSettings, link: MessageLink, dialect: ModuleType, *,
         capture: CaptureController, detector: DetectorControl, params: ParameterTable, storage_dir: Path,
-        rates: MessageRates | None = None, images_captured: Callable[[], int] = lambda: 0,
-        require_signed: bool = False, video_interval_s: float = 0.2, tick_hz: float = 10.0,
+        rates: MessageRates | None = None, tracking: TrackSelection | None = None,
+        images_captured: Callable[[], int] = lambda: 0, require_signed: bool = False,
+        video_interval_s: float = 0.2, tick_hz: float = 10.0,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.settings = settings
@@ -104,7 +112,7 @@ class ControlServer:
         self.cameras: dict[int, CameraComponent] = {
             ident.component_id: CameraComponent(
                 ident, dialect, settings, self.capture, boot_ms=self.boot_ms, storage_dir=storage_dir,
-                video_interval_s=video_interval_s, on_video=self._on_video,
+                video_interval_s=video_interval_s, on_video=self._on_video, tracking=tracking,
             )
             for ident in settings.cameras
         }

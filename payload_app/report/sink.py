@@ -30,7 +30,7 @@ from typing import Any, Protocol
 from payload_app.control.protocols import MessageLink
 from payload_app.report import encoders as enc
 from payload_app.report.budget import TokenBucket, TrackScheduler
-from payload_app.report.primary import PrimaryTrackSelector
+from payload_app.report.primary import PrimaryTrackSelector, track_at
 from payload_app.report.settings import ReportSettings
 from payload_app.types import FrameSet, Track
 
@@ -150,6 +150,25 @@ class ReportSink:
         else:
             return False
         return True
+
+    # ---- operator's choice of the primary track (camera tracking commands) --------------------
+    def track_point(self, x: float, y: float, radius: float) -> bool:
+        """Pin the track nearest to image point ``(x, y)`` (0..1) within ``radius``; False: none there."""
+        track = track_at(self._tracks, x, y, radius)
+        if track is None:
+            return False
+        self._primary.pin(track.track_id)
+        self._primary_stream.last_s = None  # report the new primary at once
+        return True
+
+    def track_rectangle(self, x0: float, y0: float, x1: float, y1: float) -> bool:
+        """Pin the track nearest to the centre of the rectangle (0..1) whose box it touches."""
+        half_diag = 0.5 * ((x1 - x0) ** 2 + (y1 - y0) ** 2) ** 0.5
+        return self.track_point((x0 + x1) / 2, (y0 + y1) / 2, half_diag)
+
+    def stop_tracking(self) -> None:
+        """Release the pinned track (the best confirmed track becomes primary again)."""
+        self._primary.release()
 
     def bind_parameters(self, params: Any) -> Callable[[], None]:
         """Follow ``RPT_RATE_HZ`` and ``ADSB_MIRROR`` of a :class:`~payload_app.control.parameters.ParameterTable`."""

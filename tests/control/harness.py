@@ -7,6 +7,7 @@ socket (system 255, component 190), so what it sees is what a ground station see
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import socket
 import time
 from collections.abc import AsyncIterator, Callable, Sequence
@@ -24,6 +25,7 @@ from payload_app.mavlink.link import MavlinkLink
 from payload_app.mavlink.settings import LinkSettings
 from payload_app.mavlink.signing import enable_signing
 from payload_app.report.settings import ReportSettings
+from payload_app.report.sink import ReportSink
 
 D = load_dialect("payload_app")
 PAYLOAD_SYSID = 1
@@ -151,12 +153,13 @@ class Rig:
     capture: TimedCapture
     params: ParameterTable
     shots: list[int] = field(default_factory=list)
+    sink: ReportSink | None = None
 
 
 @asynccontextmanager
 async def control_rig(
     state_dir: Path, *, key_file: Path | None = None, client_key: bytes | None = None,
-    detector: WarmingDetector | None = None, control: ControlSettings | None = None,
+    detector: WarmingDetector | None = None, control: ControlSettings | None = None, with_sink: bool = False,
 ) -> AsyncIterator[Rig]:
     port = free_udp_port()
     link = MavlinkLink(LinkSettings(url=f"udpin:127.0.0.1:{port}", message_rates_hz={}, signing_key_file=key_file),
@@ -167,14 +170,15 @@ async def control_rig(
     capture = TimedCapture(lambda index, t_ns: shots.append(index))
     params = ParameterTable(payload_parameters(control, ReportSettings()), state_dir / control.parameters_file)
     async with link:
+        sink = ReportSink(ReportSettings(), link, D) if with_sink else None
         server = ControlServer(control, link, D, capture=capture, detector=detector, params=params,
                                storage_dir=state_dir, require_signed=key_file is not None,
-                               images_captured=lambda: len(shots))
-        async with server:
+                               images_captured=lambda: len(shots), rates=sink, tracking=sink)
+        async with server, (sink if sink is not None else contextlib.nullcontext()):
             client = await GcsClient(port, key=client_key).start()
             await asyncio.sleep(0.05)
             try:
-                yield Rig(link, server, client, detector, capture, params, shots)
+                yield Rig(link, server, client, detector, capture, params, shots, sink)
             finally:
                 client.close()
                 await capture.aclose()
