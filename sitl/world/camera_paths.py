@@ -61,19 +61,25 @@ def random_passes(world: World, n_frames: int, seq_len: int, frame_interval_s: f
 
 def trajectory_passes(trajectory: object, camera: CameraModel, n_frames: int, seq_len: int, tods: Sequence[str],
                       min_alt_m: float = 30.0) -> list[SequencePlan]:
-    """Frames evenly spread over the part of a scenario's true flight above ``min_alt_m``.
+    """Frames evenly spread over the survey phase of a scenario's true flight (without one: over
+    the part above ``min_alt_m``).
 
     ``trajectory`` is a :class:`sitl.autopilot.trajectory.Trajectory` (``duration_s`` and
     ``state_at(t_s)`` returning ``pos_ned_m`` and ``q_ned_frd``); the camera pose adds the mount
     lever arm of ``camera``.
     """
     duration = float(getattr(trajectory, "duration_s"))  # noqa: B009
-    grid = np.arange(0.0, duration, 0.1)
-    states = [trajectory.state_at(float(t)) for t in grid]  # type: ignore[attr-defined]
-    airborne = grid[[-s.pos_ned_m[2] >= min_alt_m for s in states]]
-    if airborne.size == 0:
-        raise ValueError(f"the scenario never flies above {min_alt_m} m; no frames to render")
-    times = np.linspace(airborne[0], airborne[-1], n_frames)
+    survey = [p for p in getattr(trajectory, "phases", ()) if p.name == "survey"]
+    if survey:
+        start, end = survey[0].t_start_s, survey[-1].t_end_s
+    else:
+        grid = np.arange(0.0, duration, 0.1)
+        states = [trajectory.state_at(float(t)) for t in grid]  # type: ignore[attr-defined]
+        airborne = grid[[-s.pos_ned_m[2] >= min_alt_m for s in states]]
+        if airborne.size == 0:
+            raise ValueError(f"the scenario never flies above {min_alt_m} m; no frames to render")
+        start, end = float(airborne[0]), float(airborne[-1])
+    times = np.linspace(start, end, n_frames)
 
     def pose_at(t_s: float) -> CameraPose:
         st = trajectory.state_at(t_s)  # type: ignore[attr-defined]
