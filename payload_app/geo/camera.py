@@ -154,6 +154,16 @@ class CameraMount:
         ).as_matrix()
 
 
+def _radial_fold_radius(dist: Sequence[float], r_max: float) -> float:
+    """Smallest normalised radius <= r_max where the radial distortion r (1 + k1 r^2 + k2 r^4 + k3 r^6)
+    stops increasing (beyond it the polynomial folds back into the image); ``r_max`` if it never does."""
+    k1, k2, _, _, k3 = dist
+    r = np.linspace(0.0, r_max, 2001)
+    slope = 1.0 + 3.0 * k1 * r**2 + 5.0 * k2 * r**4 + 7.0 * k3 * r**6
+    bad = np.flatnonzero(slope <= 0.0)
+    return float(r[bad[0]]) if bad.size else float(r_max)
+
+
 def _points(arr: np.ndarray | Sequence[Sequence[float]], cols: int, name: str) -> np.ndarray:
     out = np.asarray(arr, dtype=float)
     if out.ndim == 1 and out.shape == (cols,):
@@ -203,7 +213,8 @@ class CameraModel:
         corners = np.array([[0.0, 0.0], [k.width_px - 1.0, 0.0], [0.0, k.height_px - 1.0],
                             [k.width_px - 1.0, k.height_px - 1.0]])
         radius = float(np.max(np.linalg.norm(self._undistort(corners), axis=1)))
-        object.__setattr__(self, "_max_valid_radius", _VALID_RADIUS_MARGIN * radius)
+        limit = min(_VALID_RADIUS_MARGIN * radius, _radial_fold_radius(k.dist, 2.0 * _VALID_RADIUS_MARGIN * radius))
+        object.__setattr__(self, "_max_valid_radius", limit)
 
     # ---- rotations -------------------------------------------------------------------------
     def r_ned_optical(self, q_ned_frd: QuatLike, gimbal_q_ned_cam: QuatLike | None = None) -> np.ndarray:
