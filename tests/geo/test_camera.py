@@ -167,14 +167,15 @@ def test_bad_shapes_are_rejected(nadir_model: CameraModel) -> None:
 
 
 def test_strong_barrel_distortion_does_not_fold_far_points_into_the_image() -> None:
-    model = CameraModel(CameraIntrinsics.from_hfov(60.0, dist=(-0.2, 0.0, 0.0, 0.0, 0.0)), CameraMount(pitch_deg=0.0))
+    k1 = -0.25  # r (1 + k1 r^2) stops growing at r = 1.155 and folds back towards the centre
+    model = CameraModel(CameraIntrinsics.from_hfov(60.0, dist=(k1, 0.0, 0.0, 0.0, 0.0)), CameraMount(pitch_deg=0.0))
     q = quat_from_euler_deg(0, 0, 0)  # level, facing north: optical (x, y, z) = NED (east, down, north)
-    diagonal = np.array([0.793, 0.610])  # towards the bottom-right image corner
-    # r = 1.8 lies far outside the field of view, but r (1 - 0.2 r^2) = 0.63 would put it back
-    # inside the image (the corner is at 0.73); it must come out as NaN instead.
-    x, y = 1.8 * diagonal
-    far_uv = np.array([195.0, 150.0]) + 338.6 * 0.63 * diagonal
-    assert model.in_image(far_uv[None])[0]  # where a naive projection would draw it
+    f = model.intrinsics.fx_px
+    diagonal = np.array([195.0, 150.0]) / np.hypot(195.0, 150.0)  # towards the bottom-right corner
+    r = 1.385  # beyond the fold, yet inside 1.5 x the corner's radius
+    naive_uv = np.array([195.0, 150.0]) + f * r * (1 + k1 * r**2) * diagonal
+    assert model.in_image(naive_uv[None])[0]  # where the bare polynomial would draw it
+    x, y = r * diagonal
     uv, in_front = model.project_ned(np.array([[1.0, x, y]]), [0.0, 0.0, 0.0], q)
     assert in_front[0] and np.all(np.isnan(uv[0]))
     x, y = 0.3 * diagonal
