@@ -84,11 +84,8 @@ class UdpHub:
     # -- forwarding ------------------------------------------------------------------------
     def _forward(self, data: bytes, source: Address) -> None:
         now = time.monotonic_ns()
-        expiry = now - int(self.peer_timeout_s * 1e9)
         with self._lock:
-            for addr in [a for a, p in self._peers.items() if p.last_seen_mono_ns < expiry]:
-                log.info("hub: forgetting silent peer %s:%d", *addr)
-                del self._peers[addr]
+            self._expire(now)
             peer = self._peers.get(source)
             if peer is None:
                 log.info("hub: new peer %s:%d", *source)
@@ -107,9 +104,17 @@ class UdpHub:
             other.tx_datagrams += 1
             other.tx_bytes += len(data)
 
+    def _expire(self, now_ns: int) -> None:
+        """Forget peers silent for ``peer_timeout_s`` (caller holds the lock)."""
+        expiry = now_ns - int(self.peer_timeout_s * 1e9)
+        for addr in [a for a, p in self._peers.items() if p.last_seen_mono_ns < expiry]:
+            log.info("hub: forgetting silent peer %s:%d", *addr)
+            del self._peers[addr]
+
     def peers(self) -> dict[Address, PeerCounters]:
-        """A snapshot of the known peers and their counters."""
+        """A snapshot of the peers heard from within ``peer_timeout_s`` and their counters."""
         with self._lock:
+            self._expire(time.monotonic_ns())
             return {
                 a: PeerCounters(
                     a, p.rx_datagrams, p.rx_bytes, p.tx_datagrams, p.tx_bytes, p.tx_errors, p.last_seen_mono_ns

@@ -94,8 +94,6 @@ class AutopilotStub:
         noise_rng, link_rng = np.random.default_rng(seed).spawn(2)
         self._delay = DelayLine(link_rng, faults.latency_ms, faults.jitter_ms, faults.loss_fraction)
         self._mav = mavlink.MAVLink(self._delay, srcSystem=ap.system_id, srcComponent=ap.component_id)
-        self._parser = mavlink.MAVLink(None)
-        self._parser.robust_parsing = True
         self._params = ParamTable(ap.params)
         self._noise = MeasurementNoise(ap, scenario.origin, noise_rng)
         self._truth_path = truth_path
@@ -307,7 +305,11 @@ class AutopilotStub:
 
     def _receive(self, data: bytes) -> None:
         assert self._inbound is not None
-        for msg in self._parser.parse_buffer(data) or []:
+        # A UDP datagram carries whole packets: parse each on its own, so that a truncated or
+        # corrupt one cannot swallow the start of the next datagram.
+        parser = mavlink.MAVLink(None)
+        parser.robust_parsing = True
+        for msg in parser.parse_buffer(data) or []:
             if msg.get_type() == "BAD_DATA":
                 continue
             self._rx_messages += 1

@@ -98,3 +98,13 @@ def test_asyncio_use_and_port_zero() -> None:
             return got
 
     assert asyncio.run(main()) == [b"x"]
+
+
+def test_peer_list_expires_without_traffic(hub: UdpHub) -> None:
+    a = _client()
+    a.sendto(b"hi", ("127.0.0.1", hub.port))
+    time.sleep(0.1)
+    assert set(hub.peers()) == {a.getsockname()}
+    time.sleep(0.6)
+    assert hub.peers() == {}
+    a.close()

@@ -243,3 +243,18 @@ def test_udpin_answers_the_last_sender(free_udp_port: Callable[[], int], demo: S
         assert ground.wait_for("ATTITUDE", 1.0) is not None
         ground.close()
         assert stub.status().rx_messages >= 2
+
+
+def test_garbage_and_command_int_are_handled(gcs: GroundPeer, stub: AutopilotStub, hub: UdpHub) -> None:
+    rng = np.random.default_rng(0)
+    junk = gcs.conn.port  # the ground peer's own socket, so the hub forwards the junk to the stub
+    for _ in range(20):
+        junk.sendto(rng.integers(0, 256, 64, dtype=np.uint8).tobytes(), ("127.0.0.1", hub.port))
+    junk.sendto(b"\xfd\x09\x00\x00\x00\xff\xbe\x6f\x00\x00", ("127.0.0.1", hub.port))  # truncated MAVLink 2
+    gcs.mav.command_int_send(1, 1, 0, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 0,
+                             mavlink.MAVLINK_MSG_ID_SYSTEM_TIME, 0, 0, 0, 0, 0, 0)  # fmt: skip
+    ack = gcs.wait_for("COMMAND_ACK", 1.5, lambda m: m.command == mavlink.MAV_CMD_REQUEST_MESSAGE)
+    assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
+    assert gcs.wait_for("SYSTEM_TIME", 1.5) is not None
+    gcs.drain()
+    assert gcs.count(0.5)["ATTITUDE"] >= 15  # still flying
