@@ -16,8 +16,9 @@ class ReportSettings(Settings):
     """Everything the payload sends must fit this; default 40 % of a 57.6 kbit/s radio (7200 B/s)."""
     burst_bytes: float = Field(1200.0, gt=0)
     """Token-bucket depth: the largest burst the budget lets through at once, bytes."""
-    reserved_bytes_s: float = Field(160.0, ge=0)
-    """Share of the budget kept for heartbeats, ACKs, parameters and STATUSTEXT, bytes/s."""
+    reserved_bytes_s: float = Field(240.0, ge=0)
+    """Share of the budget kept for the link's own traffic, bytes/s: 4 signed heartbeats (136 B/s), one
+    STATUSTEXT a second (79 B/s), ACKs and parameters."""
     primary_track_rate_hz: float = Field(1.0, gt=0, le=20)
     """Rate of CAMERA_TRACKING_GEO_STATUS / CAMERA_TRACKING_IMAGE_STATUS for the primary track."""
     fov_status_rate_hz: float = Field(0.5, ge=0, le=10)

@@ -74,6 +74,7 @@ def test_200_tracks_fit_the_radio_budget_over_udp() -> None:
             return sent / elapsed, set(rig.gcs.vehicles()), dict(rig.gcs.message_counts)
 
     rate, ids, counts = asyncio.run(scenario())
+    print(f"payload tx {rate:.0f} B/s for 200 tracks (budget {settings.bandwidth_bytes_s:.0f} B/s)")
     assert rate <= settings.bandwidth_bytes_s + settings.burst_bytes / 6.5
     assert rate >= 0.8 * settings.bandwidth_bytes_s  # the budget is used, not wasted
     assert ids == set(range(200)) | {999}  # round robin reached every track
