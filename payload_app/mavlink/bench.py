@@ -111,7 +111,7 @@ def run(quick: bool) -> dict[str, Any]:
     rate_hz = 100.0 if quick else 50.0
     settle_s = 1.0 if quick else 5.0
     results["timesync"] = [
-        asyncio.run(_timesync_run(max_rtt, rate_hz, settle_s, timeout_s=30.0, seed=i))
+        asyncio.run(_timesync_run(max_rtt, rate_hz, settle_s, timeout_s=20.0 if quick else 90.0, seed=i))
         for i, max_rtt in enumerate((20.0,) if quick else (10.0, 20.0))
     ]
     return results
