@@ -40,8 +40,13 @@ class CaptureState:
         return int(self._images_captured())
 
     def start_images(self, interval_s: float, count: int) -> None:
-        """Single shot (``count == 1``), ``count`` shots or, with ``count == 0``, until stopped."""
-        self._capture.start_capture(interval_s, count)
+        """Single shot (``count == 1``), ``count`` shots or, with ``count == 0``, until stopped.
+
+        During continuous ("video") capture the trigger already fires continuously, so photo
+        requests are accepted without disturbing it.
+        """
+        if self.video_started_s is None:
+            self._capture.start_capture(interval_s, count)
         if count == 1:
             self._interval_until, self.image_interval_s = None, 0.0
         else:

@@ -52,7 +52,7 @@ from payload_app.control.protocols import (
     TrackSelection,
 )
 from payload_app.control.settings import ControlSettings
-from payload_app.control.statustext import StatusTextOutbox
+from payload_app.control.statustext import SEVERITY_INFO, StatusTextOutbox
 
 log = logging.getLogger(__name__)
 
@@ -155,6 +155,10 @@ class ControlServer:
             with contextlib.suppress(asyncio.CancelledError):
                 await self._task
             self._task = None
+
+    def announce(self, text: str, severity: int = SEVERITY_INFO) -> None:
+        """Queue a STATUSTEXT from the supervisor (rate-limited to <= 1 Hz, none lost)."""
+        self.outbox.post(text, severity)
 
     def boot_ms(self) -> int:
         """Milliseconds since this server started (``time_boot_ms`` of the camera messages)."""

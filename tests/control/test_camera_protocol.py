@@ -87,6 +87,10 @@ def test_video_capture_switches_continuous_detection(tmp_path: Path) -> None:
             ack, start = await c.command(100, 527, 1)
             status = await c.expect("CAMERA_CAPTURE_STATUS", start=start)
             assert status.video_status == 1
+            ack, _ = await c.command(100, 2000, 0, 0, 1)  # a photo during video: the stream goes on
+            assert ack.result == ACCEPTED
+            await asyncio.sleep(0.5)
+            assert rig.capture.capturing and len(rig.shots) >= 3
             ack, _ = await c.command(100, 2501)
             assert ack.result == ACCEPTED and not rig.capture.capturing and not rig.detector.enabled
 
