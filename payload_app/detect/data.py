@@ -37,6 +37,8 @@ SPLIT_NAMES: tuple[str, ...] = ("train", "val", "test")
 IMAGENET_MEAN_RGB: tuple[float, float, float] = (0.485, 0.456, 0.406)
 IMAGENET_STD_RGB: tuple[float, float, float] = (0.229, 0.224, 0.225)
 MIN_BOX_SIDE_PX = 1.0
+CLIP_REPORT_PX = 0.5
+"""Boxes sticking out by less than this (rounding of normalized labels) are clipped silently."""
 
 Condition = Literal["day", "night"]
 
@@ -172,7 +174,8 @@ def parse_yolo_labels(
     """Parse YOLO lines into pixel boxes (xyxy, clipped) and torchvision labels.
 
     Returns ``(boxes (N, 4) float32, labels (N,) int64, issues)``. Bad lines are skipped,
-    boxes partly outside the image are clipped, boxes with less than
+    boxes partly outside the image are clipped (reported when more than ``CLIP_REPORT_PX``
+    sticks out), boxes with less than
     ``MIN_BOX_SIDE_PX`` left inside are dropped; each case is an issue naming ``source``.
     """
     boxes: list[list[float]] = []
@@ -205,7 +208,7 @@ def parse_yolo_labels(
         if cx1 - cx0 < MIN_BOX_SIDE_PX or cy1 - cy0 < MIN_BOX_SIDE_PX:
             issues.append(DataIssue(where, "box_dropped", f"box {line!r} has < {MIN_BOX_SIDE_PX} px inside the image"))
             continue
-        if (cx0, cy0, cx1, cy1) != (x0, y0, x1, y1):
+        if max(abs(cx0 - x0), abs(cy0 - y0), abs(cx1 - x1), abs(cy1 - y1)) > CLIP_REPORT_PX:
             issues.append(DataIssue(where, "box_clipped", f"box {line!r} clipped to the image"))
         boxes.append([cx0, cy0, cx1, cy1])
         labels.append(int(cls_f) + 1)
@@ -648,9 +651,6 @@ class DetectionDataset(Dataset[tuple[torch.Tensor, Target] | None]):
 
     def __len__(self) -> int:
         return len(self.stems)
-
-    def image_id(self, i: int) -> int:
-        return i
 
     def __getitem__(self, i: int) -> tuple[torch.Tensor, Target] | None:
         record = self.index.records[self.stems[i]]

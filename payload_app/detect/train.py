@@ -20,7 +20,7 @@ import math
 import random
 import time
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Literal
 
@@ -271,254 +271,306 @@ def train(model_config: DetectorConfig, cfg: TrainConfig) -> TrainResult:
     """
     ctx, device = ddp.init_distributed(cfg.device)
     try:
-        return _train(model_config, cfg, ctx, device)
+        return Trainer(model_config, cfg, ctx, device).run()
     finally:
         ddp.shutdown(ctx)
 
 
-def _train(model_config: DetectorConfig, cfg: TrainConfig, ctx: ddp.DistContext, device: torch.device) -> TrainResult:
-    _seed_everything(cfg.seed)
-    out = Path(cfg.out_dir)
-    if ctx.is_main:
-        out.mkdir(parents=True, exist_ok=True)
-    index = DatasetIndex(cfg.data_dir)
+def select_splits(index: DatasetIndex, cfg: TrainConfig) -> dict[str, list[str]]:
+    """Train/val/test stems per ``cfg.split``, train and val filtered by ``cfg.train_condition``."""
     splits = resolve_splits(index, cfg.split)
     if cfg.train_condition is not None:
         for name in ("train", "val"):
             splits[name] = [s for s in splits[name] if index.records[s].condition == cfg.train_condition]
     if not splits["train"]:
         raise TrainingError(f"{cfg.data_dir}: the training split is empty ({index.report().summary(5)})")
-    progress = _Progress()
-    resume_state: dict[str, Any] | None = None
-    if cfg.resume is not None:
-        model, model_config, stats, resume_state = _restore(Path(cfg.resume), cfg, device)
-        progress = _Progress(
-            int(resume_state["epoch"]) + 1,
-            int(resume_state["step"]),
-            resume_state.get("best_map"),
-            list(resume_state.get("history", [])),
-        )
-        log.info("resuming from %s at epoch %d, step %d", cfg.resume, progress.epoch, progress.step)
-    else:
-        stats = compute_channel_stats(index, splits["train"], mode=cfg.normalization, seed=cfg.seed)
-        model = build_from_config(model_config)
-        model.set_normalization(stats.mean5, stats.std5)
-    model.to(device)
-    if ctx.is_main:
-        (out / "dataset_report.txt").write_text(index.report().summary(max_lines=200) + "\n")
-        (out / "splits.json").write_text(json.dumps(splits, indent=1) + "\n")
-        (out / "train_config.json").write_text(
-            json.dumps(
-                {"train": cfg.to_dict(), "model": model_config.to_dict(), "normalization": stats.to_dict()}, indent=2
+    return splits
+
+
+class Trainer:
+    """One training run: data, model, optimizer and logs, built once; :meth:`run` loops.
+
+    Rank 0 (the only rank when not distributed) validates, logs and writes files; every rank
+    trains on its own shard of the training split.
+    """
+
+    def __init__(self, model_config: DetectorConfig, cfg: TrainConfig, ctx: ddp.DistContext, device: torch.device):
+        _seed_everything(cfg.seed)
+        self.cfg, self.ctx, self.device = cfg, ctx, device
+        self.out = Path(cfg.out_dir)
+        if ctx.is_main:
+            self.out.mkdir(parents=True, exist_ok=True)
+        self.index = DatasetIndex(cfg.data_dir)
+        self.splits = select_splits(self.index, cfg)
+        self.progress = _Progress()
+        resume_state: dict[str, Any] | None = None
+        if cfg.resume is not None:
+            self.model, model_config, self.stats, resume_state = _restore(Path(cfg.resume), cfg, device)
+            self.progress = _Progress(
+                int(resume_state["epoch"]) + 1,
+                int(resume_state["step"]),
+                resume_state.get("best_map"),
+                list(resume_state.get("history", [])),
             )
-            + "\n"
+            log.info("resuming from %s at epoch %d, step %d", cfg.resume, self.progress.epoch, self.progress.step)
+        else:
+            self.stats = compute_channel_stats(self.index, self.splits["train"], mode=cfg.normalization, seed=cfg.seed)
+            self.model = build_from_config(model_config)
+            self.model.set_normalization(self.stats.mean5, self.stats.std5)
+        self.model_config = model_config
+        self.model.to(device)
+        self._build_data()
+        self._build_optimization(resume_state)
+        self.epochs_csv = _CsvLog(self.out / "epochs.csv") if ctx.is_main else None
+        self.steps_csv = _CsvLog(self.out / "steps.csv") if ctx.is_main else None
+        self.writer: Any = None
+        if ctx.is_main and cfg.tensorboard:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.writer = SummaryWriter(str(self.out / "tensorboard"))
+        if ctx.is_main:
+            self._write_run_description()
+        self.bad_steps = 0
+
+    # -- set-up ---------------------------------------------------------------------------------
+
+    def _build_data(self) -> None:
+        cfg = self.cfg
+        train_tf = build_transform(
+            train=True,
+            input_size_hw=cfg.input_size_hw,
+            augment=cfg.augment,
+            modalities=tuple(self.model_config.modalities),
+            fill5=self.stats.mean5,
         )
-        log.info("%s", index.report().summary(max_lines=10))
-        log.info("splits: %s", {k: len(v) for k, v in splits.items()})
+        self.train_set = DetectionDataset(self.index, self.splits["train"], train_tf, seed=cfg.seed)
+        self.val_set = DetectionDataset(
+            self.index, self.splits["val"], build_transform(train=False, input_size_hw=cfg.input_size_hw)
+        )
+        self.sampler = ddp.train_sampler(self.train_set, self.ctx, cfg.seed)
+        self.loader = DataLoader(
+            self.train_set,
+            batch_size=cfg.batch_size,
+            sampler=self.sampler,
+            num_workers=cfg.workers,
+            collate_fn=collate_detection,
+            drop_last=len(self.train_set) >= cfg.batch_size * self.ctx.world_size,
+        )
+        self.steps_per_epoch = max(1, len(self.loader))
+        self.total_iters = cfg.epochs * self.steps_per_epoch
+        if cfg.max_iters is not None:
+            self.total_iters = min(self.total_iters, cfg.max_iters)
+        self.n_epochs = math.ceil(self.total_iters / self.steps_per_epoch)
 
-    modalities = tuple(model_config.modalities)
-    train_set = DetectionDataset(
-        index,
-        splits["train"],
-        build_transform(
-            train=True, input_size_hw=cfg.input_size_hw, augment=cfg.augment, modalities=modalities, fill5=stats.mean5
-        ),
-        seed=cfg.seed,
-    )
-    val_set = DetectionDataset(index, splits["val"], build_transform(train=False, input_size_hw=cfg.input_size_hw))
-    sampler = ddp.train_sampler(train_set, ctx, cfg.seed)
-    loader = DataLoader(
-        train_set,
-        batch_size=cfg.batch_size,
-        sampler=sampler,
-        num_workers=cfg.workers,
-        collate_fn=collate_detection,
-        drop_last=len(train_set) >= cfg.batch_size * ctx.world_size,
-        persistent_workers=False,
-    )
-    steps_per_epoch = max(1, len(loader))
-    total_iters = cfg.epochs * steps_per_epoch
-    if cfg.max_iters is not None:
-        total_iters = min(total_iters, cfg.max_iters)
-    warmup = min(cfg.warmup_iters, total_iters)
+    def _build_optimization(self, resume_state: Mapping[str, Any] | None) -> None:
+        cfg = self.cfg
+        self.net = ddp.wrap_model(
+            self.model, self.ctx, self.device, find_unused_parameters=cfg.ddp_find_unused_parameters
+        )
+        self.optimizer = build_optimizer(self.net, cfg, self.ctx.world_size)
+        warmup = min(cfg.warmup_iters, self.total_iters)
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(
+            self.optimizer, functools.partial(warmup_cosine_factor, warmup_iters=warmup, total_iters=self.total_iters)
+        )
+        self.use_amp = cfg.amp and self.device.type == "cuda"
+        self.scaler = torch.amp.GradScaler("cuda", enabled=self.use_amp)
+        if resume_state is not None:
+            self.optimizer.load_state_dict(resume_state["optimizer"])
+            self.scheduler.load_state_dict(resume_state["scheduler"])
+            if self.use_amp and resume_state.get("scaler"):
+                self.scaler.load_state_dict(resume_state["scaler"])
 
-    net = ddp.wrap_model(model, ctx, device, find_unused_parameters=cfg.ddp_find_unused_parameters)
-    optimizer = build_optimizer(net, cfg, ctx.world_size)
-    scheduler = torch.optim.lr_scheduler.LambdaLR(
-        optimizer, functools.partial(warmup_cosine_factor, warmup_iters=warmup, total_iters=total_iters)
-    )
-    use_amp = cfg.amp and device.type == "cuda"
-    scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
-    if resume_state is not None:
-        optimizer.load_state_dict(resume_state["optimizer"])
-        scheduler.load_state_dict(resume_state["scheduler"])
-        if use_amp and resume_state.get("scaler"):
-            scaler.load_state_dict(resume_state["scaler"])
+    def _write_run_description(self) -> None:
+        report = self.index.report()
+        (self.out / "dataset_report.txt").write_text(report.summary(max_lines=200) + "\n")
+        (self.out / "splits.json").write_text(json.dumps(self.splits, indent=1) + "\n")
+        description = {
+            "train": self.cfg.to_dict(),
+            "model": self.model_config.to_dict(),
+            "normalization": self.stats.to_dict(),
+        }
+        (self.out / "train_config.json").write_text(json.dumps(description, indent=2) + "\n")
+        log.info("%s", report.summary(max_lines=10))
+        log.info("splits: %s; %d steps of %d images per process", {k: len(v) for k, v in self.splits.items()},
+                 self.total_iters, self.cfg.batch_size)  # fmt: skip
 
-    epochs_csv = _CsvLog(out / "epochs.csv") if ctx.is_main else None
-    steps_csv = _CsvLog(out / "steps.csv") if ctx.is_main else None
-    writer = None
-    if ctx.is_main and cfg.tensorboard:
-        from torch.utils.tensorboard import SummaryWriter
+    # -- loop -----------------------------------------------------------------------------------
 
-        writer = SummaryWriter(str(out / "tensorboard"))
-
-    last_path, best_path = out / "last.pt", out / "best.pt"
-    bad_steps = 0
-    n_epochs = math.ceil(total_iters / steps_per_epoch)
-    try:
-        for epoch in range(progress.epoch, n_epochs):
-            if progress.step >= total_iters:
-                break
-            net.train()
-            ddp.set_sampler_epoch(sampler, epoch, cfg.seed)
-            train_set.set_epoch(epoch)
-            sums: dict[str, float] = {}
-            counted = 0
-            images_seen = 0
-            t_epoch = time.perf_counter()
-            bar = tqdm(
-                loader,
-                desc=f"epoch {epoch + 1}/{n_epochs}",
-                disable=not (cfg.progress and ctx.is_main),
-                dynamic_ncols=True,
-                leave=False,
-            )
-            for images, targets in bar:
-                if progress.step >= total_iters:
+    def run(self) -> TrainResult:
+        try:
+            for epoch in range(self.progress.epoch, self.n_epochs):
+                if self.progress.step >= self.total_iters:
                     break
-                if not images:
-                    continue
-                t_step = time.perf_counter()
-                images = [im.to(device, non_blocking=True) for im in images]
-                targets = [{k: v.to(device) for k, v in t.items()} for t in targets]
-                with torch.autocast(device.type, dtype=torch.float16, enabled=use_amp):
-                    loss_dict = net(images, targets)
-                loss = sum(loss_dict.values())
-                assert isinstance(loss, torch.Tensor)
-                if not torch.isfinite(loss):
-                    bad_steps += 1
-                    log.warning("step %d: non-finite loss %s; step skipped", progress.step, float(loss))
-                    if bad_steps >= MAX_CONSECUTIVE_BAD_STEPS:
-                        raise TrainingError(f"loss diverged: {bad_steps} consecutive non-finite steps; lower the lr")
-                    optimizer.zero_grad(set_to_none=True)
-                    continue
-                bad_steps = 0
-                optimizer.zero_grad(set_to_none=True)
-                scaler.scale(loss).backward()
-                if cfg.grad_clip_norm is not None:
-                    scaler.unscale_(optimizer)
-                    torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.grad_clip_norm)
-                scaler.step(optimizer)
-                scaler.update()
-                scheduler.step()
-                progress.step += 1
-                values = {"loss": float(loss.detach()), **{k: float(v.detach()) for k, v in loss_dict.items()}}
-                for k, v in values.items():
-                    sums[k] = sums.get(k, 0.0) + v
-                counted += 1
-                images_seen += len(images) * ctx.world_size
-                rate = len(images) * ctx.world_size / max(1e-9, time.perf_counter() - t_step)
-                bar.set_postfix(
-                    loss=f"{values['loss']:.3f}", img_s=f"{rate:.1f}", lr=f"{scheduler.get_last_lr()[0]:.2e}"
-                )
-                if progress.step % cfg.log_every == 0 or progress.step == total_iters:
-                    values = ddp.mean_across_ranks(values, ctx, device)
-                    if steps_csv is not None:
-                        lr = scheduler.get_last_lr()[0]
-                        steps_csv.append(
-                            {"step": progress.step, "epoch": epoch + 1, "lr": lr, "images_per_s": rate, **values}
-                        )
-                    if writer is not None:
-                        for k, v in values.items():
-                            writer.add_scalar(f"train/{k}", v, progress.step)
-                        writer.add_scalar("train/lr", scheduler.get_last_lr()[0], progress.step)
-                        writer.add_scalar("train/images_per_s", rate, progress.step)
-            bar.close()
-            epoch_s = time.perf_counter() - t_epoch
-            means = ddp.mean_across_ranks({k: v / max(1, counted) for k, v in sums.items()}, ctx, device)
-            ddp.barrier(ctx)
-            if ctx.is_main:
-                result = (
-                    evaluate_model(model, val_set, device=device, batch_size=cfg.batch_size)
-                    if cfg.validate and len(val_set)
-                    else None
-                )
-                row: dict[str, float] = {
-                    "epoch": float(epoch + 1),
-                    "step": float(progress.step),
-                    "lr": float(scheduler.get_last_lr()[0]),
-                    "epoch_s": epoch_s,
-                    "images_per_s": images_seen / max(1e-9, epoch_s),
-                    **{f"train_{k}": v for k, v in means.items()},
-                    **_metrics_row(result),
-                }
-                progress.history.append(row)
-                assert epochs_csv is not None
-                epochs_csv.append(row)
-                if writer is not None:
-                    for k, v in row.items():
-                        if k.startswith("val_") and math.isfinite(v):
-                            writer.add_scalar(f"val/{k[4:]}", v, progress.step)
-                    writer.flush()
-                current = None if result is None else result.overall.map
-                improved = current is not None and (progress.best_map is None or current > progress.best_map)
-                if improved:
-                    progress.best_map = current
-                metrics = {k: v for k, v in row.items() if math.isfinite(v)}
-                extra_common = {
-                    "normalization_mode": stats.mode,
-                    "train_config": cfg.to_dict(),
-                    "data_dir": str(cfg.data_dir),
-                    "epoch": epoch,
-                }
-                state = {
-                    "epoch": epoch,
-                    "step": progress.step,
-                    "best_map": progress.best_map,
-                    "history": progress.history,
-                    "optimizer": optimizer.state_dict(),
-                    "scheduler": scheduler.state_dict(),
-                    "scaler": scaler.state_dict() if use_amp else {},
-                }
-                norm = (stats.mean5, stats.std5)
-                save_checkpoint(
-                    last_path, model, model_config, normalization=norm, metrics=metrics,
-                    extra={**extra_common, "train_state": state},
-                )  # fmt: skip
-                if improved or not best_path.exists():
-                    save_checkpoint(
-                        best_path, model, model_config, normalization=norm, metrics=metrics, extra=extra_common
-                    )
-                log.info(
-                    "epoch %d/%d: loss %.4f, val mAP %s, %.1f images/s",
-                    epoch + 1,
-                    n_epochs,
-                    means.get("loss", float("nan")),
-                    "n/a" if current is None else f"{100 * current:.2f}",
-                    row["images_per_s"],
-                )
-            ddp.barrier(ctx)
-    finally:
-        if writer is not None:
-            writer.close()
-    progress.best_map, progress.history = ddp.broadcast_object((progress.best_map, progress.history), ctx)
-    if ctx.is_main:
+                summary = self._train_epoch(epoch)
+                ddp.barrier(self.ctx)
+                if self.ctx.is_main:
+                    self._end_epoch(epoch, summary)
+                ddp.barrier(self.ctx)
+        finally:
+            if self.writer is not None:
+                self.writer.close()
+        p = self.progress
+        p.best_map, p.history = ddp.broadcast_object((p.best_map, p.history), self.ctx)
+        if self.ctx.is_main:
+            self._plot()
+        return TrainResult(
+            out_dir=self.out,
+            last_checkpoint=self.out / "last.pt",
+            best_checkpoint=self.out / "best.pt",
+            is_main=self.ctx.is_main,
+            best_map=p.best_map,
+            steps=p.step,
+            history=tuple(p.history),
+        )
+
+    def _train_epoch(self, epoch: int) -> dict[str, float]:
+        """One pass over this rank's shard; returns mean losses (all ranks), time and rate."""
+        self.net.train()
+        ddp.set_sampler_epoch(self.sampler, epoch, self.cfg.seed)
+        self.train_set.set_epoch(epoch)
+        sums: dict[str, float] = {}
+        counted = images_seen = 0
+        t_epoch = time.perf_counter()
+        bar = tqdm(
+            self.loader,
+            desc=f"epoch {epoch + 1}/{self.n_epochs}",
+            disable=not (self.cfg.progress and self.ctx.is_main),
+            dynamic_ncols=True,
+            leave=False,
+        )
+        for images, targets in bar:
+            if self.progress.step >= self.total_iters:
+                break
+            if not images:
+                continue
+            t_step = time.perf_counter()
+            values = self._step(images, targets)
+            if values is None:
+                continue
+            for k, v in values.items():
+                sums[k] = sums.get(k, 0.0) + v
+            counted += 1
+            images_seen += len(images) * self.ctx.world_size
+            rate = len(images) * self.ctx.world_size / max(1e-9, time.perf_counter() - t_step)
+            lr = self.scheduler.get_last_lr()[0]
+            bar.set_postfix(loss=f"{values['loss']:.3f}", img_s=f"{rate:.1f}", lr=f"{lr:.2e}")
+            if self.progress.step % self.cfg.log_every == 0 or self.progress.step == self.total_iters:
+                self._log_step(epoch, values, rate)
+        bar.close()
+        epoch_s = time.perf_counter() - t_epoch
+        means = ddp.mean_across_ranks({k: v / max(1, counted) for k, v in sums.items()}, self.ctx, self.device)
+        return {
+            "epoch_s": epoch_s,
+            "images_per_s": images_seen / max(1e-9, epoch_s),
+            **{f"train_{k}": v for k, v in means.items()},
+        }
+
+    def _step(self, images: list[torch.Tensor], targets: list[dict[str, torch.Tensor]]) -> dict[str, float] | None:
+        """One optimizer step; None when the loss was not finite (step skipped)."""
+        images = [im.to(self.device, non_blocking=True) for im in images]
+        targets = [{k: v.to(self.device) for k, v in t.items()} for t in targets]
+        with torch.autocast(self.device.type, dtype=torch.float16, enabled=self.use_amp):
+            loss_dict = self.net(images, targets)
+        loss = torch.stack([v for v in loss_dict.values()]).sum()
+        self.optimizer.zero_grad(set_to_none=True)
+        if not torch.isfinite(loss):
+            self.bad_steps += 1
+            log.warning("step %d: non-finite loss %s; step skipped", self.progress.step, float(loss))
+            if self.bad_steps >= MAX_CONSECUTIVE_BAD_STEPS:
+                raise TrainingError(f"loss diverged: {self.bad_steps} consecutive non-finite steps; lower the lr")
+            return None
+        self.bad_steps = 0
+        self.scaler.scale(loss).backward()
+        if self.cfg.grad_clip_norm is not None:
+            self.scaler.unscale_(self.optimizer)
+            torch.nn.utils.clip_grad_norm_(self.net.parameters(), self.cfg.grad_clip_norm)
+        self.scaler.step(self.optimizer)
+        self.scaler.update()
+        self.scheduler.step()
+        self.progress.step += 1
+        return {"loss": float(loss.detach()), **{k: float(v.detach()) for k, v in loss_dict.items()}}
+
+    def _log_step(self, epoch: int, values: dict[str, float], rate: float) -> None:
+        values = ddp.mean_across_ranks(values, self.ctx, self.device)
+        lr = self.scheduler.get_last_lr()[0]
+        step = self.progress.step
+        if self.steps_csv is not None:
+            self.steps_csv.append({"step": step, "epoch": epoch + 1, "lr": lr, "images_per_s": rate, **values})
+        if self.writer is not None:
+            for k, v in values.items():
+                self.writer.add_scalar(f"train/{k}", v, step)
+            self.writer.add_scalar("train/lr", lr, step)
+            self.writer.add_scalar("train/images_per_s", rate, step)
+
+    # -- end of epoch (rank 0) ---------------------------------------------------------------
+
+    def _end_epoch(self, epoch: int, summary: dict[str, float]) -> None:
+        result = None
+        if self.cfg.validate and len(self.val_set):
+            result = evaluate_model(self.model, self.val_set, device=self.device, batch_size=self.cfg.batch_size)
+        row: dict[str, float] = {
+            "epoch": float(epoch + 1),
+            "step": float(self.progress.step),
+            "lr": float(self.scheduler.get_last_lr()[0]),
+            **summary,
+            **_metrics_row(result),
+        }
+        self.progress.history.append(row)
+        assert self.epochs_csv is not None
+        self.epochs_csv.append(row)
+        if self.writer is not None:
+            for k, v in row.items():
+                if k.startswith("val_") and math.isfinite(v):
+                    self.writer.add_scalar(f"val/{k[4:]}", v, self.progress.step)
+            self.writer.flush()
+        current = None if result is None else result.overall.map
+        improved = current is not None and (self.progress.best_map is None or current > self.progress.best_map)
+        if improved:
+            self.progress.best_map = current
+        # Without validation the newest weights are the best we know of.
+        self._save_checkpoints(epoch, row, write_best=improved or result is None)
+        log.info(
+            "epoch %d/%d: loss %.4f, val mAP %s, %.1f images/s",
+            epoch + 1,
+            self.n_epochs,
+            summary.get("train_loss", float("nan")),
+            "n/a" if current is None else f"{100 * current:.2f}",
+            summary["images_per_s"],
+        )
+
+    def _save_checkpoints(self, epoch: int, row: Mapping[str, float], *, write_best: bool) -> None:
+        metrics = {k: v for k, v in row.items() if math.isfinite(v)}
+        extra = {
+            "normalization_mode": self.stats.mode,
+            "train_config": self.cfg.to_dict(),
+            "data_dir": str(self.cfg.data_dir),
+            "epoch": epoch,
+        }
+        state = {
+            "epoch": epoch,
+            "step": self.progress.step,
+            "best_map": self.progress.best_map,
+            "history": self.progress.history,
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "scaler": self.scaler.state_dict() if self.use_amp else {},
+        }
+        norm = (self.stats.mean5, self.stats.std5)
+        save_checkpoint(
+            self.out / "last.pt", self.model, self.model_config, normalization=norm, metrics=metrics,
+            extra={**extra, "train_state": state},
+        )  # fmt: skip
+        best = self.out / "best.pt"
+        if write_best or not best.exists():
+            save_checkpoint(best, self.model, self.model_config, normalization=norm, metrics=metrics, extra=extra)
+
+    def _plot(self) -> None:
         from payload_app.detect.plots import plot_training_curves
 
         try:
-            plot_training_curves(out, out / "curves.png")
+            plot_training_curves(self.out, self.out / "curves.png")
         except (OSError, ValueError) as exc:
             log.warning("training curves not plotted: %s", exc)
-    return TrainResult(
-        out_dir=out,
-        last_checkpoint=last_path,
-        best_checkpoint=best_path,
-        is_main=ctx.is_main,
-        best_map=progress.best_map,
-        steps=progress.step,
-        history=tuple(progress.history),
-    )
 
 
 def tiny_cpu_config(**overrides: Any) -> DetectorConfig:
@@ -541,8 +593,3 @@ def tiny_cpu_config(**overrides: Any) -> DetectorConfig:
         min_score=0.05,
     )
     return DetectorConfig.from_dict(preset("test_tiny", **{**tuned, **overrides}))
-
-
-def with_overrides(cfg: TrainConfig, **changes: Any) -> TrainConfig:
-    """A copy of ``cfg`` with fields replaced (validated again)."""
-    return replace(cfg, **changes)

@@ -44,6 +44,7 @@ def test_bad_label_lines_are_skipped_clipped_or_dropped() -> None:
             "3 0.5 0.5 0.2 0.2",  # unknown class
             "0.5 0.5 0.5 0.2 0.2",  # fractional class
             "0 0.98 0.5 0.2 0.2",  # sticks out on the right: clipped
+            "0 0.9 0.5 0.200001 0.2",  # rounding: 0.0001 px out, clipped silently
             "0 1.5 0.5 0.2 0.2",  # entirely outside: dropped
             "0 0.5 0.5 0.0 0.2",  # zero width: dropped
         ]
@@ -55,8 +56,9 @@ def test_bad_label_lines_are_skipped_clipped_or_dropped() -> None:
     assert kinds.count("box_clipped") == 1
     assert kinds.count("box_dropped") == 2
     assert all(i.path.startswith("f.txt:") for i in issues)
-    assert len(labels) == 2
+    assert len(labels) == 3
     np.testing.assert_allclose(boxes[1], [88.0, 40.0, 100.0, 60.0])
+    assert boxes[2, 2] == 100.0
 
 
 def test_every_bad_file_case_is_reported_and_skipped(tmp_path: Path) -> None:

@@ -57,7 +57,7 @@ def test_loss_decreases_and_checkpoint_is_complete(tmp_path: Path) -> None:
     data = make_toy_dataset(tmp_path / "ds", n_frames=8)
     torch.manual_seed(0)
     # One batch of all 6 training frames, no augmentation: the same batch 12 times.
-    result = train(tiny_cpu_config(), _cfg(data, tmp_path / "run", epochs=12, batch_size=6))
+    result = train(tiny_cpu_config(), _cfg(data, tmp_path / "run", epochs=12, batch_size=6, tensorboard=True))
     losses = [float(r["loss"]) for r in _steps(tmp_path / "run" / "steps.csv")]
     assert len(losses) == 12
     assert sum(losses[-3:]) / 3 < 0.7 * sum(losses[:3]) / 3
@@ -72,6 +72,7 @@ def test_loss_decreases_and_checkpoint_is_complete(tmp_path: Path) -> None:
     assert last.extra["train_state"]["step"] == 12
     for name in ("epochs.csv", "steps.csv", "curves.png", "dataset_report.txt", "splits.json", "train_config.json"):
         assert (tmp_path / "run" / name).exists(), name
+    assert list((tmp_path / "run" / "tensorboard").glob("events.out.tfevents.*"))
     splits = json.loads((tmp_path / "run" / "splits.json").read_text())
     assert len(splits["train"]) == 6 and len(splits["val"]) == 2
 
