@@ -125,6 +125,24 @@ class RenderSettings(Settings):
     events: EventSettings = Field(default_factory=EventSettings)
 
 
+class LiveSettings(Settings):
+    """Live synthetic cameras: how the simulated hardware differs from what the payload believes."""
+
+    misalignment_roll_deg: float = Field(0.0, ge=-10, le=10)
+    """True camera boresight error (added to the mount the payload is configured with)."""
+    misalignment_pitch_deg: float = Field(0.0, ge=-10, le=10)
+    misalignment_yaw_deg: float = Field(0.0, ge=-10, le=10)
+    latency_ms: float = Field(0.0, ge=0, le=1000)
+    """The exposure happens this long after the trigger."""
+    stamp: Literal["trigger", "exposure"] = "trigger"
+    """``RawFrame.t_mono_ns`` is the trigger time (a driver that does not know its latency) or
+    the true exposure mid-time."""
+    thermal_output: Literal["y16", "agc8"] = "y16"
+    """Thermal frames as raw Y16 centi-kelvin counts (the payload runs its AGC) or already 8-bit."""
+    cache_frames: int = Field(8, ge=1, le=256)
+    """Rendered trigger times kept for the three cameras to share."""
+
+
 class WorldSettings(Settings):
     """The synthetic tri-modal world: terrain, streets, traffic, clutter, and its renderer."""
 
@@ -138,3 +156,4 @@ class WorldSettings(Settings):
     traffic: TrafficSettings = Field(default_factory=TrafficSettings)
     clutter: ClutterSettings = Field(default_factory=ClutterSettings)
     render: RenderSettings = Field(default_factory=RenderSettings)
+    live: LiveSettings = Field(default_factory=LiveSettings)
