@@ -105,6 +105,7 @@ class FrameSource:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._sets = self._degraded = self._dropped = self._no_state = 0
         self._last_state_error = ""
+        self._failure: Exception | None = None
 
     # -- lifecycle ----------------------------------------------------------------------------
     async def __aenter__(self) -> FrameSource:
@@ -130,6 +131,15 @@ class FrameSource:
 
     # -- producer -----------------------------------------------------------------------------
     async def _trigger_loop(self) -> None:
+        try:
+            await self._produce()
+        except Exception as exc:  # a bug or a dead clock: end the stream with the cause
+            log.exception("frame source trigger loop failed")
+            self._failure = exc
+        finally:
+            self._ready.set()  # wake a waiting consumer, which then sees the loop has ended
+
+    async def _produce(self) -> None:
         while True:
             trig = await self.trigger.next()
             pending = _Pending(trig, expected=len(self._threads))
@@ -176,11 +186,10 @@ class FrameSource:
     async def __anext__(self) -> FrameSet:
         if self._task is None:
             raise RuntimeError("FrameSource must be entered (async with) before iterating")
-        if self._task.done():
-            exc = self._task.exception()
-            raise RuntimeError(f"frame source trigger loop ended: {exc!r}") from exc
         while True:
             while not self._pending:
+                if self._task.done():
+                    raise RuntimeError(f"frame source trigger loop ended: {self._failure!r}") from self._failure
                 self._ready.clear()
                 await self._ready.wait()
             pending = self._pending[0]

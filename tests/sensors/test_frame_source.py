@@ -147,3 +147,17 @@ def test_pattern_camera_shapes() -> None:
         assert f.image.shape == shape and f.image.dtype == dtype
     with pytest.raises(ValueError, match="smaller than the square"):
         PatternCamera(Modality.RGB, (8, 8))
+
+
+def test_a_broken_trigger_ends_iteration_with_a_clear_error() -> None:
+    class BrokenTrigger(TriggerScheduler):
+        async def next(self):  # type: ignore[no-untyped-def]
+            raise OSError("timer gone")
+
+    async def main() -> None:
+        trigger = BrokenTrigger(TriggerSettings())
+        async with FrameSource(_cameras(), trigger, Assembler(identity_rig()), FAST_RETRY) as source:
+            with pytest.raises(RuntimeError, match="timer gone"):
+                await asyncio.wait_for(source.__anext__(), 5.0)
+
+    asyncio.run(main())
