@@ -25,21 +25,17 @@ import numpy as np
 from payload_app.geo.camera import CameraModel
 from payload_app.sensors.camera import CameraError, RawFrame
 from payload_app.types import Modality
+from sitl.autopilot.trajectory import TrueState
 from sitl.world.rasterize import CameraPose
 from sitl.world.renderer import RenderedFrame, Renderer
 from sitl.world.settings import LiveSettings
 from sitl.world.world import VehicleTruth, World
 
 
-class _State(Protocol):
-    pos_ned_m: tuple[float, float, float]
-    q_ned_frd: tuple[float, float, float, float]
-
-
 class TrueTrajectory(Protocol):
     """What the cameras need of :class:`sitl.autopilot.trajectory.Trajectory`."""
 
-    def state_at(self, t_s: float) -> _State: ...
+    def state_at(self, t_s: float) -> TrueState: ...
 
 
 def misaligned(camera: CameraModel, settings: LiveSettings) -> CameraModel:
