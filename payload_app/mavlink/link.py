@@ -25,7 +25,6 @@ import contextlib
 import logging
 import threading
 import time
-from collections import deque
 from collections.abc import Callable
 from types import ModuleType, TracebackType
 from typing import Any
@@ -45,6 +44,7 @@ from payload_app.mavlink.settings import LinkSettings
 from payload_app.mavlink.signing import enable_signing, read_key_file
 from payload_app.mavlink.tlog import TlogWriter
 from payload_app.mavlink.transport import Transport, make_transport
+from payload_app.mavlink.txqueue import TxQueue
 from payload_app.mavlink.urls import parse_url
 
 _log = logging.getLogger(__name__)
@@ -95,8 +95,7 @@ class MavlinkLink:
         self._reboot_watch = BootClockWatch(settings.reboot_backstep_ms)
         self._state_callbacks: list[AutopilotCallback] = []
 
-        self._tx: deque[tuple[Any, int]] = deque()
-        self._tx_lock = threading.Lock()
+        self._tx: TxQueue[tuple[Any, int]] = TxQueue(settings.tx_queue_size, settings.tx_overflow)
         self._tx_wakeup: asyncio.Event | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._loop_thread: int | None = None
@@ -113,7 +112,6 @@ class MavlinkLink:
                 "rx_bytes",
                 "tx_packets",
                 "tx_bytes",
-                "tx_dropped",
                 "tx_failed",
                 "other_system_rx",
                 "own_echo",
@@ -266,15 +264,8 @@ class MavlinkLink:
         comp = self.settings.supervisor_component_id if component_id is None else component_id
         if comp not in self._encoders:
             raise ValueError(f"component_id {comp} is not one of ours {self.components}")
-        if not self._open:
+        if not self._open or not self._tx.put((msg, comp)):
             return False
-        with self._tx_lock:
-            if len(self._tx) >= self.settings.tx_queue_size:
-                self._counts["tx_dropped"] += 1
-                if self.settings.tx_overflow == "reject_new":
-                    return False
-                self._tx.popleft()
-            self._tx.append((msg, comp))
         self._wake_tx()
         return True
 
@@ -305,12 +296,8 @@ class MavlinkLink:
         return True
 
     def _drain_tx(self) -> None:
-        while True:
-            with self._tx_lock:
-                if not self._tx:
-                    return
-                msg, comp = self._tx.popleft()
-            self._transmit(msg, comp)
+        while (item := self._tx.pop()) is not None:
+            self._transmit(*item)
 
     async def _tx_loop(self) -> None:
         assert self._tx_wakeup is not None
@@ -528,7 +515,7 @@ class MavlinkLink:
             bad_signature=c.bad_signature,
             misaddressed=self._dispatcher.misaddressed,
             other_system_rx=self._counts["other_system_rx"],
-            tx_dropped=self._counts["tx_dropped"],
+            tx_dropped=self._tx.dropped,
             tx_failed=self._counts["tx_failed"],
             callback_errors=self._dispatcher.callback_errors,
             autopilot_losses=self._counts["losses"],

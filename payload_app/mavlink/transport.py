@@ -223,8 +223,9 @@ class SerialTransport:
                     port.close()
                 self._stop.wait(RECONNECT_DELAY_S)
                 continue
-            if data and not loop.is_closed():
-                loop.call_soon_threadsafe(on_bytes, bytes(data), False)
+            if data:
+                with contextlib.suppress(RuntimeError):  # the loop closed under us: we are stopping
+                    loop.call_soon_threadsafe(on_bytes, bytes(data), False)
 
     def write(self, data: bytes) -> bool:
         with self._lock:

@@ -78,3 +78,17 @@ def test_command_arguments_are_checked() -> None:
             ap.close()
 
     asyncio.run(main())
+
+
+def test_tx_queue_policies() -> None:
+    from payload_app.mavlink.txqueue import TxQueue
+
+    q: TxQueue[int] = TxQueue(2, "drop_oldest")
+    assert all(q.put(i) for i in range(4)) and q.dropped == 2
+    assert [q.pop(), q.pop(), q.pop()] == [2, 3, None]
+    r: TxQueue[int] = TxQueue(2, "reject_new")
+    assert [r.put(i) for i in range(3)] == [True, True, False] and r.dropped == 1
+    with pytest.raises(ValueError, match="size must be >= 1"):
+        TxQueue(0)
+    with pytest.raises(ValueError, match="overflow must be"):
+        TxQueue(1, "drop_all")  # type: ignore[arg-type]
