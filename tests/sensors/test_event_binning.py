@@ -149,3 +149,12 @@ def test_auto_clock_follows_the_kind_of_stream(tmp_path: Path) -> None:
     assert cam.clock_mode == "arrival"
     cam.close()
     os.close(w_fd)
+
+
+def test_default_33_3_ms_window_edges() -> None:
+    width_us = round(EventCameraSettings().window_ms * 1000)  # 33 300 us: half width 16.65 ms
+    centre = 2_000_000
+    offsets = [-16_700, -16_651, -16_650, 0, 16_649, 16_650, 16_700]
+    events = _arrays([(i, 0, 1, centre + dt) for i, dt in enumerate(offsets)])
+    inside = events.select(EventWindow.centred(centre, width_us))
+    assert [offsets[i] for i in inside.x.tolist()] == [-16_650, 0, 16_649]
