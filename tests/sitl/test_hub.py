@@ -31,6 +31,12 @@ def _drain(s: socket.socket, wait_s: float = 0.3) -> list[bytes]:
 
 @pytest.fixture
 def hub(free_udp_port: Callable[[], int]) -> Iterator[UdpHub]:
+    with UdpHub("127.0.0.1", free_udp_port(), peer_timeout_s=5.0) as h:
+        yield h
+
+
+@pytest.fixture
+def short_memory_hub(free_udp_port: Callable[[], int]) -> Iterator[UdpHub]:
     with UdpHub("127.0.0.1", free_udp_port(), peer_timeout_s=0.5) as h:
         yield h
 
@@ -58,7 +64,8 @@ def test_every_datagram_reaches_every_other_peer(hub: UdpHub) -> None:
         s.close()
 
 
-def test_silent_peers_are_forgotten(hub: UdpHub) -> None:
+def test_silent_peers_are_forgotten(short_memory_hub: UdpHub) -> None:
+    hub = short_memory_hub
     a, b = _client(), _client()
     dest = ("127.0.0.1", hub.port)
     b.sendto(b"b joins", dest)
@@ -100,7 +107,8 @@ def test_asyncio_use_and_port_zero() -> None:
     assert asyncio.run(main()) == [b"x"]
 
 
-def test_peer_list_expires_without_traffic(hub: UdpHub) -> None:
+def test_peer_list_expires_without_traffic(short_memory_hub: UdpHub) -> None:
+    hub = short_memory_hub
     a = _client()
     a.sendto(b"hi", ("127.0.0.1", hub.port))
     time.sleep(0.1)
