@@ -107,7 +107,7 @@ def _run_case(case: BenchCase, repeats: int, breakdown: bool) -> dict[str, Any]:
     import torch
 
     from payload_app.detect.model import build_detector
-    from payload_app.detect.runtime import DetectorRuntime
+    from payload_app.detect.runtime import DetectorRuntime, half_precision
     from payload_app.detect.settings import DetectorSettings
 
     torch.manual_seed(0)
@@ -126,9 +126,9 @@ def _run_case(case: BenchCase, repeats: int, breakdown: bool) -> dict[str, Any]:
         with DetectorRuntime(settings, model=model) as runtime:
             wall, cpu = _timed(lambda: runtime.detect_sync(frame), repeats, sync)
             if breakdown:
-                dtype = model.transform.channel_mean.dtype
-                tensor = torch.from_numpy(frame).permute(2, 0, 1).to(runtime.device, dtype) / 255.0
-                result["breakdown_ms"] = _breakdown(model, tensor, max(2, repeats // 2), sync)
+                tensor = torch.from_numpy(frame).permute(2, 0, 1).to(runtime.device).float() / 255.0
+                with half_precision(cuda):
+                    result["breakdown_ms"] = _breakdown(model, tensor, max(2, repeats // 2), sync)
         result["proposals"] = [pre, post]
     else:
         from torchvision.models import detection

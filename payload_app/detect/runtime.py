@@ -8,8 +8,9 @@ Usage::
 or, outside asyncio, ``with runtime: runtime.detect_sync(image_5ch_uint8, modalities)``.
 
 Start-up loads the checkpoint (``torch.load(weights_only=True)``), moves the model to the
-device (fp16 on CUDA when ``half_precision``), applies the runtime proposal count and score
-threshold, and warms up. Every inference runs on the one worker thread under
+device (fp16 autocast on CUDA when ``half_precision``: convolutions and matmuls in fp16, box
+arithmetic, RoIAlign and NMS kept in fp32 by torchvision's autocast rules), applies the
+runtime proposal count and score threshold, and warms up. Every inference runs on the one worker thread under
 ``torch.inference_mode``. Absent modalities (``FrameSet.modalities``) are masked exactly as in
 training. A failed inference (e.g. CUDA out of memory) is logged, counted in
 :attr:`DetectorRuntime.errors` and yields no detections instead of raising.
@@ -24,6 +25,7 @@ import threading
 import time
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 from types import TracebackType
 
@@ -65,6 +67,11 @@ def resolve_device(name: str) -> torch.device:
     return device
 
 
+def half_precision(enabled: bool) -> AbstractContextManager[object]:
+    """fp16 CUDA autocast when ``enabled``, else a no-op context."""
+    return torch.autocast("cuda", torch.float16) if enabled else nullcontext()
+
+
 def check_frame(image: np.ndarray) -> None:
     """``ValueError`` unless ``image`` is uint8 (301, 391, 5) (RGB 0-2, thermal 3, event 4)."""
     expected = (FRAME_HEIGHT_PX, FRAME_WIDTH_PX, FRAME_CHANNELS)
@@ -81,7 +88,7 @@ class DetectorRuntime:
         self._injected = model
         self._model: TriModalFasterRCNN | None = None
         self._device = torch.device("cpu")
-        self._dtype = torch.float32
+        self._half = False
         self._executor: ThreadPoolExecutor | None = None
         self._latencies_ms: deque[float] = deque(maxlen=LATENCY_WINDOW)
         self._lock = threading.Lock()
@@ -139,12 +146,12 @@ class DetectorRuntime:
         if s.threads is not None:
             torch.set_num_threads(s.threads)
         self._device = resolve_device(s.device)
-        self._dtype = torch.float16 if (self._device.type == "cuda" and s.half_precision) else torch.float32
+        self._half = self._device.type == "cuda" and s.half_precision
         model = self._build().eval()
         model.set_proposals(pre_nms_top_n=s.pre_nms_proposals, post_nms_top_n=s.proposals)
         model.roi_heads.score_thresh = s.score_threshold
         model.roi_heads.detections_per_img = s.max_detections
-        model = model.to(device=self._device, dtype=self._dtype)
+        model = model.to(device=self._device)
         if s.channels_last:
             model = model.to(memory_format=torch.channels_last)
         self._model = model
@@ -152,7 +159,7 @@ class DetectorRuntime:
         for _ in range(s.warmup_runs):
             self._infer(blank, Modality.ALL)
         self._latencies_ms.clear()
-        log.info("detector ready on %s (%s), %d proposals", self._device, self._dtype, s.proposals)
+        log.info("detector ready on %s (fp16 autocast: %s), %d proposals", self._device, self._half, s.proposals)
 
     def _infer(self, image: np.ndarray, modalities: Modality) -> list[Detection]:
         model = self._model
@@ -162,8 +169,8 @@ class DetectorRuntime:
         if used == Modality.NONE:
             return []
         t0 = time.perf_counter()
-        tensor = torch.from_numpy(image).to(self._device).permute(2, 0, 1).to(self._dtype).div_(255.0)
-        with torch.inference_mode():
+        tensor = torch.from_numpy(image).to(self._device).permute(2, 0, 1).float().div_(255.0)
+        with torch.inference_mode(), half_precision(self._half):
             out = model([tensor], modality_mask=used)[0]
         boxes = out["boxes"].float().cpu().numpy()
         scores = out["scores"].float().cpu().numpy()

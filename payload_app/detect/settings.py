@@ -24,7 +24,7 @@ class DetectorSettings(Settings):
     device: str = "auto"
     """``auto`` (CUDA when available), ``cpu``, ``cuda`` or ``cuda:N``."""
     half_precision: bool = True
-    """Run in fp16 on CUDA (ignored on CPU)."""
+    """fp16 autocast on CUDA (ignored on CPU)."""
     score_threshold: float = Field(0.5, ge=0, le=1)
     """Detections scoring below this are dropped."""
     proposals: int = Field(100, ge=1, le=5000)
