@@ -25,9 +25,15 @@ def chi2_gate(probability: float, dof: int = 2) -> float:
 
 
 def pair_costs(
-    pred_pos_ne_m: np.ndarray, pred_cov_ne_m2: np.ndarray, meas_pos_ne_m: np.ndarray, meas_cov_ne_m2: np.ndarray
+    pred_pos_ne_m: np.ndarray,
+    pred_cov_ne_m2: np.ndarray,
+    meas_pos_ne_m: np.ndarray,
+    meas_cov_ne_m2: np.ndarray,
+    max_distance_m: float = np.inf,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """``(cost (T, J), d2 (T, J))`` for T predictions (T, 2)/(T, 2, 2) and J measurements (J, 2)/(J, 2, 2)."""
+    """``(cost (T, J), d2 (T, J))`` for T predictions (T, 2)/(T, 2, 2) and J measurements (J, 2)/(J, 2, 2).
+
+    Pairs farther apart than ``max_distance_m`` get ``d2 = inf`` (never inside a gate)."""
     pc, mc = pred_cov_ne_m2, meas_cov_ne_m2
     a = pc[:, 0, 0][:, None] + mc[:, 0, 0][None, :]  # S = P_t + R_j, element by element, (T, J)
     b = pc[:, 0, 1][:, None] + mc[:, 0, 1][None, :]
@@ -38,7 +44,7 @@ def pair_costs(
     with np.errstate(divide="ignore", invalid="ignore"):
         d2 = (c * dn * dn - 2.0 * b * dn * de + a * de * de) / det
         cost = d2 + np.log(det)
-    bad = ~(np.isfinite(d2) & (det > 0))
+    bad = ~(np.isfinite(d2) & (det > 0)) | (dn * dn + de * de > max_distance_m**2)
     d2[bad] = np.inf
     cost[bad] = np.inf
     return cost, d2

@@ -21,6 +21,9 @@ class TrackerSettings(Settings):
     # Association.
     gate_probability: float = Field(0.999, gt=0.5, lt=1.0)
     """Mahalanobis gate: chi-square quantile with 2 degrees of freedom (0.999 -> 13.8)."""
+    gate_max_distance_m: float = Field(40.0, gt=0)
+    """Hard bound on the pairing distance, so a long-coasting track's wide gate cannot grab
+    vehicles far away."""
     high_score: float = Field(0.5, ge=0, le=1)
     """First-pass detections (and the only ones that start tracks) score at least this."""
     low_score: float = Field(0.1, ge=0, le=1)

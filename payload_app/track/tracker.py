@@ -129,10 +129,7 @@ class Tracker:
 
         unmatched = np.array([i for i, r in enumerate(self._records) if not r.updated], dtype=int)
         if len(unmatched):
-            if footprint is None:
-                in_view = np.ones(len(unmatched), dtype=bool)
-            else:
-                in_view = np.asarray(footprint.contains(self._bank.pos_ne_m[unmatched]), dtype=bool)
+            in_view = self._in_view(footprint, self._bank.pos_ne_m[unmatched])
             for i, seen in zip(unmatched, in_view, strict=True):
                 self._records[i].no_hit(bool(seen), t_boot_ms, s)
 
@@ -146,10 +143,25 @@ class Tracker:
         return out
 
     # ---- steps ----------------------------------------------------------------------------------
+    @staticmethod
+    def _in_view(footprint: Footprint | None, points_ne_m: np.ndarray) -> np.ndarray:
+        """(N,) bool; everything counts as in view without a footprint or when the footprint fails."""
+        if footprint is None:
+            return np.ones(len(points_ne_m), dtype=bool)
+        try:
+            inside = np.asarray(footprint.contains(points_ne_m), dtype=bool).reshape(-1)
+            if inside.shape != (len(points_ne_m),):
+                raise ValueError(f"footprint.contains returned {inside.shape[0]} flags for {len(points_ne_m)} points")
+        except Exception as exc:  # a caller's footprint must not stop tracking
+            log.warning("tracker: footprint test failed (%s); treating every track as in view", exc)
+            return np.ones(len(points_ne_m), dtype=bool)
+        return inside
+
     def _associate(self, rows: np.ndarray, meas: _Measurements) -> Assignment:
         """Gate, assign (Hungarian) and update the matched tracks ``rows`` with their targets."""
         bank = self._bank
-        cost, d2 = pair_costs(bank.pos_ne_m[rows], bank.cov_ne_m2[rows], meas.pos, meas.cov)
+        cost, d2 = pair_costs(bank.pos_ne_m[rows], bank.cov_ne_m2[rows], meas.pos, meas.cov,
+                              self.settings.gate_max_distance_m)
         classes = np.array([self._records[i].class_id for i in rows], dtype=int)
         result = assign(cost, d2, self._gate_d2, classes[:, None] == meas.class_id[None, :])
         if result.pairs:

@@ -150,3 +150,26 @@ def test_bad_targets_and_times_are_ignored_gracefully() -> None:
 def test_settings_reject_inverted_score_thresholds() -> None:
     with pytest.raises(ValueError, match=r"low_score = 0\.8 must not exceed high_score = 0\.5"):
         TrackerSettings(low_score=0.8, high_score=0.5)
+
+
+class BrokenFootprint:
+    def contains(self, points_ne_m: np.ndarray) -> np.ndarray:
+        raise RuntimeError("boom")
+
+
+def test_failing_footprint_degrades_to_in_view() -> None:
+    tracker = Tracker(TrackerSettings(confirm_hits=1))
+    tracker.update([target_at(0.0, 0.0, 0.0)], 0.0)
+    out = tracker.update([], DT_MS, footprint=BrokenFootprint())
+    assert [t.extra["in_view"] for t in out] == [1.0] and out[0].extra["misses"] == 1
+
+
+def test_long_coasting_track_does_not_grab_a_far_vehicle() -> None:
+    tracker = Tracker(TrackerSettings(coast_timeout_s=30.0, gate_max_distance_m=40.0))
+    for k in range(5):
+        tracker.update([target_at(0.0, 0.0, k * DT_MS)], k * DT_MS)
+    away = HalfPlane(max_north_m=-1000.0)
+    for k in range(5, 205):  # 20 s out of view: the prediction's gate is now very wide
+        tracker.update([], k * DT_MS, footprint=away)
+    out = tracker.update([target_at(60.0, 0.0, 205 * DT_MS)], 205 * DT_MS, footprint=away)
+    assert sorted(t.track_id for t in out) == [1, 2]  # a new track, not the old one
