@@ -1,11 +1,14 @@
 """RGB and thermal cameras through OpenCV ``VideoCapture`` (V4L2 on the Jetson, files in tests).
 
+Time stamps: for a V4L2 device the kernel's buffer time stamp (``CAP_PROP_POS_MSEC``,
+``CLOCK_MONOTONIC`` like ``time.monotonic_ns``) is used when it is plausible (in the past by less
+than a second); otherwise the time of arrival in Python. The calibration latency is subtracted.
+
 ``device`` forms: ``/dev/videoN`` or ``"N"`` (V4L2 backend), a video file, an image-sequence
 pattern such as ``frames/%05d.png`` (16-bit PNGs give Y16 counts), or ``gst:PIPELINE`` for a
 GStreamer pipeline ending in ``appsink`` (Jetson CSI cameras through ``nvarguscamerasrc``;
 needs an OpenCV built with GStreamer, which the PyPI wheels are not). The camera free-runs; each
-``read`` returns the next frame from the driver (``buffer_frames = 1`` keeps it fresh) stamped
-``t_mono_ns = time of arrival - latency`` with the latency from calibration.
+``read`` returns the next frame from the driver (``buffer_frames = 1`` keeps it fresh).
 
 Thermal (FLIR Boson/Duo, UVC): with ``y16 = true`` the driver is asked for ``Y16`` and RGB
 conversion is switched off (``CAP_PROP_CONVERT_RGB = 0``), so frames arrive as 16-bit counts;
@@ -61,6 +64,24 @@ def to_gray8(frame: np.ndarray) -> np.ndarray:
     if frame.dtype == np.uint16:
         return frame
     return frame.astype(np.uint8, copy=False)
+
+
+def exposure_time_ns(rx_mono_ns: int, driver_ms: float | None, latency_ns: int) -> int:
+    """Exposure time of a frame: the driver's monotonic stamp (ms) if plausible, else arrival; minus latency.
+
+    Plausible: after 0 and not later than the arrival, at most 1 s before it (a V4L2 buffer
+    stamp in ``CLOCK_MONOTONIC``; files report a position in the video instead, rejected here).
+    """
+    t_ns = rx_mono_ns
+    if driver_ms is not None and driver_ms > 0:
+        driver_ns = round(driver_ms * 1e6)
+        if 0 <= rx_mono_ns - driver_ns < 1_000_000_000:
+            t_ns = driver_ns
+    return t_ns - latency_ns
+
+
+def _is_v4l2(device: str) -> bool:
+    return device.isdigit() or device.startswith("/dev/")
 
 
 def _open_capture(device: str) -> cv2.VideoCapture:
@@ -139,12 +160,13 @@ class OpenCVCamera:
             raise CameraError(f"{self.name}: not open")
         ok, frame = self._cap.read()
         t_rx_ns = time.monotonic_ns()
+        driver_ms = self._cap.get(cv2.CAP_PROP_POS_MSEC) if _is_v4l2(self._s.device) else None
         if not ok or frame is None:
             raise CameraError(f"{self.name}: no frame from {self._s.device!r} (unplugged or end of stream)")
         try:
             image = self._convert(frame)
         except ValueError as exc:
             raise CameraError(f"{self.name}: {exc}") from exc
-        raw = RawFrame(self.modality, t_rx_ns - self._latency_ns, image, self._seq)
+        raw = RawFrame(self.modality, exposure_time_ns(t_rx_ns, driver_ms, self._latency_ns), image, self._seq)
         self._seq += 1
         return raw

@@ -101,3 +101,13 @@ def test_agc_smooths_limits_over_time() -> None:
     assert first[0] < agc.limits[0] < 3000  # moved half way, not jumped
     eight_bit = np.zeros((3, 3), np.uint8)
     assert agc(eight_bit) is eight_bit
+
+
+def test_exposure_time_prefers_a_plausible_driver_stamp() -> None:
+    from payload_app.sensors.opencv_camera import exposure_time_ns
+
+    rx = 50_000_000_000  # 50 s of monotonic time
+    assert exposure_time_ns(rx, 49_980.0, 5_000_000) == 49_975_000_000  # V4L2 stamp 20 ms earlier
+    assert exposure_time_ns(rx, None, 5_000_000) == rx - 5_000_000  # no driver stamp
+    assert exposure_time_ns(rx, 33.3, 0) == rx  # a file position, not a clock
+    assert exposure_time_ns(rx, 50_010.0, 0) == rx  # in the future: rejected
