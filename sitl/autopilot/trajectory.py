@@ -67,16 +67,23 @@ class TrueState:
     """The true vehicle state at sim time ``t_s`` (see the module docstring for frames)."""
 
     t_s: float
+    """Sim time, seconds since the stub started (as requested, even when clamped)."""
     pos_ned_m: tuple[float, float, float]
+    """Local NED about home on the ground, metres (down negative above ground)."""
     lat_deg: float
     lon_deg: float
     alt_amsl_m: float
     alt_rel_home_m: float
+    """Height above home, ``-pos_ned_m[2]``."""
     vel_ned_m_s: tuple[float, float, float]
     acc_ned_m_s2: tuple[float, float, float]
+    """Kinematic acceleration in NED (gravity not included)."""
     q_ned_frd: tuple[float, float, float, float]
+    """(w, x, y, z), w >= 0: rotates body FRD vectors into NED."""
     rates_frd_rad_s: tuple[float, float, float]
+    """Body angular rates about forward, right, down (rad/s)."""
     phase: str = ""
+    """Mission phase name (see :class:`Phase`)."""
     armed: bool = True
 
     @property
