@@ -128,6 +128,8 @@ class GroundTool:
                          f"{r.h_acc_m:>7.1f} {r.state:>9} {now - r.t_rx_unix_s:>6.1f}")
         counts = ", ".join(f"{k} {v}" for k, v in sorted(self.message_counts.items()))
         lines.append(f"{len(self.reports)} reports; received: {counts or 'nothing yet'}")
+        if self.statustexts:
+            lines.append(f"last STATUSTEXT: {self.statustexts[-1]}")
         return "\n".join(lines)
 
     def geojson(self) -> dict[str, Any]:

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from payload_app.cli import main
 from payload_app.report.settings import ReportSettings
 from payload_app.report.store import SessionStore
+from tests.report.cli_runner import run_cli as main
 from tests.report.factories import LAT0_DEG, LON0_DEG, make_track
 
 

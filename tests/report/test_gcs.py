@@ -117,7 +117,7 @@ def test_gcs_cli_writes_geojson_and_map(tmp_path: Path) -> None:
 
 
 def test_gcs_cli_refuses_bad_arguments() -> None:
-    from payload_app.cli import main
+    from tests.report.cli_runner import run_cli as main
 
     assert main(["gcs", "--listen", "carrier-pigeon:1", "--duration", "1"]) == 2
     assert main(["gcs", "--listen", "udpin:127.0.0.1:14999", "--duration", "0"]) == 2
