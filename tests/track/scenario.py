@@ -83,11 +83,14 @@ class ScenarioResult:
 
 
 def measured_state(t_rep_s: float, rng: np.random.Generator, sigma_att_deg: float,
-                   sigma_alt_m: float) -> VehicleState:
+                   sigma_alt_m: float, att_bias_rotvec: np.ndarray | None = None) -> VehicleState:
     pos = uav_position_ned(t_rep_s)
     pos[2] += rng.normal(0.0, sigma_alt_m)
     q_true = Rotation.from_quat(quat_from_euler_deg(*uav_attitude_deg(t_rep_s)), scalar_first=True)
-    q_meas = q_true * Rotation.from_rotvec(rng.normal(0.0, np.radians(sigma_att_deg), 3))
+    err = rng.normal(0.0, np.radians(sigma_att_deg), 3)
+    if att_bias_rotvec is not None:
+        err = err + att_bias_rotvec
+    q_meas = q_true * Rotation.from_rotvec(err)
     lat, lon, h = pymap3d.ned2geodetic(pos[0], pos[1], pos[2], LAT0, LON0, HOME_AMSL)
     q = q_meas.as_quat(canonical=True, scalar_first=True)
     return VehicleState(
@@ -101,8 +104,11 @@ def measured_state(t_rep_s: float, rng: np.random.Generator, sigma_att_deg: floa
 
 def run_scenario(duration_s: float = 20.0, rate_hz: float = 10.0, seed: int = 0, sigma_att_deg: float = 0.5,
                  sigma_alt_m: float = 1.0, sigma_timing_ms: float = 10.0, recall: float = 0.9,
-                 clutter_per_frame: float = 0.2) -> ScenarioResult:
+                 clutter_per_frame: float = 0.2, att_bias_deg: float = 0.0) -> ScenarioResult:
+    """``att_bias_deg``: a constant attitude error (1-sigma per axis, drawn once) on top of the white
+    per-frame noise; it cannot be filtered out, unlike the white part."""
     rng = np.random.default_rng(seed)
+    bias = rng.normal(0.0, np.radians(att_bias_deg), 3) if att_bias_deg > 0 else None
     geo_settings = GeoSettings(mount_pitch_deg=-65.0, sigma_attitude_deg=sigma_att_deg, sigma_altitude_m=sigma_alt_m,
                                sigma_timing_ms=sigma_timing_ms, box_anchor="centroid",
                                target_height_m=VEHICLE_HEIGHT_M)
@@ -128,7 +134,7 @@ def run_scenario(duration_s: float = 20.0, rate_hz: float = 10.0, seed: int = 0,
             dets.append(Detection((c[0] - 8, c[1] - 5, c[0] + 8, c[1] + 5), float(rng.uniform(0.2, 0.6))))
             det_truth.append(-1)
         t_rep_s = t_s + rng.normal(0.0, sigma_timing_ms / 1000.0)
-        state = measured_state(t_rep_s, rng, sigma_att_deg, sigma_alt_m)
+        state = measured_state(t_rep_s, rng, sigma_att_deg, sigma_alt_m, bias)
         targets, _rejected = geo.locate_all(dets, state)
         truth_of = {id(d): v for d, v in zip(dets, det_truth, strict=True)}
         kept = [truth_of[id(tg.detection)] for tg in targets]

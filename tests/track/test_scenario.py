@@ -28,3 +28,15 @@ def test_reported_h_acc_is_consistent_with_the_errors() -> None:
             h_acc.append(tg.h_acc_m)
     rms, mean_h_acc = float(np.sqrt(np.mean(np.square(errs)))), float(np.mean(h_acc))
     assert 0.7 < rms / mean_h_acc < 1.3  # h_acc is the DRMS (1-sigma radial) error
+
+
+def test_cep_with_a_constant_attitude_bias_recall_0_8_and_clutter() -> None:
+    # 0.3 deg white + 0.4 deg constant bias: the bias survives filtering, the white part does not.
+    result = run_scenario(duration_s=20.0, seed=1, sigma_att_deg=0.3, att_bias_deg=0.4, recall=0.8,
+                          clutter_per_frame=1.0)
+    cep_single = float(np.median(result.single_errors_m()))
+    cep_track = float(np.median(result.confirmed_track_errors_m()))
+    assert cep_single <= 3.0 and cep_track <= 2.0 and cep_track < cep_single
+    # Clutter (random pixels, scores 0.2-0.6) rarely becomes a confirmed track.
+    ids = {t.track_id for f in result.frames for t in f.tracks if t.state == "confirmed"}
+    assert len(ids) <= 8  # 6 vehicles
