@@ -121,25 +121,13 @@ class Tracker:
         high = meas.subset(np.flatnonzero(meas.score >= s.high_score))
         low = meas.subset(np.flatnonzero((meas.score >= s.low_score) & (meas.score < s.high_score)))
 
-        all_rows = np.arange(len(self._records))
-        first = self._associate(all_rows, high)
-        leftover = np.array([all_rows[i] for i in first.unmatched_tracks
-                             if self._records[all_rows[i]].state is not TrackState.TENTATIVE], dtype=int)
-        self._associate(leftover, low)
-
-        unmatched = np.array([i for i, r in enumerate(self._records) if not r.updated], dtype=int)
-        if len(unmatched):
-            in_view = self._in_view(footprint, self._bank.pos_ne_m[unmatched])
-            for i, seen in zip(unmatched, in_view, strict=True):
-                self._records[i].no_hit(bool(seen), t_boot_ms, s)
-
+        first = self._associate(np.arange(len(self._records)), high)
+        leftover = [i for i in first.unmatched_tracks if self._records[i].state is not TrackState.TENTATIVE]
+        self._associate(np.asarray(leftover, dtype=int), low)
+        self._book_misses(footprint, t_boot_ms)
         self._births(high.subset(np.asarray(first.unmatched_measurements, dtype=int)), t_boot_ms)
-
         out = self._snapshots()
-        alive = np.array([r.state is not TrackState.LOST for r in self._records], dtype=bool)
-        if not alive.all():
-            self._records = [r for r, a in zip(self._records, alive, strict=True) if a]
-            self._bank.keep(alive)
+        self._drop_lost()
         return out
 
     # ---- steps ----------------------------------------------------------------------------------
@@ -156,6 +144,20 @@ class Tracker:
             log.warning("tracker: footprint test failed (%s); treating every track as in view", exc)
             return np.ones(len(points_ne_m), dtype=bool)
         return inside
+
+    def _book_misses(self, footprint: Footprint | None, t_boot_ms: float) -> None:
+        """Miss (in view) or coast (out of view) for every track without a detection this frame."""
+        unmatched = np.array([i for i, r in enumerate(self._records) if not r.updated], dtype=int)
+        if len(unmatched):
+            in_view = self._in_view(footprint, self._bank.pos_ne_m[unmatched])
+            for i, seen in zip(unmatched, in_view, strict=True):
+                self._records[i].no_hit(bool(seen), t_boot_ms, self.settings)
+
+    def _drop_lost(self) -> None:
+        alive = np.array([r.state is not TrackState.LOST for r in self._records], dtype=bool)
+        if not alive.all():
+            self._records = [r for r, a in zip(self._records, alive, strict=True) if a]
+            self._bank.keep(alive)
 
     def _associate(self, rows: np.ndarray, meas: _Measurements) -> Assignment:
         """Gate, assign (Hungarian) and update the matched tracks ``rows`` with their targets."""
