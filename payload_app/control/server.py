@@ -91,6 +91,13 @@ class ControlServer:
         video_interval_s: float = 0.2, tick_hz: float = 10.0,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
+        ours = {settings.supervisor_component_id, *(c.component_id for c in settings.cameras)}
+        link_components = getattr(link, "components", None)
+        if link_components is not None and not ours <= set(link_components):
+            raise ValueError(
+                f"control components {sorted(ours)} are not all link components {sorted(link_components)}; "
+                "make link.camera_component_ids / supervisor_component_id match control.cameras"
+            )
         self.settings = settings
         self._link = link
         self._d = dialect

@@ -6,7 +6,16 @@ import asyncio
 import math
 from pathlib import Path
 
-from tests.control.harness import D, control_rig
+import pytest
+
+from payload_app.control.parameters import ParameterTable, payload_parameters
+from payload_app.control.server import ControlServer
+from payload_app.control.settings import ControlSettings
+from payload_app.control.timed_capture import TimedCapture
+from payload_app.mavlink.link import MavlinkLink
+from payload_app.mavlink.settings import LinkSettings
+from payload_app.report.settings import ReportSettings
+from tests.control.harness import D, WarmingDetector, control_rig
 
 ACCEPTED, DENIED, UNSUPPORTED = 0, 2, 3
 
@@ -164,3 +173,11 @@ def test_retransmitted_command_is_acked_again_but_runs_once_and_command_int_work
             await c.expect("CAMERA_INFORMATION", start=start)
 
     run(scenario())
+
+
+def test_camera_components_must_exist_on_the_link(tmp_path: Path) -> None:
+    link = MavlinkLink(LinkSettings(camera_component_ids=(100,), message_rates_hz={}), dialect=D)
+    with pytest.raises(ValueError, match=r"control components \[100, 101, 102, 191\] are not all link components"):
+        ControlServer(ControlSettings(), link, D, capture=TimedCapture(lambda i, t: None),
+                      detector=WarmingDetector(), storage_dir=tmp_path,
+                      params=ParameterTable(payload_parameters(ControlSettings(), ReportSettings())))
