@@ -29,6 +29,7 @@ from collections.abc import Callable
 from types import ModuleType, TracebackType
 from typing import Any
 
+from payload_app.mavlink.autopilot_watch import MAV_AUTOPILOT_INVALID, AutopilotWatch
 from payload_app.mavlink.commands import (
     MAV_RESULT_IN_PROGRESS,
     CommandAck,
@@ -39,7 +40,6 @@ from payload_app.mavlink.dialect import load_dialect
 from payload_app.mavlink.dispatch import Callback, Dispatcher
 from payload_app.mavlink.health import AutopilotEvent, AutopilotState, LinkHealth
 from payload_app.mavlink.parser import PacketParser
-from payload_app.mavlink.reboot import BootClockWatch
 from payload_app.mavlink.settings import LinkSettings
 from payload_app.mavlink.signing import enable_signing, read_key_file
 from payload_app.mavlink.tlog import TlogWriter
@@ -51,7 +51,6 @@ _log = logging.getLogger(__name__)
 
 MAV_TYPE_ONBOARD_CONTROLLER = 18
 MAV_TYPE_CAMERA = 30
-MAV_AUTOPILOT_INVALID = 8
 MAV_STATE_ACTIVE = 4
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 
@@ -92,7 +91,12 @@ class MavlinkLink:
         self._parser = PacketParser(self.dialect, rx_mav)
         self._dispatcher = Dispatcher(self.components, self._system_id)
         self._pending = PendingCommands()
-        self._reboot_watch = BootClockWatch(settings.reboot_backstep_ms)
+        self._watch = AutopilotWatch(
+            component_id=settings.autopilot_component_id,
+            system_id=settings.autopilot_system_id,
+            timeout_s=settings.autopilot_timeout_s,
+            backstep_ms=settings.reboot_backstep_ms,
+        )
         self._state_callbacks: list[AutopilotCallback] = []
 
         self._tx: TxQueue[tuple[Any, int]] = TxQueue(settings.tx_queue_size, settings.tx_overflow)
@@ -104,22 +108,8 @@ class MavlinkLink:
         self._tlog: TlogWriter | None = None
         self._open = False
 
-        self._autopilot_sysid: int | None = None
-        self._last_heartbeat_ns: int | None = None
-        self._connected = False
-        self._counts = dict.fromkeys(
-            (
-                "rx_bytes",
-                "tx_packets",
-                "tx_bytes",
-                "tx_failed",
-                "other_system_rx",
-                "own_echo",
-                "losses",
-                "reboots",
-            ),
-            0,
-        )
+        counters = ("rx_bytes", "tx_packets", "tx_bytes", "tx_failed", "other_system_rx", "own_echo")
+        self._counts = dict.fromkeys(counters, 0)
         self._dispatcher.subscribe("HEARTBEAT", self._on_heartbeat, promiscuous=True)
         self._dispatcher.subscribe("COMMAND_ACK", self._pending.on_ack)
 
@@ -178,7 +168,7 @@ class MavlinkLink:
 
     @property
     def autopilot_sysid(self) -> int | None:
-        return self._autopilot_sysid
+        return self._watch.sysid
 
     @property
     def autopilot_component(self) -> int:
@@ -187,7 +177,7 @@ class MavlinkLink:
     @property
     def connected(self) -> bool:
         """True while autopilot heartbeats arrive within ``autopilot_timeout_s``."""
-        return self._connected
+        return self._watch.connected
 
     @property
     def transport(self) -> Transport:
@@ -202,16 +192,12 @@ class MavlinkLink:
 
     def is_from_autopilot(self, msg: Any) -> bool:
         """True when ``msg`` was sent by the autopilot this link follows."""
-        return (
-            self._autopilot_sysid is not None
-            and msg.get_srcSystem() == self._autopilot_sysid
-            and msg.get_srcComponent() == self.settings.autopilot_component_id
-        )
+        return self._watch.is_from_autopilot(msg)
 
     async def wait_autopilot(self, timeout_s: float) -> bool:
         """Wait until an autopilot heartbeat was seen and the link is connected."""
         deadline = time.monotonic() + timeout_s
-        while not self._connected:
+        while not self._watch.connected:
             if time.monotonic() >= deadline:
                 return False
             await asyncio.sleep(0.02)
@@ -345,71 +331,43 @@ class MavlinkLink:
         if src == self._system_id and msg.get_srcComponent() in self._encoders:
             self._counts["own_echo"] += 1
             return
-        if self._autopilot_sysid is not None and src != self._autopilot_sysid:
+        autopilot = self._watch.sysid
+        if autopilot is not None and src != autopilot:
             self._counts["other_system_rx"] += 1
-        elif self.is_from_autopilot(msg):
-            self._check_reboot(msg)
+        else:
+            self._transition(self._watch.on_message(msg))
         self._dispatcher.dispatch(msg)
 
-    def _check_reboot(self, msg: Any) -> None:
-        t_boot_ms = getattr(msg, "time_boot_ms", None)
-        if t_boot_ms is None or not self._reboot_watch.observe(msg.get_type(), float(t_boot_ms)):
-            return
-        self._counts["reboots"] += 1
-        _log.warning(
-            "autopilot %d rebooted (%s time_boot_ms went back to %s)", msg.get_srcSystem(), msg.get_type(), t_boot_ms
-        )
-        self._emit(AutopilotState.REBOOTED)
-        self._schedule_rate_requests()
-
     def _on_heartbeat(self, msg: Any) -> None:
-        if msg.autopilot == MAV_AUTOPILOT_INVALID or msg.get_srcComponent() != self.settings.autopilot_component_id:
-            return
-        src = msg.get_srcSystem()
-        wanted = self.settings.autopilot_system_id
-        if (wanted and src != wanted) or (self._autopilot_sysid is not None and src != self._autopilot_sysid):
-            return
-        self._last_heartbeat_ns = time.monotonic_ns()
-        if self._autopilot_sysid is None:
-            self._adopt_system_id(src)
-            self._connected = True
-            _log.info("autopilot found: system %d (type %d, autopilot %d)", src, msg.type, msg.autopilot)
-            self._emit(AutopilotState.FOUND)
-            self._schedule_rate_requests()
-        elif not self._connected:
-            self._connected = True
-            _log.warning("autopilot %d recovered", src)
-            self._emit(AutopilotState.RECOVERED)
-            self._schedule_rate_requests()
+        self._transition(self._watch.on_heartbeat(msg, time.monotonic_ns()))
 
-    def _adopt_system_id(self, sysid: int) -> None:
-        self._autopilot_sysid = sysid
-        self._system_id = sysid
-        self._dispatcher.own_system = sysid
-        for enc in self._encoders.values():
-            enc.srcSystem = sysid
-
-    def _emit(self, state: AutopilotState) -> None:
-        event = AutopilotEvent(state, self._autopilot_sysid or 0, time.monotonic_ns())
+    def _transition(self, state: AutopilotState | None) -> None:
+        """React to an autopilot state change: adopt its id, tell subscribers, ask for rates."""
+        if state is None:
+            return
+        if state is AutopilotState.FOUND:
+            self._adopt_system_id(self._watch.sysid or self._system_id)
+        event = AutopilotEvent(state, self._watch.sysid or 0, time.monotonic_ns())
         for cb in list(self._state_callbacks):
             try:
                 cb(event)
             except Exception:
                 self._dispatcher.callback_errors += 1
                 _log.exception("autopilot state callback %r failed", cb)
+        if state is not AutopilotState.LOST:
+            self._schedule_rate_requests()
+
+    def _adopt_system_id(self, sysid: int) -> None:
+        self._system_id = sysid
+        self._dispatcher.own_system = sysid
+        for enc in self._encoders.values():
+            enc.srcSystem = sysid
 
     async def _watchdog_loop(self) -> None:
-        timeout_ns = int(self.settings.autopilot_timeout_s * 1e9)
         period = min(0.1, self.settings.autopilot_timeout_s / 10)
         while True:
             await asyncio.sleep(period)
-            last = self._last_heartbeat_ns
-            if self._connected and last is not None and time.monotonic_ns() - last > timeout_ns:
-                self._connected = False
-                self._counts["losses"] += 1
-                timeout_s = self.settings.autopilot_timeout_s
-                _log.warning("autopilot %s lost: no heartbeat for %.1f s", self._autopilot_sysid, timeout_s)
-                self._emit(AutopilotState.LOST)
+            self._transition(self._watch.check(time.monotonic_ns()))
 
     # ----------------------------------------------------------------- commands
     async def command_long(
@@ -434,7 +392,7 @@ class MavlinkLink:
         if not self._open:
             raise RuntimeError("command_long on a link that is not open")
         p = [float(v) for v in params] + [0.0] * (7 - len(params))
-        ts = target_system if target_system is not None else (self._autopilot_sysid or self.settings.default_system_id)
+        ts = target_system if target_system is not None else (self._watch.sysid or self.settings.default_system_id)
         timeout = self.settings.command_timeout_s if timeout_s is None else timeout_s
         attempts = 1 + (self.settings.command_retries if retries is None else retries)
         comp = self.settings.supervisor_component_id if component_id is None else component_id
@@ -496,13 +454,12 @@ class MavlinkLink:
     def health(self) -> LinkHealth:
         """A frozen snapshot of the link's state and counters."""
         c = self._parser.counters
-        last = self._last_heartbeat_ns
         return LinkHealth(
             url=str(self.url),
             system_id=self._system_id,
-            autopilot_sysid=self._autopilot_sysid,
-            connected=self._connected,
-            since_heartbeat_s=None if last is None else (time.monotonic_ns() - last) / 1e9,
+            autopilot_sysid=self._watch.sysid,
+            connected=self._watch.connected,
+            since_heartbeat_s=self._watch.since_heartbeat_s(time.monotonic_ns()),
             rx_packets=c.packets,
             tx_packets=self._counts["tx_packets"],
             rx_bytes=self._counts["rx_bytes"],
@@ -518,7 +475,7 @@ class MavlinkLink:
             tx_dropped=self._tx.dropped,
             tx_failed=self._counts["tx_failed"],
             callback_errors=self._dispatcher.callback_errors,
-            autopilot_losses=self._counts["losses"],
-            autopilot_reboots=self._counts["reboots"],
+            autopilot_losses=self._watch.losses,
+            autopilot_reboots=self._watch.reboots,
             signing=self._signing_key is not None,
         )
