@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
 import pymap3d
 
 from payload_app.geo.frames import quat_from_euler_deg
@@ -39,6 +38,3 @@ def euler_q(roll: float, pitch: float, yaw: float) -> tuple[float, float, float,
     q = quat_from_euler_deg(roll, pitch, yaw)
     return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
 
-
-def rng(seed: int = 0) -> np.random.Generator:
-    return np.random.default_rng(seed)
