@@ -105,6 +105,7 @@ class ReportSink:
         self._fov_stream = _Periodic(settings.fov_status_rate_hz)
         self._tracks: list[Track] = []
         self._last_frame_set: FrameSet | None = None
+        self._image_centre: enc.GroundPoint | None = None
         self._captured: deque[Any] = deque(maxlen=256)
         self._t_unix_s: float | None = None
         self.images_captured = 0
@@ -126,11 +127,18 @@ class ReportSink:
                 log.exception("track mirror failed")
         self.pump()
 
-    def on_frame_set(self, frame_set: FrameSet, *, file_url: str = "") -> int:
-        """Queue CAMERA_IMAGE_CAPTURED for a captured frame set; returns its image index."""
+    def on_frame_set(
+        self, frame_set: FrameSet, *, file_url: str = "", image_centre: enc.GroundPoint | None = None
+    ) -> int:
+        """Queue CAMERA_IMAGE_CAPTURED for a captured frame set; returns its image index.
+
+        ``image_centre``: where the optical axis meets the ground (from geolocation), for
+        CAMERA_FOV_STATUS.
+        """
         index = self.images_captured
         self.images_captured += 1
         self._last_frame_set = frame_set
+        self._image_centre = image_centre
         try:
             self._captured.append(enc.camera_image_captured(self._d, frame_set, image_index=index, file_url=file_url))
         except ValueError as exc:
@@ -216,7 +224,7 @@ class ReportSink:
             self._primary_stream.last_s = now
         if self._fov_stream.due(now) and self._last_frame_set is not None:
             fov = enc.camera_fov_status(self._d, self._last_frame_set, hfov_deg=self._fov_deg[0],
-                                        vfov_deg=self._fov_deg[1])
+                                        vfov_deg=self._fov_deg[1], image_centre=self._image_centre)
             if fov is not None and not self._send(fov, cam):
                 return
             self._fov_stream.last_s = now

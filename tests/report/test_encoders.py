@@ -60,6 +60,8 @@ def test_standard_camera_messages() -> None:
     fov = roundtrip(enc.camera_fov_status(D, make_frame_set(4), hfov_deg=60.0, vfov_deg=47.0))
     assert fov.hfov == 60.0 and fov.lat_image == enc.INT32_MAX
     assert enc.camera_fov_status(D, make_frame_set(4, with_pose=False)) is None
+    centred = roundtrip(enc.camera_fov_status(D, make_frame_set(4), image_centre=enc.GroundPoint(47.5, 8.5, 490.0)))
+    assert (centred.lat_image, centred.lon_image, centred.alt_image) == (475_000_000, 85_000_000, 490_000)
 
 
 def test_adsb_vehicle_is_simulated_and_statustext_chunks() -> None:

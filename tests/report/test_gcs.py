@@ -15,6 +15,7 @@ import pytest
 from payload_app.mavlink.link import MavlinkLink
 from payload_app.mavlink.settings import LinkSettings
 from payload_app.report.adsb_mirror import AdsbMirror
+from payload_app.report.encoders import GroundPoint
 from payload_app.report.gcs import GroundTool
 from payload_app.report.settings import ReportSettings
 from payload_app.report.sink import ReportSink
@@ -38,7 +39,7 @@ def test_ground_tool_receives_and_decodes_every_report_type(tmp_path: Path) -> N
                 mirror = AdsbMirror(settings, mirror_link, D, autopilot_url="udpout:127.0.0.1:14550")
                 async with report_rig(settings, store=store, mirror=mirror) as rig:
                     for k in range(6):
-                        rig.sink.on_frame_set(make_frame_set(k))
+                        rig.sink.on_frame_set(make_frame_set(k), image_centre=GroundPoint(LAT0_DEG, 8.5456, 488.0))
                         tracks = [make_track(1, north_m=5.0 * k), make_track(2, east_m=3.0 * k),
                                   make_track(3, state="tentative")]
                         if k >= 3:
@@ -62,6 +63,7 @@ def test_ground_tool_receives_and_decodes_every_report_type(tmp_path: Path) -> N
                     images = [r for r in gcs.reports if r.msg_type == "CAMERA_IMAGE_CAPTURED"]
                     assert [r.state for r in images] == [f"image {k}" for k in range(6)]
                     assert images[0].alt_amsl_m == pytest.approx(588.0)
+                    assert gcs.message_counts["CAMERA_FOV_STATUS"] >= 1
                     table = gcs.table()
                     assert "h_acc_m" in table.splitlines()[0] and any(ln.split()[0] == "1" for ln in table.splitlines())
                     gcs.write_geojson(tmp_path / "reports.geojson")
