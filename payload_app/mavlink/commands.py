@@ -67,9 +67,11 @@ class PendingCommands:
             self._waiting.pop(key, None)
 
     def on_ack(self, msg: Any) -> None:
-        """Resolve the oldest waiter for this ack (IN_PROGRESS acks only signal liveness)."""
-        key = (msg.get_srcSystem(), msg.get_srcComponent(), int(msg.command))
-        for fut in self._waiting.get(key, []):
-            if not fut.done():
-                fut.set_result(msg)
-                return
+        """Resolve the oldest waiter for this ack: one that targeted the acking component, else
+        one that targeted component 0 (broadcast) of that system."""
+        system, command = msg.get_srcSystem(), int(msg.command)
+        for component in (msg.get_srcComponent(), 0):
+            for fut in self._waiting.get((system, component, command), []):
+                if not fut.done():
+                    fut.set_result(msg)
+                    return

@@ -72,7 +72,8 @@ class MavlinkLink:
         self.settings = settings
         self.url = parse_url(settings.url, default_baud=settings.baud)
         self.dialect = dialect if dialect is not None else load_dialect(settings.dialect)
-        self._rate_ids = {name: self.message_id(name) for name in settings.message_rates_hz}
+        for name in settings.message_rates_hz:
+            self.message_id(name)  # unknown names fail here, not later on the autopilot
         if settings.supervisor_component_id in settings.camera_component_ids:
             raise ValueError(
                 f"supervisor_component_id {settings.supervisor_component_id} is also a camera component id"

@@ -234,3 +234,24 @@ def test_send_is_thread_safe() -> None:
             ap.close()
 
     asyncio.run(main())
+
+
+def test_broadcast_command_is_acked_by_the_answering_component() -> None:
+    async def main() -> None:
+        ap = await FakeAutopilot(sysid=2).start()
+        ap.ack_result = None
+
+        def ack_from_component_1(msg: Any) -> None:
+            if msg.get_type() == "COMMAND_LONG" and msg.target_component == 0:
+                ap.send(mavcommon.MAVLink_command_ack_message(msg.command, 4, 0, 0, msg.get_srcSystem(), 191))
+
+        ap.hooks.append(ack_from_component_1)
+        try:
+            async with MavlinkLink(_settings(f"udpout:127.0.0.1:{ap.port}")) as link:
+                assert await link.wait_autopilot(2.0)
+                ack = await link.command_long(0, 31012, timeout_s=0.5, retries=0)
+                assert ack.result_name == "FAILED" and ack.from_component == 1 and not ack.accepted
+        finally:
+            ap.close()
+
+    asyncio.run(main())
