@@ -231,7 +231,12 @@ class ControlServer:
 
     def _execute(self, req: CommandRequest, component: int) -> CommandReply:
         try:
-            reply = self.cameras[component].handle(req) if component in self.cameras else self._supervisor_command(req)
+            if req.command == Cmd.SET_MESSAGE_INTERVAL:  # any of our components: the streams are shared
+                reply = self._set_message_interval(req)
+            elif component in self.cameras:
+                reply = self.cameras[component].handle(req)
+            else:
+                reply = self._supervisor_command(req)
         except BadParam as exc:
             reply = denied(str(exc))
         except Exception as exc:
@@ -249,8 +254,6 @@ class ControlServer:
     def _supervisor_command(self, req: CommandRequest) -> CommandReply:
         if req.command == Cmd.USER_1:
             return self.detection.handle_user_1(req)
-        if req.command == Cmd.SET_MESSAGE_INTERVAL:
-            return self._set_message_interval(req)
         return CommandReply(MavResult.UNSUPPORTED, reason=f"command {req.command} not supported by the supervisor")
 
     def _set_message_interval(self, req: CommandRequest) -> CommandReply:

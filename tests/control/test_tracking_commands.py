@@ -39,6 +39,12 @@ def test_operator_picks_the_primary_track_on_video(tmp_path: Path) -> None:
             assert ack.result == ACCEPTED
             ack, _ = await c.command(100, 2010)
             assert ack.result == ACCEPTED
+            ack, _ = await c.command(100, 511, 276, 500_000)  # 2 Hz primary-track status, asked of the camera
+            assert ack.result == ACCEPTED
+            ack, _ = await c.command(191, 511, D.MAVLINK_MSG_ID_PAYLOAD_TRACK_REPORT, 1_000_000)
+            assert ack.result == ACCEPTED and abs(sink.scheduler.period_s - 1.0) < 1e-9
+            ack, _ = await c.command(191, 511, 30, 100_000)  # ATTITUDE is the autopilot's
+            assert ack.result == UNSUPPORTED
 
     asyncio.run(scenario())
 
