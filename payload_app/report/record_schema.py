@@ -50,12 +50,22 @@ def insert_sql(table: str) -> str:
     return f"INSERT INTO {table} VALUES ({', '.join('?' * COLUMNS[table])})"
 
 
+def _f(value: Any) -> float | None:
+    """A float column value (numpy scalars included); None stays None."""
+    return None if value is None else float(value)
+
+
+def _i(value: Any) -> int | None:
+    return None if value is None else int(value)
+
+
 def frame_set_row(frame_set: FrameSet) -> tuple[Any, ...]:
     s = frame_set.state
     pose: tuple[Any, ...] = (None,) * 12
     if s is not None:
-        pose = (s.lat_deg, s.lon_deg, s.alt_amsl_m, s.alt_rel_home_m, *s.q_ned_frd, *s.vel_ned_m_s, int(s.stale))
-    return (frame_set.seq, frame_set.t_mono_ns, frame_set.t_boot_ms, frame_set.t_unix_s,
+        pose = (*map(_f, (s.lat_deg, s.lon_deg, s.alt_amsl_m, s.alt_rel_home_m, *s.q_ned_frd, *s.vel_ned_m_s)),
+                int(s.stale))
+    return (_i(frame_set.seq), _i(frame_set.t_mono_ns), _f(frame_set.t_boot_ms), _f(frame_set.t_unix_s),
             int(frame_set.modalities), *pose)
 
 
@@ -63,19 +73,21 @@ def detection_row(item: Detection | GeoTarget, frame_seq: int | None, t_boot_ms:
     det = item.detection if isinstance(item, GeoTarget) else item
     geo: tuple[Any, ...] = (None, None, None, None)
     if isinstance(item, GeoTarget):
-        geo = (item.lat_deg, item.lon_deg, item.alt_amsl_m, item.h_acc_m)
+        geo = tuple(map(_f, (item.lat_deg, item.lon_deg, item.alt_amsl_m, item.h_acc_m)))
         t_boot_ms = item.t_boot_ms if t_boot_ms is None else t_boot_ms
-    return (frame_seq, t_boot_ms, *det.box_xyxy_px, det.score, det.class_id, int(det.modalities), *geo)
+    return (_i(frame_seq), _f(t_boot_ms), *map(_f, det.box_xyxy_px), _f(det.score), _i(det.class_id),
+            int(det.modalities), *geo)
 
 
 def track_row(track: Track) -> tuple[Any, ...]:
     (cnn, cne), (_, cee) = track.cov_ne_m2
-    return (track.t_boot_ms, track.track_id, track.class_id, track.state, track.lat_deg, track.lon_deg,
-            track.alt_amsl_m, track.pos_ned_m[0], track.pos_ned_m[1], track.vel_ned_m_s[0],
-            track.vel_ned_m_s[1], cnn, cne, cee, track.best_score, track.last_score, track.hits,
-            int(track.modalities))
+    return (_f(track.t_boot_ms), _i(track.track_id), _i(track.class_id), str(track.state),
+            *map(_f, (track.lat_deg, track.lon_deg, track.alt_amsl_m, track.pos_ned_m[0], track.pos_ned_m[1],
+                      track.vel_ned_m_s[0], track.vel_ned_m_s[1], cnn, cne, cee, track.best_score,
+                      track.last_score)),
+            _i(track.hits), int(track.modalities))
 
 
 def report_row(t_mono_ns: int, t_unix_s: float, msg_name: str, msg_id: int, n_bytes: int,
                track_id: int | None) -> tuple[Any, ...]:
-    return (t_mono_ns, t_unix_s, msg_name, msg_id, n_bytes, track_id)
+    return (int(t_mono_ns), float(t_unix_s), str(msg_name), int(msg_id), int(n_bytes), _i(track_id))

@@ -21,7 +21,7 @@ import queue
 import sqlite3
 import threading
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -109,6 +109,8 @@ class SessionStore:
         self._dropped = 0
         self._transactions = 0
         self._error: str | None = None
+        self.last_row_error: str | None = None
+        """Why the latest row was dropped (bad value or constraint), for health reports."""
         self._closed = False
         self._ready = threading.Event()
         self._thread = threading.Thread(
@@ -129,7 +131,7 @@ class SessionStore:
     # ---- enqueue (any thread) ---------------------------------------------------------------
     def record_frame_set(self, frame_set: FrameSet) -> None:
         """Queue the pose of one frame set (its image is not stored)."""
-        self._put("frame_sets", schema.frame_set_row(frame_set))
+        self._put("frame_sets", schema.frame_set_row, frame_set)
 
     def record_detections(
         self, items: Iterable[Detection | GeoTarget], *, frame_seq: int | None = None,
@@ -137,21 +139,29 @@ class SessionStore:
     ) -> None:
         """Queue detections (pixels) or geolocated targets of one frame set."""
         for item in items:
-            self._put("detections", schema.detection_row(item, frame_seq, t_boot_ms))
+            self._put("detections", schema.detection_row, item, frame_seq, t_boot_ms)
 
     def record_tracks(self, tracks: Iterable[Track]) -> None:
         """Queue one snapshot row per track."""
         for track in tracks:
-            self._put("tracks", schema.track_row(track))
+            self._put("tracks", schema.track_row, track)
 
     def record_report(self, msg_name: str, msg_id: int, n_bytes: int, track_id: int | None = None) -> None:
         """Queue one sent report (MAVLink message name, id, bytes on the wire)."""
-        self._put("reports", schema.report_row(time.monotonic_ns(), time.time(), msg_name, msg_id, n_bytes,
-                                               track_id))
+        self._put("reports", schema.report_row, time.monotonic_ns(), time.time(), msg_name, msg_id, n_bytes,
+                  track_id)
 
-    def _put(self, table: str, row: tuple[Any, ...]) -> None:
+    def _put(self, table: str, make_row: Callable[..., tuple[Any, ...]], *args: Any) -> None:
+        """Build the row here (caller's thread) and queue it; a value that cannot be stored is
+        dropped and counted, never raised into the pipeline. Raises only when the store is closed."""
         if self._closed:
             raise RuntimeError(f"flight record {self.session_dir} is closed")
+        try:
+            row = make_row(*args)
+        except (TypeError, ValueError, AttributeError) as exc:
+            self._dropped += 1
+            self.last_row_error = f"{table}: {exc}"
+            return
         try:
             self._queue.put_nowait((table, row))
         except queue.Full:
@@ -274,15 +284,27 @@ class SessionStore:
                 db.executemany(schema.insert_sql(table), rows)
             db.execute("COMMIT")
         except sqlite3.Error as exc:
-            self._error = str(exc)
-            log.error("flight record %s: transaction failed: %s", self.db_path, exc)
             if db.in_transaction:
                 db.execute("ROLLBACK")
-            self._dropped += sum(len(r) for r in batch.values())
+            log.warning("flight record %s: batch failed (%s); retrying row by row", self.db_path, exc)
+            self._commit_rows(db, batch)
             return
         self._transactions += 1
         for table, rows in batch.items():
             self._committed[table] += len(rows)
+
+    def _commit_rows(self, db: sqlite3.Connection, batch: dict[str, list[tuple[Any, ...]]]) -> None:
+        """Salvage a failed batch: commit every row that can be, count the others as dropped."""
+        for table, rows in batch.items():
+            for row in rows:
+                try:
+                    with db:
+                        db.execute(schema.insert_sql(table), row)
+                except sqlite3.Error as exc:
+                    self._dropped += 1
+                    self.last_row_error = f"{table}: {exc}"
+                    continue
+                self._committed[table] += 1
 
 
 def read_rows(session_dir: Path, table: str) -> list[sqlite3.Row]:

@@ -109,3 +109,19 @@ def test_kill_minus_9_loses_no_committed_row(tmp_path: Path) -> None:
     rows = read_rows(session, "tracks")
     assert len(rows) >= committed
     assert sorted(r["track_id"] for r in rows)[:committed] == list(range(committed))
+
+
+def test_numpy_values_are_stored_and_bad_rows_are_dropped_not_raised(tmp_path: Path) -> None:
+    import dataclasses
+
+    import numpy as np
+
+    with SessionStore(ReportSettings(), tmp_path / "s") as store:
+        good = dataclasses.replace(make_track(1), track_id=np.int64(5), hits=np.int32(3),
+                                   lat_deg=np.float32(47.5))  # type: ignore[arg-type]
+        bad = dataclasses.replace(make_track(2), lat_deg=None)  # type: ignore[arg-type]
+        store.record_tracks([good, bad])
+        assert store.flush()
+        assert store.stats().dropped == 1 and "tracks" in (store.last_row_error or "")
+    rows = read_rows(tmp_path / "s", "tracks")
+    assert [(r["track_id"], r["hits"]) for r in rows] == [(5, 3)]
