@@ -174,3 +174,29 @@ def test_attached_to_link_takes_only_the_autopilot() -> None:
             ap.close()
 
     asyncio.run(main())
+
+
+def test_gimbal_status_addressed_to_the_autopilot_is_still_taken() -> None:
+    async def main() -> None:
+        ap = await FakeAutopilot(sysid=1).start()
+        try:
+            settings = LinkSettings(url=f"udpout:127.0.0.1:{ap.port}", heartbeat_hz=10.0, message_rates_hz={})
+            async with MavlinkLink(settings) as link:
+                hist = TelemetryHistory(TelemetrySettings()).attach(link)
+                assert await link.wait_autopilot(2.0)
+                gimbal = UdpPeer(1, 154, remote=ap.remote)  # MAV_COMP_ID_GIMBAL of the same vehicle
+                gimbal.transport = ap.transport
+                foreign = UdpPeer(2, 154, remote=ap.remote)
+                foreign.transport = ap.transport
+                flags = mavcommon.GIMBAL_DEVICE_FLAGS_YAW_IN_EARTH_FRAME
+                status = mavcommon.MAVLink_gimbal_device_attitude_status_message
+                for t_ms in (1000, 1050):
+                    gimbal.send(status(1, 1, t_ms, flags, [1, 0, 0, 0], 0, 0, 0, 0))
+                    foreign.send(status(1, 1, t_ms + 10, flags, [1, 0, 0, 0], 0, 0, 0, 0))
+                await wait_for(lambda: hist.stats().samples["GIMBAL_DEVICE_ATTITUDE_STATUS"] >= 2, 2.0)
+                await asyncio.sleep(0.05)
+                assert hist.stats().samples["GIMBAL_DEVICE_ATTITUDE_STATUS"] == 2
+        finally:
+            ap.close()
+
+    asyncio.run(main())
