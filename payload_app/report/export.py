@@ -2,8 +2,9 @@
 
 Input is the ``tracks`` table of a session (:mod:`payload_app.report.store`). Coordinates are
 WGS84; GeoJSON and KML order them (lon, lat, alt AMSL m) as those formats require. GeoJSON holds
-one Point feature per track snapshot plus one LineString per track; CSV one row per snapshot;
-KML one folder per track with its path and last position.
+one Point feature per track snapshot, one LineString per track and the UAV's flight path (from
+the frame-set poses); CSV one row per snapshot; KML one folder per track with its path and last
+position, plus the flight path.
 """
 
 from __future__ import annotations
@@ -54,12 +55,20 @@ def load_track_points(session_dir: Path) -> list[TrackPoint]:
     return points
 
 
+def load_flight_path(session_dir: Path) -> list[tuple[float, float, float]]:
+    """The UAV positions of the session's frame sets, in capture order: (lon deg, lat deg, alt AMSL m)."""
+    rows = sorted(read_rows(session_dir, "frame_sets"), key=lambda r: r["t_mono_ns"])
+    return [(float(r["lon_deg"]), float(r["lat_deg"]), float(r["alt_amsl_m"]))
+            for r in rows if r["lat_deg"] is not None]
+
+
 def _by_track(points: Sequence[TrackPoint]) -> list[tuple[int, list[TrackPoint]]]:
     return [(tid, list(group)) for tid, group in groupby(points, key=lambda p: p.track_id)]
 
 
-def to_geojson(points: Sequence[TrackPoint]) -> dict[str, Any]:
-    """A GeoJSON FeatureCollection (RFC 7946): Point per snapshot, LineString per track."""
+def to_geojson(points: Sequence[TrackPoint],
+               flight_path: Sequence[tuple[float, float, float]] = ()) -> dict[str, Any]:
+    """A GeoJSON FeatureCollection (RFC 7946): Point per snapshot, LineString per track and flight path."""
     features: list[dict[str, Any]] = [
         {"type": "Feature", "geometry": {"type": "Point", "coordinates": [p.lon_deg, p.lat_deg, p.alt_amsl_m]},
          "properties": {**asdict(p), "kind": "snapshot"}}
@@ -73,11 +82,18 @@ def to_geojson(points: Sequence[TrackPoint]) -> dict[str, Any]:
                              "coordinates": [[p.lon_deg, p.lat_deg, p.alt_amsl_m] for p in group]},
                 "properties": {"track_id": tid, "kind": "path", "n_points": len(group)},
             })
+    if len(flight_path) >= 2:
+        features.append({
+            "type": "Feature",
+            "geometry": {"type": "LineString", "coordinates": [list(p) for p in flight_path]},
+            "properties": {"kind": "flight_path", "n_points": len(flight_path)},
+        })
     return {"type": "FeatureCollection", "features": features}
 
 
-def write_geojson(points: Sequence[TrackPoint], path: Path) -> None:
-    Path(path).write_text(json.dumps(to_geojson(points), indent=1) + "\n", encoding="utf-8")
+def write_geojson(points: Sequence[TrackPoint], path: Path,
+                  flight_path: Sequence[tuple[float, float, float]] = ()) -> None:
+    Path(path).write_text(json.dumps(to_geojson(points, flight_path), indent=1) + "\n", encoding="utf-8")
 
 
 def write_csv(points: Sequence[TrackPoint], path: Path) -> None:
@@ -89,8 +105,10 @@ def write_csv(points: Sequence[TrackPoint], path: Path) -> None:
             writer.writerow(asdict(p))
 
 
-def write_kml(points: Sequence[TrackPoint], path: Path, name: str = "payload tracks") -> None:
-    """KML 2.2: one Folder per track with a LineString path and a Point at its last position."""
+def write_kml(points: Sequence[TrackPoint], path: Path, name: str = "payload tracks",
+              flight_path: Sequence[tuple[float, float, float]] = ()) -> None:
+    """KML 2.2: one Folder per track with a LineString path and a Point at its last position, and
+    the flight path."""
     ns = "http://www.opengis.net/kml/2.2"
     ET.register_namespace("", ns)
     kml = ET.Element(f"{{{ns}}}kml")
@@ -116,6 +134,13 @@ def write_kml(points: Sequence[TrackPoint], path: Path, name: str = "payload tra
             ET.SubElement(line, f"{{{ns}}}coordinates").text = " ".join(
                 f"{p.lon_deg},{p.lat_deg},{p.alt_amsl_m}" for p in group
             )
+    if len(flight_path) >= 2:
+        mark = ET.SubElement(doc, f"{{{ns}}}Placemark")
+        ET.SubElement(mark, f"{{{ns}}}name").text = "flight path"
+        line = ET.SubElement(mark, f"{{{ns}}}LineString")
+        ET.SubElement(line, f"{{{ns}}}altitudeMode").text = "absolute"
+        coords = " ".join(f"{lon},{lat},{alt}" for lon, lat, alt in flight_path)
+        ET.SubElement(line, f"{{{ns}}}coordinates").text = coords
     ET.ElementTree(kml).write(path, encoding="utf-8", xml_declaration=True)
 
 
@@ -124,10 +149,11 @@ def export_session(
 ) -> int:
     """Write the requested files; returns the number of track snapshots exported."""
     points = load_track_points(session_dir)
+    path = load_flight_path(session_dir)
     if geojson is not None:
-        write_geojson(points, geojson)
+        write_geojson(points, geojson, path)
     if csv_path is not None:
         write_csv(points, csv_path)
     if kml is not None:
-        write_kml(points, kml)
+        write_kml(points, kml, flight_path=path)
     return len(points)

@@ -12,7 +12,7 @@ import pytest
 from payload_app.report.settings import ReportSettings
 from payload_app.report.store import SessionStore
 from tests.report.cli_runner import run_cli as main
-from tests.report.factories import LAT0_DEG, LON0_DEG, make_track
+from tests.report.factories import LAT0_DEG, LON0_DEG, make_frame_set, make_track
 
 
 @pytest.fixture
@@ -22,6 +22,8 @@ def session(tmp_path: Path) -> Path:
             store.record_tracks([make_track(1, t_boot_ms=1000.0 * k, north_m=10.0 * k),
                                  make_track(2, t_boot_ms=1000.0 * k, east_m=-5.0 * k)])
         store.record_tracks([make_track(3)])
+        for k in range(4):
+            store.record_frame_set(make_frame_set(k))
     return tmp_path / "session"
 
 
@@ -33,7 +35,10 @@ def test_export_writes_geojson_csv_kml(session: Path, tmp_path: Path, capsys: py
     doc = json.loads(gj.read_text())
     points = [f for f in doc["features"] if f["geometry"]["type"] == "Point"]
     paths = [f for f in doc["features"] if f["geometry"]["type"] == "LineString"]
-    assert len(points) == 11 and sorted(f["properties"]["track_id"] for f in paths) == [1, 2]
+    tracks = [f for f in paths if f["properties"]["kind"] == "path"]
+    assert len(points) == 11 and sorted(f["properties"]["track_id"] for f in tracks) == [1, 2]
+    flight = [f for f in paths if f["properties"]["kind"] == "flight_path"]
+    assert len(flight) == 1 and len(flight[0]["geometry"]["coordinates"]) == 4
     lon, lat, _ = points[0]["geometry"]["coordinates"]  # GeoJSON order: lon, lat
     assert lat == pytest.approx(LAT0_DEG) and lon == pytest.approx(LON0_DEG)
     assert paths[0]["geometry"]["coordinates"][-1][1] > LAT0_DEG  # track 1 went north
@@ -45,7 +50,7 @@ def test_export_writes_geojson_csv_kml(session: Path, tmp_path: Path, capsys: py
     ns = {"k": "http://www.opengis.net/kml/2.2"}
     root = ET.parse(kml).getroot()
     assert len(root.findall(".//k:Folder", ns)) == 3
-    assert len(root.findall(".//k:LineString", ns)) == 2
+    assert len(root.findall(".//k:LineString", ns)) == 3  # two tracks and the flight path
 
 
 def test_export_errors_are_clear(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
