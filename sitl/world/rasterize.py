@@ -46,10 +46,11 @@ PoseAt = Callable[[float], CameraPose]
 
 @dataclass(eq=False)
 class PassResult:
-    """Buffers of one pass (see module doc); ``silhouettes`` maps vehicle id -> (M, 2) projected vertices."""
+    """Buffers of one pass (see module doc); ``silhouettes`` maps vehicle id -> (M, 2) projected vertices;
+    ``centre_ground_ned_m`` (3,) is the ground point at the image centre (NaN if sky)."""
 
     radiance: np.ndarray
-    ground_ned_m: np.ndarray
+    centre_ground_ned_m: np.ndarray
     temperature_c: np.ndarray | None = None
     ids: np.ndarray | None = None
     silhouettes: dict[int, np.ndarray] = field(default_factory=dict)
@@ -105,8 +106,35 @@ class Rasterizer:
             return np.zeros(2), np.zeros(2)
         return ok.min(axis=0) - 40.0, ok.max(axis=0) + 40.0
 
-    def render_pass(self, pose: CameraPose, vehicles: list[VehiclePose], time_of_day: str, full: bool) -> PassResult:
-        """Render the scene with ``vehicles`` at their poses.
+    def view_bounds(self, pose: CameraPose, margin_m: float = 40.0) -> tuple[np.ndarray, np.ndarray]:
+        """North/east box (lo, hi) around the ground seen from ``pose`` (from 40 border rays)."""
+        k = self.camera.intrinsics
+        u = np.linspace(0, k.width_px - 1, 10)
+        v = np.linspace(0, k.height_px - 1, 10)
+        border = np.concatenate([np.stack([u, np.zeros(10)], 1), np.stack([u, np.full(10, k.height_px - 1.0)], 1),
+                                 np.stack([np.zeros(10), v], 1), np.stack([np.full(10, k.width_px - 1.0), v], 1)])
+        rays = self.camera.pixel_rays_ned(border, pose.q_ned_frd, pose.gimbal_q_ned_cam)
+        pts = self.world.terrain.intersect(np.asarray(pose.pos_ned_m, dtype=np.float64), rays)
+        ok = pts[np.isfinite(pts[:, 0]), :2]
+        if not len(ok):
+            return np.zeros(2), np.zeros(2)
+        return ok.min(axis=0) - margin_m, ok.max(axis=0) + margin_m
+
+    def vehicle_objects(self, vehicles: list[VehiclePose], time_of_day: str, lo: np.ndarray, hi: np.ndarray
+                        ) -> list[tuple[SceneObject, list[LightPool], VehiclePose]]:
+        """Scene objects (and headlight pools) of the vehicles whose centre lies in the box lo..hi."""
+        lamps = ap.illumination(time_of_day).lamps
+        out = []
+        for p in vehicles:
+            if lo[0] <= p.north_m <= hi[0] and lo[1] <= p.east_m <= hi[1]:
+                under = float(self.world.ground_down_m(p.north_m, p.east_m))
+                obj, pools = vehicle_object(self.world.spec(p.vehicle_id), p, under, time_of_day, lamps)
+                out.append((obj, pools, p))
+        return out
+
+    def render_pass(self, pose: CameraPose, dynamic: list[SceneObject], pools: list[LightPool], time_of_day: str,
+                    full: bool) -> PassResult:
+        """Render the static world plus the ``dynamic`` objects (vehicles) and headlight ``pools``.
 
         ``full``: linear RGB radiance (H, W, 3) plus temperature and ids; else only the
         luminance (H, W) (event-camera sub-frames).
@@ -140,28 +168,8 @@ class Rasterizer:
         if illum.lamps > 0:
             lamps = cv2.remap(ras.lamps, map2_x, map2_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
             light += illum.lamps * lamps
-
-        # objects in view, far to near
-        objs, centres = self.static_for(time_of_day)
-        lo, hi = self._view_bounds(north, east, valid)
-        keep = np.flatnonzero(np.all((centres[:, :2] >= lo) & (centres[:, :2] <= hi), axis=1))
-        drawn: list[SceneObject] = [objs[i] for i in keep]
-        pools: list[LightPool] = []
-        for p in vehicles:
-            if lo[0] - 10 <= p.north_m <= hi[0] + 10 and lo[1] - 10 <= p.east_m <= hi[1] + 10:
-                under = float(self.world.ground_down_m(p.north_m, p.east_m))
-                obj, pool = vehicle_object(self.world.spec(p.vehicle_id), p, under, time_of_day, illum.lamps)
-                drawn.append(obj)
-                pools.extend(pool)
         if pools:
-            pool_buf = np.zeros((h, w), np.float32)
-            verts = np.concatenate([pl.polygon_ned_m for pl in pools])
-            uv, _ = cam.project_ned(verts, pos, pose.q_ned_frd, pose.gimbal_q_ned_cam)
-            for k, pl in enumerate(pools):
-                q = uv[4 * k: 4 * k + 4]
-                if np.isfinite(q).all():
-                    cv2.fillConvexPoly(pool_buf, _fixed(q), float(pl.irradiance), cv2.LINE_AA, SHIFT)
-            light += pool_buf
+            light += self._pools(pools, pose, (h, w))
         radiance = albedo * (light[..., None] if full else light)
         sky = ~valid
         if sky.any():
@@ -169,19 +177,32 @@ class Rasterizer:
             radiance[sky] = sky_rgb if full else float(sky_rgb @ LUMA_WEIGHTS)
 
         temperature = ids = None
+        centre = np.full(3, np.nan)
         if full:
             temp_src = ras.temperature(time_of_day)
             temperature = cv2.remap(temp_src, map2_x, map2_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
             temperature[sky] = SKY_TEMP_C
             ids = np.zeros((h, w), np.int32)
-        ground = np.empty((0, 0, 3), np.float32)
-        if full:
-            down = self.world.ground_down_m(north, east) if not self.world.terrain.is_flat else np.zeros_like(north)
-            ground = np.stack([north, east, down.astype(np.float32)], axis=-1)
-            ground[~valid] = np.nan
-        result = PassResult(radiance, ground, temperature, ids)
-        self._draw_objects(drawn, pose, time_of_day, result)
+            if valid[cy, cx]:
+                n_c, e_c = float(north[cy, cx]), float(east[cy, cx])
+                centre = np.array([n_c, e_c, float(self.world.ground_down_m(n_c, e_c))])
+        result = PassResult(radiance, centre, temperature, ids)
+        objs, centres = self.static_for(time_of_day)
+        lo, hi = self._view_bounds(north, east, valid)
+        keep = np.flatnonzero(np.all((centres[:, :2] >= lo) & (centres[:, :2] <= hi), axis=1))
+        self._draw_objects([objs[i] for i in keep] + dynamic, pose, time_of_day, result)
         return result
+
+    def _pools(self, pools: list[LightPool], pose: CameraPose, shape_hw: tuple[int, int]) -> np.ndarray:
+        """Irradiance (H, W) of the headlight beams on the ground, soft-edged."""
+        buf = np.zeros(shape_hw, np.float32)
+        verts = np.concatenate([pl.polygon_ned_m for pl in pools])
+        uv, _ = self.camera.project_ned(verts, pose.pos_ned_m, pose.q_ned_frd, pose.gimbal_q_ned_cam)
+        for k, pl in enumerate(pools):
+            q = uv[4 * k: 4 * k + 4]
+            if np.isfinite(q).all() and np.abs(q).max() < 1e5:
+                cv2.fillConvexPoly(buf, _fixed(q), float(pl.irradiance), cv2.LINE_AA, SHIFT)
+        return np.asarray(cv2.GaussianBlur(buf, (0, 0), 2.5), np.float32)
 
     def _draw_objects(self, drawn: list[SceneObject], pose: CameraPose, time_of_day: str, out: PassResult) -> None:
         if not drawn:
@@ -192,15 +213,13 @@ class Rasterizer:
         pos = np.asarray(pose.pos_ned_m, dtype=np.float64)
         centres = np.array([o.centre_ned_m for o in drawn])
         order = np.argsort(-np.linalg.norm(centres - pos, axis=1), kind="stable")
-        verts = np.concatenate([s.verts_ned_m for o in drawn for s in o.solids])
+        verts = np.concatenate([o.verts_ned_m for o in drawn])
         uv, _ = cam.project_ned(verts, pos, pose.q_ned_frd, pose.gimbal_q_ned_cam)
-        starts = np.cumsum([0] + [len(s.verts_ned_m) for o in drawn for s in o.solids])
+        base = np.cumsum([0] + [len(o.verts_ned_m) for o in drawn])
         bad = ~np.isfinite(uv).all(axis=1)
         bad[~bad] = np.abs(uv[~bad]).max(axis=1) > 1e5
         bad_cum = np.concatenate([[0], np.cumsum(bad)])
-        solid_bad = (bad_cum[starts[1:]] - bad_cum[starts[:-1]]) > 0
         fixed_all = np.round(np.nan_to_num(uv) * SCALE).astype(np.int32)
-        first_solid = np.cumsum([0] + [len(o.solids) for o in drawn])
         # light on each object: scene light, daytime shadow and street lamps at its position
         light = np.full(len(drawn), illum.scene_light, np.float32)
         if time_of_day == "day":
@@ -212,18 +231,17 @@ class Rasterizer:
             label_value = obj.label + 1 if obj.label >= 0 else 0
             hull_pts = []
             for j, solid in enumerate(obj.solids):
-                k = first_solid[i] + j
-                if solid_bad[k]:
+                a, b = base[i] + obj.offsets[j], base[i] + obj.offsets[j + 1]
+                if bad_cum[b] != bad_cum[a]:
                     continue
-                q = uv[starts[k]: starts[k + 1]]
-                fixed = fixed_all[starts[k]: starts[k + 1]]
+                fixed = fixed_all[a:b]
                 hull = cv2.convexHull(fixed)
                 top = fixed[len(fixed) // 2:]
                 gain = 1.0 if solid.emissive else float(light[i])
                 side_gain = gain if solid.emissive else gain * SIDE_SHADE
                 if luma:
-                    top_rgb: tuple[float, ...] = (gain * _luma(solid.top_rgb),)
-                    side_rgb: tuple[float, ...] = (side_gain * _luma(solid.side_rgb),)
+                    top_rgb: tuple[float, ...] = (gain * solid.top_luma,)
+                    side_rgb: tuple[float, ...] = (side_gain * solid.side_luma,)
                 else:
                     top_rgb = tuple(c * gain for c in solid.top_rgb)
                     side_rgb = tuple(c * side_gain for c in solid.side_rgb)
@@ -235,13 +253,9 @@ class Rasterizer:
                 if out.ids is not None:
                     cv2.fillConvexPoly(out.ids, hull, label_value, cv2.LINE_8, SHIFT)
                 if obj.label >= 0 and not solid.emissive:
-                    hull_pts.append(q)
+                    hull_pts.append(uv[a:b])
             if obj.label >= 0 and hull_pts:
                 out.silhouettes[obj.label] = np.concatenate(hull_pts)
-
-
-def _luma(rgb: tuple[float, float, float]) -> float:
-    return 0.2126 * rgb[0] + 0.7152 * rgb[1] + 0.0722 * rgb[2]
 
 
 def _fixed(uv: np.ndarray) -> np.ndarray:

@@ -30,7 +30,9 @@ from sitl.world import appearance as ap
 from sitl.world.event_sim import EventSimulator
 from sitl.world.ortho import OrthoRasters
 from sitl.world.rasterize import CameraPose, PassResult, PoseAt, Rasterizer
+from sitl.world.scene import LightPool, SceneObject
 from sitl.world.settings import RenderSettings
+from sitl.world.traffic import VehiclePose
 from sitl.world.truth import TruthBox, truth_boxes
 from sitl.world.world import World
 
@@ -94,6 +96,8 @@ class Renderer:
         fpn_rng = np.random.default_rng([world.settings.seed, 12])
         self._thermal_fpn = (0.12 * fpn_rng.standard_normal(shape[1])[None, :]
                              + 0.05 * fpn_rng.standard_normal(shape)).astype(np.float32)
+        # temporal noise is cut at a random offset out of a bank twice the image size (cheap)
+        self._noise_bank = fpn_rng.standard_normal((2 * shape[0], 2 * shape[1], 3), dtype=np.float32)
 
     def with_camera(self, camera: CameraModel) -> Renderer:
         """A renderer sharing this one's world rasters, for another camera model."""
@@ -108,13 +112,18 @@ class Renderer:
         illum = ap.illumination(time_of_day)
         times = self.sub_times_s(t_s)
         mid = len(times) // 2 if len(times) % 2 else -1
-        vehicles = self.world.vehicles_at(t_s)
+        pose = pose_at(t_s)
+        lo, hi = self.rasterizer.view_bounds(pose, margin_m=30.0)
+        built = self.rasterizer.vehicle_objects(self.world.vehicles_at(t_s), time_of_day, lo, hi)
         passes: list[PassResult] = []
         for k, t in enumerate(times):
-            moved = [v.advanced(float(t) - t_s) for v in vehicles]
-            passes.append(self.rasterizer.render_pass(pose_at(float(t)), moved, time_of_day, full=(k == mid)))
-        full = passes[mid] if mid >= 0 else self.rasterizer.render_pass(pose_at(t_s), vehicles, time_of_day, True)
-        pose = pose_at(t_s)
+            objects, pools = self._vehicles_moved(built, float(t) - t_s)
+            passes.append(self.rasterizer.render_pass(pose_at(float(t)), objects, pools, time_of_day, k == mid))
+        if mid >= 0:
+            full = passes[mid]
+        else:
+            objects, pools = self._vehicles_moved(built, 0.0)
+            full = self.rasterizer.render_pass(pose, objects, pools, time_of_day, True)
         assert full.temperature_c is not None and full.ids is not None
 
         log_frames = [self.events.log_intensity(p.radiance @ LUMA if p.radiance.ndim == 3 else p.radiance)
@@ -134,10 +143,24 @@ class Renderer:
                             self.settings.max_occlusion)
         return RenderedFrame(t_s, time_of_day, rgb, counts, thermal, event, events, tuple(boxes), pose)
 
-    def image_motion_px(self, pose_at: PoseAt, t_s: float, span_s: float, ground_ned_m: np.ndarray) -> np.ndarray:
-        """Image displacement (du, dv) of the ground point at the image centre over ``span_s``."""
-        h, w = self.shape_hw
-        point = ground_ned_m[h // 2, w // 2]
+    @staticmethod
+    def _vehicles_moved(built: list[tuple[SceneObject, list[LightPool], VehiclePose]], dt_s: float
+                        ) -> tuple[list[SceneObject], list[LightPool]]:
+        """Vehicle objects ``dt_s`` after they were built (constant velocity over the event window)."""
+        objects: list[SceneObject] = []
+        pools: list[LightPool] = []
+        for obj, obj_pools, pose in built:
+            if pose.speed_m_s > 0 and dt_s != 0.0:
+                d = pose.speed_m_s * dt_s * np.array([np.cos(pose.heading_rad), np.sin(pose.heading_rad), 0.0])
+                objects.append(obj.moved(d))
+                pools.extend(pl.moved(d) for pl in obj_pools)
+            else:
+                objects.append(obj)
+                pools.extend(obj_pools)
+        return objects, pools
+
+    def image_motion_px(self, pose_at: PoseAt, t_s: float, span_s: float, point: np.ndarray) -> np.ndarray:
+        """Image displacement (du, dv) of the ground ``point`` (3,) NED over ``span_s`` around ``t_s``."""
         if not np.isfinite(point).all() or span_s <= 0:
             return np.zeros(2)
         uv = []
@@ -148,16 +171,24 @@ class Renderer:
         d = uv[1] - uv[0]
         return d if np.isfinite(d).all() else np.zeros(2)
 
+    def _noise(self, rng: np.random.Generator, channels: int) -> np.ndarray:
+        """(H, W, channels) standard normal noise: a random window of the noise bank, randomly flipped."""
+        h, w = self.shape_hw
+        r0, c0 = int(rng.integers(h)), int(rng.integers(w))
+        ch = int(rng.integers(4 - channels)) if channels < 3 else 0
+        window = self._noise_bank[r0:r0 + h, c0:c0 + w, ch:ch + channels]
+        return window[::-1] if rng.random() < 0.5 else window
+
     def _rgb(self, full: PassResult, pose_at: PoseAt, t_s: float, illum: ap.Illumination,
              rng: np.random.Generator) -> np.ndarray:
         lin: np.ndarray = full.radiance * np.float32(illum.gain)
         if self.settings.motion_blur:
-            kernel = _line_kernel(self.image_motion_px(pose_at, t_s, illum.exposure_s, full.ground_ned_m))
+            kernel = _line_kernel(self.image_motion_px(pose_at, t_s, illum.exposure_s, full.centre_ground_ned_m))
             if kernel is not None:
                 lin = cv2.filter2D(lin, -1, kernel, borderType=cv2.BORDER_REFLECT)
         img = np.sqrt(np.clip(lin, 0.0, 1.0)) * np.float32(255.0)
         sigma = self.settings.rgb_noise_sigma * float(illum.gain) ** 0.75
-        img += rng.standard_normal(img.shape, dtype=np.float32) * np.float32(sigma)
+        img += self._noise(rng, 3) * np.float32(sigma)
         return np.clip(img + 0.5, 0, 255).astype(np.uint8)
 
     def _thermal_counts(self, full: PassResult, pose_at: PoseAt, t_s: float, rng: np.random.Generator) -> np.ndarray:
@@ -166,8 +197,8 @@ class Renderer:
         if self.settings.thermal_blur_px > 0:
             temp = cv2.GaussianBlur(temp, (0, 0), self.settings.thermal_blur_px)
         if self.settings.motion_blur:
-            kernel = _line_kernel(self.image_motion_px(pose_at, t_s, BOLOMETER_LAG_S, full.ground_ned_m))
+            kernel = _line_kernel(self.image_motion_px(pose_at, t_s, BOLOMETER_LAG_S, full.centre_ground_ned_m))
             if kernel is not None:
                 temp = cv2.filter2D(temp, -1, kernel, borderType=cv2.BORDER_REFLECT)
-        temp += rng.standard_normal(temp.shape, dtype=np.float32) * np.float32(self.settings.thermal_netd_c)
+        temp += self._noise(rng, 1)[..., 0] * np.float32(self.settings.thermal_netd_c)
         return np.clip((temp + 273.15) * 100.0 + 0.5, 0, 65535).astype(np.uint16)

@@ -9,7 +9,7 @@ solids are built from the vehicle poses of each render pass.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -31,14 +31,45 @@ class Solid:
     emissive: bool = False
     """Lamps: radiance independent of the scene light."""
 
+    @property
+    def top_luma(self) -> float:
+        return luma(self.top_rgb)
+
+    @property
+    def side_luma(self) -> float:
+        return luma(self.side_rgb)
+
+
+def luma(rgb: tuple[float, float, float]) -> float:
+    """Rec. 709 luminance of a linear RGB triple."""
+    return 0.2126 * rgb[0] + 0.7152 * rgb[1] + 0.0722 * rgb[2]
+
 
 @dataclass(frozen=True, eq=False)
 class SceneObject:
-    """Solids drawn together, in order; ``label`` is the vehicle id (-1 for static clutter)."""
+    """Solids drawn together, in order; ``label`` is the vehicle id (-1 for static clutter).
+
+    ``verts_ned_m`` holds all solids' vertices concatenated and ``offsets`` where each solid's
+    start (so a whole object is projected, or moved, with one array operation).
+    """
 
     centre_ned_m: np.ndarray
     solids: tuple[Solid, ...]
     label: int = -1
+    verts_ned_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    offsets: np.ndarray = field(default_factory=lambda: np.zeros(1, int))
+
+    @classmethod
+    def of(cls, centre_ned_m: np.ndarray, solids: tuple[Solid, ...], label: int = -1) -> SceneObject:
+        verts = np.concatenate([s.verts_ned_m for s in solids]) if solids else np.zeros((0, 3))
+        offsets = np.cumsum([0] + [len(s.verts_ned_m) for s in solids])
+        return cls(centre_ned_m, solids, label, verts, offsets)
+
+    def moved(self, d_ned_m: np.ndarray) -> SceneObject:
+        """The same object displaced by ``d_ned_m`` (3,) metres (solid vertices keep their old place;
+        only ``verts_ned_m`` and the centre move, which is what the rasterizer draws)."""
+        return SceneObject(self.centre_ned_m + d_ned_m, self.solids, self.label, self.verts_ned_m + d_ned_m,
+                           self.offsets)
 
 
 @dataclass(frozen=True, eq=False)
@@ -47,6 +78,9 @@ class LightPool:
 
     polygon_ned_m: np.ndarray
     irradiance: float
+
+    def moved(self, d_ned_m: np.ndarray) -> LightPool:
+        return LightPool(self.polygon_ned_m + d_ned_m, self.irradiance)
 
 
 def prism(footprint_ne_m: np.ndarray, ground_down_m: float, z0_m: float, z1_m: float) -> np.ndarray:
@@ -99,16 +133,16 @@ def static_objects(world: World, time_of_day: str) -> list[SceneObject]:
         if box.material == "unit" and objects:
             # roof units ride on the building drawn just before them
             last = objects[-1]
-            objects[-1] = SceneObject(last.centre_ned_m, (*last.solids, solid))
+            objects[-1] = SceneObject.of(last.centre_ned_m, (*last.solids, solid))
             continue
-        objects.append(SceneObject(np.array([centre[0], centre[1], ground - 0.5 * box.z1_m]), (solid,)))
+        objects.append(SceneObject.of(np.array([centre[0], centre[1], ground - 0.5 * box.z1_m]), (solid,)))
     tree_t = ap.tree_temp_c(time_of_day)
     for tree in world.clutter.trees:
         ground = float(world.ground_down_m(*tree.centre_ne_m))
         low = _octagon(tree.centre_ne_m, tree.radius_m)
         top = _octagon(tree.centre_ne_m, tree.radius_m * 0.6)
         side_rgb = (tree.rgb[0] * 0.7, tree.rgb[1] * 0.7, tree.rgb[2] * 0.7)
-        objects.append(SceneObject(
+        objects.append(SceneObject.of(
             np.array([*tree.centre_ne_m, ground - 0.7 * tree.height_m]),
             (
                 Solid(prism(low, ground, 0.45 * tree.height_m, 0.85 * tree.height_m), tree.rgb, side_rgb,
@@ -190,6 +224,6 @@ def vehicle_object(spec: VehicleSpec, pose: VehiclePose, ground_down_m: float, t
                 solids.append(Solid(prism(ne, ground_down_m, 0.55, 0.8), colour, colour, 30.0, 30.0, emissive=True))
         beam = np.array([[hl + 0.5, -0.9], [hl + 0.5, 0.9], [hl + 16.0, 4.0], [hl + 16.0, -4.0]])
         ne = to_world(beam, pose)
-        pools.append(LightPool(np.column_stack([ne, np.full(4, ground_down_m)]), 0.10 * lamps))
+        pools.append(LightPool(np.column_stack([ne, np.full(4, ground_down_m)]), 0.06 * lamps))
     centre = np.array([pose.north_m, pose.east_m, ground_down_m - 0.5 * spec.height_m])
-    return SceneObject(centre, tuple(solids), spec.vehicle_id), pools
+    return SceneObject.of(centre, tuple(solids), spec.vehicle_id), pools

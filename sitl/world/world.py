@@ -120,13 +120,18 @@ class World:
     def spec(self, vehicle_id: int) -> VehicleSpec:
         return self.vehicles[vehicle_id]
 
-    def vehicles_at(self, t_s: float) -> list[VehiclePose]:
-        """Pose of every vehicle at sim time ``t_s`` (moving ones first, then parked)."""
+    def vehicles_at(self, t_s: float, vehicle_ids: set[int] | None = None) -> list[VehiclePose]:
+        """Pose of every vehicle (or of those in ``vehicle_ids``) at sim time ``t_s``, moving ones
+        first, then parked."""
         poses = []
         for vid, route in self.routes.items():
+            if vehicle_ids is not None and vid not in vehicle_ids:
+                continue
             n, e, h, v = route.state_at(t_s)
             poses.append(VehiclePose(vid, n, e, h, v, 0.0))
         for vid, p in self.parked.items():
+            if vehicle_ids is not None and vid not in vehicle_ids:
+                continue
             engine_off = 0.0 if p.age_at_t0_s == 0.0 else max(p.age_at_t0_s + t_s, 1e-3)
             poses.append(VehiclePose(vid, p.north_m, p.east_m, p.heading_rad, 0.0, engine_off))
         return poses
@@ -138,9 +143,7 @@ class World:
     def truth_at(self, t_s: float, vehicle_ids: set[int] | None = None) -> list[VehicleTruth]:
         """True position (local NED and lat/lon/alt AMSL) and velocity of every vehicle at ``t_s``
         (or of those in ``vehicle_ids``)."""
-        poses = self.vehicles_at(t_s)
-        if vehicle_ids is not None:
-            poses = [p for p in poses if p.vehicle_id in vehicle_ids]
+        poses = self.vehicles_at(t_s, vehicle_ids)
         if not poses:
             return []
         n = np.array([p.north_m for p in poses])
