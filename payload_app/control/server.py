@@ -153,10 +153,14 @@ class ControlServer:
             self._unsubscribe.append(self._link.subscribe(name, cb, component=self.supervisor_id))
         self._task = asyncio.get_running_loop().create_task(self._tick_loop(), name="control-tick")
 
-    async def close(self) -> None:
+    async def close(self, drain_s: float = 2.0) -> None:
+        """Unsubscribe, send what STATUSTEXT is still queued (at most ``drain_s``), stop the tick."""
         for unsubscribe in self._unsubscribe:
             unsubscribe()
         self._unsubscribe.clear()
+        deadline = self._clock() + drain_s
+        while self._task is not None and self.outbox.pending and self._clock() < deadline:
+            await asyncio.sleep(0.05)
         if self._task is not None:
             self._task.cancel()
             with contextlib.suppress(asyncio.CancelledError):

@@ -133,3 +133,17 @@ def test_det_enable_parameter_switches_detection(tmp_path: Path) -> None:
             assert rig.detector.enabled and rig.server.detection.state is DetectionState.ACTIVE
 
     asyncio.run(scenario())
+
+
+def test_queued_statustext_is_sent_before_close(tmp_path: Path) -> None:
+    async def scenario() -> None:
+        async with control_rig(tmp_path) as rig:
+            rig.server.announce("first")
+            rig.server.announce("payload stopping")
+            await asyncio.sleep(0.2)
+            await rig.server.close()  # the second text waits for its 1 Hz slot, then goes out
+            await asyncio.sleep(0.1)
+            texts = [m.text for m in rig.client.of_type("STATUSTEXT")]
+            assert texts == ["first", "payload stopping"]
+
+    asyncio.run(scenario())
