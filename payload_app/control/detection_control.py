@@ -68,7 +68,10 @@ class DetectionSupervisor:
     def _switch(self, enabled: bool) -> None:
         self.machine.request(enabled)
         self._detector.set_detection_enabled(enabled)
-        self.tick()
+        self._evaluate()
+
+    def _evaluate(self) -> None:
+        self.machine.update(ready=self._detector.detector_ready(), missing=tuple(self._detector.missing_inputs()))
 
     def handle_user_1(self, req: CommandRequest) -> CommandReply:
         action = whole(req, 1, "action (0 off, 1 on, 2 select profile)", 0, 2)
@@ -78,7 +81,7 @@ class DetectionSupervisor:
         if enabled != self.machine.enabled:
             self._params.set(PARAM_ENABLE, float(enabled))  # -> _on_param -> _switch
         else:
-            self.tick()
+            self._evaluate()
         if enabled and self.machine.state is DetectionState.WARMING:
             self._pending.append((req, self._clock()))
             return CommandReply(MavResult.IN_PROGRESS, progress=0, follow_up=True, reason="model warming up")
@@ -99,7 +102,7 @@ class DetectionSupervisor:
 
     def tick(self) -> list[FinalAck]:
         """Re-evaluate the state from the detector; returns the final ACKs now due."""
-        self.machine.update(ready=self._detector.detector_ready(), missing=tuple(self._detector.missing_inputs()))
+        self._evaluate()
         due: list[FinalAck] = []
         now = self._clock()
         keep: list[tuple[CommandRequest, float]] = []

@@ -147,3 +147,17 @@ def test_queued_statustext_is_sent_before_close(tmp_path: Path) -> None:
             assert texts == ["first", "payload stopping"]
 
     asyncio.run(scenario())
+
+
+def test_switching_off_while_warming_ends_the_pending_command_with_failed(tmp_path: Path) -> None:
+    async def scenario() -> None:
+        async with control_rig(tmp_path, detector=WarmingDetector(warmup_s=30.0)) as rig:
+            c = rig.client
+            ack, start = await c.command(191, 31010, 1)
+            assert ack.result == IN_PROGRESS
+            ack, _ = await c.command(191, 31010, 0)
+            assert ack.result == ACCEPTED
+            final = await c.expect("COMMAND_ACK", lambda m: m.command == 31010 and m.result == 4, start=start)
+            assert final.target_component == 190
+
+    asyncio.run(scenario())
