@@ -115,9 +115,43 @@ def add_autopilot_parser(sub: argparse._SubParsersAction) -> None:  # type: igno
     p.set_defaults(handler=run_autopilot)
 
 
+def run_mission(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from payload_app.config import ConfigError
+    from sitl.mission import MissionOptions, fly, print_summary
+
+    opts = MissionOptions(out_dir=args.out, duration_s=args.duration, scenario_path=args.scenario,
+                          config_path=args.config, hub_port=args.port, seed=args.seed)
+    try:
+        metrics = asyncio.run(fly(opts))
+    except (ConfigError, ValueError) as exc:
+        print(f"sitl run: {exc}", file=sys.stderr)
+        return 2
+    except (OSError, RuntimeError) as exc:  # e.g. no detector checkpoint, port in use
+        print(f"sitl run: cannot fly: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
+    print_summary(metrics, args.out)
+    return 0
+
+
+def add_run_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    from sitl.mission import DEFAULT_CONFIG, DEFAULT_SCENARIO
+
+    p = sub.add_parser("run", help="the whole SITL mission: hub, stub, world cameras, payload, ground tool")
+    p.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO, help="scenario TOML (default: the demo's)")
+    p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="payload profile (default config/sitl.toml)")
+    p.add_argument("--duration", type=_positive, default=60.0, help="seconds of flight (default 60)")
+    p.add_argument("--out", type=Path, required=True, help="output directory (truth, reports, record, metrics)")
+    p.add_argument("--port", type=int, default=14550, help="hub UDP port on 127.0.0.1 (default 14550)")
+    p.add_argument("--seed", type=int, default=0, help="world, noise and fault seed")
+    p.set_defaults(handler=run_mission)
+
+
 SUBCOMMANDS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (  # type: ignore[type-arg]
     add_hub_parser,
     add_autopilot_parser,
+    add_run_parser,
 )
 
 

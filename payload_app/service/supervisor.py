@@ -170,6 +170,8 @@ class PayloadService:
 
     async def run(self, duration_s: float | None = None) -> None:
         """Run until stopped (signal, :meth:`request_stop`) or ``duration_s`` elapsed."""
+        for name in STAGE_MAX_SILENCE_S:  # start-up (model load) does not count as silence
+            self.health.beat(name)
         self.notifier.ready(self.status_line())
         log.info("payload ready: %s", self.status_line())
         pipeline = asyncio.create_task(self.pipeline.run(), name="pipeline")
