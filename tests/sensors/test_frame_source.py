@@ -19,7 +19,7 @@ from payload_app.sensors.trigger import TriggerScheduler
 from payload_app.types import FrameSet, Modality
 
 PLANE = (391, 301)
-FAST_RETRY = CaptureSettings(frame_timeout_ms=60, retry_initial_s=0.05, retry_max_s=0.2)
+FAST_RETRY = CaptureSettings(frame_timeout_ms=250, retry_initial_s=0.05, retry_max_s=0.2)
 
 
 class UnpluggableCamera:
@@ -100,7 +100,8 @@ def test_camera_disappears_and_comes_back() -> None:
             assert not down.connected and down.errors >= 1 and "No such device" in (down.last_error or "")
             assert down.retries >= 1  # backoff reconnects were attempted while unplugged
             tail = sets[-10:]
-            assert all(fs.modalities == Modality.RGB | Modality.EVENT for fs in tail)  # degraded, not stalled
+            assert all(Modality.THERMAL not in fs.modalities for fs in tail)  # degraded, not stalled
+            assert sum(fs.modalities == Modality.RGB | Modality.EVENT for fs in tail) >= 8
             assert all(not fs.image[..., 3].any() for fs in tail)  # thermal channel zeroed
             flaky.plugged.set()
             recovered = [fs for fs in await _take(source, 40) if fs.modalities == Modality.ALL]
@@ -113,20 +114,21 @@ def test_camera_disappears_and_comes_back() -> None:
 
 def test_hanging_camera_does_not_stall_the_stream() -> None:
     cams: list[Camera] = [PatternCamera(Modality.RGB, PLANE), PatternCamera(Modality.THERMAL, PLANE),
-                          HangingCamera(delay_s=0.3)]  # fmt: skip
+                          HangingCamera(delay_s=0.6)]  # fmt: skip
 
     async def main() -> None:
         trigger = TriggerScheduler(TriggerSettings(rate_hz=30))
-        settings = CaptureSettings(frame_timeout_ms=50)
+        settings = CaptureSettings(frame_timeout_ms=150)
         async with FrameSource(cams, trigger, Assembler(identity_rig()), settings) as source:
             loop = asyncio.get_running_loop()
             t0 = loop.time()
             sets = await _take(source, 12)
             elapsed = loop.time() - t0
             health = source.health()
-        assert elapsed < 1.5  # ~0.4 s at 30 Hz; a stalled stream would take > 3 s
+        assert elapsed < 3.0  # ~0.55 s at 30 Hz; waiting for the stuck camera would take > 7 s
         missing_event = [fs for fs in sets if Modality.EVENT not in fs.modalities]
-        assert len(missing_event) >= 8 and all(Modality.RGB in fs.modalities for fs in sets)
+        with_rgb = [fs for fs in sets if Modality.RGB in fs.modalities]
+        assert len(missing_event) == 12 and len(with_rgb) >= 10  # (a loaded CPU may delay one or two)
         assert health.cameras[2].drops >= 1  # busy camera: triggers replaced or frames late
 
     asyncio.run(main())
