@@ -87,11 +87,11 @@ class EventSimulator:
             ts.append(rng.integers(t_first, max(t_last, t_first + 1), size=flat.size))
         if not xs:
             return EventArrays.empty()
-        t = np.concatenate(ts).astype(np.int64)
-        order = np.argsort(t, kind="stable")
+        t_rel = (np.concatenate(ts) - t_first).astype(np.int32)
+        order = np.argsort(t_rel)  # deterministic for equal input; ties have no meaning
         return EventArrays(
             np.concatenate(xs)[order].astype(np.uint16),
             np.concatenate(ys)[order].astype(np.uint16),
             np.concatenate(ps)[order].astype(np.uint8),
-            t[order],
+            t_rel[order].astype(np.int64) + t_first,
         )

@@ -12,8 +12,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from payload_app.geo.frames import quat_from_euler_deg
 from sitl.world.rasterize import CameraPose
+
+
+def quat_zyx_deg(roll_deg: float, pitch_deg: float, yaw_deg: float) -> tuple[float, float, float, float]:
+    """Scalar-first quaternion (w >= 0) of aerospace Z-Y-X angles: the closed form of
+    :func:`payload_app.geo.frames.quat_from_euler_deg` (checked against it in the tests), without
+    scipy's per-call overhead (this runs ~10 times per rendered frame)."""
+    r, p, y = np.radians(roll_deg) / 2, np.radians(pitch_deg) / 2, np.radians(yaw_deg) / 2
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    q = (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+         cr * cp * sy - sr * sp * cy)
+    sign = -1.0 if q[0] < 0 else 1.0
+    return (float(sign * q[0]), float(sign * q[1]), float(sign * q[2]), float(sign * q[3]))
 
 
 @dataclass(frozen=True)
@@ -38,10 +49,10 @@ class FlightPass:
         wob = [self.wobble_deg * np.sin(2 * np.pi * f * dt + ph) for f, ph in zip(self.wobble_hz, self.wobble_phase,
                                                                                  strict=True)]
         yaw = self.yaw_deg + self.yaw_rate_deg_s * dt
-        body = quat_from_euler_deg(wob[0], -3.0 + wob[1], yaw)
-        cam = quat_from_euler_deg(wob[0] * 0.5, self.camera_pitch_deg + wob[1] * 0.5,
-                                  yaw + self.camera_yaw_offset_deg + wob[2])
-        return CameraPose(pos, tuple(float(x) for x in body), tuple(float(x) for x in cam))  # type: ignore[arg-type]
+        body = quat_zyx_deg(wob[0], -3.0 + wob[1], yaw)
+        cam_yaw = yaw + self.camera_yaw_offset_deg + wob[2]
+        cam = quat_zyx_deg(wob[0] * 0.5, self.camera_pitch_deg + wob[1] * 0.5, cam_yaw)
+        return CameraPose(pos, body, cam)  # type: ignore[arg-type]
 
 
 def random_pass(rng: np.random.Generator, size_m: float, t0_s: float, duration_s: float,

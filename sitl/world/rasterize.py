@@ -1,8 +1,9 @@
 """One render pass: the ground by ray casting into the ortho rasters, then the solids by painter's order.
 
-Ground: every pixel's ray (from the payload's own :class:`~payload_app.geo.camera.CameraModel`)
-meets the terrain; the hit points index the orthographic rasters through ``cv2.remap``. Solids:
-all vertices are projected in one call of ``CameraModel.project_ned``; each prism is filled as
+Ground: every pixel's ray (from the payload's own :class:`~payload_app.geo.camera.CameraModel`:
+its undistorted ``optical_rays`` rotated by its ``r_ned_optical``) meets the terrain; the hit
+points index the orthographic rasters through ``cv2.remap``. Solids: all vertices go through the
+model's ``r_ned_optical`` and ``project_optical`` (i.e. ``project_ned``) in one call; each prism is filled as
 its silhouette (convex hull of its 2K vertices, side colour) and then its top face, far objects
 first. Outputs are linear radiance (H, W, 3) float32, and for a full pass also the apparent
 temperature (H, W) float32 in degrees C and an id buffer (H, W) int32 (vehicle id + 1, 0 else).
@@ -63,14 +64,41 @@ class Rasterizer:
         self.world = world
         self.camera = camera
         self.rasters = rasters
-        self._static: dict[str, tuple[list[SceneObject], np.ndarray]] = {}
+        self._static: dict[str, tuple[list[SceneObject], np.ndarray, np.ndarray]] = {}
+        k = camera.intrinsics
+        u, v = np.meshgrid(np.arange(k.width_px, dtype=float), np.arange(k.height_px, dtype=float))
+        self._grid_optical = camera.optical_rays(np.column_stack([u.ravel(), v.ravel()])).astype(np.float32).reshape(
+            k.height_px, k.width_px, 3)
 
-    def static_for(self, time_of_day: str) -> tuple[list[SceneObject], np.ndarray]:
+    def project(self, points_ned_m: np.ndarray, pose: CameraPose, r_ned_optical: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """``CameraModel.project_ned`` with the pass's rotation computed once (same maths:
+        world -> optical by ``r_ned_optical``, then the model's own ``project_optical``)."""
+        return self.camera.project_optical((np.asarray(points_ned_m) - np.asarray(pose.pos_ned_m)) @ r_ned_optical)
+
+    def static_for(self, time_of_day: str) -> tuple[list[SceneObject], np.ndarray, np.ndarray]:
+        """Static objects for ``time_of_day``, their centres (N, 3) and bounding radii (N,) in metres."""
         if time_of_day not in self._static:
             objs = static_objects(self.world, time_of_day)
             centres = np.array([o.centre_ned_m for o in objs]).reshape(-1, 3)
-            self._static[time_of_day] = (objs, centres)
+            radii = np.array([np.linalg.norm(o.verts_ned_m - o.centre_ned_m, axis=1).max() for o in objs])
+            self._static[time_of_day] = (objs, centres, radii.reshape(-1))
         return self._static[time_of_day]
+
+    def _visible_static(self, time_of_day: str, pose: CameraPose, r_ned_optical: np.ndarray, lo: np.ndarray,
+                        hi: np.ndarray, gsd_m: float) -> list[SceneObject]:
+        """Static objects whose bounding sphere may reach into the image."""
+        objs, centres, radii = self.static_for(time_of_day)
+        cand = np.flatnonzero(np.all((centres[:, :2] >= lo) & (centres[:, :2] <= hi), axis=1))
+        if not cand.size:
+            return []
+        uv, front = self.project(centres[cand], pose, r_ned_optical)
+        k = self.camera.intrinsics
+        r_px = 2.0 * radii[cand] / max(gsd_m, 1e-3) + 4.0
+        with np.errstate(invalid="ignore"):
+            ok = front & (uv[:, 0] > -r_px) & (uv[:, 0] < k.width_px + r_px) & (uv[:, 1] > -r_px) & (
+                uv[:, 1] < k.height_px + r_px)
+        return [objs[i] for i in cand[ok]]
 
     def _sample(self, raster: np.ndarray, res_m: float, ne: np.ndarray) -> np.ndarray:
         px = self.rasters.to_px(ne, res_m)
@@ -143,7 +171,8 @@ class Rasterizer:
         illum = ap.illumination(time_of_day)
         h, w = cam.intrinsics.height_px, cam.intrinsics.width_px
         pos = np.asarray(pose.pos_ned_m, dtype=np.float64)
-        rays = cam.grid_rays_ned(pose.q_ned_frd, pose.gimbal_q_ned_cam)
+        r_ned_optical = cam.r_ned_optical(pose.q_ned_frd, pose.gimbal_q_ned_cam)
+        rays = self._grid_optical @ r_ned_optical.T.astype(np.float32)
         north, east, valid = self._ground_hits(pos, rays)
         # level of detail from the ground sampling distance at the image centre
         cy, cx = h // 2, w // 2
@@ -169,7 +198,7 @@ class Rasterizer:
             lamps = cv2.remap(ras.lamps, map2_x, map2_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
             light += illum.lamps * lamps
         if pools:
-            light += self._pools(pools, pose, (h, w))
+            light += self._pools(pools, pose, r_ned_optical, (h, w))
         radiance = albedo * (light[..., None] if full else light)
         sky = ~valid
         if sky.any():
@@ -187,34 +216,35 @@ class Rasterizer:
                 n_c, e_c = float(north[cy, cx]), float(east[cy, cx])
                 centre = np.array([n_c, e_c, float(self.world.ground_down_m(n_c, e_c))])
         result = PassResult(radiance, centre, temperature, ids)
-        objs, centres = self.static_for(time_of_day)
         lo, hi = self._view_bounds(north, east, valid)
-        keep = np.flatnonzero(np.all((centres[:, :2] >= lo) & (centres[:, :2] <= hi), axis=1))
-        self._draw_objects([objs[i] for i in keep] + dynamic, pose, time_of_day, result)
+        drawn = self._visible_static(time_of_day, pose, r_ned_optical, lo, hi, gsd) + dynamic
+        self._draw_objects(drawn, pose, r_ned_optical, time_of_day, result)
         return result
 
-    def _pools(self, pools: list[LightPool], pose: CameraPose, shape_hw: tuple[int, int]) -> np.ndarray:
+    def _pools(self, pools: list[LightPool], pose: CameraPose, r_ned_optical: np.ndarray, shape_hw: tuple[int, int]
+               ) -> np.ndarray:
         """Irradiance (H, W) of the headlight beams on the ground, soft-edged."""
         buf = np.zeros(shape_hw, np.float32)
         verts = np.concatenate([pl.polygon_ned_m for pl in pools])
-        uv, _ = self.camera.project_ned(verts, pose.pos_ned_m, pose.q_ned_frd, pose.gimbal_q_ned_cam)
+        uv, _ = self.project(verts, pose, r_ned_optical)
         for k, pl in enumerate(pools):
             q = uv[4 * k: 4 * k + 4]
             if np.isfinite(q).all() and np.abs(q).max() < 1e5:
                 cv2.fillConvexPoly(buf, _fixed(q), float(pl.irradiance), cv2.LINE_AA, SHIFT)
         return np.asarray(cv2.GaussianBlur(buf, (0, 0), 2.5), np.float32)
 
-    def _draw_objects(self, drawn: list[SceneObject], pose: CameraPose, time_of_day: str, out: PassResult) -> None:
+    def _draw_objects(self, drawn: list[SceneObject], pose: CameraPose, r_ned_optical: np.ndarray, time_of_day: str,
+                      out: PassResult) -> None:
         if not drawn:
             return
-        cam, ras = self.camera, self.rasters
+        ras = self.rasters
         illum = ap.illumination(time_of_day)
         luma = out.radiance.ndim == 2
         pos = np.asarray(pose.pos_ned_m, dtype=np.float64)
         centres = np.array([o.centre_ned_m for o in drawn])
         order = np.argsort(-np.linalg.norm(centres - pos, axis=1), kind="stable")
         verts = np.concatenate([o.verts_ned_m for o in drawn])
-        uv, _ = cam.project_ned(verts, pos, pose.q_ned_frd, pose.gimbal_q_ned_cam)
+        uv, _ = self.project(verts, pose, r_ned_optical)
         base = np.cumsum([0] + [len(o.verts_ned_m) for o in drawn])
         bad = ~np.isfinite(uv).all(axis=1)
         bad[~bad] = np.abs(uv[~bad]).max(axis=1) > 1e5
