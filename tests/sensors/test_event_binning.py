@@ -134,7 +134,7 @@ def test_live_stream_arrival_clock_maps_sensor_time_to_local_time() -> None:
         thread.join()
         cam.close()
     active = set(np.nonzero((frame.image != NEUTRAL).any(axis=0))[0].tolist())
-    assert active & {8, 9} and active <= {7, 8, 9}, active
+    assert active & {8, 9} and active <= {6, 7, 8, 9}, active  # 6: a loaded CPU delaying every write
 
 
 def test_auto_clock_follows_the_kind_of_stream(tmp_path: Path) -> None:

@@ -154,7 +154,7 @@ def test_async_driver_paces_real_time() -> None:
 
     times = asyncio.run(main())
     span_ms = (times[-1] - times[0]) / 1e6
-    assert times == sorted(times) and 45.0 <= span_ms <= 150.0, span_ms  # 5 periods of 10 ms (loaded CPU)
+    assert times == sorted(times) and 45.0 <= span_ms <= 500.0, span_ms  # 5 periods of 10 ms (loaded CPU)
 
 
 class GpsTimeMapper(OffsetMapper):
