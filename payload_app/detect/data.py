@@ -624,7 +624,8 @@ class DetectionDataset(Dataset[tuple[torch.Tensor, Target] | None]):
     ``target`` = ``{"boxes": (N, 4) float32 xyxy px, "labels": (N,) int64,
     "image_id": () int64, "orig_size": (2,) int64 [H, W]}``, after ``transform``
     (see :mod:`payload_app.detect.augment`); ``None`` if the image cannot be read (reported in
-    :attr:`runtime_issues` and logged; :func:`collate_detection` drops it).
+    :attr:`runtime_issues` and logged; :func:`collate_detection` drops it). With loader
+    worker processes such issues are logged by the worker but not collected here.
     """
 
     def __init__(

@@ -96,6 +96,9 @@ def _add_schedule_args(p: argparse.ArgumentParser, *, defaults: bool) -> None:
         default=None,
         help="torchrun: let DDP handle parameters without gradients",
     )
+    g.add_argument(
+        "--no-validate", dest="validate", action="store_false", default=None, help="skip per-epoch validation"
+    )
     o = p.add_argument_group("logging")
     o.add_argument("--log-every", type=int, default=d(10), help="steps between steps.csv rows")
     o.add_argument("--no-progress", dest="progress", action="store_false", default=None)
@@ -122,6 +125,7 @@ def schedule_from_args(args: argparse.Namespace) -> dict[str, Any]:
         "log_every": args.log_every,
         "progress": args.progress,
         "tensorboard": args.tensorboard,
+        "validate": args.validate,
         "ddp_find_unused_parameters": args.ddp_find_unused_parameters,
     }
     out = {k: v for k, v in direct.items() if v is not None}
