@@ -39,8 +39,8 @@ class RoadSettings(Settings):
 
 
 class TrafficSettings(Settings):
-    moving: int = Field(120, ge=0, le=2000)
-    parked: int = Field(160, ge=0, le=5000)
+    moving: int = Field(220, ge=0, le=2000)
+    parked: int = Field(280, ge=0, le=5000)
     cruise_speed_m_s: tuple[float, float] = (8.0, 14.0)
     """Range of per-vehicle cruise speeds on two-lane streets (arterials +20 %)."""
     turn_speed_m_s: float = Field(4.5, gt=0)
@@ -49,7 +49,7 @@ class TrafficSettings(Settings):
     stop_probability: float = Field(0.45, ge=0, le=1)
     """Chance a vehicle stops at an intersection (stop sign / red light)."""
     stop_duration_s: tuple[float, float] = (1.0, 12.0)
-    horizon_s: float = Field(3600.0, gt=0)
+    horizon_s: float = Field(1800.0, gt=0)
     """Routes are planned this far ahead; beyond it vehicles are parked at their last point."""
     parked_age_s: tuple[float, float] = (60.0, 6 * 3600.0)
     """Range of how long parked vehicles have been standing at t = 0 (engine cooling)."""
