@@ -23,9 +23,13 @@ from typing import Protocol
 import numpy as np
 
 from payload_app.geo.camera import CameraModel
+from payload_app.geo.frames import GeoOrigin
+from payload_app.geo.geolocate import build_camera
+from payload_app.geo.settings import GeoSettings
 from payload_app.sensors.camera import CameraError, RawFrame
 from payload_app.types import Modality
-from sitl.autopilot.trajectory import TrueState
+from sitl.autopilot.trajectory import Trajectory, TrueState
+from sitl.scenario import Scenario
 from sitl.world.rasterize import CameraPose
 from sitl.world.renderer import RenderedFrame, Renderer
 from sitl.world.settings import LiveSettings
@@ -152,3 +156,13 @@ def synthetic_cameras(scene: SyntheticScene) -> tuple[SyntheticCamera, Synthetic
     """RGB, thermal and event cameras sharing ``scene``."""
     return (SyntheticCamera(scene, Modality.RGB), SyntheticCamera(scene, Modality.THERMAL),
             SyntheticCamera(scene, Modality.EVENT))
+
+
+def scene_from_scenario(scenario: Scenario, sim_time_of: Callable[[int], float], geo: GeoSettings | None = None,
+                        trajectory: TrueTrajectory | None = None) -> SyntheticScene:
+    """The composition SITL needs: the scenario's world at its origin, the payload's nominal camera
+    (from the ``[geo]`` settings it runs with) and the stub's true trajectory."""
+    origin = GeoOrigin(scenario.origin.lat_deg, scenario.origin.lon_deg, scenario.origin.alt_amsl_m)
+    world = World(scenario.world, origin)
+    renderer = Renderer(world, build_camera(geo or GeoSettings()))
+    return SyntheticScene(renderer, trajectory or Trajectory(scenario), sim_time_of, seed=scenario.world.seed)

@@ -10,7 +10,7 @@ from payload_app.sensors.camera import Camera, CameraError
 from payload_app.types import Modality
 from sitl.autopilot.trajectory import Trajectory
 from sitl.scenario import MissionSettings, Scenario, SurveySettings
-from sitl.world.live import SyntheticCamera, SyntheticScene, synthetic_cameras
+from sitl.world.live import SyntheticCamera, SyntheticScene, scene_from_scenario, synthetic_cameras
 from sitl.world.renderer import Renderer
 from sitl.world.settings import LiveSettings
 from sitl.world.world import World
@@ -88,6 +88,15 @@ def test_latency_moves_the_exposure_not_the_stamp(setup: tuple[Scenario, Rendere
     assert late.frame_for(T0_NS).t_s == pytest.approx(SIM_AT_T0_S + 0.05)
     honest = SyntheticScene(renderer, trajectory, _sim_time, LiveSettings(latency_ms=50.0, stamp="exposure"))
     assert honest.stamp_ns(T0_NS) == T0_NS + 50_000_000
+
+
+def test_scene_from_scenario_uses_its_origin_and_trajectory(setup: tuple[Scenario, Renderer, Trajectory]) -> None:
+    scenario, _, trajectory = setup
+    scene = scene_from_scenario(scenario, _sim_time, trajectory=trajectory)
+    assert scene.world.origin.lat_deg == scenario.origin.lat_deg
+    assert scene.pose_at(SIM_AT_T0_S).pos_ned_m == pytest.approx(trajectory.state_at(SIM_AT_T0_S).pos_ned_m)
+    truth = scene.truth_at(SIM_AT_T0_S)[0]
+    assert truth.alt_amsl_m == pytest.approx(scenario.origin.alt_amsl_m, abs=0.05)
 
 
 def test_camera_errors(setup: tuple[Scenario, Renderer, Trajectory]) -> None:
