@@ -24,6 +24,7 @@ from torch import nn
 from torch.utils.data import DataLoader
 
 from payload_app.detect.data import DetectionDataset, collate_detection
+from payload_app.types import Modality
 
 log = logging.getLogger(__name__)
 
@@ -180,11 +181,13 @@ def predict_dataset(
     device: torch.device | str = "cpu",
     batch_size: int = 2,
     workers: int = 0,
+    modality_mask: Modality | None = None,
 ) -> tuple[list[FrameTruth], list[FramePrediction]]:
     """Run ``model`` (torchvision detection API, eval mode) on every frame of ``dataset``.
 
     Ground truth comes from the dataset index (native pixels); predictions are scaled from
     the model input size back to native pixels. Frames that cannot be read are left out.
+    ``modality_mask`` (the detector's per-call failed-sensor mask) is passed only when given.
     """
     device = torch.device(device)
     was_training = model.training
@@ -198,7 +201,8 @@ def predict_dataset(
         for images, targets in loader:
             if not images:
                 continue
-            outputs = model([im.to(device) for im in images])
+            batch = [im.to(device) for im in images]
+            outputs = model(batch) if modality_mask is None else model(batch, modality_mask=modality_mask)
             for image, target, out in zip(images, targets, outputs, strict=True):
                 i = int(target["image_id"])
                 record = dataset.index.records[dataset.stems[i]]
@@ -230,9 +234,12 @@ def evaluate_model(
     device: torch.device | str = "cpu",
     batch_size: int = 2,
     workers: int = 0,
+    modality_mask: Modality | None = None,
 ) -> EvalResult:
     """COCO metrics of ``model`` on ``dataset`` (overall and per day/night tag)."""
-    truths, predictions = predict_dataset(model, dataset, device=device, batch_size=batch_size, workers=workers)
+    truths, predictions = predict_dataset(
+        model, dataset, device=device, batch_size=batch_size, workers=workers, modality_mask=modality_mask
+    )
     if not truths:
         raise ValueError("evaluation: no readable frame in the split")
     return evaluate_detections(truths, predictions)
@@ -268,6 +275,7 @@ def evaluate_checkpoint(
     device: torch.device | str = "cpu",
     batch_size: int = 2,
     input_size_hw: tuple[int, int] | None = None,
+    without: Sequence[str] = (),
 ) -> CheckpointEval:
     """Evaluate a saved detector on one split of ``data_dir``.
 
@@ -275,7 +283,9 @@ def evaluate_checkpoint(
     them, else the split rule and seed stored in the checkpoint (``train_config``), so a
     computed test split never overlaps the frames it was trained on. ``split="all"`` uses
     every usable frame. An empty test split falls back to ``val`` (logged). The input size
-    defaults to the training one. Raises ``ValueError`` for an unknown split name.
+    defaults to the training one. ``without`` names modalities to blank as failed sensors
+    (e.g. ``["thermal"]``: robustness to a lost stream). Raises ``ValueError`` for an unknown
+    split or modality name.
     """
     from payload_app.detect.augment import build_transform
     from payload_app.detect.checkpoint import load_checkpoint
@@ -283,6 +293,7 @@ def evaluate_checkpoint(
 
     if split not in (*SPLIT_NAMES, "all"):
         raise ValueError(f"split {split!r}; allowed: {', '.join((*SPLIT_NAMES, 'all'))}")
+    modality_mask = Modality.ALL & ~Modality.parse(list(without)) if without else None
     loaded = load_checkpoint(checkpoint, map_location=device)
     train_cfg = loaded.extra.get("train_config") or {}
     spec_data = dict(train_cfg.get("split") or {})
@@ -303,6 +314,6 @@ def evaluate_checkpoint(
     if not stems:
         raise ValueError(f"{data_dir}: split {split!r} has no usable frames")
     dataset = DetectionDataset(index, stems, build_transform(train=False, input_size_hw=input_size_hw))
-    result = evaluate_model(loaded.model, dataset, device=device, batch_size=batch_size)
+    result = evaluate_model(loaded.model, dataset, device=device, batch_size=batch_size, modality_mask=modality_mask)
     parameters = sum(p.numel() for p in loaded.model.parameters())
     return CheckpointEval(result, split, len(stems), parameters)

@@ -236,18 +236,21 @@ def _eval(args: argparse.Namespace) -> int:
             device=device,
             batch_size=args.batch_size,
             input_size_hw=args.input_size,
+            without=args.without,
         )
     except _expected_errors() as exc:
         return _fail(str(exc))
     out = args.out or Path(args.checkpoint).parent
+    stem = f"eval_{evaluated.split}" + "".join(f"_without_{m}" for m in args.without)
     extra = {
         "checkpoint": str(args.checkpoint),
         "data": str(args.data),
         "split": evaluated.split,
         "frames": evaluated.frames,
         "parameters": evaluated.parameters,
+        "without": list(args.without),
     }
-    json_path, md_path = write_eval_report(evaluated.result, out, stem=f"eval_{evaluated.split}", extra=extra)
+    json_path, md_path = write_eval_report(evaluated.result, out, stem=stem, extra=extra)
     print(
         evaluated.result.to_markdown(f"{Path(args.checkpoint).name} on {evaluated.split} ({evaluated.frames} frames)")
     )
@@ -307,6 +310,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--device", default="auto")
     p.add_argument("--batch-size", type=int, default=2)
     p.add_argument("--input-size", type=parse_size, default=None, help="HxW (default: the training size)")
+    p.add_argument(
+        "--without",
+        action="append",
+        default=[],
+        choices=["rgb", "thermal", "event"],
+        help="blank this modality as a failed sensor (repeatable)",
+    )
     p.add_argument("--out", type=Path, default=None, help="report directory (default: beside the checkpoint)")
     p.set_defaults(handler=_eval)
 

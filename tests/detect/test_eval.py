@@ -76,3 +76,25 @@ def test_day_night_breakdown_and_reports(tmp_path: Path) -> None:
     assert doc["checkpoint"] == "x.pt" and doc["by_condition"]["night"]["map50"] == pytest.approx(1.0)
     table = md_path.read_text()
     assert "| day | 1 | 1 | 100.00 |" in table and "| night |" in table
+
+
+def test_predictions_on_a_dataset_scale_back_and_honour_the_modality_mask(tmp_path: Path) -> None:
+    import torch
+
+    from payload_app.detect.augment import build_transform
+    from payload_app.detect.data import DatasetIndex, DetectionDataset
+    from payload_app.detect.evaluate import predict_dataset
+    from payload_app.detect.model import build_from_config
+    from payload_app.detect.train import tiny_cpu_config
+    from payload_app.types import Modality
+    from tests.detect.test_data_toy import make_toy_dataset
+
+    index = DatasetIndex(make_toy_dataset(tmp_path / "ds", n_frames=2))
+    dataset = DetectionDataset(index, index.stems, build_transform(train=False, input_size_hw=(32, 40)))
+    torch.manual_seed(0)
+    model = build_from_config(tiny_cpu_config(min_score=0.0))
+    truths, full = predict_dataset(model, dataset)
+    assert [t.width_px for t in truths] == [80, 80] and truths[0].condition == "day"
+    assert max(float(p.boxes_xyxy_px[:, 2].max()) for p in full) > 40  # scaled from 40 px input to 80 px
+    _, blind = predict_dataset(model, dataset, modality_mask=Modality.RGB | Modality.EVENT)
+    assert not np.allclose(full[0].scores[:5], blind[0].scores[:5])

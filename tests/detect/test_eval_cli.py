@@ -32,6 +32,9 @@ def test_train_then_eval_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert "| all | 2 | 4 |" in (run / "eval_test.md").read_text()
     assert main(["eval", "--data", str(data), "--checkpoint", str(run / "best.pt"), "--split", "all"]) == 0
     assert json.loads((run / "eval_all.json").read_text())["frames"] == 8
+    # Robustness to a failed sensor: the thermal stream blanked inside the model.
+    assert main(["eval", "--data", str(data), "--checkpoint", str(run / "best.pt"), "--without", "thermal"]) == 0
+    assert json.loads((run / "eval_test_without_thermal.json").read_text())["without"] == ["thermal"]
 
 
 def test_bad_cli_input_is_a_clear_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
