@@ -62,6 +62,7 @@ class VehicleState:
     Positions are WGS84 latitude/longitude; ``alt_amsl_m`` is MAVLink's ``alt`` (above mean sea
     level), ``alt_rel_home_m`` is above the home position. ``q_ned_frd`` is the body attitude.
     ``gimbal_q_ned_cam`` is the gimbal's camera-frame attitude in NED when a gimbal reports it.
+    ``rate_frd_rad_s`` lets geolocation widen its uncertainty for timing error during rotations.
     ``stale`` is true when the newest sample used is older than the configured staleness bound.
     """
 
@@ -75,6 +76,8 @@ class VehicleState:
     home_alt_amsl_m: float | None = None
     gimbal_q_ned_cam: tuple[float, float, float, float] | None = None
     range_to_ground_m: float | None = None
+    rate_frd_rad_s: tuple[float, float, float] | None = None
+    """Body angular rates (roll, pitch, yaw rate about FRD axes, rad/s) when telemetry has them."""
     stale: bool = False
     age_ms: float = 0.0
 

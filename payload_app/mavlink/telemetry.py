@@ -272,7 +272,7 @@ class TelemetryHistory:
             )
         return b
 
-    def _attitude_at(self, t_boot_ms: float) -> tuple[Rotation, float]:
+    def _attitude_at(self, t_boot_ms: float) -> tuple[Rotation, float, tuple[float, float, float]]:
         try:
             return self._slerp(self._att_q, t_boot_ms)
         except TelemetryUnavailable as preferred:
@@ -281,13 +281,18 @@ class TelemetryHistory:
             except TelemetryUnavailable as fallback:
                 raise TelemetryUnavailable(f"attitude: {preferred.reason}; {fallback.reason}") from None
 
-    def _slerp(self, series: TimeSeries, t_boot_ms: float) -> tuple[Rotation, float]:
+    def _slerp(self, series: TimeSeries, t_boot_ms: float) -> tuple[Rotation, float, tuple[float, float, float]]:
+        """Attitude (SLERP), age and body rates (FRD rad/s, linear) at ``t_boot_ms``."""
         b = self._locate(series, t_boot_ms)
         v0 = series.value(b.i0)
         if b.i0 == b.i1:  # outside the span: propagate with the body rates
-            return _rotation(v0) * Rotation.from_rotvec(np.asarray(v0[4:7]) * (b.outside_ms / 1000.0)), b.age_ms
-        ends = Rotation.from_quat(np.array([v0[:4], series.value(b.i1)[:4]]), scalar_first=True)
-        return Slerp([0.0, 1.0], ends)(b.frac), b.age_ms
+            rates = (v0[4], v0[5], v0[6])
+            return _rotation(v0) * Rotation.from_rotvec(np.asarray(rates) * (b.outside_ms / 1000.0)), b.age_ms, rates
+        v1 = series.value(b.i1)
+        ends = Rotation.from_quat(np.array([v0[:4], v1[:4]]), scalar_first=True)
+        r0, r1 = np.asarray(v0[4:7]), np.asarray(v1[4:7])
+        rate = r0 + (r1 - r0) * b.frac
+        return Slerp([0.0, 1.0], ends)(b.frac), b.age_ms, (float(rate[0]), float(rate[1]), float(rate[2]))
 
     def _position_at(self, t_boot_ms: float) -> tuple[tuple[float, ...], float]:
         b = self._locate(self._pos, t_boot_ms)
@@ -337,7 +342,7 @@ class TelemetryHistory:
         if not math.isfinite(t_boot_ms):
             raise ValueError(f"t_boot_ms must be finite, got {t_boot_ms}")
         with self._lock:
-            body, att_age = self._attitude_at(t_boot_ms)
+            body, att_age, rates = self._attitude_at(t_boot_ms)
             pos, pos_age = self._position_at(t_boot_ms)
             gimbal_q = self._gimbal_ned(t_boot_ms, body)
             range_m = self._range_at(t_boot_ms)
@@ -350,6 +355,7 @@ class TelemetryHistory:
             alt_amsl_m=pos[2],
             alt_rel_home_m=pos[3],
             vel_ned_m_s=(pos[4], pos[5], pos[6]),
+            rate_frd_rad_s=rates,
             q_ned_frd=_quat(body),
             home_alt_amsl_m=home.alt_amsl_m if home else None,
             gimbal_q_ned_cam=gimbal_q,

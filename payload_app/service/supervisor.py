@@ -20,6 +20,7 @@ import contextlib
 import dataclasses
 import json
 import logging
+import math
 import signal
 import sys
 import time
@@ -29,8 +30,7 @@ from typing import Any
 
 from payload_app import __version__
 from payload_app.config import ConfigError, PayloadConfig, load_config
-from payload_app.control.parameters import ParameterTable, payload_parameters
-from payload_app.control.server import ControlServer
+from payload_app.control.assembly import build_mission_control
 from payload_app.detect.runtime import DetectorRuntime
 from payload_app.geo.geolocate import Geolocator
 from payload_app.mavlink.dialect import load_dialect
@@ -38,7 +38,6 @@ from payload_app.mavlink.link import MavlinkLink
 from payload_app.mavlink.telemetry import TelemetryHistory, TelemetryUnavailable
 from payload_app.mavlink.timesync import TimeSync
 from payload_app.pipeline import Pipeline
-from payload_app.report.sink import ReportSink
 from payload_app.report.store import SessionStore
 from payload_app.sensors.build import build_frame_source
 from payload_app.sensors.camera import Camera
@@ -51,6 +50,9 @@ from payload_app.track.tracker import Tracker
 from payload_app.types import VehicleState
 
 log = logging.getLogger(__name__)
+
+PARAM_MIN_CONFIDENCE = "DET_MIN_CONF"
+PARAM_CONFIRM_HITS = "TRK_CONFIRM_HITS"
 
 STAGE_MAX_SILENCE_S = {"frames": 10.0, "detector": 60.0, "loop": 5.0}
 """A stage silent for longer than this (while not paused) stops the watchdog."""
@@ -81,23 +83,24 @@ class PayloadService:
             enabled=cfg.control.detection_enabled_at_start,
         )
         self.locator = Geolocator(cfg.geo)
+        self.link.subscribe("TERRAIN_REPORT", self._on_terrain_report, from_autopilot=True)
         self.tracker = Tracker(cfg.tracker)
         state_dir = Path(cfg.service.state_dir)
         self.store = SessionStore.create(cfg.report, state_dir, manifest=self._manifest())
-        self.reporter = ReportSink(
-            cfg.report, self.link, self.dialect, store=self.store, signed=cfg.link.signing_key_file is not None,
-            fov_deg=(self.locator.camera.intrinsics.hfov_deg, self.locator.camera.intrinsics.vfov_deg),
+        self.mirror_link = (
+            MavlinkLink(cfg.link.model_copy(update={"url": cfg.report.adsb_mirror_url}), dialect=self.dialect)
+            if cfg.report.adsb_mirror_url else None
         )
-        self.params = ParameterTable(
-            payload_parameters(cfg.control, cfg.report), state_dir / cfg.control.parameters_file
+        camera = self.locator.camera.intrinsics
+        self.mission = build_mission_control(
+            cfg.control, cfg.report, self.link, self.dialect, capture=self.frames.trigger, detector=self.detector,
+            state_dir=state_dir, autopilot_url=cfg.link.url, store=self.store, mirror_link=self.mirror_link,
+            signed=cfg.link.signing_key_file is not None, fov_deg=(camera.hfov_deg, camera.vfov_deg),
         )
-        self.control = ControlServer(
-            cfg.control, self.link, self.dialect, capture=self.frames.trigger, detector=self.detector,
-            params=self.params, storage_dir=state_dir, rates=self.reporter,
-            images_captured=lambda: self.reporter.images_captured,
-            require_signed=cfg.link.signing_key_file is not None,
-        )
-        self.reporter.bind_parameters(self.params)
+        self.control, self.reporter, self.params = self.mission.server, self.mission.sink, self.mission.params
+        self.params.on_change(self._on_parameter)
+        for name in (PARAM_MIN_CONFIDENCE, PARAM_CONFIRM_HITS):
+            self._on_parameter(name, self.params.get(name))
         self.pipeline = Pipeline(
             frames=self.frames, detector=self.detector, locator=self.locator, tracker=self.tracker,
             recorder=self.store, reporter=self.reporter, gate=self.detector, health=self.health,
@@ -105,6 +108,19 @@ class PayloadService:
         self._stop = asyncio.Event()
         self._stack = contextlib.AsyncExitStack()
         self._t_start_s = time.monotonic()
+
+    def _on_parameter(self, name: str, value: float) -> None:
+        """Ground-station parameters that tune running stages (their settings objects are frozen)."""
+        if name == PARAM_MIN_CONFIDENCE:
+            runtime = self.detector.runtime
+            runtime.settings = runtime.settings.model_copy(update={"score_threshold": float(value)})
+        elif name == PARAM_CONFIRM_HITS:
+            self.tracker.settings = self.tracker.settings.model_copy(update={"confirm_hits": int(value)})
+
+    def _on_terrain_report(self, msg: Any) -> None:
+        """The autopilot's terrain database heights refine the ground under each detection."""
+        if msg.loaded > 0 and math.isfinite(msg.terrain_height):
+            self.locator.add_terrain_report(msg.lat / 1e7, msg.lon / 1e7, float(msg.terrain_height))
 
     # ---- inputs the pipeline needs ------------------------------------------------------------
     def _state_at(self, t_boot_ms: float) -> VehicleState | None:
@@ -137,8 +153,9 @@ class PayloadService:
             stack.push_async_callback(asyncio.to_thread, self.store.close)
             await stack.enter_async_context(self.link)
             await stack.enter_async_context(self.timesync)
-            await stack.enter_async_context(self.control)
-            await stack.enter_async_context(self.reporter)
+            if self.mirror_link is not None:
+                await stack.enter_async_context(self.mirror_link)
+            await stack.enter_async_context(self.mission)
             await self._load_model()
             stack.callback(self.detector.runtime.close)
             await stack.enter_async_context(self.frames)
