@@ -63,7 +63,9 @@ class TrainingError(RuntimeError):
 class TrainConfig:
     """Schedule, data handling and outputs of one training run (model: :class:`DetectorConfig`).
 
-    ``lr=None`` means 0.02 x global batch / 16 for SGD, 1e-3 for AdamW. ``max_iters`` caps the
+    ``batch_size`` is per process (default 2; the paper's global batch is 16: the shipped
+    ablation grids set it). ``lr=None`` means 0.02 x global batch / 16 for SGD, 1e-3 for
+    AdamW. ``max_iters`` caps the
     optimizer steps (the cosine then spans ``min(max_iters, epochs x steps per epoch)``).
     ``input_size_hw`` resizes frames (and boxes) before the model, e.g. (160, 208) on CPU;
     None keeps the native size. ``device`` is ``auto``, ``cpu``, ``cuda`` or ``cuda:N``.
