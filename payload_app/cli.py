@@ -18,8 +18,8 @@ from payload_app import __version__
 
 COMMAND_MODULES: tuple[str, ...] = (
     "payload_app.service.cli",  # run, check-config, install-units
-    "payload_app.mavlink.cli",  # (link tools)
-    "payload_app.sensors.cli",  # calibrate
+    "payload_app.mavlink.cli",  # mavlink inspect
+    "payload_app.sensors.cli",  # calibrate, sensors-check
     "payload_app.detect.cli",  # detector params, export
     "payload_app.detect.experiment_cli",  # train, eval, ablate
     "payload_app.geo.cli",  # geo locate
