@@ -114,7 +114,7 @@ class Renderer:
         mid = len(times) // 2 if len(times) % 2 else -1
         pose = pose_at(t_s)
         lo, hi = self.rasterizer.view_bounds(pose, margin_m=30.0)
-        built = self.rasterizer.vehicle_objects(self.world.vehicles_at(t_s), time_of_day, lo, hi)
+        built = self.rasterizer.vehicle_objects(self.world.vehicles_in(t_s, lo, hi), time_of_day, lo, hi)
         passes: list[PassResult] = []
         for k, t in enumerate(times):
             objects, pools = self._vehicles_moved(built, float(t) - t_s)

@@ -97,6 +97,15 @@ class Route:
         self.phases = phases  # rows: t0, s0, v0, accel, duration
         self._t0 = phases[:, 0]
 
+    def positions_at(self, t_s: np.ndarray) -> np.ndarray:
+        """(N, 2) north/east metres at the sim times ``t_s`` (N,) (vectorised :meth:`state_at`)."""
+        t = np.asarray(t_s, dtype=np.float64)
+        k = np.maximum(np.searchsorted(self._t0, t, side="right") - 1, 0)
+        t0, s0, v0, acc, dur = self.phases[k].T
+        dt = np.minimum(np.maximum(t - t0, 0.0), dur)
+        s = np.minimum(s0 + v0 * dt + 0.5 * acc * dt * dt, self.s_cum[-1])
+        return np.stack([np.interp(s, self.s_cum, self.pts[:, 0]), np.interp(s, self.s_cum, self.pts[:, 1])], axis=1)
+
     def state_at(self, t_s: float) -> tuple[float, float, float, float]:
         """(north_m, east_m, heading_rad, speed_m_s) at sim time ``t_s``."""
         k = max(int(np.searchsorted(self._t0, t_s, side="right")) - 1, 0)

@@ -19,6 +19,8 @@ from sitl.world.traffic import Route, VehiclePose, kerbside_spots, plan_route
 from sitl.world.vehicles import KINDS, VehicleSpec, random_vehicle
 
 DEFAULT_ORIGIN = GeoOrigin(lat_deg=47.3977, lon_deg=8.5456, alt_amsl_m=488.0)
+COARSE_DT_S = 1.0
+COARSE_T0_S = -130.0
 
 
 @dataclass(frozen=True)
@@ -68,6 +70,8 @@ class World:
         self.routes: dict[int, Route] = {}
         self.parked: dict[int, _Parked] = {}
         self._build_traffic(rng(4))
+        self._coarse: np.ndarray | None = None
+        """(moving vehicles, samples, 2) positions every COARSE_DT_S from COARSE_T0_S (lazy)."""
 
     def _build_traffic(self, rng: np.random.Generator) -> None:
         t = self.settings.traffic
@@ -119,6 +123,28 @@ class World:
 
     def spec(self, vehicle_id: int) -> VehicleSpec:
         return self.vehicles[vehicle_id]
+
+    def _moving_near(self, t_s: float, lo: np.ndarray, hi: np.ndarray) -> set[int]:
+        """Ids of moving vehicles that may be inside the north/east box lo..hi at ``t_s``
+        (from a 1 s position table: a vehicle moves < 20 m in half a second)."""
+        if self._coarse is None:
+            n = int((self.settings.traffic.horizon_s - COARSE_T0_S) / COARSE_DT_S) + 2
+            times = COARSE_T0_S + COARSE_DT_S * np.arange(n)
+            self._coarse = np.stack([r.positions_at(times) for r in self.routes.values()]).reshape(-1, n, 2)
+        ids = np.array(list(self.routes), dtype=int)
+        k = int(np.clip(np.rint((t_s - COARSE_T0_S) / COARSE_DT_S), 0, self._coarse.shape[1] - 1))
+        near = self._coarse[:, k, :]
+        margin = 20.0 if abs(t_s - (COARSE_T0_S + k * COARSE_DT_S)) <= COARSE_DT_S else np.inf
+        inside = np.all((near >= lo - margin) & (near <= hi + margin), axis=1)
+        return {int(i) for i in ids[inside]}
+
+    def vehicles_in(self, t_s: float, lo_ne_m: np.ndarray, hi_ne_m: np.ndarray) -> list[VehiclePose]:
+        """Poses at ``t_s`` of the vehicles whose centre is inside the north/east box lo..hi."""
+        ids = self._moving_near(t_s, np.asarray(lo_ne_m), np.asarray(hi_ne_m)) if self.routes else set()
+        ids |= {vid for vid, p in self.parked.items()
+                if lo_ne_m[0] <= p.north_m <= hi_ne_m[0] and lo_ne_m[1] <= p.east_m <= hi_ne_m[1]}
+        return [p for p in self.vehicles_at(t_s, ids)
+                if lo_ne_m[0] <= p.north_m <= hi_ne_m[0] and lo_ne_m[1] <= p.east_m <= hi_ne_m[1]]
 
     def vehicles_at(self, t_s: float, vehicle_ids: set[int] | None = None) -> list[VehiclePose]:
         """Pose of every vehicle (or of those in ``vehicle_ids``) at sim time ``t_s``, moving ones

@@ -91,3 +91,13 @@ def test_bad_settings_name_the_problem() -> None:
         World(WorldSettings(size_m=100.0, roads=RoadSettings(block_m=400.0)))
     with pytest.raises(ValidationError, match="extra"):
         WorldSettings.model_validate({"sede": 1})
+
+
+def test_vehicles_in_a_box_match_the_full_list(world: World) -> None:
+    lo, hi = np.array([-60.0, -80.0]), np.array([40.0, 30.0])
+    for t in (0.0, 33.3, 150.7, 239.0):
+        expected = [p for p in world.vehicles_at(t) if lo[0] <= p.north_m <= hi[0] and lo[1] <= p.east_m <= hi[1]]
+        assert world.vehicles_in(t, lo, hi) == expected
+    route = next(iter(world.routes.values()))
+    times = np.array([3.0, 77.7, 180.2])
+    np.testing.assert_allclose(route.positions_at(times), [route.state_at(float(t))[:2] for t in times], atol=1e-9)
