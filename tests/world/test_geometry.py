@@ -80,3 +80,28 @@ def test_parked_vehicle_outside_world_is_rejected() -> None:
         world.add_parked_vehicle("car", 1000.0, 0.0, 0.0, parked_for_s=10.0)
     with pytest.raises(ValueError, match="unknown"):
         world.add_parked_vehicle("tank", 0.0, 0.0, 0.0, parked_for_s=10.0)
+
+
+def test_tree_canopy_occludes_a_parked_car(nadir_camera: CameraModel) -> None:
+    from sitl.world.clutter import Tree
+
+    world = World(small_world_settings())
+    vid = world.add_parked_vehicle("car", 0.0, 0.0, 0.0, parked_for_s=600.0)
+    world.clutter.trees.append(Tree((1.2, 0.0), 2.5, 8.0, (0.1, 0.2, 0.08)))  # canopy over the front half
+    frame = Renderer(world, nadir_camera).render(static_pose(0.0, 0.0, ALT_M), 5.0, "day", np.random.default_rng(3))
+    (box,) = [b for b in frame.truth if b.vehicle_id == vid]
+    assert 0.3 < box.occlusion < 0.95
+    visible_h = box.box_xyxy_px[3] - box.box_xyxy_px[1]
+    amodal_h = box.amodal_box_xyxy_px[3] - box.amodal_box_xyxy_px[1]
+    assert visible_h < 0.8 * amodal_h  # the visible box shrinks to the uncovered rear
+
+
+@pytest.mark.parametrize(("pitch_deg", "alt_m"), [(0.0, 50.0), (30.0, 100.0), (-90.0, -5.0)])
+def test_views_without_ground_render_sky(pitch_deg: float, alt_m: float) -> None:
+    from payload_app.geo.camera import CameraIntrinsics, CameraMount
+
+    world = World(small_world_settings(moving=5, parked=5, empty=False, horizon_s=60.0))
+    camera = CameraModel(CameraIntrinsics.from_hfov(60.0), CameraMount(pitch_deg=pitch_deg))
+    frame = Renderer(world, camera).render(static_pose(0.0, 0.0, alt_m), 3.0, "day", np.random.default_rng(0))
+    assert frame.rgb.shape == (301, 391, 3) and frame.thermal.shape == (301, 391)
+    assert np.isfinite(frame.thermal_counts).all()
