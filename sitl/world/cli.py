@@ -6,6 +6,7 @@ import argparse
 import logging
 from pathlib import Path
 
+from payload_app.config import ConfigError, load_config
 from payload_app.geo.frames import GeoOrigin
 from payload_app.geo.geolocate import build_camera
 from payload_app.geo.settings import GeoSettings
@@ -35,7 +36,14 @@ def _synth(args: argparse.Namespace) -> int:
         trajectory = Trajectory(scenario, seed=args.seed)
     else:
         world = World(WorldSettings(seed=args.seed))
-    renderer = Renderer(world, build_camera(GeoSettings()))
+    geo = GeoSettings()
+    if args.config is not None:
+        try:
+            geo = load_config(args.config).geo
+        except ConfigError as exc:
+            log.error("%s", exc)
+            return 2
+    renderer = Renderer(world, build_camera(geo))
     try:
         summary = write_dataset(
             args.out, args.frames, renderer, seed=args.seed, night_fraction=args.night_fraction,
@@ -85,6 +93,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--seed", type=int, default=0, help="world and sampling seed (same seed: same bytes)")
     s.add_argument("--night-fraction", type=_fraction, default=0.39, help="fraction of night sequences (paper 0.39)")
     s.add_argument("--scenario", type=Path, default=None, help="fly the scenario's true trajectory instead")
+    s.add_argument("--config", type=Path, default=None,
+                   help="payload profile whose [geo] camera renders the frames (default: GeoSettings defaults)")
     s.add_argument("--seq-len", type=_positive, default=20, help="frames per sequence (split unit)")
     s.add_argument("--workers", type=_positive, default=1, help="render processes")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
