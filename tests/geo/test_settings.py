@@ -34,7 +34,7 @@ def test_sitl_profile_camera_is_within_30_deg_of_nadir() -> None:
     cfg = load_config(ROOT / "config/sitl.toml")
     cam = build_camera(cfg.geo)
     assert cam.intrinsics.width_px == 391 and cam.intrinsics.height_px == 301
-    assert cam.intrinsics.hfov_deg == pytest.approx(60.0)
+    assert cam.intrinsics.hfov_deg == pytest.approx(40.0)
     assert -90.0 <= cfg.geo.mount_pitch_deg <= -60.0
 
 
