@@ -4,7 +4,7 @@ All cases see the same seeded 301 x 391 frame (uniform noise; untrained weights,
 keeps its full proposal budget: the worst case) at batch 1:
 
 * ours, through :class:`DetectorRuntime` (uint8 frame in, Detections out; channels-last as
-  configured by default): MiT-B0 and MiT-B1,
+  configured by default): MiT-B0 and MiT-B1 (B0 also through the onnxruntime engine),
   MAGE+BiTE at s1-s4, native resolution (padded to 320 x 416), at the training-time proposal
   budget (1000 before / 1000 after NMS) and at the runtime default (``DetectorSettings``);
 * the same B0 model through the published code's 800-px resize path (``torchvision800``);
@@ -44,6 +44,7 @@ class BenchCase:
     resize: str = "native"
     pre_nms: int | None = None
     post_nms: int | None = None
+    engine: str = "torch"
 
 
 def _frame() -> np.ndarray:
@@ -106,8 +107,9 @@ def _run_case(case: BenchCase, repeats: int, breakdown: bool) -> dict[str, Any]:
     """Build and time one case (meant to run in its own process)."""
     import torch
 
+    from payload_app.detect.engines import half_precision
     from payload_app.detect.model import build_detector
-    from payload_app.detect.runtime import DetectorRuntime, half_precision
+    from payload_app.detect.runtime import DetectorRuntime
     from payload_app.detect.settings import DetectorSettings
 
     torch.manual_seed(0)
@@ -121,11 +123,16 @@ def _run_case(case: BenchCase, repeats: int, breakdown: bool) -> dict[str, Any]:
         post = case.post_nms or defaults.proposals
         model = build_detector(backbone=case.backbone, resize=case.resize)
         settings = DetectorSettings(
-            device=case.device, score_threshold=0.05, proposals=post, pre_nms_proposals=pre, warmup_runs=1
+            device=case.device,
+            engine=case.engine,
+            score_threshold=0.05,
+            proposals=post,
+            pre_nms_proposals=pre,
+            warmup_runs=1,
         )
         with DetectorRuntime(settings, model=model) as runtime:
             wall, cpu = _timed(lambda: runtime.detect_sync(frame), repeats, sync)
-            if breakdown:
+            if breakdown and case.engine == "torch":
                 tensor = torch.from_numpy(frame).permute(2, 0, 1).to(runtime.device).float() / 255.0
                 with half_precision(cuda):
                     result["breakdown_ms"] = _breakdown(model, tensor, max(2, repeats // 2), sync)
@@ -165,6 +172,9 @@ def cases(quick: bool, device: str = "cpu") -> list[BenchCase]:
         BenchCase("b0_800px_1000", "ours", device, "mit_b0", "torchvision800", *FULL_PROPOSALS),
         BenchCase("torchvision_mobilenet_v3_large_fpn", "mobilenet_v3", device),
     ]
+    if device == "cpu":
+        onnx_case = BenchCase("b0_native_runtime_default_onnxruntime", "ours", device, "mit_b0", engine="onnxruntime")
+        out.insert(2, onnx_case)
     if not quick or device != "cpu":
         out.insert(2, BenchCase("b1_native_1000", "ours", device, "mit_b1", "native", *FULL_PROPOSALS))
         out.append(BenchCase("torchvision_resnet50_fpn", "resnet50", device))
@@ -182,6 +192,7 @@ def _ratios(results: dict[str, dict[str, Any]]) -> dict[str, float]:
         "b0_native_1000_over_b0_runtime_default": ("b0_native_1000", "b0_native_runtime_default"),
         "b1_native_1000_over_b1_runtime_default": ("b1_native_1000", "b1_native_runtime_default"),
         "mobilenet_over_b0_runtime_default": ("torchvision_mobilenet_v3_large_fpn", "b0_native_runtime_default"),
+        "b0_torch_over_onnxruntime": ("b0_native_runtime_default", "b0_native_runtime_default_onnxruntime"),
     }
     out = {}
     for name, (a, b) in pairs.items():

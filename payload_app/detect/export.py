@@ -132,10 +132,11 @@ def export_model(
 Runner = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
 
 
-def load_exported(path: str | Path) -> Runner:
+def load_exported(path: str | Path, *, threads: int | None = None) -> Runner:
     """A function ``(image (5, H, W) float32, channel_keep (5,) float32) -> (boxes, labels, scores)``.
 
-    ``.onnx`` files run with onnxruntime (CPU); anything else is loaded as TorchScript.
+    ``.onnx`` files run with onnxruntime (CPU, ``threads`` intra-op threads when given);
+    anything else is loaded as TorchScript.
     """
     path = Path(path)
     if not path.is_file():
@@ -143,7 +144,10 @@ def load_exported(path: str | Path) -> Runner:
     if path.suffix == ".onnx":
         import onnxruntime as ort
 
-        session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+        options = ort.SessionOptions()
+        if threads is not None:
+            options.intra_op_num_threads = threads
+        session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
 
         def run_onnx(image: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             boxes, labels, scores = session.run(OUTPUT_NAMES, {"image": image, "channel_keep": keep})

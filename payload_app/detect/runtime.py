@@ -8,10 +8,11 @@ Usage::
 or, outside asyncio, ``with runtime: runtime.detect_sync(image_5ch_uint8, modalities)``.
 
 Start-up loads the checkpoint (``torch.load(weights_only=True)``), moves the model to the
-device (fp16 autocast on CUDA when ``half_precision``: convolutions and matmuls in fp16, box
-arithmetic, RoIAlign and NMS kept in fp32 by torchvision's autocast rules), applies the
-runtime proposal count and score threshold, and warms up. Every inference runs on the one worker thread under
-``torch.inference_mode``. Absent modalities (``FrameSet.modalities``) are masked exactly as in
+applies the runtime proposal count and score threshold, hands the model to its engine
+(:mod:`payload_app.detect.engines`: eager PyTorch on CPU/CUDA, fp16 autocast on CUDA when
+``half_precision`` with box arithmetic, RoIAlign and NMS kept in fp32 by torchvision's
+autocast rules; or onnxruntime on CPU) and warms up. Every inference runs on the one worker
+thread. Absent modalities (``FrameSet.modalities``) are masked exactly as in
 training. A failed inference (e.g. CUDA out of memory) is logged, counted in
 :attr:`DetectorRuntime.errors` and yields no detections instead of raising.
 """
@@ -25,7 +26,6 @@ import threading
 import time
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
-from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 from types import TracebackType
 
@@ -33,6 +33,7 @@ import numpy as np
 import torch
 
 from payload_app.detect.checkpoint import load_checkpoint
+from payload_app.detect.engines import Engine, OnnxEngine, TorchEngine
 from payload_app.detect.model import TriModalFasterRCNN, build_detector
 from payload_app.detect.presets import preset
 from payload_app.detect.settings import DetectorSettings
@@ -67,11 +68,6 @@ def resolve_device(name: str) -> torch.device:
     return device
 
 
-def half_precision(enabled: bool) -> AbstractContextManager[object]:
-    """fp16 CUDA autocast when ``enabled``, else a no-op context."""
-    return torch.autocast("cuda", torch.float16) if enabled else nullcontext()
-
-
 def check_frame(image: np.ndarray) -> None:
     """``ValueError`` unless ``image`` is uint8 (301, 391, 5) (RGB 0-2, thermal 3, event 4)."""
     expected = (FRAME_HEIGHT_PX, FRAME_WIDTH_PX, FRAME_CHANNELS)
@@ -87,8 +83,8 @@ class DetectorRuntime:
         self.settings = settings
         self._injected = model
         self._model: TriModalFasterRCNN | None = None
+        self._engine: Engine | None = None
         self._device = torch.device("cpu")
-        self._half = False
         self._executor: ThreadPoolExecutor | None = None
         self._latencies_ms: deque[float] = deque(maxlen=LATENCY_WINDOW)
         self._lock = threading.Lock()
@@ -111,6 +107,9 @@ class DetectorRuntime:
         if self._executor is not None:
             self._executor.shutdown(wait=True)
             self._executor = None
+        if self._engine is not None:
+            self._engine.close()
+        self._engine = None
         self._model = None
 
     def __enter__(self) -> DetectorRuntime:
@@ -146,35 +145,32 @@ class DetectorRuntime:
         if s.threads is not None:
             torch.set_num_threads(s.threads)
         self._device = resolve_device(s.device)
-        self._half = self._device.type == "cuda" and s.half_precision
         model = self._build().eval()
         model.set_proposals(pre_nms_top_n=s.pre_nms_proposals, post_nms_top_n=s.proposals)
         model.roi_heads.score_thresh = s.score_threshold
         model.roi_heads.detections_per_img = s.max_detections
-        model = model.to(device=self._device)
-        if s.channels_last:
-            model = model.to(memory_format=torch.channels_last)
+        if s.engine == "onnxruntime":
+            if self._device.type != "cpu":
+                raise ValueError(f"engine 'onnxruntime' runs on the CPU here; set device = 'cpu' (got {s.device!r})")
+            self._engine = OnnxEngine(model, threads=s.threads)
+        else:
+            self._engine = TorchEngine(model, self._device, half=s.half_precision, channels_last=s.channels_last)
         self._model = model
         blank = np.zeros((FRAME_HEIGHT_PX, FRAME_WIDTH_PX, FRAME_CHANNELS), dtype=np.uint8)
         for _ in range(s.warmup_runs):
             self._infer(blank, Modality.ALL)
         self._latencies_ms.clear()
-        log.info("detector ready on %s (fp16 autocast: %s), %d proposals", self._device, self._half, s.proposals)
+        log.info("detector ready: %s engine on %s, %d proposals", s.engine, self._device, s.proposals)
 
     def _infer(self, image: np.ndarray, modalities: Modality) -> list[Detection]:
         model = self._model
-        if model is None:
+        if model is None or self._engine is None:
             raise DetectorUnavailable("detector runtime is not started")
         used = model.effective_modalities(modalities)
         if used == Modality.NONE:
             return []
         t0 = time.perf_counter()
-        tensor = torch.from_numpy(image).to(self._device).permute(2, 0, 1).float().div_(255.0)
-        with torch.inference_mode(), half_precision(self._half):
-            out = model([tensor], modality_mask=used)[0]
-        boxes = out["boxes"].float().cpu().numpy()
-        scores = out["scores"].float().cpu().numpy()
-        labels = out["labels"].cpu().numpy()
+        boxes, scores, labels = self._engine.predict(image, used)
         with self._lock:
             self._latencies_ms.append((time.perf_counter() - t0) * 1e3)
         return [

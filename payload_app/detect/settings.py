@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field, field_validator
 
@@ -21,6 +22,9 @@ class DetectorSettings(Settings):
     """Detector checkpoint (``save_checkpoint`` format). Required unless ``untrained_preset`` is set."""
     untrained_preset: str | None = None
     """Build this preset with random weights when no checkpoint is given (smoke tests only)."""
+    engine: Literal["torch", "onnxruntime"] = "torch"
+    """``torch`` (eager; CPU or CUDA) or ``onnxruntime`` (CPU; the model is exported to ONNX at
+    start-up with these settings' proposal count and threshold baked in)."""
     device: str = "auto"
     """``auto`` (CUDA when available), ``cpu``, ``cuda`` or ``cuda:N``."""
     half_precision: bool = True

@@ -119,3 +119,16 @@ def test_bad_settings() -> None:
 def test_cuda_without_gpu_is_a_clear_error(checkpoint: Path) -> None:
     with pytest.raises(ValueError, match="CUDA is not available"):
         DetectorRuntime(_settings(checkpoint, device="cuda")).start()
+
+
+def test_onnxruntime_engine_matches_torch_engine(checkpoint: Path) -> None:
+    image = _frame(3)
+    with DetectorRuntime(_settings(checkpoint)) as runtime:
+        eager = runtime.detect_sync(image, Modality.RGB | Modality.EVENT)
+    with DetectorRuntime(_settings(checkpoint, engine="onnxruntime")) as runtime:
+        exported = runtime.detect_sync(image, Modality.RGB | Modality.EVENT)
+    assert len(exported) == len(eager) > 0
+    for a, b in zip(eager, exported, strict=True):
+        assert np.allclose(a.box_xyxy_px, b.box_xyxy_px, atol=0.1) and abs(a.score - b.score) < 1e-3
+        assert b.modalities == Modality.RGB | Modality.EVENT
+
