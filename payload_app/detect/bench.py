@@ -164,7 +164,8 @@ def _in_child(case: BenchCase, repeats: int, breakdown: bool) -> dict[str, Any]:
 
 
 def cases(quick: bool, device: str = "cpu") -> list[BenchCase]:
-    """The benchmark matrix (``quick``: B1 at the runtime default only, no ResNet-50 on CPU)."""
+    """The benchmark matrix (``quick`` on CPU: B1 at the runtime default only, no onnxruntime
+    engine, no ResNet-50)."""
     out = [
         BenchCase("b0_native_1000", "ours", device, "mit_b0", "native", *FULL_PROPOSALS),
         BenchCase("b0_native_runtime_default", "ours", device, "mit_b0", "native"),
@@ -172,7 +173,7 @@ def cases(quick: bool, device: str = "cpu") -> list[BenchCase]:
         BenchCase("b0_800px_1000", "ours", device, "mit_b0", "torchvision800", *FULL_PROPOSALS),
         BenchCase("torchvision_mobilenet_v3_large_fpn", "mobilenet_v3", device),
     ]
-    if device == "cpu":
+    if device == "cpu" and not quick:
         onnx_case = BenchCase("b0_native_runtime_default_onnxruntime", "ours", device, "mit_b0", engine="onnxruntime")
         out.insert(2, onnx_case)
     if not quick or device != "cpu":
@@ -212,7 +213,7 @@ def run(quick: bool) -> dict[str, Any]:
     for device in devices:
         results: dict[str, dict[str, Any]] = {}
         for case in cases(quick, device):
-            breakdown = not quick or case.backbone == "mit_b0"
+            breakdown = not quick or (case.backbone == "mit_b0" and case.resize == "native")
             results[case.name] = _in_child(case, repeats, breakdown and case.kind == "ours")
             results[case.name]["load_avg_1m"] = round(os.getloadavg()[0], 2)
         doc[device] = {"cases": results, "ratios": _ratios(results)}
