@@ -132,3 +132,14 @@ def test_onnxruntime_engine_matches_torch_engine(checkpoint: Path) -> None:
         assert np.allclose(a.box_xyxy_px, b.box_xyxy_px, atol=0.1) and abs(a.score - b.score) < 1e-3
         assert b.modalities == Modality.RGB | Modality.EVENT
 
+
+
+def test_channels_last_gives_the_same_detections(checkpoint: Path) -> None:
+    image = _frame(4)
+    results = []
+    for channels_last in (False, True):
+        with DetectorRuntime(_settings(checkpoint, channels_last=channels_last)) as runtime:
+            results.append(runtime.detect_sync(image))
+    assert len(results[0]) == len(results[1]) > 0
+    for a, b in zip(*results, strict=True):
+        assert np.allclose(a.box_xyxy_px, b.box_xyxy_px, atol=1e-2) and abs(a.score - b.score) < 1e-4
