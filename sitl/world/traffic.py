@@ -146,9 +146,45 @@ def _piece(t0: float, s0: float, length: float, v0: float, vc: float, v1: float,
     return [(t0, s0, v0, acc, dur)]
 
 
+STOP_LINE_BACK_M = 11.0
+"""Vehicles stop with their front this far before the intersection centre."""
+QUEUE_GAP_M = 2.0
+QUEUE_HEADWAY_S = 1.8
+"""A queued vehicle leaves at least this long after the one ahead of it."""
+
+
+@dataclass
+class StopQueues:
+    """Vehicles waiting at intersection approaches, shared by all routes of a world.
+
+    Key: (from node, to node, lane). Each entry is (t_arrive_s, t_depart_s, slot_m). Routes are
+    planned one after the other; a later-planned vehicle queues behind the ones already waiting
+    there (earlier-planned vehicles do not see later ones: a simplification, see the report).
+    """
+
+    waiting: dict[tuple[int, int, int], list[tuple[float, float, float]]]
+
+    def ahead(self, key: tuple[int, int, int], t_s: float) -> tuple[float, float]:
+        """(queue length in metres, last departure time) of the vehicles waiting at ``t_s``."""
+        length, last = 0.0, -np.inf
+        for t_arr, t_dep, slot in self.waiting.get(key, ()):
+            if t_arr <= t_s < t_dep:
+                length += slot
+                last = max(last, t_dep)
+        return length, last
+
+    def add(self, key: tuple[int, int, int], t_arr: float, t_dep: float, slot_m: float) -> None:
+        self.waiting.setdefault(key, []).append((t_arr, t_dep, slot_m))
+
+
 def plan_route(network: RoadNetwork, settings: TrafficSettings, rng: np.random.Generator,
-               cruise_m_s: float, lane_pref: int) -> Route:
-    """A random route covering ``settings.horizon_s`` for a vehicle of base cruise speed ``cruise_m_s``."""
+               cruise_m_s: float, lane_pref: int, length_m: float = 4.5, queues: StopQueues | None = None) -> Route:
+    """A random route covering ``settings.horizon_s`` for a vehicle of base cruise speed ``cruise_m_s``.
+
+    Stops happen at the stop line of an approach (with probability ``stop_probability``, or
+    always when others already queue there); the vehicle then waits behind those in ``queues``.
+    """
+    queues = queues if queues is not None else StopQueues({})
     k = int(rng.integers(len(network.edges)))
     edge = network.edges[k]
     node = edge.a if rng.random() < 0.5 else edge.b
@@ -156,6 +192,7 @@ def plan_route(network: RoadNetwork, settings: TrafficSettings, rng: np.random.G
     pts: list[np.ndarray] = []
     offsets: list[float] = []
     node_idx: list[int] = []
+    approach: list[tuple[int, int, int]] = []
     edge_cruise: list[float] = []
     total = 0.0
     prev_edge = -1
@@ -163,6 +200,7 @@ def plan_route(network: RoadNetwork, settings: TrafficSettings, rng: np.random.G
         path, nxt = network.edge_path(k, node)
         e = network.edges[k]
         lane = min(lane_pref, e.street.lanes_per_direction - 1)
+        approach.append((node, nxt, lane))
         off = (lane + 0.5) * e.street.lane_width_m
         if pts:
             node_idx.append(len(pts) - 1)
@@ -193,17 +231,29 @@ def plan_route(network: RoadNetwork, settings: TrafficSettings, rng: np.random.G
     v = edge_cruise[0]
     phases: list[tuple[float, float, float, float, float]] = []
     for i, s_node in enumerate(node_s):
-        stop = rng.random() < settings.stop_probability
-        v_node = 0.0 if stop else (settings.turn_speed_m_s if turn[i] else min(edge_cruise[i], edge_cruise[i + 1]))
-        v_node = min(v_node, edge_cruise[i], edge_cruise[i + 1])
-        piece = _piece(t, s, max(s_node - s, 0.1), v, edge_cruise[i], v_node, a, b)
-        phases.extend(piece)
-        t = piece[-1][0] + piece[-1][4]
-        s, v = s_node, v_node
-        if stop:
-            dwell = float(rng.uniform(*settings.stop_duration_s))
-            phases.append((t, s, 0.0, 0.0, dwell))
-            t += dwell
+        key = approach[i]
+        wants_stop = rng.random() < settings.stop_probability
+        dwell = float(rng.uniform(*settings.stop_duration_s))
+        s_line = max(s_node - STOP_LINE_BACK_M - length_m / 2, s + 0.5)
+        # when would we reach the stop line (with nobody ahead)? is anybody waiting then?
+        trial = _piece(t, s, max(s_line - s, 0.1), v, edge_cruise[i], 0.0, a, b)
+        queue_m, last_dep = queues.ahead(key, trial[-1][0] + trial[-1][4])
+        if wants_stop or queue_m > 0:
+            s_stop = max(s_line - queue_m, s + 0.5)
+            piece = _piece(t, s, max(s_stop - s, 0.1), v, edge_cruise[i], 0.0, a, b)
+            phases.extend(piece)
+            t = piece[-1][0] + piece[-1][4]
+            depart = max(t + (dwell if wants_stop else 0.5), last_dep + QUEUE_HEADWAY_S)
+            queues.add(key, t, depart, length_m + QUEUE_GAP_M)
+            phases.append((t, s_stop, 0.0, 0.0, depart - t))
+            t, s, v = depart, s_stop, 0.0
+        else:
+            v_node = settings.turn_speed_m_s if turn[i] else min(edge_cruise[i], edge_cruise[i + 1])
+            v_node = min(v_node, edge_cruise[i], edge_cruise[i + 1])
+            piece = _piece(t, s, max(s_node - s, 0.1), v, edge_cruise[i], v_node, a, b)
+            phases.extend(piece)
+            t = piece[-1][0] + piece[-1][4]
+            s, v = s_node, v_node
         if t > settings.horizon_s:
             break
     phases.append((t, s, 0.0, 0.0, float("inf")))

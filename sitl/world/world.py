@@ -15,7 +15,7 @@ from sitl.world.clutter import Clutter, build_clutter
 from sitl.world.roads import RoadNetwork, build_road_network
 from sitl.world.settings import WorldSettings
 from sitl.world.terrain import Terrain
-from sitl.world.traffic import Route, VehiclePose, kerbside_spots, plan_route
+from sitl.world.traffic import Route, StopQueues, VehiclePose, kerbside_spots, plan_route
 from sitl.world.vehicles import KINDS, VehicleSpec, random_vehicle
 
 DEFAULT_ORIGIN = GeoOrigin(lat_deg=47.3977, lon_deg=8.5456, alt_amsl_m=488.0)
@@ -78,12 +78,13 @@ class World:
         kinds = [k for k in KINDS if t.mix.get(k, 0.0) > 0]
         weights = np.array([t.mix[k] for k in kinds])
         weights /= weights.sum()
+        queues = StopQueues({})
         for _ in range(t.moving):
             vid = len(self.vehicles)
             spec = random_vehicle(vid, kinds[int(rng.choice(len(kinds), p=weights))], rng)
             self.vehicles.append(spec)
             cruise = float(rng.uniform(*t.cruise_speed_m_s)) * (0.8 if spec.kind in ("truck", "bus") else 1.0)
-            self.routes[vid] = plan_route(self.roads, t, rng, cruise, int(rng.integers(2)))
+            self.routes[vid] = plan_route(self.roads, t, rng, cruise, int(rng.integers(2)), spec.length_m, queues)
         stalls = np.concatenate([lot.stalls for lot in self.clutter.lots] or [np.zeros((0, 3))])
         stalls = stalls[rng.permutation(len(stalls))]
         kerb = kerbside_spots(self.roads, rng)

@@ -101,3 +101,26 @@ def test_vehicles_in_a_box_match_the_full_list(world: World) -> None:
     route = next(iter(world.routes.values()))
     times = np.array([3.0, 77.7, 180.2])
     np.testing.assert_allclose(route.positions_at(times), [route.state_at(float(t))[:2] for t in times], atol=1e-9)
+
+
+def test_vehicles_wait_at_stop_lines_and_queue() -> None:
+    from sitl.world.traffic import STOP_LINE_BACK_M, StopQueues
+
+    settings = small_world_settings(seed=8, moving=25, horizon_s=200.0)
+    settings = settings.model_copy(update={"traffic": settings.traffic.model_copy(update={"stop_probability": 1.0})})
+    world = World(settings)
+    nodes = world.roads.nodes_ne_m
+    waits = 0
+    for t in np.arange(0.0, 180.0, 1.0):
+        for p in world.vehicles_at(float(t)):
+            if p.speed_m_s == 0.0:
+                waits += 1
+                gap = np.min(np.hypot(nodes[:, 0] - p.north_m, nodes[:, 1] - p.east_m))
+                assert gap > STOP_LINE_BACK_M - 0.5, f"vehicle {p.vehicle_id} waits {gap:.1f} m from a node centre"
+    assert waits > 50
+    queues = StopQueues({})
+    queues.add((1, 2, 0), 10.0, 15.0, 6.5)
+    queues.add((1, 2, 0), 12.0, 17.0, 7.0)
+    assert queues.ahead((1, 2, 0), 13.0) == (13.5, 17.0)
+    assert queues.ahead((1, 2, 0), 16.0) == (7.0, 17.0)
+    assert queues.ahead((2, 1, 0), 13.0) == (0.0, -np.inf)
