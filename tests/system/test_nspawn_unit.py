@@ -1,0 +1,193 @@
+"""payload@.service under a real systemd: a systemd-nspawn container booted from the host's root.
+
+The container gets the unit exactly as ``payload-app install-units`` renders it, the sysusers
+and tmpfiles snippets, the repository and venv read-only, and two profiles that need no cameras,
+no trained model and no autopilot (dataset replay, the untrained ``test_tiny`` detector, a
+MAVLink ``udpout`` that talks to nobody inside ``--private-network``). Two test-only drop-ins
+from ``systemd/testing/``: the Python prefix bound back through ``ProtectHome=tmpfs`` (CI's
+pyenv lives under /root) and, for the watchdog instance only, WatchdogSec=5 instead of 15.
+
+Checked from the host through the container's own systemctl/journalctl:
+
+1. ``payload@systest`` reaches ``active (running)`` (Type=notify: READY=1 arrived) with the
+   service's status line in StatusText and frames flowing, without a restart;
+2. ``payload@hang`` (``service.inject_hang_after_s``) is killed by the watchdog and restarted;
+3. ``systemctl stop payload@systest`` ends it cleanly within TimeoutStopSec.
+
+Needs root and systemd-nspawn (``apt-get install -y systemd-container``); skipped otherwise.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import TypeVar
+
+import numpy as np
+import pytest
+
+from payload_app.service.install import SYSTEMD_DIR, InstallPlan
+from tests.system.nspawn import Bind, Container, UnitState, tiny_boot_error, unavailable_reason
+
+pytestmark = [pytest.mark.system, pytest.mark.slow]
+
+REPO = Path(__file__).resolve().parents[2]
+UNIT = "payload@systest.service"
+HANG_UNIT = "payload@hang.service"
+REPLAY_IN_CONTAINER = Path("/srv/systest/replay")
+PYTHON_PREFIX_PLACEHOLDER = "@PYTHON_PREFIX@"
+
+BOOT_TIMEOUT_S = 90.0
+READY_TIMEOUT_S = 240.0
+"""Torch import, model build and a first inference on a loaded 2-core CPU, two services at once."""
+STOP_BOUND_S = 30.0
+"""TimeoutStopSec of the shipped unit: a clean stop must finish well within it."""
+
+PROFILE = """\
+# System-test profile: replayed frames, untrained detector, no autopilot (udpout to nobody).
+[link]
+url = "udpout:127.0.0.1:14550"
+
+[sensors]
+source = "replay"
+replay_dir = "{replay_dir}"
+replay_loop = true
+
+[sensors.trigger]
+rate_hz = 2.0
+
+[sensors.capture]
+frame_timeout_ms = 1000.0
+
+[detector]
+untrained_preset = "test_tiny"
+device = "cpu"
+"""
+HANG_PROFILE = PROFILE + """
+[service]
+# Block the event loop right after start-up: the watchdog must kill and restart the service.
+inject_hang_after_s = 2.0
+"""
+
+T = TypeVar("T")
+
+
+def wait_for(probe: Callable[[], T], done: Callable[[T], bool], timeout_s: float, what: str) -> T:
+    """Poll ``probe`` every 0.5 s until ``done`` holds; AssertionError naming ``what`` and the last value."""
+    deadline = time.monotonic() + timeout_s
+    value = probe()
+    while not done(value):
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{what}: not reached within {timeout_s:.0f} s; last: {value!r}")
+        time.sleep(0.5)
+        value = probe()
+    return value
+
+
+def frames_in_status(state: UnitState) -> int:
+    """The frame-set count of the service's status line (``... | frames N (...) | ...``), -1 if absent."""
+    match = re.search(r"\bframes (\d+) \(", state.status_text)
+    return int(match.group(1)) if match else -1
+
+
+def write_replay_dataset(directory: Path, n_frames: int = 4) -> None:
+    """A tiny dataset in the paper's layout: ``images/frame_NNNNN.npy`` uint8 (301, 391, 5) + YOLO labels."""
+    rng = np.random.default_rng(8)
+    (directory / "images").mkdir(parents=True)
+    (directory / "labels").mkdir()
+    for i in range(n_frames):
+        np.save(directory / "images" / f"frame_{i:05d}.npy", rng.integers(0, 256, (301, 391, 5), dtype=np.uint8))
+        (directory / "labels" / f"frame_{i:05d}.txt").write_text("0 0.5 0.5 0.05 0.04\n")
+
+
+def make_world_readable(root: Path) -> None:
+    """The service runs as the unprivileged ``payload`` user: let it read what is bound in."""
+    root.chmod(0o755)
+    for path in root.rglob("*"):
+        path.chmod(0o755 if path.is_dir() else 0o644)
+
+
+def stage_binds(stage: Path) -> list[Bind]:
+    """Write everything the container needs below ``stage``; return the bind mounts that place it.
+
+    payload.target is left out on purpose: a first boot presets units from an empty /etc, which
+    would enable it and start ``payload@sitl`` (a profile this test does not provide).
+    """
+    plan = InstallPlan(root=Path("/"), venv=Path(sys.prefix), profile="systest")
+    files = {path: text for path, text in plan.files().items() if path.name != "payload.target"}
+    dropins = {
+        Path("/etc/systemd/system/payload@.service.d/python-under-root.conf"):
+            (SYSTEMD_DIR / "testing/python-under-root.conf").read_text().replace(
+                PYTHON_PREFIX_PLACEHOLDER, sys.base_prefix),
+        Path(f"/etc/systemd/system/{HANG_UNIT}.d/fast-watchdog.conf"):
+            (SYSTEMD_DIR / "testing/fast-watchdog.conf").read_text(),
+        Path("/etc/payload/systest.toml"): PROFILE.format(replay_dir=REPLAY_IN_CONTAINER),
+        Path("/etc/payload/hang.toml"): HANG_PROFILE.format(replay_dir=REPLAY_IN_CONTAINER),
+    }
+    binds = []
+    for path, text in {**files, **dropins}.items():
+        host = stage / "etc-files" / path.relative_to("/")
+        host.parent.mkdir(parents=True, exist_ok=True)
+        host.write_text(text)
+        binds.append(Bind(host, path))
+    write_replay_dataset(stage / "replay")
+    binds.append(Bind(stage / "replay", REPLAY_IN_CONTAINER))
+    make_world_readable(stage)
+    code_dirs = sorted({REPO, Path(sys.prefix).resolve(), Path(sys.base_prefix).resolve()})
+    for path in code_dirs:  # a venv inside the repository needs no bind of its own
+        if not any(path != other and path.is_relative_to(other) for other in code_dirs):
+            binds.append(Bind(path, path))
+    return binds
+
+
+@pytest.fixture(scope="module")
+def container(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Container]:
+    """A booted container with both payload units started (not waited for)."""
+    reason = unavailable_reason()
+    if reason is not None:
+        pytest.skip(reason)
+    machine = f"payload-systest-{os.getpid()}"
+    error = tiny_boot_error(f"{machine}-tiny")
+    if error is not None:
+        pytest.skip(f"a systemd-nspawn container cannot boot here: {error}")
+    stage = tmp_path_factory.mktemp("nspawn")
+    binds = stage_binds(stage)
+    with Container(machine, binds, stage / "console.log", lifetime_s=600) as box:
+        box.wait_booted(BOOT_TIMEOUT_S)
+        box.exec(["systemctl", "start", "--no-block", UNIT, HANG_UNIT])
+        yield box
+
+
+def test_reaches_active_running_with_status_line(container: Container) -> None:
+    state = wait_for(lambda: container.unit_state(UNIT), lambda s: s.running and frames_in_status(s) >= 1,
+                     READY_TIMEOUT_S, f"{UNIT} active (running) with frames in its status line")
+    assert state.status_text.startswith("detection "), state
+    assert " | link " in state.status_text, state
+    assert state.n_restarts == 0, container.journal(UNIT)[-3000:]
+    assert "payload ready: detection" in container.journal(UNIT)
+
+
+def test_watchdog_kills_a_hung_service_and_systemd_restarts_it(container: Container) -> None:
+    state = wait_for(lambda: container.unit_state(HANG_UNIT), lambda s: s.n_restarts >= 1,
+                     READY_TIMEOUT_S, f"{HANG_UNIT} restarted")
+    journal = container.journal(HANG_UNIT)
+    assert "injected hang (service.inject_hang_after_s)" in journal, journal[-3000:]
+    assert re.search(rf"{re.escape(HANG_UNIT)}: Watchdog timeout \(limit 5s\)", journal), journal[-3000:]
+    assert "Scheduled restart job" in journal, journal[-3000:]
+    assert state.n_restarts >= 1
+
+
+def test_systemctl_stop_ends_it_cleanly(container: Container) -> None:
+    wait_for(lambda: container.unit_state(UNIT), lambda s: s.running, READY_TIMEOUT_S, f"{UNIT} running")
+    t0 = time.monotonic()
+    container.exec(["systemctl", "stop", UNIT], timeout_s=STOP_BOUND_S + 30)
+    elapsed_s = time.monotonic() - t0
+    state = container.unit_state(UNIT)
+    journal = container.journal(UNIT)
+    assert (state.active_state, state.result, state.exec_main_status) == ("inactive", "success", 0), journal[-3000:]
+    assert "payload stopped cleanly" in journal, journal[-3000:]
+    assert elapsed_s < STOP_BOUND_S, f"stop took {elapsed_s:.1f} s"
