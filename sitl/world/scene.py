@@ -169,11 +169,12 @@ class _VehicleTemplate:
     side_rgb: tuple[tuple[float, float, float], ...]
 
 
-_TEMPLATES: dict[tuple[int, int], _VehicleTemplate] = {}
+_TEMPLATES: dict[VehicleSpec, _VehicleTemplate] = {}
+"""Keyed by the (frozen, value-hashed) spec itself, so equal specs share and no stale entry can match."""
 
 
 def _template(spec: VehicleSpec) -> _VehicleTemplate:
-    key = (id(spec), spec.vehicle_id)
+    key = spec
     tpl = _TEMPLATES.get(key)
     if tpl is None:
         outlines = tuple(_part_outline(p) for p in spec.parts)
