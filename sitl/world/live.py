@@ -123,7 +123,7 @@ class SyntheticCamera:
         if modality not in (Modality.RGB, Modality.THERMAL, Modality.EVENT):
             raise ValueError(f"synthetic camera modality must be RGB, THERMAL or EVENT, got {modality!r}")
         self.scene = scene
-        self.modality = modality
+        self.modality: Modality = modality
         self._open = False
         self._seq = 0
 
