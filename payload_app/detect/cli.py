@@ -1,4 +1,4 @@
-"""Detector commands: ``payload-app detector params`` and ``payload-app export-model``.
+"""Detector commands: ``payload-app detector params|proposals`` and ``payload-app export-model``.
 
 (``export-model`` is named so it does not clash with the flight-record ``payload-app export``.)
 """
@@ -31,6 +31,20 @@ def _params(args: argparse.Namespace) -> int:
     return 0
 
 
+def _proposals(args: argparse.Namespace) -> int:
+    from payload_app.detect.checkpoint import CheckpointError
+    from payload_app.detect.proposal_sweep import DEFAULT_BUDGETS, format_sweep, parse_budget, sweep_proposals
+
+    try:
+        budgets = [parse_budget(b) for b in args.budget] if args.budget else list(DEFAULT_BUDGETS)
+        rows = sweep_proposals(args.checkpoint, args.data, budgets=budgets)
+    except (CheckpointError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    print(format_sweep(rows))
+    return 0
+
+
 def _export(args: argparse.Namespace) -> int:
     from payload_app.detect.checkpoint import CheckpointError
     from payload_app.detect.export import ExportError, describe, export_checkpoint
@@ -54,6 +68,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--streams", default="dual", choices=("dual", "triple"))
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(handler=_params)
+    s = det_sub.add_parser("proposals", help="mAP and time per frame of a checkpoint at several proposal budgets")
+    s.add_argument("--checkpoint", type=Path, required=True)
+    s.add_argument("--data", type=Path, required=True, help="dataset directory (held-out frames)")
+    s.add_argument("--budget", action="append", metavar="PRE/POST", help="repeatable (default 1000/1000 ... 300/50)")
+    s.set_defaults(handler=_proposals)
 
     e = sub.add_parser("export-model", help="export a detector checkpoint to TorchScript or ONNX (with parity check)")
     e.add_argument("--checkpoint", type=Path, required=True, help="checkpoint written by training")
