@@ -1,0 +1,199 @@
+"""Faults injected into the whole SITL mission while it flies (real parts, real UDP on 127.0.0.1).
+
+Each test flies :func:`sitl.faults.fly_with_faults` with a fault script: the autopilot link
+going silent, the thermal camera unplugged, garbage flooding the hub. The payload's health is
+sampled every 0.5 s (:class:`sitl.faults.HealthSample`); the flight record is read back from
+its SQLite file.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+import time
+from pathlib import Path
+
+import pytest
+
+from payload_app.mavlink.health import AutopilotState
+from payload_app.report.store import read_rows
+from payload_app.types import Modality
+from sitl.faults import FaultRun, GarbageFlooder, HealthSample, MissionHandles, fly_with_faults, short_mission_options
+
+
+def _fly(tmp_path: Path, port: int, duration_s: float, script) -> FaultRun:  # type: ignore[no-untyped-def]
+    t0 = time.monotonic()
+    run = asyncio.run(fly_with_faults(short_mission_options(tmp_path, port, duration_s), script))
+    print(f"mission wall time {time.monotonic() - t0:.1f} s; {len(run.samples)} health samples")
+    assert run.run_error is None, run.run_error
+    return run
+
+
+def _between(samples: list[HealthSample], t0_s: float, t1_s: float) -> list[HealthSample]:
+    return [s for s in samples if t0_s <= s.t_s <= t1_s]
+
+
+def _grows(samples: list[HealthSample]) -> None:
+    """Rows committed to the flight record never decrease from one sample to the next."""
+    for a, b in itertools.pairwise(samples):
+        for table, n in a.record_rows.items():
+            later = b.record_rows[table]
+            assert later >= n, f"{table}: {n} rows at {a.t_s:.1f} s, only {later} at {b.t_s:.1f} s"
+
+
+@pytest.mark.slow
+def test_autopilot_link_lost_for_5_s(tmp_path: Path, free_udp_port) -> None:
+    fault: dict[str, float] = {}
+    rows_before: dict[str, int] = {}
+
+    async def script(m: MissionHandles) -> None:
+        await m.sleep_until(1.0)
+        while not m.service.detector.detection_active():  # the pilot's switch-on, then a steady state
+            await asyncio.sleep(0.2)
+        await asyncio.sleep(4.0)
+        rows_before.update((await m.sample()).record_rows)
+        fault["t0_ns"], fault["t0_s"] = time.monotonic_ns(), m.elapsed_s()
+        m.stub.drop_link(5.0)
+        await asyncio.sleep(5.0)
+        fault["t1_ns"], fault["t1_s"] = time.monotonic_ns(), m.elapsed_s()
+
+    run = _fly(tmp_path, free_udp_port(), 32.0, script)
+    samples, h = run.samples, run.handles
+    assert "t1_s" in fault, "the fault script did not get to drop the link"
+    t0_s, t1_s = fault["t0_s"], fault["t1_s"]
+
+    # link health: lost during the silence, recovered after it
+    events = [e.state for e in h.autopilot_events]
+    assert AutopilotState.LOST in events and AutopilotState.RECOVERED in events[events.index(AutopilotState.LOST):]
+    assert any(not s.link_connected for s in _between(samples, t0_s, t1_s + 1.0))
+    assert samples[-1].link_connected
+    assert h.service.link.health().autopilot_losses >= 1
+
+    # the pilot is told, then told again when it is back
+    texts = h.gcs.statustexts
+    assert "Detection degraded: no telemetry" in texts, texts
+    assert "Detection active" in texts[texts.index("Detection degraded: no telemetry"):], texts
+    assert samples[-1].detection_state == "active"
+
+    # frames keep coming during the outage, recorded without a usable pose
+    during = _between(samples, t0_s + 3.5, t1_s)
+    assert during and during[-1].frame_sets > during[0].frame_sets, "no frame sets while the link was down"
+    rows = read_rows(run.session_db.parent, "frame_sets")
+    lost = [r for r in rows if fault["t0_ns"] + 3.5e9 <= r["t_mono_ns"] <= fault["t1_ns"]]
+    assert lost, "no frame set recorded while the link was down"
+    assert all(r["lat_deg"] is None or r["stale"] == 1 or r["t_boot_ms"] is None for r in lost), lost[:3]
+    after = [r for r in rows if r["t_mono_ns"] > fault["t1_ns"] + 3e9]
+    assert after and any(r["lat_deg"] is not None and r["stale"] == 0 for r in after)
+
+    # detection resumes with pose: located detections and track reports after the outage
+    end = samples[-1]
+    at_recovery = min(_between(samples, t1_s, t1_s + 1.0), key=lambda s: s.t_s)
+    assert end.detected > at_recovery.detected
+    assert end.reports_received > at_recovery.reports_received
+    after_seqs = {r["seq"] for r in after}
+    located = [d for d in read_rows(run.session_db.parent, "detections")
+               if d["frame_seq"] in after_seqs and d["lat_deg"] is not None]
+    assert located, "no geolocated detection after the link came back"
+
+    # nothing committed is lost
+    _grows(samples)
+    final = {t: len(read_rows(run.session_db.parent, t)) for t in samples[-1].record_rows}
+    assert rows_before and all(final[t] >= n for t, n in rows_before.items()), (rows_before, final)
+    assert all(final[t] >= n for t, n in samples[-1].record_rows.items())
+    assert final["frame_sets"] > rows_before["frame_sets"]
+
+
+@pytest.mark.slow
+def test_thermal_camera_dead_for_10_s(tmp_path: Path, free_udp_port) -> None:
+    fault: dict[str, float] = {}
+
+    async def script(m: MissionHandles) -> None:
+        await m.sleep_until(1.0)
+        while not m.service.detector.detection_active():
+            await asyncio.sleep(0.2)
+        await asyncio.sleep(5.0)  # past the start-up transient
+        fault["t0_ns"], fault["t0_s"] = time.monotonic_ns(), m.elapsed_s()
+        m.camera(Modality.THERMAL).kill(10.0)
+        await asyncio.sleep(10.0)
+        fault["t1_ns"], fault["t1_s"] = time.monotonic_ns(), m.elapsed_s()
+
+    run = _fly(tmp_path, free_udp_port(), 34.0, script)
+    samples, h = run.samples, run.handles
+    assert "t1_s" in fault, "the fault script did not get to kill the camera"
+    t0_s, t1_s = fault["t0_s"], fault["t1_s"]
+    thermal = h.camera(Modality.THERMAL)
+    assert thermal.failed_reads + thermal.failed_opens >= 1
+
+    # camera health: disconnected during the outage, connected again after it
+    during = _between(samples, t0_s + 1.0, t1_s)
+    assert during and all(not s.cameras_connected["thermal"] for s in during)
+    assert all(s.cameras_connected["rgb"] and s.cameras_connected["event"] for s in during)
+    assert samples[-1].cameras_connected["thermal"]
+    assert h.service.frames.health().all_connected
+
+    # frame sets degraded (thermal bit missing) during the outage, whole again after it
+    rows = read_rows(run.session_db.parent, "frame_sets")
+    out = [r for r in rows if fault["t0_ns"] + 1e9 <= r["t_mono_ns"] <= fault["t1_ns"]]
+    assert len(out) >= 3, "too few frame sets during the outage"
+    assert not any(r["modalities"] & Modality.THERMAL for r in out), [r["modalities"] for r in out]
+    # a set may also lack a late RGB/event frame (renderer starved of CPU), but most carry them
+    others = [r for r in out if r["modalities"] & (Modality.RGB | Modality.EVENT)]
+    assert len(others) >= len(out) // 2, [r["modalities"] for r in out]
+    back = [r for r in rows if r["t_mono_ns"] > fault["t1_ns"] + 3e9]
+    assert back and sum(r["modalities"] == Modality.ALL for r in back) >= len(back) / 2, [r["modalities"] for r in back]
+    assert during[-1].degraded_sets > during[0].degraded_sets
+
+    # the pilot is told; detection continues on RGB + event meanwhile and recovers
+    texts = h.gcs.statustexts
+    assert "Detection degraded: no thermal" in texts, texts
+    assert "Detection active" in texts[texts.index("Detection degraded: no thermal"):], texts
+    assert during[-1].detected > during[0].detected, "the detector stopped while the thermal camera was dead"
+    dets = read_rows(run.session_db.parent, "detections")
+    out_seqs = {r["seq"] for r in out}
+    assert any(d["frame_seq"] in out_seqs and not d["modalities"] & Modality.THERMAL for d in dets)
+    assert samples[-1].detection_state == "active"
+    assert samples[-1].detected > during[-1].detected
+    _grows(samples)
+
+
+@pytest.mark.slow
+def test_garbage_flood_of_1000_datagrams_per_s(tmp_path: Path, free_udp_port) -> None:
+    port = free_udp_port()
+    fault: dict[str, object] = {}
+
+    async def script(m: MissionHandles) -> None:
+        await m.sleep_until(1.0)
+        while not m.service.detector.detection_active():
+            await asyncio.sleep(0.2)
+        await asyncio.sleep(3.0)
+        fault["before"] = await m.sample()
+        flooder = GarbageFlooder(port, rate_hz=1000.0, duration_s=5.0, max_datagrams=5000, seed=3).start()
+        counts = await asyncio.to_thread(flooder.join, 15.0)
+        fault["counts"] = counts
+        fault["after"] = await m.sample()
+
+    run = _fly(tmp_path, port, 28.0, script)
+    samples, h = run.samples, run.handles
+    assert "after" in fault, "the fault script did not finish the flood"
+    before, after, counts = fault["before"], fault["after"], fault["counts"]
+    assert isinstance(before, HealthSample) and isinstance(after, HealthSample)
+    print(f"flood: {counts}; payload link bad_crc +{after.bad_crc - before.bad_crc}, garbage bytes "
+          f"+{after.garbage_bytes - before.garbage_bytes}, truncated +{after.truncated - before.truncated}")
+    assert counts.total >= 4000 and counts.send_errors == 0  # type: ignore[attr-defined]
+
+    # the payload's link counted the garbage and decoded none of it
+    health = h.service.link.health()
+    assert after.bad_crc - before.bad_crc >= counts.bad_crc // 2  # type: ignore[attr-defined]
+    assert after.garbage_bytes - before.garbage_bytes > 10_000
+    assert health.bad_crc >= after.bad_crc
+
+    # heartbeats and reports went on during and after the flood; the link never dropped
+    flood = _between(samples, before.t_s, after.t_s)
+    assert all(s.link_connected for s in flood)
+    assert after.gcs_heartbeats - before.gcs_heartbeats >= 3 * (after.t_s - before.t_s)  # 5 components at 1 Hz
+    assert after.reports_received > before.reports_received
+    assert after.frame_sets > before.frame_sets
+    end = samples[-1]
+    assert end.link_connected and end.detection_state == "active"
+    assert end.reports_received > after.reports_received and end.gcs_heartbeats > after.gcs_heartbeats
+    _grows(samples)
