@@ -14,6 +14,7 @@ Raster pixel ``(col, row)`` covers the world point ``east = (col + 0.5) * res - 
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 
 import cv2
@@ -23,6 +24,9 @@ from sitl.world import appearance as ap
 from sitl.world.clutter import SIDEWALK_M
 from sitl.world.world import World
 
+log = logging.getLogger(__name__)
+
+MAX_RASTER_PX = 6000
 SHIFT = 3
 LUMA_WEIGHTS = np.array([0.2126, 0.7152, 0.0722], np.float32)
 """Rec. 709 luminance of linear RGB."""
@@ -41,9 +45,13 @@ class OrthoRasters:
 
     def __init__(self, world: World, res_m: float) -> None:
         self.world = world
-        self.res_m = res_m
+        # big worlds: coarsen so the base layer stays <= MAX_RASTER_PX square (memory)
+        self.res_m = max(res_m, world.settings.size_m / MAX_RASTER_PX)
+        if self.res_m > res_m:
+            log.warning("world of %.0f m: ground rasters at %.2f m/px instead of %.2f (at most %d px square)",
+                        world.settings.size_m, self.res_m, res_m, MAX_RASTER_PX)
         self.half_m = world.settings.size_m / 2
-        self.size_px = int(np.ceil(world.settings.size_m / res_m))
+        self.size_px = int(np.ceil(world.settings.size_m / self.res_m))
         self.sun_azimuth_rad = float(np.random.default_rng([world.settings.seed, 7]).uniform(0, 2 * np.pi))
         rng = np.random.default_rng([world.settings.seed, 5])
         self.albedo, self.material = self._draw_ground(rng)
