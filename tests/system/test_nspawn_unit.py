@@ -6,6 +6,7 @@ no trained model and no autopilot (dataset replay, the untrained ``test_tiny`` d
 MAVLink ``udpout`` that talks to nobody inside ``--private-network``). Two test-only drop-ins
 from ``systemd/testing/``: the Python prefix bound back through ``ProtectHome=tmpfs`` (CI's
 pyenv lives under /root) and, for the watchdog instance only, WatchdogSec=5 instead of 15.
+The container's systemd-networkd-wait-online is masked (see :data:`INIT_ARGS`).
 
 Checked from the host through the container's own systemctl/journalctl:
 
@@ -40,6 +41,9 @@ UNIT = "payload@systest.service"
 HANG_UNIT = "payload@hang.service"
 REPLAY_IN_CONTAINER = Path("/srv/systest/replay")
 PYTHON_PREFIX_PLACEHOLDER = "@PYTHON_PREFIX@"
+INIT_ARGS = ("systemd.mask=systemd-networkd-wait-online.service",)
+"""With ``--private-network`` the container has only ``lo``, so wait-online would hold the unit's
+``After=network-online.target`` for its full 120 s timeout before the service even starts."""
 
 BOOT_TIMEOUT_S = 90.0
 READY_TIMEOUT_S = 240.0
@@ -156,7 +160,7 @@ def container(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Container]:
         pytest.skip(f"a systemd-nspawn container cannot boot here: {error}")
     stage = tmp_path_factory.mktemp("nspawn")
     binds = stage_binds(stage)
-    with Container(machine, binds, stage / "console.log", lifetime_s=600) as box:
+    with Container(machine, binds, stage / "console.log", init_args=INIT_ARGS, lifetime_s=600) as box:
         box.wait_booted(BOOT_TIMEOUT_S)
         box.exec(["systemctl", "start", "--no-block", UNIT, HANG_UNIT])
         yield box
