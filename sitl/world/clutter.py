@@ -94,10 +94,16 @@ class _Occupancy:
         cv2.polylines(self.grid, [self._px(line_ne)], False, 1, thickness=max(round(width_m), 1))
 
     def free(self, poly_ne: np.ndarray) -> bool:
-        mask = np.zeros_like(self.grid)
-        cv2.fillPoly(mask, [self._px(poly_ne)], 1)
+        """True when the polygon lies inside the grid on no taken cell."""
+        px = self._px(poly_ne)
+        c0, r0 = px.min(axis=0)
+        c1, r1 = px.max(axis=0) + 1
+        if c0 < 0 or r0 < 0 or c1 > self.grid.shape[1] or r1 > self.grid.shape[0]:
+            return False
+        mask = np.zeros((r1 - r0, c1 - c0), np.uint8)
+        cv2.fillPoly(mask, [px - [c0, r0]], 1)
         inside = mask.astype(bool)
-        return bool(inside.any()) and not bool(self.grid[inside].any())
+        return bool(inside.any()) and not bool(self.grid[r0:r1, c0:c1][inside].any())
 
 
 def _blocks(network: RoadNetwork, size_m: float) -> list[tuple[float, float, float, float]]:
