@@ -10,15 +10,110 @@ from __future__ import annotations
 
 import asyncio
 import itertools
+import socket
 import time
 from pathlib import Path
 
 import pytest
 
+from payload_app.mavlink.dialect import load_dialect
 from payload_app.mavlink.health import AutopilotState
+from payload_app.mavlink.parser import PacketParser
 from payload_app.report.store import read_rows
+from payload_app.sensors.camera import CameraError
+from payload_app.sensors.pattern_camera import PatternCamera
 from payload_app.types import Modality
-from sitl.faults import FaultRun, GarbageFlooder, HealthSample, MissionHandles, fly_with_faults, short_mission_options
+from sitl.faults import (
+    FailingCamera,
+    FaultRun,
+    GarbageFlooder,
+    HealthSample,
+    MissionHandles,
+    fly_with_faults,
+    short_mission_options,
+)
+
+
+# ---- the fault helpers on their own (fast) ----------------------------------------------------
+def test_failing_camera_raises_camera_error_while_dead_and_recovers() -> None:
+    cam = FailingCamera(PatternCamera(Modality.THERMAL, (64, 48)))
+    assert cam.modality == Modality.THERMAL and cam.name == "pattern-thermal"  # the wrapped camera's name
+    cam.open()
+    assert cam.read(time.monotonic_ns()).image.shape == (48, 64)
+    cam.kill(0.3)
+    assert cam.dead
+    with pytest.raises(CameraError, match="thermal"):
+        cam.read(time.monotonic_ns())
+    cam.close()
+    with pytest.raises(CameraError, match="unplugged"):
+        cam.open()
+    time.sleep(0.35)
+    assert not cam.dead
+    cam.open()
+    assert cam.read(time.monotonic_ns()).modality == Modality.THERMAL
+    assert (cam.failed_reads, cam.failed_opens) == (1, 1)
+
+
+@pytest.mark.parametrize("seconds", [0.0, -1.0, float("nan"), float("inf")])
+def test_failing_camera_rejects_a_bad_outage(seconds: float) -> None:
+    cam = FailingCamera(PatternCamera(Modality.RGB, (64, 48)))
+    with pytest.raises(ValueError, match="seconds="):
+        cam.kill(seconds)
+
+
+def test_flooder_sends_bounded_garbage_that_a_real_parser_rejects(free_udp_port) -> None:
+    port = free_udp_port()
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", port))
+    rx.settimeout(1.0)
+    parser = PacketParser(load_dialect("payload_app"))
+    decoded = received = 0
+    with GarbageFlooder(port, rate_hz=2000.0, duration_s=2.0, max_datagrams=300, seed=1) as flooder:
+        while received < 300:
+            try:
+                data = rx.recv(65536)
+            except TimeoutError:
+                break
+            received += 1
+            # an unknown message id has no CRC extra to check: the parser passes those on as UNKNOWN_n
+            decoded += sum(not m.get_type().startswith("UNKNOWN_") for m in parser.feed(data))
+            parser.end_datagram()
+        counts = flooder.join(5.0)
+    rx.close()
+    assert counts.total == 300 == received  # bounded by max_datagrams, all on the loopback
+    assert (counts.random_bytes, counts.truncated, counts.bad_crc) == (100, 100, 100)
+    c = parser.counters
+    assert decoded == 0, "a garbage datagram decoded as a known message"
+    assert c.bad_crc >= 100 and c.truncated >= 100 and c.garbage_bytes > 0
+
+
+def test_flooder_datagrams_are_reproducible() -> None:
+    a, b = GarbageFlooder(9, seed=5), GarbageFlooder(9, seed=5)
+    assert [a.datagram(i) for i in range(9)] == [b.datagram(i) for i in range(9)]
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"host": "10.0.0.1"}, "loopback"),
+        ({"host": "localhost-ish"}, "loopback"),
+        ({"rate_hz": 0.0}, "rate_hz"),
+        ({"rate_hz": float("nan")}, "rate_hz"),
+        ({"duration_s": -1.0}, "duration_s"),
+        ({"max_datagrams": 0}, "max_datagrams"),
+    ],
+)
+def test_flooder_rejects_bad_settings(kwargs: dict, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        GarbageFlooder(14550, **kwargs)
+
+
+def test_flooder_rejects_a_bad_port() -> None:
+    with pytest.raises(ValueError, match="port=0"):
+        GarbageFlooder(0)
+
+
+# ---- faults in the whole mission (slow) -------------------------------------------------------
 
 
 def _fly(tmp_path: Path, port: int, duration_s: float, script) -> FaultRun:  # type: ignore[no-untyped-def]
