@@ -28,7 +28,7 @@ from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
@@ -361,8 +361,7 @@ async def fly_with_faults(opts: MissionOptions, script: FaultScript | None = Non
                              truth_path=opts.out_dir / "autopilot_truth.jsonl").start()
         try:
             scene = build_scene(scenario, cfg, stub, opts.seed)
-            # cast: SyntheticCamera.modality is inferred as a Literal, not Modality (mypy only)
-            cameras = tuple(FailingCamera(cast(Camera, c)) for c in synthetic_cameras(scene))
+            cameras = tuple(FailingCamera(c) for c in synthetic_cameras(scene))
             service = build_pipeline(cfg, cameras=cameras, config_path=opts.config_path)
             async with GroundTool(f"udpout:127.0.0.1:{opts.hub_port}") as gcs, service:
                 handles = MissionHandles(opts, hub, stub, scene, cameras, service, gcs, time.monotonic())
