@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import os
 import re
+import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -31,10 +32,20 @@ from typing import TypeVar
 import numpy as np
 import pytest
 
+from payload_app.config import load_config
 from payload_app.service.install import SYSTEMD_DIR, InstallPlan
-from tests.system.nspawn import Bind, Container, UnitState, tiny_boot_error, unavailable_reason
+from tests.system.nspawn import (
+    SHOW_PROPERTIES,
+    Bind,
+    Container,
+    UnitState,
+    container_init_pid,
+    nspawn_command,
+    tiny_boot_error,
+    unavailable_reason,
+)
 
-pytestmark = [pytest.mark.system, pytest.mark.slow]
+system_test = [pytest.mark.system, pytest.mark.slow]
 
 REPO = Path(__file__).resolve().parents[2]
 UNIT = "payload@systest.service"
@@ -46,8 +57,9 @@ INIT_ARGS = ("systemd.mask=systemd-networkd-wait-online.service",)
 ``After=network-online.target`` for its full 120 s timeout before the service even starts."""
 
 BOOT_TIMEOUT_S = 90.0
-READY_TIMEOUT_S = 240.0
-"""Torch import, model build and a first inference on a loaded 2-core CPU, two services at once."""
+READY_TIMEOUT_S = 200.0
+"""Torch import, model build and a first inference on a loaded 2-core CPU, two services at once
+(the unit's own TimeoutStartSec=180 fails a start that takes longer)."""
 STOP_BOUND_S = 30.0
 """TimeoutStopSec of the shipped unit: a clean stop must finish well within it."""
 
@@ -160,12 +172,14 @@ def container(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Container]:
         pytest.skip(f"a systemd-nspawn container cannot boot here: {error}")
     stage = tmp_path_factory.mktemp("nspawn")
     binds = stage_binds(stage)
-    with Container(machine, binds, stage / "console.log", init_args=INIT_ARGS, lifetime_s=600) as box:
+    with Container(machine, binds, stage / "console.log", init_args=INIT_ARGS, lifetime_s=480) as box:
         box.wait_booted(BOOT_TIMEOUT_S)
         box.exec(["systemctl", "start", "--no-block", UNIT, HANG_UNIT])
         yield box
 
 
+@pytest.mark.system
+@pytest.mark.slow
 def test_reaches_active_running_with_status_line(container: Container) -> None:
     state = wait_for(lambda: container.unit_state(UNIT), lambda s: s.running and frames_in_status(s) >= 1,
                      READY_TIMEOUT_S, f"{UNIT} active (running) with frames in its status line")
@@ -175,6 +189,8 @@ def test_reaches_active_running_with_status_line(container: Container) -> None:
     assert "payload ready: detection" in container.journal(UNIT)
 
 
+@pytest.mark.system
+@pytest.mark.slow
 def test_watchdog_kills_a_hung_service_and_systemd_restarts_it(container: Container) -> None:
     state = wait_for(lambda: container.unit_state(HANG_UNIT), lambda s: s.n_restarts >= 1,
                      READY_TIMEOUT_S, f"{HANG_UNIT} restarted")
@@ -185,6 +201,8 @@ def test_watchdog_kills_a_hung_service_and_systemd_restarts_it(container: Contai
     assert state.n_restarts >= 1
 
 
+@pytest.mark.system
+@pytest.mark.slow
 def test_systemctl_stop_ends_it_cleanly(container: Container) -> None:
     wait_for(lambda: container.unit_state(UNIT), lambda s: s.running, READY_TIMEOUT_S, f"{UNIT} running")
     t0 = time.monotonic()
@@ -195,3 +213,84 @@ def test_systemctl_stop_ends_it_cleanly(container: Container) -> None:
     assert (state.active_state, state.result, state.exec_main_status) == ("inactive", "success", 0), journal[-3000:]
     assert "payload stopped cleanly" in journal, journal[-3000:]
     assert elapsed_s < STOP_BOUND_S, f"stop took {elapsed_s:.1f} s"
+
+
+# ---- the helpers themselves (fast, no container) ------------------------------------------------
+SHOW_SAMPLE = """ActiveState=active
+SubState=running
+NRestarts=2
+StatusText=detection off | frames 12 (0 degraded, 0 dropped) | detector - | tracks 0 | timesync unsynced | link down
+Result=success
+ExecMainStatus=0
+"""
+
+
+def test_unit_state_parses_systemctl_show() -> None:
+    state = UnitState.parse(SHOW_SAMPLE)
+    assert state.running and state.n_restarts == 2 and state.result == "success"
+    assert frames_in_status(state) == 12
+    assert frames_in_status(UnitState.parse(SHOW_SAMPLE.replace("frames 12 (", "loading ("))) == -1
+
+
+def test_unit_state_names_missing_properties() -> None:
+    with pytest.raises(ValueError, match=r"lacks \['NRestarts'\]"):
+        UnitState.parse(SHOW_SAMPLE.replace("NRestarts=2\n", ""))
+    assert len(SHOW_PROPERTIES) == len(SHOW_SAMPLE.splitlines())
+
+
+def test_nspawn_command_isolates_the_container(tmp_path: Path) -> None:
+    cmd = nspawn_command("m1", [Bind(tmp_path, Path("/srv/x")), Bind(tmp_path, Path("/run/y"), read_only=False)],
+                         INIT_ARGS, 60)
+    assert cmd[:3] == ["timeout", "--kill-after=10", "60"]
+    for flag in ("--directory=/", "--volatile=yes", "--private-network", "--register=no", "--keep-unit"):
+        assert flag in cmd
+    assert f"--bind-ro={tmp_path}:/srv/x" in cmd and f"--bind={tmp_path}:/run/y" in cmd
+    assert cmd[cmd.index("--boot") + 1:] == list(INIT_ARGS)
+
+
+def test_no_container_init_below_a_plain_process() -> None:
+    with subprocess.Popen(["sleep", "30"]) as proc:
+        try:
+            assert container_init_pid(proc.pid) is None
+        finally:
+            proc.kill()
+
+
+def test_staged_files_are_the_installed_units_plus_test_dropins(tmp_path: Path) -> None:
+    binds = {bind.container: bind.host for bind in stage_binds(tmp_path)}
+    unit = binds[Path("/etc/systemd/system/payload@.service")].read_text()
+    assert f"{sys.prefix}/bin/payload-app run --config /etc/payload/%i.toml" in unit
+    assert Path("/etc/systemd/system/payload.target") not in binds
+    dropin = binds[Path("/etc/systemd/system/payload@.service.d/python-under-root.conf")].read_text()
+    assert f"BindReadOnlyPaths={sys.base_prefix}" in dropin and PYTHON_PREFIX_PLACEHOLDER not in dropin
+    assert "WatchdogSec=5" in binds[Path(f"/etc/systemd/system/{HANG_UNIT}.d/fast-watchdog.conf")].read_text()
+    frames = sorted((binds[REPLAY_IN_CONTAINER] / "images").glob("frame_*.npy"))
+    assert len(frames) == 4
+    arr = np.load(frames[0])
+    assert arr.shape == (301, 391, 5) and arr.dtype == np.uint8
+    assert all(path.stat().st_mode & 0o004 for path in tmp_path.rglob("*"))  # readable by the payload user
+    assert binds[REPO] == REPO
+
+
+@pytest.mark.parametrize(("profile", "hang_after_s"), [(PROFILE, None), (HANG_PROFILE, 2.0)])
+def test_profiles_are_valid_with_the_units_environment(tmp_path: Path, profile: str,
+                                                       hang_after_s: float | None) -> None:
+    path = tmp_path / "p.toml"
+    path.write_text(profile.format(replay_dir=REPLAY_IN_CONTAINER))
+    environ = {"PAYLOAD_SERVICE__STATE_DIR": "/var/lib/payload/p", "PAYLOAD_SERVICE__PROFILE": "p"}
+    cfg = load_config(path, environ=environ)
+    assert (cfg.sensors.source, cfg.sensors.replay_loop, cfg.detector.untrained_preset) == ("replay", True, "test_tiny")
+    assert cfg.service.state_dir == Path("/var/lib/payload/p") and cfg.service.inject_hang_after_s == hang_after_s
+
+
+def test_missing_nspawn_is_reported_with_its_package(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("PATH", str(tmp_path))  # an empty PATH: no systemd-nspawn, no nsenter
+    assert unavailable_reason() == "systemd-nspawn is not installed (apt-get install -y systemd-container)"
+
+
+def test_a_failed_boot_returns_nspawns_error() -> None:
+    reason = unavailable_reason()
+    if reason is not None:
+        pytest.skip(reason)
+    error = tiny_boot_error("not a valid machine name!")
+    assert error is not None and error.startswith("systemd-nspawn exited 1:") and "machine name" in error, error
