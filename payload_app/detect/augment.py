@@ -101,6 +101,45 @@ class ScaleJitter:
 
 
 @dataclass(frozen=True)
+class RandomCrop:
+    """A random ``size_hw`` window at the native scale (objects keep their pixel size).
+
+    Training on crops costs a fraction of full frames per step while the detector still sees
+    vehicles at the size it will meet in flight; evaluation and inference use whole frames.
+    Boxes are clipped to the window; those keeping less than ``min_visible`` of their area (or a
+    side under ``min_box_side_px``) are dropped. Frames smaller than the window pass unchanged.
+    """
+
+    size_hw: tuple[int, int]
+    min_visible: float = 0.5
+    min_box_side_px: float = 2.0
+
+    def __post_init__(self) -> None:
+        if len(self.size_hw) != 2 or min(self.size_hw) < 32:
+            raise ValueError(f"crop size {self.size_hw}; need (H, W) with both >= 32 px")
+
+    def __call__(
+        self, image: torch.Tensor, boxes: torch.Tensor, labels: torch.Tensor, rng: np.random.Generator
+    ) -> Sample:
+        h, w = int(image.shape[-2]), int(image.shape[-1])
+        ch, cw = min(self.size_hw[0], h), min(self.size_hw[1], w)
+        top, left = int(rng.integers(0, h - ch + 1)), int(rng.integers(0, w - cw + 1))
+        shifted = boxes.reshape(-1, 4) - torch.tensor([left, top, left, top], dtype=boxes.dtype)
+        keep = self._visible_fraction(shifted, (ch, cw)) >= self.min_visible
+        out_boxes, out_labels = _clip_and_filter(shifted[keep], labels[keep], (ch, cw), self.min_box_side_px)
+        return image[..., top:top + ch, left:left + cw], out_boxes, out_labels
+
+    @staticmethod
+    def _visible_fraction(boxes: torch.Tensor, hw: tuple[int, int]) -> torch.Tensor:
+        h, w = hw
+        x0, y0 = boxes[:, 0].clamp(0, w), boxes[:, 1].clamp(0, h)
+        x1, y1 = boxes[:, 2].clamp(0, w), boxes[:, 3].clamp(0, h)
+        inside = (x1 - x0).clamp(min=0) * (y1 - y0).clamp(min=0)
+        full = ((boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])).clamp(min=1e-6)
+        return inside / full
+
+
+@dataclass(frozen=True)
 class RgbPhotometric:
     """Brightness/contrast/saturation/hue jitter on the RGB channels only (0-2).
 
@@ -184,6 +223,8 @@ class AugmentConfig:
     scale_high: float = 1.1
     photometric_p: float = 0.8
     modality_dropout_p: float = 0.1
+    crop_hw: tuple[int, int] | None = None
+    """Train on random native-scale crops of this size (None: whole frames)."""
 
 
 def build_transform(
@@ -204,6 +245,8 @@ def build_transform(
         steps.append(Resize(tuple(input_size_hw)))  # type: ignore[arg-type]
     aug = augment or AugmentConfig()
     if train and aug.enabled:
+        if aug.crop_hw is not None:
+            steps.append(RandomCrop(tuple(aug.crop_hw)))  # type: ignore[arg-type]
         if aug.scale_low != 1.0 or aug.scale_high != 1.0:
             steps.append(ScaleJitter(aug.scale_low, aug.scale_high))
         if aug.hflip_p > 0:

@@ -83,3 +83,23 @@ def test_bad_parameters_are_rejected() -> None:
         ScaleJitter(1.2, 0.8)
     with pytest.raises(ValueError, match="input size"):
         Resize((8, 8))
+
+
+def test_random_crop_keeps_native_scale_and_drops_mostly_cut_boxes() -> None:
+    from payload_app.detect.augment import RandomCrop
+
+    image = torch.arange(5 * 301 * 391, dtype=torch.float32).reshape(5, 301, 391)
+    boxes = torch.tensor([[100.0, 100.0, 120.0, 110.0], [0.0, 0.0, 390.0, 300.0]])
+    labels = torch.tensor([1, 1])
+    crop = RandomCrop((160, 208), min_visible=0.5)
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        out, out_boxes, out_labels = crop(image, boxes, labels, rng)
+        assert out.shape == (5, 160, 208)
+        top, left = int(out[0, 0, 0].item()) // 391, int(out[0, 0, 0].item()) % 391
+        assert torch.equal(out, image[:, top:top + 160, left:left + 208])  # a window, not a resize
+        # The frame-sized box keeps < 50 % of its area in any crop: always dropped.
+        assert len(out_boxes) <= 1 and len(out_labels) == len(out_boxes)
+        if len(out_boxes):
+            w, h = out_boxes[0, 2] - out_boxes[0, 0], out_boxes[0, 3] - out_boxes[0, 1]
+            assert w <= 20 and h <= 10 and w * h >= 0.5 * 200
