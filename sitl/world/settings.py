@@ -39,8 +39,8 @@ class RoadSettings(Settings):
 
 
 class TrafficSettings(Settings):
-    moving: int = Field(220, ge=0, le=2000)
-    parked: int = Field(280, ge=0, le=5000)
+    moving: int = Field(140, ge=0, le=2000)
+    parked: int = Field(400, ge=0, le=5000)
     cruise_speed_m_s: tuple[float, float] = (8.0, 14.0)
     """Range of per-vehicle cruise speeds on two-lane streets (arterials +20 %)."""
     turn_speed_m_s: float = Field(4.5, gt=0)
