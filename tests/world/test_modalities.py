@@ -72,3 +72,15 @@ def test_unknown_time_of_day_is_rejected(nadir_camera: CameraModel) -> None:
     world = World(small_world_settings())
     with pytest.raises(ValueError, match="allowed: day, dusk, night"):
         Renderer(world, nadir_camera).render(static_pose(0, 0, 80), 1.0, "noon", np.random.default_rng(0))
+
+
+def test_thermal_channel_is_the_payload_agc_of_the_y16_counts(frames: dict[str, tuple[RenderedFrame, int]]) -> None:
+    from payload_app.sensors.agc import agc_linear, percentile_limits
+    from payload_app.sensors.settings import AgcSettings
+
+    frame = frames["day"][0]
+    s = AgcSettings()
+    low, high = percentile_limits(frame.thermal_counts, s.low_percentile, s.high_percentile)
+    np.testing.assert_array_equal(frame.thermal, agc_linear(frame.thermal_counts, low, high, s.min_span_counts))
+    kelvin = frame.thermal_counts.astype(float) / 100.0
+    assert 270.0 < float(np.median(kelvin)) < 330.0  # centi-kelvin Y16, plausible scene temperatures
