@@ -10,17 +10,11 @@ problem: ``file: key.path = value: what is allowed``.
 from __future__ import annotations
 
 import os
-import sys
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from pydantic import Field, ValidationError
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # Jetson images still ship Python 3.10
-    import tomli as tomllib
 
 from payload_app.control.settings import ControlSettings
 from payload_app.detect.settings import DetectorSettings
@@ -30,6 +24,7 @@ from payload_app.report.settings import ReportSettings
 from payload_app.sensors.settings import SensorSettings
 from payload_app.service.settings import ServiceSettings
 from payload_app.settings_base import Settings
+from payload_app.tomlcompat import tomllib
 from payload_app.track.settings import TrackerSettings
 
 ENV_PREFIX = "PAYLOAD_"

@@ -18,10 +18,10 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
-import tomllib
 from pydantic import Field, ValidationError, field_validator, model_validator
 
 from payload_app.settings_base import Settings
+from payload_app.tomlcompat import tomllib
 from sitl.world.settings import WorldSettings
 
 GRAVITY_M_S2 = 9.80665

@@ -29,7 +29,6 @@ from __future__ import annotations
 import json
 import logging
 import re
-import sys
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -39,11 +38,7 @@ from typing import Any
 from payload_app.detect.config import DetectorConfig, DetectorConfigError
 from payload_app.detect.evaluate import METRIC_NAMES, evaluate_checkpoint, format_percent
 from payload_app.detect.train import TrainConfig, train
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
+from payload_app.tomlcompat import tomllib
 
 log = logging.getLogger(__name__)
 

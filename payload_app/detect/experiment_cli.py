@@ -14,12 +14,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
-log = logging.getLogger(__name__)
+from payload_app.tomlcompat import tomllib
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
+log = logging.getLogger(__name__)
 
 
 def parse_assignment(text: str) -> tuple[str, Any]:

@@ -5,11 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-import tomllib
 
 from payload_app.control.settings import ControlSettings
 from payload_app.report.settings import ReportSettings
 from payload_app.settings_base import Settings
+from payload_app.tomlcompat import tomllib
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "config" / "payload.example.toml"
 OPTIONAL_UNSET = {"adsb_mirror_url"}  # documented as a commented-out line

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import pytest
@@ -11,12 +10,8 @@ from pydantic import ValidationError
 from payload_app.config import ConfigError, config_from_mapping, load_config
 from payload_app.geo.build import build_camera
 from payload_app.geo.settings import GeoSettings
+from payload_app.tomlcompat import tomllib
 from payload_app.track.settings import TrackerSettings
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 ROOT = Path(__file__).resolve().parents[2]
 

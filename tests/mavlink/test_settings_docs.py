@@ -5,11 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-import tomllib
 
 from payload_app.config import load_config
 from payload_app.mavlink.settings import LinkSettings, TelemetrySettings, TimeSyncSettings
 from payload_app.settings_base import Settings
+from payload_app.tomlcompat import tomllib
 
 CONFIG = Path(__file__).resolve().parents[2] / "config"
 OPTIONAL_UNSET = {"signing_key_file", "tlog_file"}  # documented as commented-out lines

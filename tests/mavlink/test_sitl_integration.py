@@ -10,7 +10,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-import tomllib
 from scipy.spatial.transform import Rotation
 
 from payload_app.mavlink.health import AutopilotState
@@ -18,6 +17,7 @@ from payload_app.mavlink.link import MavlinkLink
 from payload_app.mavlink.settings import LinkSettings, TelemetrySettings, TimeSyncSettings
 from payload_app.mavlink.telemetry import TelemetryHistory, TelemetryUnavailable
 from payload_app.mavlink.timesync import TimeSync
+from payload_app.tomlcompat import tomllib
 from tests.mavlink.peers import wait_for
 
 stub_module = pytest.importorskip("sitl.autopilot.stub")

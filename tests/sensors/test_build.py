@@ -68,7 +68,7 @@ def test_bad_sensor_settings() -> None:
 
 
 def test_example_config_documents_every_sensor_key_with_its_default() -> None:
-    import tomllib
+    from payload_app.tomlcompat import tomllib
 
     text = (REPO / "config/payload.example.toml").read_text()
     documented = tomllib.loads(text)["sensors"]
