@@ -15,7 +15,10 @@ Checked from the host through the container's own systemctl/journalctl:
 2. ``payload@hang`` (``service.inject_hang_after_s``) is killed by the watchdog and restarted;
 3. ``systemctl stop payload@systest`` ends it cleanly within TimeoutStopSec.
 
-Needs root and systemd-nspawn (``apt-get install -y systemd-container``); skipped otherwise.
+These three are marked ``system`` and ``slow`` and share one container (about a minute). They
+need root and systemd-nspawn (``apt-get install -y systemd-container``) and are skipped, with
+the reason, where those are missing or a bare container cannot boot. The helpers and staged
+files are checked by fast tests at the end of this file.
 """
 
 from __future__ import annotations
@@ -44,8 +47,6 @@ from tests.system.nspawn import (
     tiny_boot_error,
     unavailable_reason,
 )
-
-system_test = [pytest.mark.system, pytest.mark.slow]
 
 REPO = Path(__file__).resolve().parents[2]
 UNIT = "payload@systest.service"
