@@ -20,30 +20,33 @@ from sitl.world.world import World
 log = logging.getLogger(__name__)
 
 
-def _synth(args: argparse.Namespace) -> int:
-    trajectory = None
-    if args.scenario is not None:
-        from sitl.autopilot.trajectory import Trajectory
-        from sitl.scenario import ScenarioError, load_scenario
+def _camera_settings(config: Path | None) -> GeoSettings:
+    """The ``[geo]`` camera of a payload profile (raises ConfigError), or the defaults."""
+    return GeoSettings() if config is None else load_config(config).geo
 
-        try:
-            scenario = load_scenario(args.scenario)
-        except ScenarioError as exc:
-            log.error("%s", exc)
-            return 2
-        settings = scenario.world.model_copy(update={"seed": args.seed})
-        origin = GeoOrigin(scenario.origin.lat_deg, scenario.origin.lon_deg, scenario.origin.alt_amsl_m)
-        world = World(settings, origin)
-        trajectory = Trajectory(scenario, seed=args.seed)
-    else:
-        world = World(WorldSettings(seed=args.seed))
-    geo = GeoSettings()
-    if args.config is not None:
-        try:
-            geo = load_config(args.config).geo
-        except ConfigError as exc:
-            log.error("%s", exc)
-            return 2
+
+def _world_and_trajectory(scenario_path: Path | None, seed: int) -> tuple[World, object | None]:
+    """The scenario's world at its origin and its true trajectory, or the default world (raises ScenarioError)."""
+    if scenario_path is None:
+        return World(WorldSettings(seed=seed)), None
+    from sitl.autopilot.trajectory import Trajectory
+    from sitl.scenario import load_scenario
+
+    scenario = load_scenario(scenario_path)
+    origin = GeoOrigin(scenario.origin.lat_deg, scenario.origin.lon_deg, scenario.origin.alt_amsl_m)
+    world = World(scenario.world.model_copy(update={"seed": seed}), origin)
+    return world, Trajectory(scenario, seed=seed)
+
+
+def _synth(args: argparse.Namespace) -> int:
+    from sitl.scenario import ScenarioError
+
+    try:
+        geo = _camera_settings(args.config)  # fail fast, before the world is built
+        world, trajectory = _world_and_trajectory(args.scenario, args.seed)
+    except (ConfigError, ScenarioError) as exc:
+        log.error("%s", exc)
+        return 2
     renderer = Renderer(world, build_camera(geo))
     try:
         summary = write_dataset(

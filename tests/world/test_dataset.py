@@ -118,12 +118,21 @@ def test_preview_mosaic_and_cli(dataset: Path, tmp_path: Path) -> None:
         preview_mosaic(tmp_path)
 
 
+def test_cli_synth_rejects_bad_files_before_rendering(tmp_path: Path) -> None:
+    assert cli_main(["dataset", "synth", "--out", str(tmp_path / "a"), "--frames", "2",
+                     "--config", str(tmp_path / "missing.toml")]) == 2
+    assert cli_main(["dataset", "synth", "--out", str(tmp_path / "b"), "--frames", "2",
+                     "--scenario", str(tmp_path / "missing.toml")]) == 2
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
 @pytest.mark.slow
 def test_cli_synth_with_demo_scenario(tmp_path: Path) -> None:
     scenario = Path(__file__).resolve().parents[2] / "config" / "scenarios" / "demo.toml"
     out = tmp_path / "demo"
+    profile = Path(__file__).resolve().parents[2] / "config" / "sitl.toml"
     rc = cli_main(["dataset", "synth", "--out", str(out), "--frames", "4", "--seed", "2", "--scenario", str(scenario),
-                   "--seq-len", "2", "--no-progress"])
+                   "--config", str(profile), "--seq-len", "2", "--no-progress", "--workers", "1"])
     assert rc == 0
     frames = json.loads((out / "manifest.json").read_text())["frames"]
     assert len(frames) == 4
