@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
 from pathlib import Path
 
 from payload_app.config import ConfigError, load_config
@@ -100,8 +99,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--config", type=Path, default=None,
                    help="payload profile whose [geo] camera renders the frames (default: GeoSettings defaults)")
     s.add_argument("--seq-len", type=_positive, default=20, help="frames per sequence (split unit)")
-    s.add_argument("--workers", type=_positive, default=min(2, os.cpu_count() or 1),
-                   help="render processes (default: 2 where there are 2 cores; output is the same)")
+    s.add_argument("--workers", type=_positive, default=1,
+                   help="render processes (same output for any number; 2 pays off only on idle cores)")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.set_defaults(handler=_synth)
 
