@@ -21,6 +21,7 @@ TARGETS: dict[str, str] = {
     "track": "payload_app.track.bench:run",
     "sensors": "payload_app.sensors.bench:run",
     "pipeline": "payload_app.service.bench:run",
+    "world": "sitl.world.bench:run",
 }
 
 DEFAULT_OUT_DIR = Path("benchmarks/results")

@@ -124,15 +124,17 @@ def run_mission(args: argparse.Namespace) -> int:
     opts = MissionOptions(out_dir=args.out, duration_s=args.duration, scenario_path=args.scenario,
                           config_path=args.config, hub_port=args.port, seed=args.seed)
     try:
-        metrics = asyncio.run(fly(opts))
+        result = asyncio.run(fly(opts))
     except (ConfigError, ValueError) as exc:
         print(f"sitl run: {exc}", file=sys.stderr)
         return 2
     except (OSError, RuntimeError) as exc:  # e.g. no detector checkpoint, port in use
         print(f"sitl run: cannot fly: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 1
-    print_summary(metrics, args.out)
-    return 0
+    print_summary(result.metrics, args.out)
+    for error in result.errors:
+        print(f"sitl run: {error}", file=sys.stderr)
+    return 1 if result.errors else 0
 
 
 def add_run_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]

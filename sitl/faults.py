@@ -5,9 +5,9 @@
   seconds (an unplugged sensor), after which it works again.
 * :class:`GarbageFlooder` sends bounded bursts of random bytes, truncated MAVLink 2 packets and
   packets with a corrupted CRC to a UDP port on the loopback interface only, at a given rate.
-* :func:`fly_with_faults` flies the mission of :mod:`sitl.mission` the way :func:`sitl.mission.fly`
-  does (same parts, same outputs) but hands the running parts to a fault script and samples the
-  payload's health (:class:`HealthSample`) while it flies.
+* :func:`fly_with_faults` flies :func:`sitl.mission.fly` with killable cameras, hands the
+  running parts to a fault script and samples the payload's health (:class:`HealthSample`)
+  while it flies.
 
 Time base: local ``time.monotonic_ns()`` throughout; ``t_s`` of a sample is seconds since the
 service started running.
@@ -18,14 +18,13 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import ipaddress
-import json
 import logging
 import socket
 import sqlite3
 import threading
 import time
 from collections.abc import Callable, Coroutine
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -34,24 +33,9 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from payload_app.mavlink.health import AutopilotEvent
-from payload_app.report.gcs import GroundTool
 from payload_app.sensors.camera import Camera, CameraError, RawFrame
-from payload_app.service.supervisor import PayloadService, build_pipeline
 from payload_app.types import Modality
-from sitl.autopilot.stub import AutopilotStub
-from sitl.hub import UdpHub
-from sitl.mission import (
-    MissionOptions,
-    TruthRecordingScene,
-    build_scene,
-    payload_config,
-    summarize,
-    switch_detection_on,
-    write_detections_geojson,
-    write_truth_geojson,
-)
-from sitl.scenario import load_scenario
-from sitl.world.live import synthetic_cameras
+from sitl.mission import MissionOptions, MissionParts, fly
 
 log = logging.getLogger(__name__)
 
@@ -271,22 +255,21 @@ class HealthSample:
 
 
 @dataclass
-class MissionHandles:
-    """The running parts of a mission, for a fault script (see :func:`fly_with_faults`)."""
+class MissionHandles(MissionParts):
+    """The running parts of a mission plus the health samples and autopilot events seen so far."""
 
-    opts: MissionOptions
-    hub: UdpHub
-    stub: AutopilotStub
-    scene: TruthRecordingScene
-    cameras: tuple[FailingCamera, ...]
-    service: PayloadService
-    gcs: GroundTool
-    t_run_mono_s: float = 0.0
     samples: list[HealthSample] = field(default_factory=list)
     autopilot_events: list[AutopilotEvent] = field(default_factory=list)
 
+    @classmethod
+    def of(cls, parts: MissionParts) -> MissionHandles:
+        return cls(**{f.name: getattr(parts, f.name) for f in fields(MissionParts)})
+
     def camera(self, modality: Modality) -> FailingCamera:
-        return next(c for c in self.cameras if c.modality == modality)
+        cam = next(c for c in self.cameras if c.modality == modality)
+        if not isinstance(cam, FailingCamera):
+            raise TypeError(f"the {modality.name} camera is not a FailingCamera (fly with fly_with_faults)")
+        return cam
 
     @property
     def session_dir(self) -> Path:
@@ -346,53 +329,32 @@ async def _sample_every(handles: MissionHandles, every_s: float) -> None:
 
 async def fly_with_faults(opts: MissionOptions, script: FaultScript | None = None, *,
                           sample_every_s: float = 0.5) -> FaultRun:
-    """Fly like :func:`sitl.mission.fly` with every camera behind a :class:`FailingCamera`.
+    """:func:`sitl.mission.fly` with every camera behind a :class:`FailingCamera`.
 
     Once the service runs, ``script(handles)`` is started (it injects faults at chosen times)
     and a :class:`HealthSample` is taken every ``sample_every_s``. The mission lasts
     ``opts.duration_s`` from the start of ``service.run``; the outputs are those of ``fly``.
     """
-    opts.out_dir.mkdir(parents=True, exist_ok=True)
-    scenario = load_scenario(opts.scenario_path)
-    cfg = payload_config(opts)
-    errors: list[str] = []
-    async with UdpHub(port=opts.hub_port) as hub:
-        stub = AutopilotStub(scenario, url=f"udpout:127.0.0.1:{opts.hub_port}", seed=opts.seed,
-                             truth_path=opts.out_dir / "autopilot_truth.jsonl").start()
+    box: dict[str, MissionHandles] = {}
+    script_done = asyncio.Event()
+
+    async def beside_the_mission(parts: MissionParts) -> None:
+        handles = box["handles"] = MissionHandles.of(parts)
+        parts.service.link.on_autopilot_state(handles.autopilot_events.append)
+        sampler = asyncio.create_task(_sample_every(handles, sample_every_s))
         try:
-            scene = build_scene(scenario, cfg, stub, opts.seed)
-            cameras = tuple(FailingCamera(c) for c in synthetic_cameras(scene))
-            service = build_pipeline(cfg, cameras=cameras, config_path=opts.config_path)
-            async with GroundTool(f"udpout:127.0.0.1:{opts.hub_port}") as gcs, service:
-                handles = MissionHandles(opts, hub, stub, scene, cameras, service, gcs, time.monotonic())
-                service.link.on_autopilot_state(handles.autopilot_events.append)
-                helpers = [asyncio.create_task(switch_detection_on(gcs, service)),
-                           asyncio.create_task(_sample_every(handles, sample_every_s))]
-                scripted = asyncio.create_task(script(handles)) if script is not None else None
-                try:
-                    await service.run(opts.duration_s)
-                except Exception as exc:  # reported to the caller, who asserts the service stayed up
-                    errors.append(f"service.run: {type(exc).__name__}: {exc}")
-                finally:
-                    for task in helpers:
-                        task.cancel()
-                    if scripted is not None and not scripted.done():
-                        errors.append("fault script still running when the mission ended")
-                        scripted.cancel()
-                    ended = await asyncio.gather(*helpers, *([scripted] if scripted else []), return_exceptions=True)
-                    if scripted is not None and isinstance(ended[-1], Exception):
-                        errors.append(f"fault script: {type(ended[-1]).__name__}: {ended[-1]}")
-                await asyncio.sleep(0.5)  # the last reports in flight
-            gcs.write_geojson(opts.out_dir / "reports.geojson")
-            stats, source = service.pipeline.stats, service.frames.health()
+            if script is not None:
+                await script(handles)
+            script_done.set()
+            await sampler
         finally:
-            stub.stop()
-    write_truth_geojson(scene.truth_frames, opts.out_dir / "truth.geojson")
-    session_db = service.store.db_path
-    write_detections_geojson(session_db, opts.out_dir / "detections.geojson")
-    metrics = summarize(opts, gcs, stats.latencies_ms or [], source.sets, source.dropped_sets, session_db)
-    (opts.out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-    return FaultRun(metrics, handles, session_db, "; ".join(errors) or None)
+            sampler.cancel()
+
+    result = await fly(opts, wrap_camera=FailingCamera, script=beside_the_mission)
+    errors = list(result.errors)
+    if script is not None and not script_done.is_set() and not errors:
+        errors.append("fault script still running when the mission ended")
+    return FaultRun(result.metrics, box["handles"], result.session_db, "; ".join(errors) or None)
 
 
 def short_mission_options(out_dir: Path, hub_port: int, duration_s: float, *, seed: int = 0,

@@ -25,7 +25,7 @@ import logging
 import os
 import sqlite3
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Coroutine
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -37,6 +37,7 @@ from payload_app.geo.frames import GeoOrigin
 from payload_app.geo.geolocate import build_camera
 from payload_app.mavlink.dialect import load_dialect
 from payload_app.report.gcs import GroundTool
+from payload_app.sensors.camera import Camera
 from payload_app.service.supervisor import PayloadService, build_pipeline
 from payload_app.track.evaluate import evaluate_run_dir
 from sitl.autopilot.stub import AutopilotStub
@@ -150,27 +151,74 @@ async def _progress(service: PayloadService, gcs: GroundTool, every_s: float, t0
               f"{tracks} vehicles", flush=True)
 
 
-async def fly(opts: MissionOptions) -> dict[str, Any]:
-    """Fly the mission and write every output; returns the metrics (also in metrics.json)."""
+@dataclass
+class MissionParts:
+    """The running parts of a mission, handed to a :data:`MissionScript` while it flies."""
+
+    opts: MissionOptions
+    hub: UdpHub
+    stub: AutopilotStub
+    scene: TruthRecordingScene
+    cameras: tuple[Camera, ...]
+    service: PayloadService
+    gcs: GroundTool
+    t_run_mono_s: float = 0.0
+    """``time.monotonic()`` when the service started running (the mission clock's zero)."""
+
+
+MissionScript = Callable[[MissionParts], Coroutine[Any, Any, None]]
+"""Runs beside the mission (fault injection, sampling); cancelled when the mission ends."""
+
+
+@dataclass(frozen=True)
+class MissionResult:
+    metrics: dict[str, Any]
+    parts: MissionParts
+    session_db: Path
+    errors: tuple[str, ...]
+    """Exceptions of ``service.run`` or of the script (empty: none)."""
+
+
+async def fly(
+    opts: MissionOptions, *, wrap_camera: Callable[[Camera], Camera] | None = None,
+    script: MissionScript | None = None,
+) -> MissionResult:
+    """Fly the mission and write every output (metrics also in ``metrics.json``).
+
+    ``wrap_camera`` wraps each synthetic camera (e.g. a camera that can be killed);
+    ``script(parts)`` starts once the payload runs and is cancelled when the mission ends.
+    """
     opts.out_dir.mkdir(parents=True, exist_ok=True)
     scenario = load_scenario(opts.scenario_path)
     cfg = payload_config(opts)
     t0 = time.monotonic()
-    async with UdpHub(port=opts.hub_port):
+    errors: list[str] = []
+    async with UdpHub(port=opts.hub_port) as hub:
         stub = AutopilotStub(scenario, url=f"udpout:127.0.0.1:{opts.hub_port}", seed=opts.seed,
                              truth_path=opts.out_dir / "autopilot_truth.jsonl").start()
         try:
             scene = build_scene(scenario, cfg, stub, opts.seed)
-            service = build_pipeline(cfg, cameras=synthetic_cameras(scene), config_path=opts.config_path)
+            cameras: tuple[Camera, ...] = tuple(synthetic_cameras(scene))
+            if wrap_camera is not None:
+                cameras = tuple(wrap_camera(c) for c in cameras)
+            service = build_pipeline(cfg, cameras=cameras, config_path=opts.config_path)
             async with GroundTool(f"udpout:127.0.0.1:{opts.hub_port}") as gcs, service:
                 print(f"payload ready after {time.monotonic() - t0:.1f} s; flying {opts.duration_s:.0f} s", flush=True)
-                progress = asyncio.create_task(_progress(service, gcs, opts.progress_every_s, t0))
-                switched = asyncio.create_task(switch_detection_on(gcs, service))
+                parts = MissionParts(opts, hub, stub, scene, cameras, service, gcs, time.monotonic())
+                helpers = [asyncio.create_task(_progress(service, gcs, opts.progress_every_s, t0)),
+                           asyncio.create_task(switch_detection_on(gcs, service))]
+                if script is not None:
+                    helpers.append(asyncio.create_task(script(parts)))
                 try:
                     await service.run(opts.duration_s)
+                except Exception as exc:  # reported with the result: the caller decides
+                    errors.append(f"service.run: {type(exc).__name__}: {exc}")
                 finally:
-                    progress.cancel()
-                    switched.cancel()
+                    for task in helpers:
+                        task.cancel()
+                    ended = await asyncio.gather(*helpers, return_exceptions=True)
+                    errors += [f"script: {type(e).__name__}: {e}" for e in ended[2:]
+                               if isinstance(e, Exception) and not isinstance(e, asyncio.CancelledError)]
                 await asyncio.sleep(0.5)  # the last reports in flight
             gcs.write_geojson(opts.out_dir / "reports.geojson")
             stats = service.pipeline.stats
@@ -178,11 +226,11 @@ async def fly(opts: MissionOptions) -> dict[str, Any]:
         finally:
             stub.stop()
     write_truth_geojson(scene.truth_frames, opts.out_dir / "truth.geojson")
-    session_db = next(iter(sorted((opts.out_dir / "state" / "sessions").glob("*/record.sqlite"))))
+    session_db = service.store.db_path
     write_detections_geojson(session_db, opts.out_dir / "detections.geojson")
     metrics = summarize(opts, gcs, stats.latencies_ms or [], source.sets, source.dropped_sets, session_db)
     (opts.out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-    return metrics
+    return MissionResult(metrics, parts, session_db, tuple(errors))
 
 
 def write_truth_geojson(frames: list[TruthFrame], path: Path) -> None:
