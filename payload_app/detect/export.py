@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from scipy.optimize import linear_sum_assignment
 from torch import Tensor, nn
 
 from payload_app.detect.checkpoint import load_checkpoint
@@ -166,6 +167,23 @@ def load_exported(path: str | Path, *, threads: int | None = None) -> Runner:
     return run_ts
 
 
+def _matched_diffs(
+    boxes: np.ndarray, scores: np.ndarray, other_boxes: np.ndarray, other_scores: np.ndarray
+) -> tuple[float, float]:
+    """Max abs box and score differences after pairing the two detection sets one to one.
+
+    Detections with (nearly) tied scores may come out in a different order from the two
+    engines, so pairs are matched by the smallest box-plus-score distance
+    (:func:`scipy.optimize.linear_sum_assignment`) rather than by index.
+    """
+    if not len(boxes) or not len(other_boxes):
+        return 0.0, 0.0
+    box_cost = np.abs(boxes[:, None, :] - other_boxes[None, :, :]).max(axis=2)
+    score_cost = np.abs(scores[:, None] - other_scores[None, :])
+    rows, cols = linear_sum_assignment(box_cost + 1e3 * score_cost)
+    return float(box_cost[rows, cols].max()), float(score_cost[rows, cols].max())
+
+
 def check_parity(model: TriModalFasterRCNN, exported: str | Path, images: Sequence[Tensor]) -> ParityReport:
     """Run eager ``model`` and the exported file on ``images`` ((5, H, W) floats) and compare."""
     run = load_exported(exported)
@@ -183,10 +201,8 @@ def check_parity(model: TriModalFasterRCNN, exported: str | Path, images: Sequen
         t2 = time.perf_counter()
         t_eager, t_exp = t_eager + t1 - t0, t_exp + t2 - t1
         n_eager, n_exp = n_eager + len(boxes), n_exp + len(e_boxes)
-        k = min(len(boxes), len(e_boxes))
-        if k:
-            box_diff = max(box_diff, float(np.abs(boxes[:k].numpy() - e_boxes[:k]).max()))
-            score_diff = max(score_diff, float(np.abs(scores[:k].numpy() - e_scores[:k]).max()))
+        b, s = _matched_diffs(boxes.numpy(), scores.numpy(), e_boxes, e_scores)
+        box_diff, score_diff = max(box_diff, b), max(score_diff, s)
     count = max(1, len(images))
     return ParityReport(len(images), n_eager, n_exp, box_diff, score_diff, t_eager / count, t_exp / count)
 
