@@ -1,6 +1,7 @@
 """``payload-app sitl ...``: run the SITL pieces on their own.
 
-``sitl hub`` serves the UDP hub; ``sitl autopilot`` flies a scenario with the autopilot stub.
+``sitl hub`` serves the UDP hub; ``sitl autopilot`` flies a scenario with the autopilot stub;
+``sitl run`` flies the whole mission (:mod:`sitl.mission`).
 Each sub-subcommand is one ``add_*_parser`` function listed in :data:`SUBCOMMANDS`; adding one
 (e.g. ``sitl run``) is a new function and a new entry.
 """
@@ -159,7 +160,7 @@ SUBCOMMANDS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (  # typ
 
 def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Add ``sitl`` with its sub-subcommands to the ``payload-app`` parser."""
-    parser = subparsers.add_parser("sitl", help="software in the loop: UDP hub, autopilot stub")
+    parser = subparsers.add_parser("sitl", help="software in the loop: UDP hub, autopilot stub, the whole mission")
     sitl_sub = parser.add_subparsers(dest="sitl_command", metavar="SITL_COMMAND")
     for add in SUBCOMMANDS:
         add(sitl_sub)

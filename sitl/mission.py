@@ -13,7 +13,8 @@ Parts, all real and talking over UDP on 127.0.0.1 through the hub:
 Outputs in ``out_dir``: ``truth.geojson`` (one Point per visible vehicle per frame time),
 ``reports.geojson`` (every report as received), ``detections.geojson`` (single geolocated
 detections), ``state/sessions/*/record.sqlite`` (the flight record), ``map.png`` (truth vs
-reported tracks), ``metrics.json`` and ``metrics_track.json`` (the summary's numbers).
+reported tracks), ``track_eval.png`` (truth vs reports, error histograms), ``metrics.json`` and
+``metrics_track.json`` (the summary's numbers).
 """
 
 from __future__ import annotations
@@ -221,6 +222,7 @@ async def fly(
                                if isinstance(e, Exception) and not isinstance(e, asyncio.CancelledError)]
                 await asyncio.sleep(0.5)  # the last reports in flight
             gcs.write_geojson(opts.out_dir / "reports.geojson")
+            gcs.write_map(opts.out_dir / "map.png")
             stats = service.pipeline.stats
             source = service.frames.health()
         finally:
