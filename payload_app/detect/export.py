@@ -185,13 +185,20 @@ def _matched_diffs(
 
 
 def check_parity(model: TriModalFasterRCNN, exported: str | Path, images: Sequence[Tensor]) -> ParityReport:
-    """Run eager ``model`` and the exported file on ``images`` ((5, H, W) floats) and compare."""
+    """Run eager ``model`` and the exported file on ``images`` ((5, H, W) floats) and compare.
+
+    Both run once untimed first; the reported seconds per image are the mean of the rest.
+    """
     run = load_exported(exported)
     wrapper = ExportWrapper(model.float().cpu().eval())
     keep = torch.ones(5)
     n_eager = n_exp = 0
     box_diff = score_diff = 0.0
     t_eager = t_exp = 0.0
+    if images:  # warm-up (first-call allocations), untimed
+        with torch.inference_mode():
+            wrapper(images[0], keep)
+        run(images[0].numpy().astype(np.float32), keep.numpy())
     for image in images:
         t0 = time.perf_counter()
         with torch.inference_mode():
