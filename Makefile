@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: demo test test-all lint bench install clean
+.PHONY: demo test test-fast lint system-deps bench install clean
 
 $(STAMP): pyproject.toml requirements-nodeps.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -21,11 +21,20 @@ lint: $(STAMP)
 	$(BIN)/ruff check payload_app sitl tests
 	$(BIN)/mypy
 
-test: lint
+# The whole suite (about 4-6 min on 2 cores); test-fast leaves out the slow end-to-end runs.
+test: lint system-deps
+	$(BIN)/python -m pytest -n 2 $(PYTEST_ARGS)
+
+test-fast: lint
 	$(BIN)/python -m pytest -n 2 -m "not slow" $(PYTEST_ARGS)
 
-test-all: lint
-	$(BIN)/python -m pytest -n 2 $(PYTEST_ARGS)
+# The systemd system test boots the unit under systemd-nspawn (Debian: systemd-container).
+# Installed when we are root on a Debian-like machine; elsewhere that test skips with the reason.
+system-deps:
+	@command -v systemd-nspawn >/dev/null 2>&1 || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1 \
+	  && (apt-get install -y -qq systemd-container >/dev/null 2>&1 || \
+	      { apt-get update -qq >/dev/null 2>&1 && apt-get install -y -qq systemd-container >/dev/null 2>&1; }) \
+	  || echo "note: systemd-nspawn unavailable; the systemd system test will be skipped"; }
 
 bench: $(STAMP)
 	for t in mavlink track sensors detector pipeline; do $(BIN)/payload-app bench $$t || exit 1; done
