@@ -13,9 +13,11 @@ from payload_app.settings_base import Settings
 class DetectorSettings(Settings):
     """How the payload runs its detector (see :class:`payload_app.detect.runtime.DetectorRuntime`).
 
-    The proposal defaults (500 before NMS, 100 after) make MiT-B0 about 2x faster on a 2-core CPU
-    than the training-time 1000/1000 (measured in ``payload-app bench detector``); a frame of the
-    common plane holds a few dozen vehicles at most, far fewer than 100 proposals.
+    The proposal defaults (500 before NMS, 100 after) make MiT-B0 1.7x faster than the
+    training-time 1000/1000 (``payload-app bench detector`` on 2 shared cores: 0.40 s vs 0.68 s
+    per frame; single-threaded CPU time 0.38 s vs 0.67 s), mostly in the RoI head; a frame of
+    the common plane holds a few dozen vehicles at most. Check the accuracy of a trained
+    checkpoint at these budgets with ``payload-app detector proposals``.
     """
 
     checkpoint: Path | None = None
@@ -24,7 +26,9 @@ class DetectorSettings(Settings):
     """Build this preset with random weights when no checkpoint is given (smoke tests only)."""
     engine: Literal["torch", "onnxruntime"] = "torch"
     """``torch`` (eager; CPU or CUDA) or ``onnxruntime`` (CPU; the model is exported to ONNX at
-    start-up with these settings' proposal count and threshold baked in)."""
+    start-up with these settings' proposal count and threshold baked in). onnxruntime ran B0 in
+    0.20 s vs 0.40 s on a moderately loaded 2-core machine, but 2x slower than torch under heavy
+    contention; hence torch stays the default."""
     device: str = "auto"
     """``auto`` (CUDA when available), ``cpu``, ``cuda`` or ``cuda:N``."""
     half_precision: bool = True
