@@ -52,7 +52,7 @@ REPO = Path(__file__).resolve().parents[2]
 UNIT = "payload@systest.service"
 HANG_UNIT = "payload@hang.service"
 REPLAY_IN_CONTAINER = Path("/srv/systest/replay")
-PYTHON_PREFIX_PLACEHOLDER = "@PYTHON_PREFIX@"
+CODE_PATHS_PLACEHOLDER = "@CODE_PATHS@"
 INIT_ARGS = ("systemd.mask=systemd-networkd-wait-online.service",)
 """With ``--private-network`` the container has only ``lo``, so wait-online would hold the unit's
 ``After=network-online.target`` for its full 120 s timeout before the service even starts."""
@@ -139,7 +139,7 @@ def stage_binds(stage: Path) -> list[Bind]:
     dropins = {
         Path("/etc/systemd/system/payload@.service.d/python-under-root.conf"):
             (SYSTEMD_DIR / "testing/python-under-root.conf").read_text().replace(
-                PYTHON_PREFIX_PLACEHOLDER, sys.base_prefix),
+                CODE_PATHS_PLACEHOLDER, " ".join(str(p) for p in code_paths())),
         Path(f"/etc/systemd/system/{HANG_UNIT}.d/fast-watchdog.conf"):
             (SYSTEMD_DIR / "testing/fast-watchdog.conf").read_text(),
         Path("/etc/payload/systest.toml"): PROFILE.format(replay_dir=REPLAY_IN_CONTAINER),
@@ -154,11 +154,14 @@ def stage_binds(stage: Path) -> list[Bind]:
     write_replay_dataset(stage / "replay")
     binds.append(Bind(stage / "replay", REPLAY_IN_CONTAINER))
     make_world_readable(stage)
-    code_dirs = sorted({REPO, Path(sys.prefix).resolve(), Path(sys.base_prefix).resolve()})
-    for path in code_dirs:  # a venv inside the repository needs no bind of its own
-        if not any(path != other and path.is_relative_to(other) for other in code_dirs):
-            binds.append(Bind(path, path))
+    binds += [Bind(path, path) for path in code_paths()]
     return binds
+
+
+def code_paths() -> list[Path]:
+    """The repository, the venv and the interpreter prefix, without paths nested in another."""
+    dirs = sorted({REPO, Path(sys.prefix).resolve(), Path(sys.base_prefix).resolve()})
+    return [p for p in dirs if not any(p != other and p.is_relative_to(other) for other in dirs)]
 
 
 @pytest.fixture(scope="module")
@@ -263,7 +266,7 @@ def test_staged_files_are_the_installed_units_plus_test_dropins(tmp_path: Path) 
     assert f"{sys.prefix}/bin/payload-app run --config /etc/payload/%i.toml" in unit
     assert Path("/etc/systemd/system/payload.target") not in binds
     dropin = binds[Path("/etc/systemd/system/payload@.service.d/python-under-root.conf")].read_text()
-    assert f"BindReadOnlyPaths={sys.base_prefix}" in dropin and PYTHON_PREFIX_PLACEHOLDER not in dropin
+    assert f"BindReadOnlyPaths={' '.join(map(str, code_paths()))}" in dropin and CODE_PATHS_PLACEHOLDER not in dropin
     assert "WatchdogSec=5" in binds[Path(f"/etc/systemd/system/{HANG_UNIT}.d/fast-watchdog.conf")].read_text()
     frames = sorted((binds[REPLAY_IN_CONTAINER] / "images").glob("frame_*.npy"))
     assert len(frames) == 4
