@@ -72,8 +72,12 @@ def save_checkpoint(
     normalization: NormalizationLike,
     metrics: Mapping[str, float] | None = None,
     extra: Mapping[str, Any] | None = None,
+    half: bool = False,
 ) -> Path:
     """Write ``model``'s weights with its config and normalization to ``path`` (atomically).
+
+    ``half=True`` stores floating-point weights as fp16 (half the file, e.g. for shipping a model
+    in a repository); :func:`load_checkpoint` loads them into the fp32 model unchanged in shape.
 
     ``normalization`` is a :class:`Normalization`, ``{"mean": [5], "std": [5]}`` or
     ``(mean5, std5)``; it is also set on the model so the two always agree. ``extra`` must hold
@@ -85,7 +89,7 @@ def save_checkpoint(
         "format": CHECKPOINT_FORMAT,
         "version": CHECKPOINT_VERSION,
         "config": config.to_dict(),
-        "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+        "state_dict": {k: _stored(v, half) for k, v in model.state_dict().items()},
         "normalization": {"mean": list(norm.mean), "std": list(norm.std)},
         "metrics": {str(k): float(v) for k, v in (metrics or {}).items()},
         "extra": dict(extra or {}),
@@ -96,6 +100,18 @@ def save_checkpoint(
     torch.save(payload, tmp)
     tmp.replace(path)
     return path
+
+
+def _stored(tensor: torch.Tensor, half: bool) -> torch.Tensor:
+    tensor = tensor.detach().cpu()
+    return tensor.half() if half and tensor.is_floating_point() else tensor
+
+
+def compact_checkpoint(src: str | Path, dst: str | Path) -> Path:
+    """Rewrite a checkpoint with fp16 weights (same config, normalization, metrics, extra)."""
+    loaded = load_checkpoint(src)
+    return save_checkpoint(dst, loaded.model, loaded.config, normalization=loaded.normalization,
+                           metrics=loaded.metrics, extra=loaded.extra, half=True)
 
 
 def _read(path: Path, map_location: str | torch.device) -> dict[str, Any]:

@@ -1,4 +1,4 @@
-"""Detector commands: ``payload-app detector params|proposals`` and ``payload-app export-model``.
+"""Detector commands: ``payload-app detector params|proposals|compact`` and ``payload-app export-model``.
 
 (``export-model`` is named so it does not clash with the flight-record ``payload-app export``.)
 """
@@ -45,6 +45,18 @@ def _proposals(args: argparse.Namespace) -> int:
     return 0
 
 
+def _compact(args: argparse.Namespace) -> int:
+    from payload_app.detect.checkpoint import CheckpointError, compact_checkpoint
+
+    try:
+        out = compact_checkpoint(args.checkpoint, args.out)
+    except CheckpointError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB, fp16 weights)")
+    return 0
+
+
 def _export(args: argparse.Namespace) -> int:
     from payload_app.detect.checkpoint import CheckpointError
     from payload_app.detect.export import ExportError, describe, export_checkpoint
@@ -73,6 +85,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--data", type=Path, required=True, help="dataset directory (held-out frames)")
     s.add_argument("--budget", action="append", metavar="PRE/POST", help="repeatable (default 1000/1000 ... 300/50)")
     s.set_defaults(handler=_proposals)
+    c = det_sub.add_parser("compact", help="rewrite a checkpoint with fp16 weights (half the size, for shipping)")
+    c.add_argument("--checkpoint", type=Path, required=True)
+    c.add_argument("--out", type=Path, required=True)
+    c.set_defaults(handler=_compact)
 
     e = sub.add_parser("export-model", help="export a detector checkpoint to TorchScript or ONNX (with parity check)")
     e.add_argument("--checkpoint", type=Path, required=True, help="checkpoint written by training")

@@ -81,3 +81,17 @@ def test_weights_not_matching_config(tmp_path: Path) -> None:
     torch.save(payload, path)
     with pytest.raises(CheckpointError, match="weights do not match"):
         load_checkpoint(path)
+
+
+def test_compact_checkpoint_halves_the_file_and_loads_as_fp32(tmp_path: Path) -> None:
+    from payload_app.detect.checkpoint import compact_checkpoint
+
+    src = _saved(tmp_path)
+    dst = compact_checkpoint(src, tmp_path / "det16.pt")
+    assert dst.stat().st_size < 0.6 * src.stat().st_size
+    full, half = load_checkpoint(src), load_checkpoint(dst)
+    assert half.config == full.config and half.metrics == full.metrics and half.extra == full.extra
+    for (name, a), b in zip(full.model.state_dict().items(), half.model.state_dict().values(), strict=True):
+        assert b.dtype == a.dtype, name
+        if a.is_floating_point():
+            assert torch.allclose(a, b, rtol=1e-3, atol=1e-4), name
