@@ -109,13 +109,23 @@ def unix_of_mono_ns(t_mono_ns: int) -> float:
 
 
 def payload_config(opts: MissionOptions) -> PayloadConfig:
-    """The demo profile pointed at this run's hub and output directory."""
+    """The demo profile pointed at this run's hub and output directory.
+
+    Relative paths of the shipped profile (model, calibration) are taken from the repository,
+    so ``sitl run`` works from any directory.
+    """
     environ = {
         **os.environ,
         "PAYLOAD_LINK__URL": f"udpout:127.0.0.1:{opts.hub_port}",
         "PAYLOAD_SERVICE__STATE_DIR": str(opts.out_dir / "state"),
         **opts.config_overrides,
     }
+    cfg = load_config(opts.config_path, environ=environ)
+    repo_paths = {"PAYLOAD_DETECTOR__CHECKPOINT": cfg.detector.checkpoint,
+                  "PAYLOAD_SENSORS__CALIBRATION_FILE": cfg.sensors.calibration_file}
+    for name, value in repo_paths.items():
+        if value is not None and name not in environ and not Path(value).is_absolute() and not Path(value).exists():
+            environ[name] = f'"{REPO_ROOT / value}"'
     return load_config(opts.config_path, environ=environ)
 
 

@@ -7,7 +7,9 @@ Inputs in the run directory (GeoJSON FeatureCollections of Point features, coord
 * ``reports.geojson``: one point per received report, properties ``track_id``, ``t_unix_s``
   (``h_acc_m`` optional). The ground tool's file mixes message types: when features carry
   ``msg_type``, only ``PAYLOAD_TRACK_REPORT`` (every track, with its id) is scored; features
-  without a track id and final ``lost`` reports are skipped;
+  without a track id, final ``lost`` reports and ``coasting`` reports are skipped (truth lists
+  only the vehicles visible in each frame, and a coasting track is a prediction outside the
+  camera footprint: scoring it would count every vehicle that left the view as a false alarm);
 * ``detections.geojson`` (optional): single geolocated detections, property ``t_unix_s``.
 
 Positions are compared in a local north/east frame (pymap3d) about the first truth point.
@@ -69,7 +71,7 @@ class RunData:
 
 
 REPORT_MSG_TYPE = "PAYLOAD_TRACK_REPORT"
-SKIPPED_STATES = ("lost",)
+SKIPPED_STATES = ("lost", "coasting")
 
 
 def _is_scored_report(props: dict[str, Any], msg_type: str) -> bool:
