@@ -14,7 +14,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from pydantic import Field, ValidationError
+from pydantic import Field
 
 from payload_app.control.settings import ControlSettings
 from payload_app.detect.settings import DetectorSettings
@@ -23,7 +23,7 @@ from payload_app.mavlink.settings import LinkSettings, TelemetrySettings, TimeSy
 from payload_app.report.settings import ReportSettings
 from payload_app.sensors.settings import SensorSettings
 from payload_app.service.settings import ServiceSettings
-from payload_app.settings_base import Settings
+from payload_app.settings_base import Settings, SettingsError, read_toml, validate_mapping
 from payload_app.tomlcompat import tomllib
 from payload_app.track.settings import TrackerSettings
 
@@ -45,12 +45,8 @@ class PayloadConfig(Settings):
     report: ReportSettings = Field(default_factory=ReportSettings)
 
 
-class ConfigError(Exception):
+class ConfigError(SettingsError):
     """Invalid configuration; ``problems`` holds one human-readable line per problem."""
-
-    def __init__(self, problems: list[str]) -> None:
-        super().__init__("\n".join(problems))
-        self.problems = problems
 
 
 def _parse_env_value(raw: str) -> Any:
@@ -87,20 +83,8 @@ def _merge(base: dict[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
     return merged
 
 
-def _describe(error: Mapping[str, Any], source: str) -> str:
-    loc = ".".join(str(p) for p in error["loc"]) or "(top level)"
-    if error["type"] == "extra_forbidden":
-        return f"{source}: {loc}: unknown key (value {error['input']!r}); check the spelling"
-    if error["type"] == "missing":
-        return f"{source}: {loc}: required key is missing"
-    return f"{source}: {loc} = {error['input']!r}: {error['msg']}"
-
-
 def config_from_mapping(data: Mapping[str, Any], source: str = "<config>") -> PayloadConfig:
-    try:
-        return PayloadConfig.model_validate(data)
-    except ValidationError as exc:
-        raise ConfigError([_describe(e, source) for e in exc.errors()]) from None
+    return validate_mapping(PayloadConfig, data, source, ConfigError)
 
 
 def load_config(path: str | Path | None, environ: Mapping[str, str] | None = None) -> PayloadConfig:
@@ -109,14 +93,7 @@ def load_config(path: str | Path | None, environ: Mapping[str, str] | None = Non
     source = "<defaults>"
     if path is not None:
         source = str(path)
-        try:
-            data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise ConfigError([f"{source}: file not found"]) from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ConfigError([f"{source}: cannot read: {exc}"]) from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError([f"{source}: not valid TOML: {exc}"]) from None
+        data = read_toml(path, ConfigError)
     overrides = env_overrides(os.environ if environ is None else environ)
     if overrides:
         data = _merge(data, overrides)

@@ -18,10 +18,9 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import Field, ValidationError, field_validator, model_validator
+from pydantic import Field, field_validator, model_validator
 
-from payload_app.settings_base import Settings
-from payload_app.tomlcompat import tomllib
+from payload_app.settings_base import Settings, SettingsError, read_toml, validate_mapping
 from sitl.world.settings import WorldSettings
 
 GRAVITY_M_S2 = 9.80665
@@ -184,40 +183,15 @@ class Scenario(Settings):
     world: WorldSettings = Field(default_factory=WorldSettings)
 
 
-class ScenarioError(ValueError):
+class ScenarioError(SettingsError):
     """Invalid scenario; ``problems`` holds one ``file: key = value: reason`` line per problem."""
-
-    def __init__(self, problems: list[str]) -> None:
-        super().__init__("\n".join(problems))
-        self.problems = problems
-
-
-def _describe(error: Mapping[str, Any], source: str) -> str:
-    loc = ".".join(str(p) for p in error["loc"]) or "(top level)"
-    if error["type"] == "extra_forbidden":
-        return f"{source}: {loc}: unknown key (value {error['input']!r}); check the spelling"
-    if error["type"] == "missing":
-        return f"{source}: {loc}: required key is missing"
-    return f"{source}: {loc} = {error['input']!r}: {error['msg']}"
 
 
 def scenario_from_mapping(data: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
     """Validate an already parsed scenario (e.g. a dict built by a test)."""
-    try:
-        return Scenario.model_validate(data)
-    except ValidationError as exc:
-        raise ScenarioError([_describe(e, source) for e in exc.errors()]) from None
+    return validate_mapping(Scenario, data, source, ScenarioError)
 
 
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario TOML file; raises :class:`ScenarioError` naming file and key."""
-    source = str(path)
-    try:
-        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ScenarioError([f"{source}: scenario file not found"]) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError([f"{source}: cannot read: {exc}"]) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError([f"{source}: not valid TOML: {exc}"]) from None
-    return scenario_from_mapping(data, source)
+    return scenario_from_mapping(read_toml(path, ScenarioError, what="scenario file"), str(path))
