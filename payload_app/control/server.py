@@ -20,7 +20,6 @@ escapes into the link.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 import time
 from collections.abc import Callable
@@ -29,6 +28,7 @@ from pathlib import Path
 from types import ModuleType, TracebackType
 from typing import Any
 
+from payload_app.aio import cancel_and_wait
 from payload_app.control.camera_protocol import CameraComponent
 from payload_app.control.capture_state import CaptureState
 from payload_app.control.commands import (
@@ -161,11 +161,8 @@ class ControlServer:
         deadline = self._clock() + drain_s
         while self._task is not None and self.outbox.pending and self._clock() < deadline:
             await asyncio.sleep(0.05)
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
-            self._task = None
+        await cancel_and_wait(self._task)
+        self._task = None
 
     def announce(self, text: str, severity: int = SEVERITY_INFO) -> None:
         """Queue a STATUSTEXT from the supervisor (rate-limited to <= 1 Hz, none lost)."""

@@ -8,10 +8,11 @@ from 0 for the whole session. Repeated starts replace the running schedule.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import math
 import time
 from collections.abc import Callable
+
+from payload_app.aio import cancel_and_wait
 
 TriggerCallback = Callable[[int, int], None]
 
@@ -44,10 +45,7 @@ class TimedCapture:
 
     async def aclose(self) -> None:
         task, self._task = self._task, None
-        if task is not None:
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
+        await cancel_and_wait(task)
 
     async def _run(self, interval_s: float, count: int) -> None:
         next_s = time.monotonic()

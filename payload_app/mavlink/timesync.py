@@ -15,7 +15,6 @@ from the local clock through the time sync.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 import statistics
 import time
@@ -25,6 +24,7 @@ from dataclasses import dataclass
 from types import TracebackType
 from typing import TYPE_CHECKING, Any, Literal
 
+from payload_app.aio import cancel_and_wait
 from payload_app.mavlink.health import AutopilotEvent, AutopilotState
 from payload_app.mavlink.settings import TimeSyncSettings
 from payload_app.mavlink.timesync_filter import OffsetFilter, SampleOutcome
@@ -100,11 +100,8 @@ class TimeSync:
     async def __aexit__(
         self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
-            self._task = None
+        await cancel_and_wait(self._task)
+        self._task = None
         for unsubscribe in self._unsubscribe:
             unsubscribe()
         self._unsubscribe = []

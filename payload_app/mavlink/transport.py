@@ -16,6 +16,7 @@ import threading
 from collections.abc import Callable
 from typing import Any, Protocol
 
+from payload_app.aio import cancel_and_wait
 from payload_app.mavlink.urls import LinkUrl
 
 _log = logging.getLogger(__name__)
@@ -156,11 +157,8 @@ class TcpTransport:
         return True
 
     async def close(self) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
-            self._task = None
+        await cancel_and_wait(self._task)
+        self._task = None
         if self._writer is not None:
             self._writer.close()
             self._writer = None

@@ -20,6 +20,7 @@ from pathlib import Path
 from types import ModuleType, TracebackType
 from typing import Any, TextIO
 
+from payload_app.aio import cancel_and_wait
 from payload_app.mavlink.dialect import load_dialect
 from payload_app.mavlink.parser import PacketParser
 from payload_app.mavlink.transport import make_transport
@@ -63,11 +64,8 @@ class GroundTool:
         self._task = asyncio.get_running_loop().create_task(self._heartbeat_loop(), name="gcs-heartbeat")
 
     async def close(self) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
-            self._task = None
+        await cancel_and_wait(self._task)
+        self._task = None
         await self._transport.close()
 
     async def _heartbeat_loop(self) -> None:

@@ -27,6 +27,7 @@ from collections.abc import Callable, Sequence
 from types import ModuleType, TracebackType
 from typing import Any, Protocol
 
+from payload_app.aio import cancel_and_wait
 from payload_app.control.protocols import MessageLink
 from payload_app.report import encoders as enc
 from payload_app.report.budget import TokenBucket, TrackScheduler
@@ -249,11 +250,8 @@ class ReportSink:
     async def __aexit__(
         self, et: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None
     ) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
-            self._task = None
+        await cancel_and_wait(self._task)
+        self._task = None
 
     async def _tick_loop(self) -> None:
         while True:

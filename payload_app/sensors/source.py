@@ -29,6 +29,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from types import TracebackType
 
+from payload_app.aio import cancel_and_wait
 from payload_app.sensors.assemble import Assembler
 from payload_app.sensors.camera import Camera, RawFrame
 from payload_app.sensors.capture import CameraHealth, CaptureThread
@@ -121,10 +122,7 @@ class FrameSource:
     async def __aexit__(
         self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
+        await cancel_and_wait(self._task)
         await asyncio.gather(*(asyncio.to_thread(t.stop) for t in self._threads))
         if self._recorder is not None:
             await asyncio.to_thread(self._recorder.close)
