@@ -267,16 +267,13 @@ def build_pipeline(cfg: PayloadConfig, *, cameras: Sequence[Camera] | None = Non
     return PayloadService(cfg, cameras=cameras, config_path=config_path)
 
 
-def synthetic_cameras(cfg: PayloadConfig) -> list[Camera]:
-    """The SITL world's cameras for ``sensors.source = "synthetic"`` (imported lazily)."""
-    from sitl.live_payload import cameras_for_service
-
-    return cameras_for_service(cfg)
-
-
 async def serve(cfg: PayloadConfig, *, config_path: Path | None = None, duration_s: float | None = None) -> int:
-    cameras = synthetic_cameras(cfg) if cfg.sensors.source == "synthetic" else None
-    service = build_pipeline(cfg, cameras=cameras, config_path=config_path)
+    if cfg.sensors.source == "synthetic":
+        # The synthetic world renders on the autopilot stub's true clock and trajectory, which
+        # only `sitl run` (one process with the stub) has.
+        raise ValueError("sensors.source = 'synthetic' runs inside 'payload-app sitl run'; for a standalone "
+                         "service use source = 'opencv' (cameras) or 'replay' (a recorded session or dataset)")
+    service = build_pipeline(cfg, config_path=config_path)
     loop = asyncio.get_running_loop()
     loop.add_signal_handler(signal.SIGTERM, service.request_stop)
     loop.add_signal_handler(signal.SIGINT, service.request_stop)

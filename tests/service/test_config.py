@@ -96,3 +96,9 @@ def test_service_refuses_to_start_on_invalid_config(tmp_path: Path) -> None:
     assert result.returncode == 2
     assert "tracker.confirm_hits = 0" in result.stderr
     assert "refusing to start" in result.stderr
+
+
+def test_standalone_service_explains_that_synthetic_cameras_need_sitl_run() -> None:
+    result = _cli("run", "--config", str(REPO / "config" / "sitl.toml"), "--duration", "1")
+    assert result.returncode == 1
+    assert "sensors.source = 'synthetic' runs inside 'payload-app sitl run'" in result.stderr
