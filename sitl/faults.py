@@ -359,15 +359,14 @@ async def fly_with_faults(opts: MissionOptions, script: FaultScript | None = Non
 
 def short_mission_options(out_dir: Path, hub_port: int, duration_s: float, *, seed: int = 0,
                           **overrides: str) -> MissionOptions:
-    """:class:`MissionOptions` for a short CPU run with an untrained ``test_tiny`` detector.
+    """:class:`MissionOptions` for a short CPU run with the shipped SITL detector.
 
-    An untrained detector scores near 0.5, so the confidence floor is lowered (the best 5
-    boxes of a frame are kept) and one hit confirms a track: the plumbing carries reports, their
-    positions are meaningless. A dead
-    camera is retried at least once a second. ``overrides`` add ``PAYLOAD_SECTION__KEY`` values.
+    The confidence floor is lowered (at most the best 5 boxes of a frame are kept) and one hit
+    confirms a track, so reports flow within seconds; the tests check the plumbing and the
+    degradation, not accuracy. A dead camera is retried at least once a second.
+    ``overrides`` add ``PAYLOAD_SECTION__KEY`` values.
     """
     config = {
-        "PAYLOAD_DETECTOR__UNTRAINED_PRESET": "test_tiny",
         "PAYLOAD_CONTROL__MIN_CONFIDENCE": "0.3",
         "PAYLOAD_DETECTOR__MAX_DETECTIONS": "5",
         "PAYLOAD_CONTROL__TRACK_CONFIRM_HITS": "1",

@@ -1,8 +1,8 @@
 """The whole SITL mission end to end: hub, autopilot stub, synthetic cameras, payload service, ground tool.
 
 Real parts over real UDP on 127.0.0.1 (:func:`sitl.faults.fly_with_faults`, composed like
-:func:`sitl.mission.fly`). The detector is the untrained ``test_tiny`` preset, so positions
-are checked for plumbing (inside the area the camera can see), not for accuracy.
+:func:`sitl.mission.fly`) with the shipped SITL detector. Positions are checked for plumbing
+(inside the area the camera can see) and, where a report meets a true vehicle, for accuracy.
 """
 
 from __future__ import annotations
@@ -23,8 +23,10 @@ FOOTPRINT_RADIUS_M = 300.0
 """A measured position lies this close to the flown path: at 100 m AGL the camera (60 deg FOV,
 20 deg ahead of nadir, banking up to ~25 deg) sees ground within ~200 m of the vehicle."""
 COAST_RADIUS_M = FOOTPRINT_RADIUS_M + 15.0 * 45.0
-"""A coasting track is extrapolated for up to ``tracker.coast_timeout_s`` (15 s); two random
-boxes of an untrained detector can give it a car-like speed (up to ~45 m/s allowed here)."""
+"""A coasting track is extrapolated for up to ``tracker.coast_timeout_s`` (15 s); two false
+boxes can give it a car-like speed (up to ~45 m/s allowed here)."""
+MATCHED_CEP50_M = 3.0
+"""Reports that meet a true vehicle (within the scorer's 10 m gate) have a median error below this."""
 
 
 def _feature_collection(path: Path) -> list[dict]:
@@ -83,6 +85,8 @@ def test_short_mission_reports_reach_the_ground_tool_and_outputs_parse(tmp_path:
     assert metrics["frame_sets"] >= 10
     assert metrics["trigger_to_report_latency_ms"]["median"] > 0
     assert "tracking" in metrics
+    matched = metrics["tracking"]["reports"]
+    assert matched["n"] >= 5 and matched["cep50_m"] < MATCHED_CEP50_M, matched
 
     # the session DB: every table filled, the manifest closed with the row counts
     session = run.session_db.parent

@@ -1,8 +1,8 @@
 """The payload service end to end over real UDP: hub, autopilot stub, service, ground client.
 
 Real parts throughout: the UDP hub and the pymavlink autopilot stub from ``sitl/``, the service
-built by ``build_pipeline`` (link, time sync, telemetry, control, reports, flight record, an
-untrained ``test_tiny`` detector), generated-frame cameras, a pymavlink ground client, and a
+built by ``build_pipeline`` (link, time sync, telemetry, control, reports, flight record, the
+shipped SITL detector), generated-frame cameras, a pymavlink ground client, and a
 notify socket standing in for systemd.
 """
 
@@ -44,7 +44,6 @@ def _service(port: int, state_dir: Path, **env: str):
     environ = {
         "PAYLOAD_LINK__URL": f"udpout:127.0.0.1:{port}",
         "PAYLOAD_SERVICE__STATE_DIR": str(state_dir),
-        "PAYLOAD_DETECTOR__UNTRAINED_PRESET": "test_tiny",
         "PAYLOAD_SENSORS__TRIGGER__RATE_HZ": "5",
         **env,
     }
@@ -89,7 +88,7 @@ def test_service_heartbeats_switches_detection_records_and_stops(
     notify.setblocking(False)
     gcs = GroundClient(hub_port)
 
-    async def scenario() -> list[bytes]:
+    async def scenario() -> tuple[list[bytes], int]:
         t_start = time.monotonic()
         service = _service(hub_port, tmp_path / "state")
         async with service:
@@ -114,9 +113,9 @@ def test_service_heartbeats_switches_detection_records_and_stops(
             except BlockingIOError:
                 break
         assert all(t - t_start < 10 for t in gcs.heartbeats.values()), gcs.heartbeats
-        return messages
+        return messages, service.pipeline.stats.detected
 
-    messages = asyncio.run(scenario())
+    messages, detected = asyncio.run(scenario())
     notify.close()
     gcs.poll()
     assert set(gcs.heartbeats) == {191, 100, 101, 102}
@@ -128,5 +127,4 @@ def test_service_heartbeats_switches_detection_records_and_stops(
     assert len(sessions) == 1
     db = sqlite3.connect(sessions[0] / "record.sqlite")
     frames = db.execute("select count(*) from frame_sets").fetchone()[0]
-    detections = db.execute("select count(*) from detections").fetchone()[0]
-    assert frames >= 3 and detections > 0
+    assert frames >= 3 and detected >= 3  # every frame set recorded; the detector ran once switched on
