@@ -4,13 +4,16 @@ Parts, all real and talking over UDP on 127.0.0.1 through the hub:
 
 * the UDP hub (:class:`sitl.hub.UdpHub`) ground tools also connect to;
 * the autopilot stub flying the scenario (:class:`sitl.autopilot.stub.AutopilotStub`);
-* the synthetic tri-modal cameras rendering the world along the stub's TRUE trajectory
-  (:mod:`sitl.world.live`), each render's visible vehicles kept as truth;
+* the synthetic tri-modal cameras rendering the world along the stub's TRUE trajectory through
+  the TRUE camera and exposure time (:mod:`sitl.world.live`, :mod:`sitl.world.true_camera`),
+  each render's complete truth kept (:mod:`sitl.run_truth`);
 * the payload service exactly as ``payload-app run`` builds it (:func:`build_pipeline`);
 * the ground tool (:class:`payload_app.report.gcs.GroundTool`), which switches detection on with
   MAV_CMD_USER_1 as a pilot would and records every report it decodes.
 
-Outputs in ``out_dir``: ``truth.geojson`` (one Point per visible vehicle per frame time),
+Outputs in ``out_dir``: ``truth.geojson`` (every vehicle within the camera footprint + 100 m per
+frame time, with ``visible``; see :mod:`sitl.run_truth`), ``terrain.tif`` (the world's DEM, which
+the payload is pointed at), ``truth_errors.json`` (the error budget as realised),
 ``reports.geojson`` (every report as received), ``detections.geojson`` (single geolocated
 detections), ``state/sessions/*/record.sqlite`` (the flight record), ``map.png`` (truth vs
 reported tracks), ``track_eval.png`` (truth vs reports, error histograms), ``metrics.json`` and
@@ -43,15 +46,17 @@ from payload_app.service.supervisor import PayloadService, build_pipeline
 from payload_app.track.evaluate import evaluate_run_dir
 from sitl.autopilot.stub import AutopilotStub
 from sitl.hub import UdpHub
+from sitl.run_truth import TruthRecordingScene, truth_errors, write_truth_errors, write_truth_geojson
 from sitl.scenario import Scenario, load_scenario
-from sitl.world.live import SyntheticScene, synthetic_cameras
-from sitl.world.renderer import RenderedFrame, Renderer
+from sitl.world.dem import write_dem
+from sitl.world.live import synthetic_cameras
+from sitl.world.renderer import Renderer
 from sitl.world.world import World
 
 log = logging.getLogger(__name__)
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_SCENARIO = REPO_ROOT / "config" / "scenarios" / "demo.toml"
+DEFAULT_SCENARIO = REPO_ROOT / "config" / "scenarios" / "field.toml"
 DEFAULT_CONFIG = REPO_ROOT / "config" / "sitl.toml"
 MAV_CMD_USER_1 = 31010
 SUPERVISOR_COMPONENT = 191
@@ -70,37 +75,9 @@ class MissionOptions:
     progress_every_s: float = 5.0
     config_overrides: dict[str, str] = field(default_factory=dict)
     """Extra ``PAYLOAD_SECTION__KEY`` overrides (tests, benchmarks)."""
-
-
-@dataclass(frozen=True)
-class TruthFrame:
-    """The vehicles visible in one rendered frame, at the frame's exposure instant."""
-
-    t_unix_s: float
-    vehicles: tuple[tuple[int, float, float, float], ...]
-    """(vehicle_id, lat_deg, lon_deg, alt_amsl_m) of every labelled (visible) vehicle."""
-
-
-class TruthRecordingScene(SyntheticScene):
-    """A :class:`SyntheticScene` that keeps the truth of every frame it renders."""
-
-    def __init__(self, *args: Any, unix_of_mono_ns: Callable[[int], float], **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        self._unix_of_mono_ns = unix_of_mono_ns
-        self.truth_frames: list[TruthFrame] = []
-
-    def frame_for(self, t_trigger_mono_ns: int) -> RenderedFrame:
-        renders = self.renders
-        frame = super().frame_for(t_trigger_mono_ns)
-        if self.renders != renders:  # a new render, not a cached one
-            exposure_ns = int(t_trigger_mono_ns) + round(self.settings.latency_ms * 1e6)
-            visible = tuple(
-                (b.vehicle_id, b.truth.lat_deg, b.truth.lon_deg, b.truth.alt_amsl_m)
-                for b in frame.truth if b.labelled
-            )
-            with self._lock:
-                self.truth_frames.append(TruthFrame(self._unix_of_mono_ns(exposure_ns), visible))
-        return frame
+    payload_terrain: bool = True
+    """Point the payload at the world's exported DEM (``geo.terrain_file``); False: it assumes
+    flat ground (unless its profile names a terrain source)."""
 
 
 def unix_of_mono_ns(t_mono_ns: int) -> float:
@@ -108,13 +85,16 @@ def unix_of_mono_ns(t_mono_ns: int) -> float:
     return time.time() + (t_mono_ns - time.monotonic_ns()) / 1e9
 
 
-def payload_config(opts: MissionOptions) -> PayloadConfig:
-    """The demo profile pointed at this run's hub and output directory.
+def payload_config(opts: MissionOptions, terrain_file: Path | None = None) -> PayloadConfig:
+    """The demo profile pointed at this run's hub and output directory (and at ``terrain_file``,
+    the world's DEM, unless the environment or ``config_overrides`` name another terrain).
 
     Relative paths of the shipped profile (model, calibration) are taken from the repository,
     so ``sitl run`` works from any directory.
     """
+    terrain = {"PAYLOAD_GEO__TERRAIN_FILE": f'"{terrain_file}"'} if terrain_file is not None else {}
     environ = {
+        **terrain,
         **os.environ,
         "PAYLOAD_LINK__URL": f"udpout:127.0.0.1:{opts.hub_port}",
         "PAYLOAD_SERVICE__STATE_DIR": str(opts.out_dir / "state"),
@@ -129,13 +109,18 @@ def payload_config(opts: MissionOptions) -> PayloadConfig:
     return load_config(opts.config_path, environ=environ)
 
 
-def build_scene(scenario: Scenario, cfg: PayloadConfig, stub: AutopilotStub, seed: int) -> TruthRecordingScene:
-    """The world of the scenario rendered through the payload's nominal camera model."""
+def scenario_world(scenario: Scenario) -> World:
     o = scenario.origin
-    world = World(scenario.world, origin=GeoOrigin(o.lat_deg, o.lon_deg, o.alt_amsl_m))
-    renderer = Renderer(world, build_camera(cfg.geo))
+    return World(scenario.world, origin=GeoOrigin(o.lat_deg, o.lon_deg, o.alt_amsl_m))
+
+
+def build_scene(scenario: Scenario, cfg: PayloadConfig, stub: AutopilotStub, seed: int,
+                world: World | None = None) -> TruthRecordingScene:
+    """The world of the scenario rendered through the TRUE camera: the payload's nominal camera
+    model with the scenario's camera errors (misalignment, focal length, principal point, latency)."""
+    renderer = Renderer(world or scenario_world(scenario), build_camera(cfg.geo))
     return TruthRecordingScene(renderer, stub.trajectory, stub.sim_time_from_mono_ns, seed=seed,
-                               unix_of_mono_ns=unix_of_mono_ns)
+                               unix_of_mono_ns=unix_of_mono_ns, errors=scenario.errors)
 
 
 async def switch_detection_on(gcs: GroundTool, service: PayloadService, timeout_s: float = 60.0) -> bool:
@@ -201,14 +186,16 @@ async def fly(
     """
     opts.out_dir.mkdir(parents=True, exist_ok=True)
     scenario = load_scenario(opts.scenario_path)
-    cfg = payload_config(opts)
+    world = scenario_world(scenario)
+    dem = write_dem(world, opts.out_dir / "terrain.tif")
+    cfg = payload_config(opts, dem if opts.payload_terrain else None)
     t0 = time.monotonic()
     errors: list[str] = []
     async with UdpHub(port=opts.hub_port) as hub:
         stub = AutopilotStub(scenario, url=f"udpout:127.0.0.1:{opts.hub_port}", seed=opts.seed,
                              truth_path=opts.out_dir / "autopilot_truth.jsonl").start()
         try:
-            scene = build_scene(scenario, cfg, stub, opts.seed)
+            scene = build_scene(scenario, cfg, stub, opts.seed, world)
             cameras: tuple[Camera, ...] = tuple(synthetic_cameras(scene))
             if wrap_camera is not None:
                 cameras = tuple(wrap_camera(c) for c in cameras)
@@ -235,23 +222,17 @@ async def fly(
             gcs.write_map(opts.out_dir / "map.png")
             stats = service.pipeline.stats
             source = service.frames.health()
+            t_end_sim_s = stub.sim_time_from_mono_ns(time.monotonic_ns())
         finally:
             stub.stop()
     write_truth_geojson(scene.truth_frames, opts.out_dir / "truth.geojson")
+    write_truth_errors(truth_errors(scenario, scene, stub.errors, scene.truth_frames, t_end_sim_s),
+                       opts.out_dir / "truth_errors.json")
     session_db = service.store.db_path
     write_detections_geojson(session_db, opts.out_dir / "detections.geojson")
     metrics = summarize(opts, gcs, stats.latencies_ms or [], source.sets, source.dropped_sets, session_db)
     (opts.out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return MissionResult(metrics, parts, session_db, tuple(errors))
-
-
-def write_truth_geojson(frames: list[TruthFrame], path: Path) -> None:
-    features = [
-        {"type": "Feature", "geometry": {"type": "Point", "coordinates": [lon, lat, alt]},
-         "properties": {"vehicle_id": vid, "t_unix_s": f.t_unix_s}}
-        for f in frames for vid, lat, lon, alt in f.vehicles
-    ]
-    path.write_text(json.dumps({"type": "FeatureCollection", "features": features}) + "\n")
 
 
 def write_detections_geojson(db_path: Path, path: Path) -> None:

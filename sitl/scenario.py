@@ -1,7 +1,8 @@
 """Scenario files: what the simulated vehicle flies, how its autopilot behaves, what goes wrong.
 
 A scenario is a TOML file with the sections ``origin``, ``mission`` (with ``mission.survey``),
-``autopilot`` (with ``autopilot.rates``), ``faults`` and ``world``. Every section is a frozen
+``autopilot`` (with ``autopilot.rates``), ``faults``, ``errors`` (the error budget: how the true
+world differs from what the payload is told) and ``world``. Every section is a frozen
 pydantic model with ``extra="forbid"``; :func:`load_scenario` turns any problem into a
 :class:`ScenarioError` with one line per problem: ``file: key.path = value: what is allowed``.
 
@@ -13,6 +14,7 @@ autopilot stub started).
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Mapping
 from pathlib import Path
@@ -22,6 +24,8 @@ from pydantic import Field, field_validator, model_validator
 
 from payload_app.settings_base import Settings, SettingsError, read_toml, validate_mapping
 from sitl.world.settings import WorldSettings
+
+log = logging.getLogger(__name__)
 
 GRAVITY_M_S2 = 9.80665
 MAX_TURN_BANK_DEG = 35.0
@@ -135,10 +139,12 @@ class AutopilotSettings(Settings):
     truth_rate_hz: float = Field(50.0, gt=0.0, le=400.0)
     """Rate at which the stub records its true state (``stub.truth``)."""
     attitude_noise_deg: float = Field(0.0, ge=0.0, le=20.0)
-    """Gaussian noise (1 sigma, each axis) added to the SENT attitude; the truth stays clean."""
+    """Deprecated: use ``errors.attitude_noise_deg`` (a file setting it is mapped there, with a warning)."""
     altitude_noise_m: float = Field(0.0, ge=0.0, le=100.0)
+    """Deprecated: white noise (1 sigma) on the sent altitudes; ``errors.altitude_bias_m`` is the
+    field-grade model. Still applied, with a warning."""
     position_noise_m: float = Field(0.0, ge=0.0, le=100.0)
-    """Horizontal noise (1 sigma, north and east) on the sent latitude/longitude."""
+    """Deprecated: use ``errors.gps_noise_m`` (mapped there; with ``gps_tau_s`` 0 it stays white noise)."""
     wobble_amplitude_deg: float = Field(0.5, ge=0.0, le=10.0)
     """Peak of the deterministic attitude wobble (part of the TRUE attitude)."""
     wobble_frequency_hz: float = Field(0.4, gt=0.0, le=20.0)
@@ -169,6 +175,63 @@ class FaultSettings(Settings):
     """How long the autopilot is silent while it reboots."""
 
 
+class ErrorSettings(Settings):
+    """The error budget: how the TRUE world differs from what the payload is told (all 0 by default).
+
+    The autopilot stub adds the telemetry errors to what it SENDS (attitude, position, altitude);
+    the renderer and the truth use the TRUE camera (mount misalignment, focal length, principal
+    point), the TRUE exposure time (stamped trigger + latency + jitter) and the TRUE terrain. The
+    payload gets only its calibration, its telemetry and the terrain source its profile names.
+
+    Biases are first-order Gauss-Markov processes, stationary with the given 1 sigma, drawn from
+    the run's seed: ``x(t + dt) = x(t) exp(-dt / tau) + sigma sqrt(1 - exp(-2 dt / tau)) n``. A
+    bias correlation time of 0 makes each bias a constant for the whole flight (drawn once); a GPS
+    correlation time of 0 makes the GPS error white (a fresh draw per message).
+    Angles are degrees, lengths metres, times seconds unless the name says ms.
+    """
+
+    attitude_noise_deg: float = Field(0.0, ge=0.0, le=20.0)
+    """White noise (1 sigma) on each sent Euler angle (roll, pitch, yaw), per message."""
+    attitude_bias_deg: float = Field(0.0, ge=0.0, le=20.0)
+    """Roll and pitch biases of the sent attitude, 1 sigma each, Gauss-Markov over ``bias_tau_s``."""
+    heading_bias_deg: float = Field(0.0, ge=0.0, le=45.0)
+    """Yaw bias of the sent attitude, 1 sigma, Gauss-Markov over ``bias_tau_s``."""
+    bias_tau_s: float = Field(0.0, ge=0.0, le=1.0e6)
+    """Correlation time of the attitude, heading and altitude biases (0: constant)."""
+    gps_noise_m: float = Field(0.0, ge=0.0, le=100.0)
+    """Horizontal position error of the sent latitude/longitude, 1 sigma north and east each."""
+    gps_tau_s: float = Field(0.0, ge=0.0, le=1.0e6)
+    """Correlation time of the GPS error (0: white, a fresh draw per message)."""
+    altitude_bias_m: float = Field(0.0, ge=0.0, le=100.0)
+    """Bias of the sent altitudes (``alt`` and ``relative_alt``), 1 sigma, Gauss-Markov over
+    ``bias_tau_s``; HOME_POSITION stays true."""
+    mount_misalignment_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """[roll, pitch, yaw] of the true camera against its calibrated mount (applied as a boresight
+    rotation after the mount), degrees; exact values, not sigmas."""
+    exposure_latency_ms: float = Field(0.0, ge=0.0, le=1000.0)
+    """The true exposure comes this long after the stamped trigger time."""
+    exposure_jitter_ms: float = Field(0.0, ge=0.0, le=1000.0)
+    """1 sigma Gaussian jitter of that latency, per frame (clipped at 0)."""
+    focal_error: float = Field(0.0, ge=-0.5, le=0.5)
+    """True focal length = calibrated x (1 + focal_error)."""
+    principal_point_error_px: tuple[float, float] = (0.0, 0.0)
+    """[u, v] offset of the true principal point from the calibrated one, pixels."""
+    terrain_relief_m: float = Field(0.0, ge=0.0, le=200.0)
+    """Rolling ground height of the world, peak to peak over the world (0 = flat); 0 at home."""
+
+    @field_validator("mount_misalignment_deg", "principal_point_error_px")
+    @classmethod
+    def _small_and_finite(cls, value: tuple[float, ...]) -> tuple[float, ...]:
+        if not all(math.isfinite(v) and abs(v) <= 20.0 for v in value):
+            raise ValueError(f"{list(value)}: every value must be finite and within +-20")
+        return value
+
+    @property
+    def is_ideal(self) -> bool:
+        """True when the payload is told the exact truth (every error 0)."""
+        return all(not any(v) if isinstance(v, tuple) else v == 0 for v in self.__dict__.values())
+
+
 class Scenario(Settings):
     """One SITL scenario file."""
 
@@ -180,7 +243,38 @@ class Scenario(Settings):
     mission: MissionSettings = Field(default_factory=MissionSettings)
     autopilot: AutopilotSettings = Field(default_factory=AutopilotSettings)
     faults: FaultSettings = Field(default_factory=FaultSettings)
+    errors: ErrorSettings = Field(default_factory=ErrorSettings)
     world: WorldSettings = Field(default_factory=WorldSettings)
+
+    @model_validator(mode="after")
+    def _map_legacy_keys_and_terrain(self) -> Scenario:
+        """Old ``[autopilot]`` noise keys move into ``[errors]``; ``terrain_relief_m`` shapes the world."""
+        ap, err, updates = self.autopilot, self.errors, {}
+        legacy = {"attitude_noise_deg": ("attitude_noise_deg", ap.attitude_noise_deg),
+                  "position_noise_m": ("gps_noise_m", ap.position_noise_m)}
+        for old, (new, value) in legacy.items():
+            if value == 0:
+                continue
+            if getattr(err, new) != 0:
+                raise ValueError(f"autopilot.{old} (deprecated) and errors.{new} are both set; keep errors.{new}")
+            log.warning("scenario key autopilot.%s is deprecated; it is applied as errors.%s = %s", old, new, value)
+            updates[new] = value
+        if ap.altitude_noise_m:
+            log.warning("scenario key autopilot.altitude_noise_m is deprecated (white noise on the sent altitudes, "
+                        "still applied); the field-grade model is errors.altitude_bias_m")
+        if updates:
+            object.__setattr__(self, "errors", err.model_copy(update=updates))
+            object.__setattr__(self, "autopilot", ap.model_copy(
+                update={"attitude_noise_deg": 0.0, "position_noise_m": 0.0}))
+        relief = self.errors.terrain_relief_m
+        if relief > 0:
+            terrain = self.world.terrain
+            if terrain.kind != "flat":
+                raise ValueError(f"errors.terrain_relief_m = {relief} and world.terrain.kind = {terrain.kind!r} "
+                                 "both shape the ground; set only one")
+            object.__setattr__(self, "world", self.world.model_copy(
+                update={"terrain": terrain.model_copy(update={"kind": "grid", "relief_m": relief})}))
+        return self
 
 
 class ScenarioError(SettingsError):

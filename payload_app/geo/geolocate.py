@@ -9,7 +9,9 @@ latched at the first located state (the vehicle's latitude/longitude at the home
 
 Heights: the flat ground is at the home altitude AMSL (``home_alt_amsl_m`` or
 ``alt_amsl_m - alt_rel_home_m``), or at ``ground_alt_amsl_m`` when configured; a terrain source
-(height grid, TERRAIN_REPORT heights) replaces it where it knows the height. A downward range
+(DEM GeoTIFF ``terrain_file``, height grid, TERRAIN_REPORT heights) replaces it where it knows the
+height; where the flat plane is used, ``flat_ground_sigma_m`` (the unknown relief) adds to the
+height error in h_acc and v_acc. A downward range
 sensor cross-checks (or sets) the height above ground. Reported ``alt_amsl_m`` is the ground
 height (AMSL); NED down 0 is the origin's AMSL height (the plane's curvature drop, d^2 / 2R,
 is 8 cm at 1 km and ignored).
@@ -26,6 +28,7 @@ import numpy as np
 
 from payload_app.geo.build import build_camera, error_model
 from payload_app.geo.camera import CameraModel
+from payload_app.geo.dem import DemGrid
 from payload_app.geo.footprint import GroundFootprint, camera_footprint
 from payload_app.geo.frames import GeoOrigin, geodetic_to_ned, ned_to_geodetic, rotation_from_quat
 from payload_app.geo.settings import GeoSettings
@@ -81,7 +84,8 @@ class CameraPose:
 class Geolocator:
     """Locates detections on the ground; one instance per camera, one NED origin per flight.
 
-    ``terrain`` replaces the source configured by ``terrain_grid_file``; TERRAIN_REPORT heights
+    ``terrain`` replaces the source configured by ``terrain_file`` / ``terrain_grid_file`` (a bad
+    file raises ValueError naming it); TERRAIN_REPORT heights
     arrive through :meth:`add_terrain_report`. Thread-compatible, not thread-safe.
     """
 
@@ -101,6 +105,8 @@ class Geolocator:
         sources: list[GroundModel] = []
         if terrain is not None:
             sources.append(terrain)
+        elif settings.terrain_file is not None:
+            sources.append(DemGrid(settings.terrain_file))
         elif settings.terrain_grid_file is not None:
             sources.append(TerrainGrid.from_file(settings.terrain_grid_file))
         self._has_grid = bool(sources)
@@ -223,17 +229,18 @@ class Geolocator:
             raise GeoRejected(GeoRejectReason.ABOVE_HORIZON,
                               f"ray is {depression_deg:.1f} deg below the horizon (< {s.min_depression_deg})")
         cam = p.cam_pos_ned_m
-        slant, plane_down = self._intersect(ray, p, point_height_m)
+        slant, plane_down, known = self._intersect(ray, p, point_height_m)
         point = cam + slant * ray
         pos_ned = np.array([point[0], point[1], plane_down])
+        flat_var = 0.0 if known else s.flat_ground_sigma_m**2
         cov = horizontal_covariance(self.camera, uv, cam, p.r_ned_frd, p.r_ned_optical,
-                                    plane_down - point_height_m, self._errors_with(p), p.vel_ned_m_s,
+                                    plane_down - point_height_m, self._errors_with(p, flat_var), p.vel_ned_m_s,
                                     p.rate_frd_rad_s)
         if not np.all(np.isfinite(cov)):
             raise GeoRejected(GeoRejectReason.ABOVE_HORIZON, "ray too close to the horizon for an error bound")
         lat, lon, _ = ned_to_geodetic(pos_ned, self._origin)
         alt_amsl = self._origin.alt_amsl_m - plane_down
-        v_acc = float(np.sqrt(s.sigma_ground_height_m**2 + p.extra_alt_var_m2))
+        v_acc = float(np.sqrt(s.sigma_ground_height_m**2 + p.extra_alt_var_m2 + flat_var))
         return GeoTarget(
             detection=detection if detection is not None else Detection(_point_box(uv), 1.0),
             t_boot_ms=state.t_boot_ms,
@@ -247,9 +254,10 @@ class Geolocator:
             ground_range_m=float(np.hypot(point[0] - cam[0], point[1] - cam[1])),
         )
 
-    def _intersect(self, ray: np.ndarray, p: CameraPose, point_height_m: float) -> tuple[float, float]:
-        """``(slant_range_m, ground_down_m at the hit)`` of a unit NED ray whose 3-D point lies
-        ``point_height_m`` above the ground; raises :class:`GeoRejected` when there is no sensible hit."""
+    def _intersect(self, ray: np.ndarray, p: CameraPose, point_height_m: float) -> tuple[float, float, bool]:
+        """``(slant_range_m, ground_down_m at the hit, terrain known there)`` of a unit NED ray whose
+        3-D point lies ``point_height_m`` above the ground; raises :class:`GeoRejected` when there is
+        no sensible hit. ``known`` is False where the flat plane stood in for the terrain."""
         s = self.settings
         cam = p.cam_pos_ned_m
         if p.ground_down_m - cam[2] <= 0.0:
@@ -257,6 +265,7 @@ class Geolocator:
                               f"camera is {cam[2] - p.ground_down_m:.1f} m below the ground model")
         slant = (p.ground_down_m - point_height_m - cam[2]) / ray[2]
         plane_down = p.ground_down_m
+        known = False
         if self._uses_terrain():
             def surface(ne: np.ndarray) -> np.ndarray:
                 return self._terrain_down_at(ne, p.ground_down_m) - point_height_m
@@ -266,18 +275,23 @@ class Geolocator:
                 raise GeoRejected(GeoRejectReason.BEYOND_MAX_RANGE,
                                   f"ray meets no terrain within {s.max_range_m:.0f} m")
             slant = hit
-            plane_down = float(surface((cam + hit * ray)[None, :2])[0]) + point_height_m
+            hit_ne = (cam + hit * ray)[None, :2]
+            plane_down = float(surface(hit_ne)[0]) + point_height_m
+            known = bool(np.isfinite(self._terrain_down_at(hit_ne, np.nan)[0]))
         if not np.isfinite(slant) or slant <= 0 or slant > s.max_range_m:
             raise GeoRejected(GeoRejectReason.BEYOND_MAX_RANGE,
                               f"slant range {slant:.0f} m exceeds max_range_m = {s.max_range_m:.0f}")
-        return float(slant), float(plane_down)
+        return float(slant), float(plane_down), known
 
-    def _errors_with(self, pose: CameraPose) -> ErrorModel:
-        if pose.extra_alt_var_m2 <= 0.0:
+    def _errors_with(self, pose: CameraPose, flat_var_m2: float = 0.0) -> ErrorModel:
+        """The error model with the pose's range-sensor mismatch and the unknown relief (m^2) added
+        to the height variance."""
+        extra = pose.extra_alt_var_m2 + flat_var_m2
+        if extra <= 0.0:
             return self.errors
         e = self.errors
         return ErrorModel(e.sigma_pixel_px, e.sigma_roll_deg, e.sigma_pitch_deg, e.sigma_yaw_deg,
-                          float(np.sqrt(e.sigma_altitude_m**2 + pose.extra_alt_var_m2)), e.sigma_timing_ms)
+                          float(np.sqrt(e.sigma_altitude_m**2 + extra)), e.sigma_timing_ms)
 
     def locate_all(
         self, detections: Sequence[Detection], state: VehicleState

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, field_validator, model_validator
 
 from payload_app.settings_base import Settings
 from payload_app.types import FRAME_HEIGHT_PX, FRAME_WIDTH_PX
@@ -74,6 +74,15 @@ class GeoSettings(Settings):
     """Flat ground height (AMSL); None = the home altitude (``alt_amsl_m - alt_rel_home_m``)."""
     terrain_grid_file: Path | None = None
     """``.npz`` with ``lat_deg`` (H,), ``lon_deg`` (W,), ``height_amsl_m`` (H, W); None = flat at home."""
+    terrain_file: Path | None = None
+    """DEM GeoTIFF (first band: heights in metres AMSL, nodata = unknown; any CRS rasterio reads,
+    north-up); the ray is intersected with it. None (and no ``terrain_grid_file``): the flat plane
+    at home (or ``ground_alt_amsl_m``), with ``flat_ground_sigma_m`` in the uncertainty.
+    ``payload-app sitl run`` points this at the world's own ``DIR/terrain.tif``."""
+    flat_ground_sigma_m: float = Field(3.0, ge=0, le=500)
+    """1-sigma height of the true ground against the flat plane where no terrain source knows it
+    (the unknown relief: about a third of its peak-to-peak height). Added to ``sigma_altitude_m``
+    in h_acc and to ``sigma_ground_height_m`` in v_acc whenever the flat plane is used."""
     terrain_report_radius_m: float = Field(60.0, gt=0)
     """TERRAIN_REPORT heights are used within this distance of the reported position."""
     range_sensor: Literal["off", "check", "ground"] = "check"
@@ -82,3 +91,25 @@ class GeoSettings(Settings):
     range_max_tilt_deg: float = Field(20.0, ge=0, le=60)
     """The range sensor is used only while the body down axis is within this angle of vertical."""
     range_tolerance_m: float = Field(3.0, gt=0)
+
+    @field_validator("terrain_file")
+    @classmethod
+    def _terrain_file_is_a_tiff(cls, path: Path | None) -> Path | None:
+        """Cheap check at load time (exit 2 naming the key); the full read happens at start-up."""
+        if path is None:
+            return None
+        from payload_app.geo.dem import looks_like_tiff
+
+        try:
+            ok = looks_like_tiff(path)
+        except OSError as exc:
+            raise ValueError(f"cannot read the DEM file: {exc.strerror or exc}") from None
+        if not ok:
+            raise ValueError("not a GeoTIFF (no TIFF signature)")
+        return path
+
+    @model_validator(mode="after")
+    def _one_terrain_source(self) -> GeoSettings:
+        if self.terrain_file is not None and self.terrain_grid_file is not None:
+            raise ValueError("terrain_file and terrain_grid_file are both set; give one terrain source")
+        return self

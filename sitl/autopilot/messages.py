@@ -1,13 +1,12 @@
-"""MAVLink encoders of the stub: true state (plus measurement noise) -> pymavlink ``*_send``.
+"""MAVLink encoders of the stub: state (errors added by :mod:`sitl.autopilot.errors`) -> pymavlink ``*_send``.
 
 ``mav`` is a pymavlink ``MAVLink`` encoder of the ``common`` dialect; ``t_boot_ms`` is the
-autopilot's boot clock. Noise is added only to what is SENT; the truth stays clean.
+autopilot's boot clock.
 """
 
 from __future__ import annotations
 
 import numpy as np
-import pymap3d
 from scipy.spatial.transform import Rotation
 
 from sitl.autopilot.mavlink_common import mavlink
@@ -23,36 +22,6 @@ CAPABILITIES = (
     | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
 )
-
-
-class MeasurementNoise:
-    """Seeded Gaussian noise on sent attitude (deg, each Euler angle), altitude and position (m)."""
-
-    def __init__(self, settings: AutopilotSettings, origin: OriginSettings, rng: np.random.Generator) -> None:
-        self._att_rad = np.radians(settings.attitude_noise_deg)
-        self._alt_m = settings.altitude_noise_m
-        self._pos_m = settings.position_noise_m
-        self._origin = origin
-        self._rng = rng
-
-    def attitude(self, q_ned_frd: tuple[float, float, float, float]) -> Rotation:
-        rot = Rotation.from_quat(q_ned_frd, scalar_first=True)
-        if self._att_rad == 0:
-            return rot
-        rpy = rot.as_euler("ZYX")[::-1] + self._rng.normal(0.0, self._att_rad, 3)
-        return Rotation.from_euler("ZYX", rpy[::-1])
-
-    def position(self, state: TrueState) -> tuple[float, float, float, float]:
-        """(lat_deg, lon_deg, alt_amsl_m, alt_rel_home_m) as measured."""
-        d_alt = self._rng.normal(0.0, self._alt_m) if self._alt_m > 0 else 0.0
-        if self._pos_m == 0:
-            return state.lat_deg, state.lon_deg, state.alt_amsl_m + d_alt, state.alt_rel_home_m + d_alt
-        dn, de = self._rng.normal(0.0, self._pos_m, 2)
-        n, e, d = state.pos_ned_m
-        lat, lon, _ = pymap3d.ned2geodetic(
-            n + dn, e + de, d, self._origin.lat_deg, self._origin.lon_deg, self._origin.alt_amsl_m
-        )
-        return float(lat), float(lon), state.alt_amsl_m + d_alt, state.alt_rel_home_m + d_alt
 
 
 def _boot_ms(t_boot_ms: float) -> int:

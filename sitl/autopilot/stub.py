@@ -26,10 +26,10 @@ import numpy as np
 
 from sitl.autopilot.boot_clock import BootClock
 from sitl.autopilot.delay_line import DelayLine, check_latency, check_loss
+from sitl.autopilot.errors import TelemetryErrors
 from sitl.autopilot.inbound import InboundHandler
 from sitl.autopilot.mavlink_common import mavlink
 from sitl.autopilot.messages import (
-    MeasurementNoise,
     send_attitude,
     send_attitude_quaternion,
     send_autopilot_version,
@@ -95,7 +95,7 @@ class AutopilotStub:
         self._delay = DelayLine(link_rng, faults.latency_ms, faults.jitter_ms, faults.loss_fraction)
         self._mav = mavlink.MAVLink(self._delay, srcSystem=ap.system_id, srcComponent=ap.component_id)
         self._params = ParamTable(ap.params)
-        self._noise = MeasurementNoise(ap, scenario.origin, noise_rng)
+        self.errors = TelemetryErrors(scenario.errors, ap, scenario.origin, noise_rng)
         self._truth_path = truth_path
         self._truth = TruthLog(None)
         self._truth_period_ns = round(1e9 / ap.truth_rate_hz)
@@ -341,12 +341,12 @@ class AutopilotStub:
             flying = state.armed and state.phase not in GROUND_PHASES
             send_heartbeat(self._mav, ap, state.armed, flying)
         elif msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
-            send_attitude(self._mav, t_boot_ms, self._noise.attitude(state.q_ned_frd), state.rates_frd_rad_s)
+            send_attitude(self._mav, t_boot_ms, self.errors.attitude(state.q_ned_frd, state.t_s), state.rates_frd_rad_s)
         elif msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
-            rot = self._noise.attitude(state.q_ned_frd)
+            rot = self.errors.attitude(state.q_ned_frd, state.t_s)
             send_attitude_quaternion(self._mav, t_boot_ms, rot, state.rates_frd_rad_s)
         elif msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            send_global_position_int(self._mav, t_boot_ms, self._noise.position(state), state)
+            send_global_position_int(self._mav, t_boot_ms, self.errors.position(state, state.t_s), state)
         elif msg_id == mavlink.MAVLINK_MSG_ID_SYSTEM_TIME:
             send_system_time(self._mav, t_boot_ms, time.time_ns() // 1000)
         elif msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION:

@@ -6,8 +6,9 @@ One :class:`SyntheticScene` renders the world once per trigger time (cached) and
 three are exactly aligned and exposed at the same instant. Time: the caller supplies
 ``sim_time_of(t_mono_ns) -> t_s``, the mapping from local ``time.monotonic_ns()`` to the stub's
 sim time; the camera pose at a trigger is ``trajectory.state_at(t_s)`` (position + attitude)
-through the TRUE camera model: the payload's nominal mount plus the configured misalignment.
-The exposure happens ``latency_ms`` after the trigger; frames are stamped with the trigger or the
+through the TRUE camera model (:mod:`sitl.world.true_camera`: the payload's nominal camera with
+the scenario's mount misalignment, focal and principal point errors). The exposure happens the
+true latency (plus jitter) after the trigger; frames are stamped with the trigger or the
 exposure time (:class:`~sitl.world.settings.LiveSettings`). Images are in the common plane
 (301 x 391), so the synthetic source needs identity calibration.
 """
@@ -17,22 +18,21 @@ from __future__ import annotations
 import threading
 from collections import OrderedDict
 from collections.abc import Callable
-from dataclasses import replace
 from typing import Protocol
 
 import numpy as np
 
-from payload_app.geo.camera import CameraModel
 from payload_app.geo.frames import GeoOrigin
 from payload_app.geo.geolocate import build_camera
 from payload_app.geo.settings import GeoSettings
 from payload_app.sensors.camera import CameraError, RawFrame
 from payload_app.types import Modality
 from sitl.autopilot.trajectory import Trajectory, TrueState
-from sitl.scenario import Scenario
+from sitl.scenario import ErrorSettings, Scenario
 from sitl.world.rasterize import CameraPose
 from sitl.world.renderer import RenderedFrame, Renderer
 from sitl.world.settings import LiveSettings
+from sitl.world.true_camera import ExposureLatency, true_camera
 from sitl.world.world import VehicleTruth, World
 
 
@@ -42,30 +42,22 @@ class TrueTrajectory(Protocol):
     def state_at(self, t_s: float) -> TrueState: ...
 
 
-def misaligned(camera: CameraModel, settings: LiveSettings) -> CameraModel:
-    """The true camera: ``camera``'s mount with the misalignment added to its boresight."""
-    m = camera.mount
-    mount = replace(
-        m,
-        boresight_roll_deg=m.boresight_roll_deg + settings.misalignment_roll_deg,
-        boresight_pitch_deg=m.boresight_pitch_deg + settings.misalignment_pitch_deg,
-        boresight_yaw_deg=m.boresight_yaw_deg + settings.misalignment_yaw_deg,
-    )
-    return CameraModel(camera.intrinsics, mount)
-
-
 class SyntheticScene:
     """Renders the world along the true trajectory, once per trigger time, for three cameras.
 
-    ``renderer`` should be built with the payload's nominal camera model; the misalignment of
-    ``settings`` is applied here. ``renders`` counts the renders actually done.
+    ``renderer`` should be built with the payload's nominal camera model; the true camera (the
+    misalignment of ``settings`` and the camera errors of ``errors``) is applied here, and the
+    exposure latency of both. ``renders`` counts the renders actually done.
     """
 
     def __init__(self, renderer: Renderer, trajectory: TrueTrajectory, sim_time_of: Callable[[int], float],
-                 settings: LiveSettings | None = None, time_of_day: str | None = None, seed: int = 0) -> None:
+                 settings: LiveSettings | None = None, time_of_day: str | None = None, seed: int = 0,
+                 errors: ErrorSettings | None = None) -> None:
         self.settings = settings or renderer.world.settings.live
+        self.errors = errors or ErrorSettings()
         self.nominal_camera = renderer.camera
-        self.true_camera = misaligned(renderer.camera, self.settings)
+        self.true_camera = true_camera(renderer.camera, self.errors, self.settings)
+        self.latency = ExposureLatency(self.errors, self.settings, seed)
         self.renderer = renderer.with_camera(self.true_camera)
         self.trajectory = trajectory
         self.sim_time_of = sim_time_of
@@ -87,14 +79,18 @@ class SyntheticScene:
                           tuple(float(x) for x in state.q_ned_frd))  # type: ignore[arg-type]
 
     def exposure_time_s(self, t_trigger_mono_ns: int) -> float:
-        """Sim time of the exposure belonging to a trigger (trigger + latency)."""
-        return float(self.sim_time_of(int(t_trigger_mono_ns))) + self.settings.latency_ms / 1000.0
+        """Sim time of the exposure belonging to a trigger (trigger + true latency)."""
+        return float(self.sim_time_of(int(t_trigger_mono_ns))) + self.latency.latency_ms(t_trigger_mono_ns) / 1000.0
+
+    def exposure_mono_ns(self, t_trigger_mono_ns: int) -> int:
+        """Local monotonic time of the true exposure of a trigger."""
+        return int(t_trigger_mono_ns) + round(self.latency.latency_ms(t_trigger_mono_ns) * 1e6)
 
     def stamp_ns(self, t_trigger_mono_ns: int) -> int:
         """``RawFrame.t_mono_ns`` for a trigger: the trigger time or the true exposure time."""
         if self.settings.stamp == "trigger":
             return int(t_trigger_mono_ns)
-        return int(t_trigger_mono_ns) + round(self.settings.latency_ms * 1e6)
+        return self.exposure_mono_ns(t_trigger_mono_ns)
 
     def frame_for(self, t_trigger_mono_ns: int) -> RenderedFrame:
         """The rendered frame of a trigger (rendered on first request, then cached)."""
@@ -165,4 +161,5 @@ def scene_from_scenario(scenario: Scenario, sim_time_of: Callable[[int], float],
     origin = GeoOrigin(scenario.origin.lat_deg, scenario.origin.lon_deg, scenario.origin.alt_amsl_m)
     world = World(scenario.world, origin)
     renderer = Renderer(world, build_camera(geo or GeoSettings()))
-    return SyntheticScene(renderer, trajectory or Trajectory(scenario), sim_time_of, seed=scenario.world.seed)
+    return SyntheticScene(renderer, trajectory or Trajectory(scenario), sim_time_of, seed=scenario.world.seed,
+                          errors=scenario.errors)

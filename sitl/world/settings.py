@@ -25,6 +25,10 @@ class TerrainSettings(Settings):
     """Peak height of the random hills (``kind="grid"``)."""
     grid_cell_m: float = Field(100.0, gt=5)
     """Spacing of the random height samples; the grid is smoothly interpolated between them."""
+    relief_m: float | None = Field(None, ge=0, le=200)
+    """``kind="grid"``: scale the hills to exactly this peak-to-peak height over the world and put
+    home (the origin) at height 0 (set from the scenario's ``errors.terrain_relief_m``); None: the
+    raw ``grid_amplitude_m`` samples."""
 
 
 class RoadSettings(Settings):

@@ -24,7 +24,20 @@ class Terrain:
             n_cells = max(4, int(np.ceil(size_m * 1.5 / settings.grid_cell_m)) + 1)
             axis = np.linspace(-0.75 * size_m, 0.75 * size_m, n_cells)
             heights = rng.uniform(-1.0, 1.0, (n_cells, n_cells)) * settings.grid_amplitude_m
+            if settings.relief_m is not None:
+                heights = self._scaled_to_relief(axis, heights, settings.relief_m, size_m)
             self._spline = RectBivariateSpline(axis, axis, heights, kx=3, ky=3)
+
+    @staticmethod
+    def _scaled_to_relief(axis: np.ndarray, heights: np.ndarray, relief_m: float, size_m: float) -> np.ndarray:
+        """Samples scaled so the interpolated surface spans ``relief_m`` peak to peak over the world
+        (checked on a 5 m grid) with height 0 at the origin (home)."""
+        spline = RectBivariateSpline(axis, axis, heights, kx=3, ky=3)
+        check = np.linspace(-size_m / 2, size_m / 2, int(size_m / 5.0) + 1)
+        surface = spline(check, check)
+        span = float(surface.max() - surface.min())
+        scaled = heights * (relief_m / span if span > 0 else 0.0)
+        return scaled - float(spline.ev(0.0, 0.0)) * (relief_m / span if span > 0 else 0.0)
 
     @property
     def is_flat(self) -> bool:

@@ -9,6 +9,9 @@ Boxes use the pixel-edge convention of torchvision and the dataset reader
 * ``amodal_box_xyxy_px``: box of the whole projected vehicle (may extend outside the image);
 * ``occlusion``: fraction of its in-image silhouette hidden by nearer objects;
 * ``truncation``: fraction of its silhouette outside the image.
+
+:func:`footprint_ne_m` and :func:`vehicles_near_footprint` give the complete truth of a frame: every
+vehicle within the camera's ground footprint plus a margin, seen or not.
 """
 
 from __future__ import annotations
@@ -18,7 +21,11 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from sitl.world.world import VehicleTruth
+from payload_app.geo.camera import CameraModel
+from sitl.world.world import VehicleTruth, World
+
+FOOTPRINT_BORDER_RAYS = 16
+"""Rays per image edge that outline the ground footprint."""
 
 
 @dataclass(frozen=True)
@@ -72,3 +79,35 @@ def truth_boxes(ids: np.ndarray, silhouettes: dict[int, np.ndarray], truths: dic
         out.append(TruthBox(vid, truth.kind, box, amodal, visible, occlusion, truncation, labelled, truth))
     out.sort(key=lambda b: b.vehicle_id)
     return out
+
+
+def footprint_ne_m(world: World, camera: CameraModel, pos_ned_m: tuple[float, float, float],
+                   q_ned_frd: tuple[float, float, float, float],
+                   gimbal_q_ned_cam: tuple[float, float, float, float] | None = None) -> np.ndarray:
+    """(K, 2) north/east polygon (metres) of the ground the camera sees, from rays along the image
+    border hitting the world's terrain; rays above the horizon are left out (empty when none hits)."""
+    k = camera.intrinsics
+    n = FOOTPRINT_BORDER_RAYS
+    u = np.linspace(0.0, k.width_px - 1.0, n)
+    v = np.linspace(0.0, k.height_px - 1.0, n)
+    border = np.concatenate([np.stack([u, np.zeros(n)], 1), np.stack([np.full(n, k.width_px - 1.0), v], 1),
+                             np.stack([u[::-1], np.full(n, k.height_px - 1.0)], 1),
+                             np.stack([np.zeros(n), v[::-1]], 1)])
+    rays = camera.pixel_rays_ned(border, q_ned_frd, gimbal_q_ned_cam)
+    pts = world.terrain.intersect(np.asarray(pos_ned_m, dtype=np.float64), rays)
+    return np.asarray(pts[np.isfinite(pts[:, 0]), :2])
+
+
+def vehicles_near_footprint(world: World, t_s: float, polygon_ne_m: np.ndarray, margin_m: float
+                            ) -> list[VehicleTruth]:
+    """True state of every vehicle whose centre is inside ``polygon_ne_m`` (K, 2) or within
+    ``margin_m`` of it at sim time ``t_s``."""
+    if len(polygon_ne_m) < 3:
+        return []
+    lo, hi = polygon_ne_m.min(axis=0) - margin_m, polygon_ne_m.max(axis=0) + margin_m
+    ids = {p.vehicle_id for p in world.vehicles_in(t_s, lo, hi)}
+    if not ids:
+        return []
+    hull = cv2.convexHull(polygon_ne_m.astype(np.float32))
+    return [tr for tr in world.truth_at(t_s, ids)
+            if cv2.pointPolygonTest(hull, (tr.pos_ned_m[0], tr.pos_ned_m[1]), True) >= -margin_m]

@@ -32,7 +32,7 @@ def test_locate_prints_geodetic_json(capsys: pytest.CaptureFixture[str]) -> None
     lat, lon, _ = pymap3d.ned2geodetic(0.0, 36.397, 0.0, 47.3977, 8.5456, 488.0)
     assert doc["lat_deg"] == pytest.approx(lat, abs=1e-7) and doc["lon_deg"] == pytest.approx(lon, abs=1e-7)
     assert doc["alt_amsl_m"] == 488.0 and doc["ground_range_m"] == pytest.approx(36.397, abs=1e-3)
-    assert 0.5 < doc["h_acc_m"] < 3.0 and doc["v_acc_m"] == 1.0
+    assert 0.5 < doc["h_acc_m"] < 3.0 and doc["v_acc_m"] == pytest.approx(10**0.5, abs=1e-3)  # flat: + unknown relief
 
 
 def test_gimbal_angles_in_vehicle_and_earth_frames(capsys: pytest.CaptureFixture[str]) -> None:

@@ -31,7 +31,7 @@ def test_nadir_centre_is_below_the_vehicle_in_geodetic_terms() -> None:
     assert abs(target.lat_deg - lat) < 1e-9 and abs(target.lon_deg - lon) < 1e-9
     assert target.alt_amsl_m == pytest.approx(HOME_AMSL)
     assert target.ground_range_m == pytest.approx(0.0, abs=1e-6)
-    assert 0.5 < target.h_acc_m < 3.0 and target.v_acc_m == pytest.approx(1.0)
+    assert 0.5 < target.h_acc_m < 3.0 and target.v_acc_m == pytest.approx(10**0.5)  # flat plane: + 3 m relief
 
 
 def test_oblique_mount_looks_ahead() -> None:
