@@ -101,6 +101,7 @@ class Geolocator:
         self.camera = camera if camera is not None else build_camera(settings)
         self.errors = error_model(settings)
         self._origin = origin
+        self._ne_jacobian: tuple[GeoOrigin, float, float, np.ndarray] | None = None
         self.terrain_reports = TerrainReports(settings.terrain_report_radius_m)
         sources: list[GroundModel] = []
         if terrain is not None:
@@ -126,12 +127,24 @@ class Geolocator:
     def _uses_terrain(self) -> bool:
         return self._has_grid or len(self.terrain_reports) > 0
 
+    def _latlon_of_ne(self, ne_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Latitude/longitude of (K, 2) north/east points for terrain look-ups: the origin's exact
+        (pymap3d) Jacobian, linear; within 1 km of the origin it is off by under 0.2 m, a height
+        error of centimetres on a 10 % slope, at a fraction of pymap3d's cost per ray step."""
+        assert self._origin is not None
+        if self._ne_jacobian is None or self._ne_jacobian[0] is not self._origin:
+            lat, lon, _ = ned_to_geodetic(np.array([[0.0, 0.0, 0.0], [100.0, 0.0, 0.0], [0.0, 100.0, 0.0]]),
+                                          self._origin)
+            jac = np.array([[lat[1] - lat[0], lat[2] - lat[0]], [lon[1] - lon[0], lon[2] - lon[0]]]) / 100.0
+            self._ne_jacobian = (self._origin, float(lat[0]), float(lon[0]), jac)
+        _, lat0, lon0, j = self._ne_jacobian
+        return lat0 + ne_m[:, 0] * j[0, 0] + ne_m[:, 1] * j[0, 1], lon0 + ne_m[:, 0] * j[1, 0] + ne_m[:, 1] * j[1, 1]
+
     def _terrain_down_at(self, ne_m: np.ndarray, flat_down_m: float) -> np.ndarray:
         """NED down of the terrain at (K, 2) north/east points; the flat plane where unknown."""
         assert self._origin is not None
-        ned = np.column_stack([ne_m, np.zeros(len(ne_m))])
-        lat, lon, _ = ned_to_geodetic(ned, self._origin)
-        h = self._ground.height_amsl_m(np.atleast_1d(lat), np.atleast_1d(lon))
+        lat, lon = self._latlon_of_ne(np.asarray(ne_m, dtype=float).reshape(-1, 2))
+        h = self._ground.height_amsl_m(lat, lon)
         return np.where(np.isfinite(h), self._origin.alt_amsl_m - h, flat_down_m)
 
     def pose(self, state: VehicleState) -> CameraPose:

@@ -15,7 +15,6 @@ from typing import Protocol
 
 import numpy as np
 from scipy.interpolate import RegularGridInterpolator
-from scipy.optimize import brentq
 
 _M_PER_DEG_LAT = 111_320.0
 
@@ -123,13 +122,16 @@ def intersect_ray_with_surface(
     ground_down_at: Callable[[np.ndarray], np.ndarray],
     max_range_m: float,
     step_m: float = 5.0,
+    tol_m: float = 1e-3,
 ) -> float | None:
     """Slant distance along a unit NED ray to its first crossing of a terrain surface.
 
     ``ground_down_at((K, 2) north/east metres) -> (K,)`` gives the terrain's NED down coordinate.
-    The ray is sampled every ``step_m`` up to ``max_range_m``; the first bracket where it passes
-    below the surface is refined with Brent's method (to about a millimetre). Returns None when
-    the camera is not above the surface or the ray does not reach it within range.
+    The ray is sampled every ``step_m`` up to ``max_range_m`` (one vectorised call); the first
+    bracket where it passes below the surface is refined by the Illinois variant of regula falsi
+    (a smooth surface is nearly linear over a step, so a few evaluations reach ``tol_m`` of
+    clearance). Returns None when the camera is not above the surface or the ray does not reach
+    it within range.
     """
     s = np.arange(0.0, max_range_m + step_m, step_m)
     pts = cam_pos_ned_m[None, :] + s[:, None] * ray_ned[None, :]
@@ -147,5 +149,24 @@ def intersect_ray_with_surface(
         p = cam_pos_ned_m + dist * ray_ned
         return float(ground_down_at(p[None, :2])[0] - p[2])
 
-    root = float(brentq(f, s[i - 1], s[i], xtol=1e-3))
+    a, b, fa, fb = float(s[i - 1]), float(s[i]), float(clearance[i - 1]), float(clearance[i])
+    root = b
+    side = 0
+    for _ in range(40):
+        root = (a * fb - b * fa) / (fb - fa) if fb != fa else 0.5 * (a + b)
+        fr = f(root)
+        if not np.isfinite(fr):
+            return None
+        if abs(fr) <= tol_m or b - a <= tol_m:
+            break
+        if fr > 0:  # still above the surface: the crossing is beyond root
+            a, fa = root, fr
+            if side == 1:
+                fb *= 0.5
+            side = 1
+        else:
+            b, fb = root, fr
+            if side == -1:
+                fa *= 0.5
+            side = -1
     return root if root <= max_range_m else None

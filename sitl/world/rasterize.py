@@ -25,6 +25,8 @@ from sitl.world.traffic import VehiclePose
 from sitl.world.world import World
 
 SHIFT = 3
+HIT_STRIDE_PX = 8
+"""Pixel stride of the exact ray/terrain solution on non-flat ground (interpolated between)."""
 SCALE = float(1 << SHIFT)
 SIDE_SHADE = 0.62
 SKY_TEMP_C = -30.0
@@ -116,11 +118,27 @@ class Rasterizer:
             t = np.where(valid, t, np.float32(0.0))
             return np.float32(pos[0]) + t * rays[..., 0], np.float32(pos[1]) + t * rays[..., 1], valid
         h, w = rays.shape[:2]
-        pts = self.world.terrain.intersect(pos, rays.reshape(-1, 3))
-        valid = np.isfinite(pts[:, 0])
-        pts[~valid] = 0.0
-        pts = pts.astype(np.float32)
-        return pts[:, 0].reshape(h, w), pts[:, 1].reshape(h, w), valid.reshape(h, w)
+        # The hit distance along the ray is smooth over the image: solve on every
+        # HIT_STRIDE_PX-th pixel (plus the last row and column) and interpolate it bilinearly.
+        rows = np.unique(np.r_[np.arange(0, h, HIT_STRIDE_PX), h - 1])
+        cols = np.unique(np.r_[np.arange(0, w, HIT_STRIDE_PX), w - 1])
+        coarse_rays = rays[np.ix_(rows, cols)].reshape(-1, 3).astype(np.float64)
+        pts = self.world.terrain.intersect(pos, coarse_rays)
+        if not np.isfinite(pts[:, 0]).all():  # horizon in view: solve every pixel
+            full = self.world.terrain.intersect(pos, rays.reshape(-1, 3))
+            valid = np.isfinite(full[:, 0])
+            full[~valid] = 0.0
+            full = full.astype(np.float32)
+            return full[:, 0].reshape(h, w), full[:, 1].reshape(h, w), valid.reshape(h, w)
+        dist = np.linalg.norm(pts - pos[None, :], axis=1) / np.linalg.norm(coarse_rays, axis=1)
+        map_r = np.interp(np.arange(h), rows, np.arange(len(rows))).astype(np.float32)
+        map_c = np.interp(np.arange(w), cols, np.arange(len(cols))).astype(np.float32)
+        map_x, map_y = np.meshgrid(map_c, map_r)
+        t = cv2.remap(dist.reshape(len(rows), len(cols)).astype(np.float32), map_x, map_y, cv2.INTER_LINEAR,
+                      borderMode=cv2.BORDER_REPLICATE)
+        north = np.float32(pos[0]) + t * rays[..., 0]
+        east = np.float32(pos[1]) + t * rays[..., 1]
+        return north.astype(np.float32), east.astype(np.float32), np.ones((h, w), bool)
 
     @staticmethod
     def _view_bounds(north: np.ndarray, east: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

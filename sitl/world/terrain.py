@@ -12,6 +12,10 @@ from scipy.interpolate import RectBivariateSpline
 
 from sitl.world.settings import TerrainSettings
 
+LOOKUP_CELL_M = 2.0
+"""Cell of the precomputed height raster that ray marching reads (bilinear; the hills are ~100 m
+across, so its error is a few millimetres)."""
+
 
 class Terrain:
     """``height_m(north_m, east_m)`` over a square world of side ``size_m`` centred on the origin."""
@@ -27,6 +31,10 @@ class Terrain:
             if settings.relief_m is not None:
                 heights = self._scaled_to_relief(axis, heights, settings.relief_m, size_m)
             self._spline = RectBivariateSpline(axis, axis, heights, kx=3, ky=3)
+            n_px = int(np.ceil(1.5 * size_m / LOOKUP_CELL_M)) + 1
+            self._lookup_axis0 = -0.75 * size_m
+            grid = self._lookup_axis0 + LOOKUP_CELL_M * np.arange(n_px)
+            self._lookup = np.asarray(self._spline(grid, grid), dtype=np.float32)  # [north, east]
 
     @staticmethod
     def _scaled_to_relief(axis: np.ndarray, heights: np.ndarray, relief_m: float, size_m: float) -> np.ndarray:
@@ -57,6 +65,25 @@ class Terrain:
             return np.asarray(self._spline.ev(nb, eb)).reshape(shape)
         return np.zeros(np.broadcast(n, e).shape)
 
+    def _height_lookup_m(self, north_m: np.ndarray, east_m: np.ndarray) -> np.ndarray:
+        """Bilinear heights from the precomputed raster (spline where a point falls outside it)."""
+        if self._spline is None:
+            return self.height_m(north_m, east_m)
+        r = (np.asarray(north_m, dtype=np.float64) - self._lookup_axis0) / LOOKUP_CELL_M
+        c = (np.asarray(east_m, dtype=np.float64) - self._lookup_axis0) / LOOKUP_CELL_M
+        n = self._lookup.shape[0] - 1
+        inside = (r >= 0) & (r < n) & (c >= 0) & (c < n)
+        r0 = np.clip(np.floor(r), 0, n - 1).astype(np.intp)
+        c0 = np.clip(np.floor(c), 0, n - 1).astype(np.intp)
+        fr, fc = r - r0, c - c0
+        g = self._lookup
+        out = ((1 - fr) * ((1 - fc) * g[r0, c0] + fc * g[r0, c0 + 1])
+               + fr * ((1 - fc) * g[r0 + 1, c0] + fc * g[r0 + 1, c0 + 1]))
+        if not inside.all():
+            out = np.where(inside, out, 0.0)
+            out[~inside] = self.height_m(np.asarray(north_m)[~inside], np.asarray(east_m)[~inside])
+        return np.asarray(out)
+
     def intersect(self, origin_ned_m: np.ndarray, rays_ned: np.ndarray, iterations: int = 4) -> np.ndarray:
         """Ground points hit by rays.
 
@@ -81,7 +108,7 @@ class Terrain:
             if self._spline is not None:
                 for _ in range(iterations):
                     pts = o + t[:, None] * r
-                    ground_down = -self.height_m(pts[:, 0], pts[:, 1])
+                    ground_down = -self._height_lookup_m(pts[:, 0], pts[:, 1])
                     t = (ground_down - o[2]) / safe_down
         valid &= t > 0
         pts = o + t[:, None] * r
