@@ -22,6 +22,7 @@ TARGETS: dict[str, str] = {
     "sensors": "payload_app.sensors.bench:run",
     "pipeline": "payload_app.service.bench:run",
     "world": "sitl.world.bench:run",
+    "error-budget": "sitl.error_budget:run",
 }
 
 DEFAULT_OUT_DIR = Path("benchmarks/results")

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 import pymap3d
+from scipy.signal import lfilter
 from scipy.spatial.transform import Rotation
 
 from sitl.autopilot.trajectory import TrueState
@@ -55,11 +56,8 @@ class GaussMarkov:
             else:
                 phi = np.exp(-GRID_DT_S / self.tau_s)
                 kick = self._rng.normal(0.0, self.sigma * np.sqrt(1.0 - phi**2), (GRID_CHUNK, self.dims))
-                block = np.empty_like(kick)
-                x = self._grid[-1]
-                for k in range(GRID_CHUNK):
-                    x = phi * x + kick[k]
-                    block[k] = x
+                # x[k] = phi x[k-1] + kick[k], continuing from the last grid value
+                block, _ = lfilter([1.0], [1.0, -phi], kick, axis=0, zi=(phi * self._grid[-1])[None, :])
             self._grid = np.concatenate([self._grid, block])
 
     def value_at(self, t_s: float) -> np.ndarray:
