@@ -2,6 +2,9 @@
 
 Each stage owns its benchmark function (``run(quick: bool) -> dict``); this module records the
 machine (CPU, cores, load average) beside the numbers so results can be compared honestly.
+:data:`TARGETS` lists the product's own; other installed packages add targets (or extend one
+of the product's under the same name) through the ``payload_app.benches`` entry-point group:
+the simulator adds ``pipeline`` and ``world`` and extends ``sensors`` with its world cameras.
 """
 
 from __future__ import annotations
@@ -11,7 +14,9 @@ import importlib
 import json
 import os
 import platform
+import sys
 import time
+from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any
 
@@ -20,9 +25,18 @@ TARGETS: dict[str, str] = {
     "detector": "payload_app.detect.bench:run",
     "track": "payload_app.track.bench:run",
     "sensors": "payload_app.sensors.bench:run",
-    "pipeline": "payload_app.service.bench:run",
-    "world": "sitl.world.bench:run",
 }
+"""The product's benchmarks: name -> ``module:function`` (imported only when run)."""
+
+PLUGIN_GROUP = "payload_app.benches"
+
+
+def all_targets() -> dict[str, str]:
+    """:data:`TARGETS` updated with the installed ``payload_app.benches`` entry points (by name)."""
+    targets = dict(TARGETS)
+    for ep in entry_points(group=PLUGIN_GROUP):
+        targets[ep.name] = ep.value
+    return targets
 
 DEFAULT_OUT_DIR = Path("benchmarks/results")
 
@@ -54,7 +68,7 @@ def machine_info() -> dict[str, Any]:
 
 
 def run_target(name: str, quick: bool) -> dict[str, Any]:
-    module_name, func_name = TARGETS[name].split(":")
+    module_name, func_name = all_targets()[name].split(":")
     func = getattr(importlib.import_module(module_name), func_name)
     machine = machine_info()
     t0 = time.perf_counter()
@@ -75,13 +89,13 @@ def _handle(args: argparse.Namespace) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(doc, indent=2) + "\n")
     print(json.dumps(doc["results"], indent=2))
-    print(f"wrote {out}")
+    print(f"wrote {out}", file=sys.stderr)  # stdout is the JSON alone
     return 0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="run a benchmark and write JSON numbers")
-    p.add_argument("target", choices=sorted(TARGETS), help="what to measure")
+    p.add_argument("target", choices=sorted(all_targets()), help="what to measure")
     p.add_argument("--quick", action="store_true", help="fewer repetitions (smoke run)")
     p.add_argument("--out", type=Path, default=None, help="JSON file (default benchmarks/results/TARGET.json)")
     p.set_defaults(handler=_handle)

@@ -13,10 +13,15 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from sitl.autopilot.stub import AutopilotStub, StubStatus
-from sitl.hub import UdpHub
-from sitl.scenario import ScenarioError, load_scenario
+from sitl.paths import DEFAULT_CONFIG, DEFAULT_SCENARIO
+
+if TYPE_CHECKING:
+    from sitl.autopilot.stub import StubStatus
+
+# Building the parser imports no simulator module (they import pymavlink, scipy, the world):
+# each handler imports what it runs.
 
 DEFAULT_URL = "udpout:127.0.0.1:14550"
 
@@ -42,6 +47,8 @@ def _run_until(duration_s: float | None, status_every_s: float, report: Callable
 
 # -- sitl hub ------------------------------------------------------------------------------
 def run_hub(args: argparse.Namespace) -> int:
+    from sitl.hub import UdpHub
+
     try:
         hub = UdpHub(args.host, args.port, peer_timeout_s=args.peer_timeout).start()
     except (OSError, ValueError) as exc:
@@ -81,6 +88,9 @@ def format_status(s: StubStatus) -> str:
 
 
 def run_autopilot(args: argparse.Namespace) -> int:
+    from sitl.autopilot.stub import AutopilotStub
+    from sitl.scenario import ScenarioError, load_scenario
+
     try:
         scenario = load_scenario(args.scenario)
     except ScenarioError as exc:
@@ -139,8 +149,6 @@ def run_mission(args: argparse.Namespace) -> int:
 
 
 def add_run_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    from sitl.mission import DEFAULT_CONFIG, DEFAULT_SCENARIO
-
     p = sub.add_parser("run", help="the whole SITL mission: hub, stub, world cameras, payload, ground tool")
     p.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO, help="scenario TOML (default: the demo's)")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="payload profile (default config/sitl.toml)")

@@ -43,6 +43,7 @@ from payload_app.service.supervisor import PayloadService, build_pipeline
 from payload_app.track.evaluate import evaluate_run_dir
 from sitl.autopilot.stub import AutopilotStub
 from sitl.hub import UdpHub
+from sitl.paths import DEFAULT_CONFIG, DEFAULT_SCENARIO, REPO_ROOT
 from sitl.scenario import Scenario, load_scenario
 from sitl.world.live import SyntheticScene, synthetic_cameras
 from sitl.world.renderer import RenderedFrame, Renderer
@@ -50,9 +51,6 @@ from sitl.world.world import World
 
 log = logging.getLogger(__name__)
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_SCENARIO = REPO_ROOT / "config" / "scenarios" / "demo.toml"
-DEFAULT_CONFIG = REPO_ROOT / "config" / "sitl.toml"
 MAV_CMD_USER_1 = 31010
 SUPERVISOR_COMPONENT = 191
 

@@ -16,8 +16,8 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from payload_app.atomic_file import write_json_atomic
 from payload_app.control.settings import ControlSettings
-from payload_app.report.atomic_file import write_json_atomic
 from payload_app.report.settings import ReportSettings
 
 log = logging.getLogger(__name__)

@@ -1,6 +1,7 @@
-"""What mission control drives and talks through: small Protocols the pipeline satisfies.
+"""What mission control drives: small Protocols the pipeline satisfies.
 
-* :class:`MessageLink` - the MAVLink link (``payload_app.mavlink.link.MavlinkLink`` satisfies it).
+The link it talks through is :class:`payload_app.mavlink.protocols.MessageLink`.
+
 * :class:`CaptureController` - the synchronized trigger of the three cameras.
 * :class:`DetectorControl` - the detector runtime (switch, warm-up state, profiles) and the
   health of its inputs.
@@ -9,31 +10,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
-from typing import Any, Protocol, runtime_checkable
-
-MessageCallback = Callable[[Any], None]
-"""Receives a decoded pymavlink message (``get_type()``, ``get_srcSystem()``, ``get_signed()``...)."""
-
-
-@runtime_checkable
-class MessageLink(Protocol):
-    """The subset of the MAVLink link that control and reports use."""
-
-    @property
-    def system_id(self) -> int:
-        """The system id we send with (the autopilot's once known)."""
-        ...
-
-    def subscribe(
-        self, msg_type: str, callback: MessageCallback, *, component: int | None = None
-    ) -> Callable[[], None]:
-        """Call ``callback(msg)`` for every received ``msg_type`` addressed to us; returns the unsubscribe."""
-        ...
-
-    def send(self, msg: Any, *, component_id: int | None = None) -> bool:
-        """Queue ``msg`` for sending from ``component_id`` (None: the supervisor); False when dropped."""
-        ...
+from collections.abc import Sequence
+from typing import Protocol, runtime_checkable
 
 
 @runtime_checkable

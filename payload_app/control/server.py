@@ -47,12 +47,12 @@ from payload_app.control.parameters import ParameterError, ParameterTable
 from payload_app.control.protocols import (
     CaptureController,
     DetectorControl,
-    MessageLink,
     MessageRates,
     TrackSelection,
 )
 from payload_app.control.settings import ControlSettings
 from payload_app.control.statustext import SEVERITY_INFO, StatusTextOutbox
+from payload_app.mavlink.protocols import MessageLink
 
 log = logging.getLogger(__name__)
 

@@ -13,7 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from types import ModuleType
 
-from payload_app.control.protocols import MessageLink
+from payload_app.mavlink.protocols import MessageLink
 from payload_app.report.encoders import statustext
 
 SEVERITY_INFO = 6

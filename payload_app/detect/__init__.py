@@ -14,16 +14,47 @@ because its attention is quadratic in the number of tokens.
 
 from __future__ import annotations
 
-from payload_app.detect.checkpoint import (
-    CheckpointError,
-    LoadedCheckpoint,
-    Normalization,
-    load_checkpoint,
-    save_checkpoint,
-)
-from payload_app.detect.config import DetectorConfig, DetectorConfigError
-from payload_app.detect.fusion import FUSIONS, register_fusion
-from payload_app.detect.model import TriModalFasterRCNN, build_detector, build_from_config
+import importlib
+from typing import TYPE_CHECKING, Any
+
+# The names below are loaded on first use (PEP 562): importing ``payload_app.detect.settings``
+# (the ``[detector]`` section, read by every command that loads a profile) must not import torch.
+_EXPORTS: dict[str, str] = {
+    "CheckpointError": "payload_app.detect.checkpoint",
+    "LoadedCheckpoint": "payload_app.detect.checkpoint",
+    "Normalization": "payload_app.detect.checkpoint",
+    "load_checkpoint": "payload_app.detect.checkpoint",
+    "save_checkpoint": "payload_app.detect.checkpoint",
+    "DetectorConfig": "payload_app.detect.config",
+    "DetectorConfigError": "payload_app.detect.config",
+    "FUSIONS": "payload_app.detect.fusion",
+    "register_fusion": "payload_app.detect.fusion",
+    "TriModalFasterRCNN": "payload_app.detect.model",
+    "build_detector": "payload_app.detect.model",
+    "build_from_config": "payload_app.detect.model",
+}
+
+if TYPE_CHECKING:
+    from payload_app.detect.checkpoint import (
+        CheckpointError,
+        LoadedCheckpoint,
+        Normalization,
+        load_checkpoint,
+        save_checkpoint,
+    )
+    from payload_app.detect.config import DetectorConfig, DetectorConfigError
+    from payload_app.detect.fusion import FUSIONS, register_fusion
+    from payload_app.detect.model import TriModalFasterRCNN, build_detector, build_from_config
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
 
 __all__ = [
     "FUSIONS",

@@ -11,13 +11,29 @@ import sys
 from dataclasses import asdict
 from pathlib import Path
 
-from payload_app.detect.fusion import FORMS, FUSIONS
-from payload_app.detect.mit import MIT_SPECS
+# No torch at parser build time: names are checked against the registries in the handler.
+
+
+def _check_names(args: argparse.Namespace) -> str | None:
+    """A one-line error for an unknown backbone, fusion or form (None when all are known)."""
+    from payload_app.detect.fusion import FORMS, FUSIONS
+    from payload_app.detect.mit import MIT_SPECS
+
+    for what, values, allowed in (("backbone", args.backbone or [], MIT_SPECS), ("fusion", [args.fusion], FUSIONS),
+                                  ("form", [args.form], FORMS)):
+        for value in values:
+            if value not in allowed:
+                return f"detector params: unknown {what} {value!r}; allowed: {', '.join(sorted(allowed))}"
+    return None
 
 
 def _params(args: argparse.Namespace) -> int:
     from payload_app.detect.params import PAPER_BACKBONES, format_table, params_table
 
+    problem = _check_names(args)
+    if problem is not None:
+        print(problem, file=sys.stderr)
+        return 2
     backbones = tuple(args.backbone) if args.backbone else PAPER_BACKBONES
     kwargs = {"fusion": args.fusion, "form": args.form, "streams": args.streams}
     rows = params_table(backbones, **kwargs)
@@ -74,9 +90,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     det = sub.add_parser("detector", help="detector model tools")
     det_sub = det.add_subparsers(dest="detector_command", metavar="SUBCOMMAND", required=True)
     p = det_sub.add_parser("params", help="parameter counts of B0-B5 beside the paper's Table 1")
-    p.add_argument("--backbone", action="append", choices=sorted(MIT_SPECS), help="repeatable (default B0-B5)")
-    p.add_argument("--fusion", default="mage_bite", choices=sorted(FUSIONS))
-    p.add_argument("--form", default="reference", choices=FORMS)
+    p.add_argument("--backbone", action="append", help="mit_b0..mit_b5, mit_small, mit_tiny (default B0-B5)")
+    p.add_argument("--fusion", default="mage_bite", help="mage_bite (default), mage, bite, cssa, gaff")
+    p.add_argument("--form", default="reference", help="reference (default) or paper")
     p.add_argument("--streams", default="dual", choices=("dual", "triple"))
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.set_defaults(handler=_params)

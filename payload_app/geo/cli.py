@@ -6,11 +6,10 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from payload_app.config import ConfigError, load_config
-from payload_app.geo.frames import GeoOrigin, quat_from_euler_deg
-from payload_app.geo.geolocate import Geolocator, GeoRejected
-from payload_app.types import VehicleState
+if TYPE_CHECKING:
+    from payload_app.types import VehicleState
 
 EXIT_REJECTED = 3
 EXIT_CONFIG = 2
@@ -36,11 +35,15 @@ def _vel(text: str) -> tuple[float, ...]:
 
 
 def _quat(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    from payload_app.geo.frames import quat_from_euler_deg
+
     q = quat_from_euler_deg(roll, pitch, yaw)
     return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
 
 
 def _state(args: argparse.Namespace) -> VehicleState:
+    from payload_app.types import VehicleState
+
     ground = args.ground_amsl if args.ground_amsl is not None else args.alt_amsl - args.alt_rel_home
     gimbal = None
     if any(v is not None for v in (args.gimbal_roll, args.gimbal_pitch, args.gimbal_yaw)):
@@ -64,6 +67,10 @@ def _state(args: argparse.Namespace) -> VehicleState:
 
 
 def _locate(args: argparse.Namespace) -> int:
+    from payload_app.config import ConfigError, load_config
+    from payload_app.geo.frames import GeoOrigin
+    from payload_app.geo.geolocate import Geolocator, GeoRejected
+
     try:
         cfg = load_config(args.config)
     except ConfigError as exc:

@@ -5,14 +5,16 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import sys
 from dataclasses import asdict
 from typing import Any
 
-from payload_app.mavlink.link import MavlinkLink
 from payload_app.mavlink.settings import LinkSettings
 
 
 async def _inspect(settings: LinkSettings, seconds: float) -> dict[str, Any]:
+    from payload_app.mavlink.link import MavlinkLink
+
     heard: dict[str, dict[str, Any]] = {}
 
     def on_heartbeat(msg: Any) -> None:
@@ -32,7 +34,7 @@ def _handle(args: argparse.Namespace) -> int:
         settings = LinkSettings(url=args.url, message_rates_hz={}, signing_key_file=args.signing_key)
         report = asyncio.run(_inspect(settings, args.seconds))
     except ValueError as exc:
-        print(f"error: {exc}")
+        print(f"error: {exc}", file=sys.stderr)
         return 2
     print(json.dumps(report, indent=2))
     return 0 if report["health"]["autopilot_sysid"] is not None else 1

@@ -15,7 +15,7 @@ from collections.abc import Callable, Sequence
 from types import ModuleType
 from typing import Any
 
-from payload_app.control.protocols import MessageLink
+from payload_app.mavlink.protocols import MessageLink
 from payload_app.mavlink.urls import LinkUrl, parse_url
 from payload_app.report.encoders import adsb_vehicle
 from payload_app.report.settings import ReportSettings

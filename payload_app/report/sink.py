@@ -28,7 +28,7 @@ from types import ModuleType, TracebackType
 from typing import Any, Protocol
 
 from payload_app.aio import cancel_and_wait
-from payload_app.control.protocols import MessageLink
+from payload_app.mavlink.protocols import MessageLink
 from payload_app.report import encoders as enc
 from payload_app.report.budget import TokenBucket, TrackScheduler
 from payload_app.report.primary import PrimaryTrackSelector, track_at

@@ -27,8 +27,8 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, Literal
 
+from payload_app.atomic_file import write_json_atomic
 from payload_app.report import record_schema as schema
-from payload_app.report.atomic_file import write_json_atomic
 from payload_app.report.settings import ReportSettings
 from payload_app.types import Detection, FrameSet, GeoTarget, Track
 

@@ -3,9 +3,9 @@
 Sources: generated frames (:class:`~payload_app.sensors.pattern_camera.PatternCamera`) at the
 paper's native sizes (RGB 1920x1080, thermal 640x512 Y16, event 640x480) warped with the
 example calibration of the paper's payload (distortion + homographies), and at the common
-plane size with identity calibration; then the real SITL world cameras
-(``sitl.world.live``, scenario ``config/scenarios/defaults.toml``), whose renderer, not the
-sensor stage, bounds the rate on a small CPU.
+plane size with identity calibration; then, when the simulator runs this bench
+(``sitl.bench.sensors``, the installed ``sensors`` target), the SITL world cameras, whose
+renderer, not the sensor stage, bounds the rate on a small CPU. This module imports no ``sitl``.
 """
 
 from __future__ import annotations
@@ -13,8 +13,9 @@ from __future__ import annotations
 import asyncio
 import statistics
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 
@@ -123,47 +124,35 @@ async def _sustain(
     }
 
 
-def _sitl_world_cameras() -> list[Camera]:
-    from payload_app.geo.camera import CameraIntrinsics, CameraModel, CameraMount
-    from sitl.autopilot.trajectory import Trajectory
-    from sitl.scenario import load_scenario
-    from sitl.world.live import SyntheticScene, synthetic_cameras
-    from sitl.world.renderer import Renderer
-    from sitl.world.world import World
-
-    scenario = load_scenario(Path(__file__).resolve().parents[2] / "config/scenarios/defaults.toml")
-    camera = CameraModel(CameraIntrinsics.from_hfov(60.0), CameraMount(pitch_deg=-90.0))
-    t0_ns = time.monotonic_ns()
-    scene = SyntheticScene(Renderer(World(scenario.world), camera), Trajectory(scenario),
-                           lambda t_ns: 20.0 + (t_ns - t0_ns) / 1e9)  # fmt: skip
-    # cast: SyntheticCamera.modality is inferred as a Literal subset of Modality (structurally fine)
-    return [cast(Camera, c) for c in synthetic_cameras(scene)]
+WorldCameras = Callable[[], list[Camera]]
+"""Builds a fresh set of cameras of a rendered world (the simulator passes its own; see ``sitl.bench``)."""
 
 
-def bench_sitl_world(seconds: float) -> dict[str, Any]:
-    try:
-        t0 = time.perf_counter()
-        cams = _sitl_world_cameras()
-        build_s = time.perf_counter() - t0
-    except ImportError as exc:
-        return {"skipped": f"sitl.world not importable: {exc}"}
+def bench_world_cameras(build: WorldCameras, seconds: float) -> dict[str, Any]:
+    """Sustained rate with cameras whose renderer, not the sensor stage, bounds the rate."""
+    t0 = time.perf_counter()
+    cams = build()
+    build_s = time.perf_counter() - t0
     rig = identity_rig()
     at_30 = asyncio.run(_sustain(rig, seconds, 30.0, cams))
-    at_5 = asyncio.run(_sustain(rig, seconds, 5.0, _sitl_world_cameras(), frame_timeout_ms=400.0))
+    at_5 = asyncio.run(_sustain(rig, seconds, 5.0, build(), frame_timeout_ms=400.0))
     return {"world_build_s": round(build_s, 2), "at_30hz_timeout_80ms": at_30, "at_5hz_timeout_400ms": at_5}
 
 
-def run(quick: bool) -> dict[str, Any]:
+def run(quick: bool, world_cameras: WorldCameras | None = None) -> dict[str, Any]:
+    """The sensor stage's numbers; with ``world_cameras`` also the sustained rate with them."""
     paper = load_calibration(PAPER_CALIBRATION)
     sitl = identity_rig()
     repeats = 20 if quick else 200
     seconds = 3.0 if quick else 15.0
-    return {
-        "source": "generated frames (PatternCamera); sitl_world: sitl.world.live cameras",
+    results: dict[str, Any] = {
+        "source": "generated frames (PatternCamera)" + ("; sitl_world: world cameras" if world_cameras else ""),
         "assembly_identity_391x301": bench_assembly(sitl, repeats),
         "assembly_paper_native_sizes": bench_assembly(paper, repeats),
         "event_binning_vga_33ms": bench_binning(200_000 if quick else 2_000_000, 10 if quick else 50),
         "sustain_30hz_identity": asyncio.run(_sustain(sitl, seconds, 30.0)),
         "sustain_30hz_paper_sizes": asyncio.run(_sustain(paper, seconds, 30.0)),
-        "sitl_world": bench_sitl_world(seconds),
     }
+    if world_cameras is not None:
+        results["sitl_world"] = bench_world_cameras(world_cameras, seconds)
+    return results

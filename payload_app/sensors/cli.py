@@ -24,16 +24,12 @@ import json
 import re
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from payload_app.sensors.calibration import (
-    CalibrationError,
-    CameraCalibration,
-    RigCalibration,
-    load_calibration,
-    save_calibration,
-)
-from payload_app.sensors.homography_fit import fit_homography, load_pairs
+if TYPE_CHECKING:
+    from payload_app.sensors.calibration import CameraCalibration, RigCalibration
+
+# Building the parser imports neither OpenCV nor numpy: each handler imports what it runs.
 
 _MODALITIES = ("rgb", "thermal", "event")
 
@@ -46,6 +42,8 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def _base_rig(args: argparse.Namespace) -> RigCalibration:
+    from payload_app.sensors.calibration import RigCalibration, load_calibration
+
     if args.base is not None:
         return load_calibration(args.base)
     if args.out.exists():
@@ -54,6 +52,8 @@ def _base_rig(args: argparse.Namespace) -> RigCalibration:
 
 
 def _camera_entry(rig: RigCalibration, args: argparse.Namespace) -> CameraCalibration:
+    from payload_app.sensors.calibration import CameraCalibration
+
     existing = rig.cameras.get(args.camera)
     if existing is not None:
         return existing
@@ -66,6 +66,9 @@ def _camera_entry(rig: RigCalibration, args: argparse.Namespace) -> CameraCalibr
 
 
 def calibrate(args: argparse.Namespace) -> int:
+    from payload_app.sensors.calibration import CalibrationError, CameraCalibration, RigCalibration, save_calibration
+    from payload_app.sensors.homography_fit import fit_homography, load_pairs
+
     try:
         rig = _base_rig(args)
         camera = _camera_entry(rig, args)
@@ -115,6 +118,7 @@ async def _check(args: argparse.Namespace) -> dict[str, Any]:
 
 def sensors_check(args: argparse.Namespace) -> int:
     from payload_app.config import ConfigError
+    from payload_app.sensors.calibration import CalibrationError
 
     try:
         report = asyncio.run(_check(args))

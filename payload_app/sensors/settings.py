@@ -104,12 +104,13 @@ class RecordSettings(Settings):
 class SensorSettings(Settings):
     """The ``[sensors]`` section.
 
-    ``source``: ``synthetic`` (SITL world cameras, supplied by the caller), ``opencv`` (V4L2 RGB and
-    thermal plus the EVT 3.0 event device) or ``replay`` (``replay_dir``: a recorded session or
-    the paper's dataset directory with ``images/*.npy``).
+    ``source``: ``opencv`` (default: V4L2 RGB and thermal plus the EVT 3.0 event device),
+    ``replay`` (``replay_dir``: a recorded session or the paper's dataset directory with
+    ``images/*.npy``) or ``synthetic`` (SITL world cameras, supplied by the simulator; only the
+    SITL profile names it).
     """
 
-    source: Literal["synthetic", "opencv", "replay"] = "synthetic"
+    source: Literal["opencv", "replay", "synthetic"] = "opencv"
     calibration_file: str = "config/calibration/sitl.toml"
     replay_dir: str = ""
     replay_loop: bool = False

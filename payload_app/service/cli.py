@@ -5,8 +5,10 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from payload_app.config import ConfigError, PayloadConfig, load_config
+if TYPE_CHECKING:
+    from payload_app.config import PayloadConfig
 
 EXIT_CONFIG = 2
 """Exit status for an invalid configuration (systemd: do not restart in a loop on it)."""
@@ -14,6 +16,8 @@ EXIT_CONFIG = 2
 
 def load_or_report(path: Path | None) -> PayloadConfig | None:
     """Load a profile; on problems print one line each to stderr and return None."""
+    from payload_app.config import ConfigError, load_config
+
     try:
         return load_config(path)
     except ConfigError as exc:

@@ -30,7 +30,6 @@ from typing import Any
 
 from payload_app import __version__
 from payload_app.config import ConfigError, PayloadConfig, load_config
-from payload_app.control.assembly import build_mission_control
 from payload_app.detect.runtime import DetectorRuntime
 from payload_app.geo.geolocate import Geolocator
 from payload_app.mavlink.dialect import load_dialect
@@ -44,6 +43,7 @@ from payload_app.sensors.camera import Camera
 from payload_app.sensors.source import FrameSource
 from payload_app.service.detection_switch import DetectionSwitch
 from payload_app.service.health import HealthMonitor
+from payload_app.service.mission_control import build_mission_control
 from payload_app.service.reload import apply_reload
 from payload_app.service.sdnotify import SystemdNotifier, watchdog_interval_s
 from payload_app.track.tracker import Tracker

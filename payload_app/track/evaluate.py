@@ -28,7 +28,9 @@ the same positions reach with perfect association.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,7 +39,6 @@ from typing import Any
 import numpy as np
 import pymap3d
 from scipy.optimize import linear_sum_assignment
-from trackeval.metrics import CLEAR, HOTA, Identity
 
 TRUTH_FILE = "truth.geojson"
 REPORTS_FILE = "reports.geojson"
@@ -238,8 +239,19 @@ def trackeval_data(
     }
 
 
+def _trackeval_metrics() -> Any:
+    """``trackeval.metrics``, imported on first use (it is slow to import). TrackEval's package
+    import prints notices of optional dataset modules (e.g. BURST without pycocotools) on
+    stdout; they go to stderr so a command's stdout stays machine-readable."""
+    with contextlib.redirect_stdout(sys.stderr):
+        import trackeval.metrics
+    return trackeval.metrics
+
+
 def mot_metrics(data: dict[str, Any]) -> dict[str, float]:
     """MOTA, IDF1, HOTA (+ components) of one sequence via TrackEval."""
+    metrics = _trackeval_metrics()
+    CLEAR, HOTA, Identity = metrics.CLEAR, metrics.HOTA, metrics.Identity
     clear = CLEAR({"THRESHOLD": 0.5, "PRINT_CONFIG": False}).eval_sequence(data)
     ident = Identity({"THRESHOLD": 0.5, "PRINT_CONFIG": False}).eval_sequence(data)
     hota = HOTA().eval_sequence(data)

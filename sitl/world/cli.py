@@ -5,27 +5,31 @@ from __future__ import annotations
 import argparse
 import logging
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from payload_app.config import ConfigError, load_config
-from payload_app.geo.frames import GeoOrigin
-from payload_app.geo.geolocate import build_camera
-from payload_app.geo.settings import GeoSettings
-from sitl.world.dataset import write_dataset
-from sitl.world.preview import write_preview
-from sitl.world.renderer import Renderer
-from sitl.world.settings import WorldSettings
-from sitl.world.world import World
+if TYPE_CHECKING:
+    from payload_app.geo.settings import GeoSettings
+    from sitl.world.world import World
+
+# Building the parser imports no world, renderer or plotting module: each handler imports them.
 
 log = logging.getLogger(__name__)
 
 
 def _camera_settings(config: Path | None) -> GeoSettings:
     """The ``[geo]`` camera of a payload profile (raises ConfigError), or the defaults."""
+    from payload_app.config import load_config
+    from payload_app.geo.settings import GeoSettings
+
     return GeoSettings() if config is None else load_config(config).geo
 
 
 def _world_and_trajectory(scenario_path: Path | None, seed: int) -> tuple[World, object | None]:
     """The scenario's world at its origin and its true trajectory, or the default world (raises ScenarioError)."""
+    from payload_app.geo.frames import GeoOrigin
+    from sitl.world.settings import WorldSettings
+    from sitl.world.world import World
+
     if scenario_path is None:
         return World(WorldSettings(seed=seed)), None
     from sitl.autopilot.trajectory import Trajectory
@@ -38,7 +42,11 @@ def _world_and_trajectory(scenario_path: Path | None, seed: int) -> tuple[World,
 
 
 def _synth(args: argparse.Namespace) -> int:
+    from payload_app.config import ConfigError
+    from payload_app.geo.geolocate import build_camera
     from sitl.scenario import ScenarioError
+    from sitl.world.dataset import write_dataset
+    from sitl.world.renderer import Renderer
 
     try:
         geo = _camera_settings(args.config)  # fail fast, before the world is built
@@ -62,6 +70,8 @@ def _synth(args: argparse.Namespace) -> int:
 
 
 def _preview(args: argparse.Namespace) -> int:
+    from sitl.world.preview import write_preview
+
     out = args.out or Path(args.dir) / "preview.png"
     try:
         path = write_preview(args.dir, out, args.frames)

@@ -46,4 +46,5 @@ def test_inspect_command(capsys: Any) -> None:
 
 def test_inspect_bad_url(capsys: Any) -> None:
     assert main(["mavlink", "inspect", "--url", "bogus"]) == 2
-    assert "bad MAVLink URL 'bogus'" in capsys.readouterr().out
+    out = capsys.readouterr()
+    assert "bad MAVLink URL 'bogus'" in out.err and out.out == ""  # stdout is for the JSON only

@@ -58,9 +58,13 @@ def test_replay_and_shipped_calibration() -> None:
         SensorSettings(source="replay")
 
 
+def test_default_source_is_a_real_one() -> None:
+    assert SensorSettings().source == "opencv"  # the SITL profile names "synthetic" itself
+
+
 def test_bad_sensor_settings() -> None:
     with pytest.raises(ValueError, match="pass the SITL world's cameras"):
-        build_cameras(SensorSettings(), identity_rig())
+        build_cameras(SensorSettings(source="synthetic"), identity_rig())
     with pytest.raises(ValueError, match="no camera has a device"):
         build_cameras(SensorSettings(source="opencv"), identity_rig())
     with pytest.raises(ValidationError, match="retry_max_s"):

@@ -1,4 +1,4 @@
-"""Wiring of mission control and reports on one link, for the composition root.
+"""Wiring of mission control and reports on one link (composition: the service builds it).
 
 :func:`build_mission_control` builds the parameter table (persisted in the state directory), the
 report sink (with the optional ADS-B mirror) and the control server, and connects them: the
@@ -15,9 +15,10 @@ from pathlib import Path
 from types import ModuleType, TracebackType
 
 from payload_app.control.parameters import ParameterTable, payload_parameters
-from payload_app.control.protocols import CaptureController, DetectorControl, MessageLink
+from payload_app.control.protocols import CaptureController, DetectorControl
 from payload_app.control.server import ControlServer
 from payload_app.control.settings import ControlSettings
+from payload_app.mavlink.protocols import MessageLink
 from payload_app.report.adsb_mirror import AdsbMirror
 from payload_app.report.settings import ReportSettings
 from payload_app.report.sink import ReportRecorder, ReportSink
