@@ -46,6 +46,7 @@ from payload_app.service.supervisor import PayloadService, build_pipeline
 from payload_app.track.evaluate import evaluate_run_dir
 from sitl.autopilot.stub import AutopilotStub
 from sitl.hub import UdpHub
+from sitl.paths import DEFAULT_CONFIG, DEFAULT_SCENARIO, REPO_ROOT
 from sitl.run_truth import TruthRecordingScene, truth_errors, write_truth_errors, write_truth_geojson
 from sitl.scenario import Scenario, load_scenario
 from sitl.world.dem import write_dem
@@ -55,9 +56,6 @@ from sitl.world.world import World
 
 log = logging.getLogger(__name__)
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_SCENARIO = REPO_ROOT / "config" / "scenarios" / "field.toml"
-DEFAULT_CONFIG = REPO_ROOT / "config" / "sitl.toml"
 MAV_CMD_USER_1 = 31010
 SUPERVISOR_COMPONENT = 191
 
