@@ -23,7 +23,7 @@ DEM_CELL_M = 5.0
 def write_dem(world: World, path: str | Path, cell_m: float = DEM_CELL_M) -> Path:
     """Write the world's terrain to ``path`` as a GeoTIFF (see the module docstring); returns the path."""
     import rasterio
-    from rasterio.transform import from_origin
+    from rasterio.transform import Affine
 
     half = world.settings.size_m / 2.0
     o = world.origin
@@ -40,7 +40,7 @@ def write_dem(world: World, path: str | Path, cell_m: float = DEM_CELL_M) -> Pat
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     with rasterio.open(out, "w", driver="GTiff", height=rows, width=cols, count=1, dtype="float32",
-                       crs="EPSG:4326", transform=from_origin(lon_w, lat_n, dlon, dlat)) as dst:
+                       crs="EPSG:4326", transform=Affine(dlon, 0.0, lon_w, 0.0, -dlat, lat_n)) as dst:
         dst.write(heights, 1)
         dst.update_tags(units="m", vertical_datum="AMSL (zero geoid separation)", source="sitl world terrain")
     return out
