@@ -14,6 +14,12 @@ Rows: every key of the scenario's ``[errors]`` alone (the others 0), then all of
 with and without the DEM. Numbers: CEP50 and R95 of the horizontal error (m), the median h_acc the
 payload reported and the fraction of errors within 2.45 h_acc (about 0.95 when h_acc is honest).
 The point located is the ground point (no vehicle height), so the detector plays no part.
+
+:func:`rendered_boxes_row` adds the vehicles themselves: frames rendered through the TRUE camera
+along the flight (one realisation of every error, as in a real flight), every fully visible
+labelled vehicle's truth box located as a perfect detection would be (box centre, the profile's
+anchor and vehicle height), against the vehicle's true centre: what the detector-free part of
+the chain delivers, before tracking.
 """
 
 from __future__ import annotations
@@ -29,11 +35,13 @@ from payload_app.config import load_config
 from payload_app.geo.frames import GeoOrigin
 from payload_app.geo.geolocate import Geolocator, GeoRejected, build_camera
 from payload_app.geo.settings import GeoSettings
-from payload_app.types import VehicleState
+from payload_app.types import Detection, VehicleState
 from sitl.autopilot.errors import TelemetryErrors
 from sitl.autopilot.trajectory import Trajectory
 from sitl.scenario import ErrorSettings, Scenario, load_scenario
 from sitl.world.dem import write_dem
+from sitl.world.live import SyntheticScene
+from sitl.world.renderer import Renderer
 from sitl.world.true_camera import ExposureLatency, true_camera
 from sitl.world.world import World
 
@@ -128,14 +136,57 @@ def budget_row(scenario: Scenario, geo: GeoSettings, n: int, *, payload_terrain:
             continue
         errs.append(float(np.hypot(target.pos_ned_m[0] - hit[0], target.pos_ned_m[1] - hit[1])))
         h_acc.append(target.h_acc_m)
+    return _summary(errs, h_acc)
+
+
+def _summary(errs: list[float], h_acc: list[float]) -> dict[str, Any]:
     e, h = np.asarray(errs), np.asarray(h_acc)
     return {
         "samples": int(e.size),
         "cep50_m": round(float(np.median(e)), 3) if e.size else None,
         "r95_m": round(float(np.percentile(e, 95)), 3) if e.size else None,
+        "precision_at_5m": round(float(np.mean(e <= 5.0)), 3) if e.size else None,
         "median_h_acc_m": round(float(np.median(h)), 3) if h.size else None,
         "within_2.45_h_acc": round(float(np.mean(e <= 2.45 * h)), 3) if e.size else None,
     }
+
+
+def rendered_boxes_row(scenario: Scenario, geo: GeoSettings, frames: int, *, payload_terrain: bool,
+                       dem_dir: Path, seed: int = 0) -> dict[str, Any]:
+    """Truth boxes of ``frames`` rendered frames along the survey, located by the payload (see the
+    module docstring)."""
+    o = scenario.origin
+    origin = GeoOrigin(o.lat_deg, o.lon_deg, o.alt_amsl_m)
+    world, dem = _world_and_dem(scenario, dem_dir)
+    nominal = build_camera(geo)
+    settings = geo.model_copy(update={"terrain_file": dem if payload_terrain else None, "terrain_grid_file": None})
+    locator = Geolocator(settings, nominal, origin=origin)
+    traj = Trajectory(scenario, seed)
+    scene = SyntheticScene(Renderer(world, nominal), traj, lambda ns: ns / 1e9, errors=scenario.errors, seed=seed)
+    telemetry = TelemetryErrors(scenario.errors, scenario.autopilot, o, np.random.default_rng(seed))
+    survey = traj.phase_named("survey")
+    errs, h_acc = [], []
+    for t_trigger in np.linspace(survey.t_start_s, survey.t_end_s, frames):
+        frame = scene.frame_for(round(float(t_trigger) * 1e9))
+        boxes = [b for b in frame.truth if b.labelled and b.truncation == 0.0 and b.occlusion < 0.2]
+        if not boxes:
+            continue
+        told = traj.state_at(float(t_trigger))
+        lat, lon, alt, rel = telemetry.position(told, float(t_trigger))
+        q = telemetry.attitude(told.q_ned_frd, float(t_trigger)).as_quat(scalar_first=True)
+        state = VehicleState(t_boot_ms=float(t_trigger) * 1000.0, lat_deg=lat, lon_deg=lon, alt_amsl_m=alt,
+                             alt_rel_home_m=rel, vel_ned_m_s=told.vel_ned_m_s,
+                             q_ned_frd=tuple(float(x) for x in q),  # type: ignore[arg-type]
+                             home_alt_amsl_m=o.alt_amsl_m, rate_frd_rad_s=told.rates_frd_rad_s)
+        targets, _ = locator.locate_all([Detection(b.box_xyxy_px, 1.0) for b in boxes], state)
+        by_box = {tg.detection.box_xyxy_px: tg for tg in targets}
+        for b in boxes:
+            tg = by_box.get(b.box_xyxy_px)
+            if tg is not None:
+                errs.append(float(np.hypot(tg.pos_ned_m[0] - b.truth.pos_ned_m[0],
+                                           tg.pos_ned_m[1] - b.truth.pos_ned_m[1])))
+                h_acc.append(tg.h_acc_m)
+    return _summary(errs, h_acc) | {"frames": frames}
 
 
 def error_budget(scenario_path: Path = SCENARIO, profile_path: Path = PROFILE, n: int = 400) -> dict[str, Any]:
@@ -159,6 +210,11 @@ def error_budget(scenario_path: Path = SCENARIO, profile_path: Path = PROFILE, n
             rows["all, payload assumes flat ground"] = budget_row(sc, geo, n, payload_terrain=False, dem_dir=dem_dir)
         rows["none (ideal geometry)"] = budget_row(_scenario_with(base, {}), geo, n, payload_terrain=True,
                                                    dem_dir=dem_dir)
+        frames = max(10, n // 4)
+        rows["rendered truth boxes, all errors, payload uses terrain.tif"] = rendered_boxes_row(
+            sc, geo, frames, payload_terrain=True, dem_dir=dem_dir)
+        rows["rendered truth boxes, no errors"] = rendered_boxes_row(
+            _scenario_with(base, {}), geo, frames, payload_terrain=True, dem_dir=dem_dir)
         _WORLDS.clear()
     return {"scenario": str(scenario_path.relative_to(REPO_ROOT) if scenario_path.is_relative_to(REPO_ROOT)
                             else scenario_path),
