@@ -128,16 +128,16 @@ class Rasterizer:
             full = self.world.terrain.intersect(pos, rays.reshape(-1, 3))
             valid = np.isfinite(full[:, 0])
             full[~valid] = 0.0
-            full = full.astype(np.float32)
-            return full[:, 0].reshape(h, w), full[:, 1].reshape(h, w), valid.reshape(h, w)
+            hits = full.astype(np.float32)
+            return hits[:, 0].reshape(h, w), hits[:, 1].reshape(h, w), valid.reshape(h, w)
         dist = np.linalg.norm(pts - pos[None, :], axis=1) / np.linalg.norm(coarse_rays, axis=1)
         map_r = np.interp(np.arange(h), rows, np.arange(len(rows))).astype(np.float32)
         map_c = np.interp(np.arange(w), cols, np.arange(len(cols))).astype(np.float32)
         map_x, map_y = np.meshgrid(map_c, map_r)
-        t = cv2.remap(dist.reshape(len(rows), len(cols)).astype(np.float32), map_x, map_y, cv2.INTER_LINEAR,
-                      borderMode=cv2.BORDER_REPLICATE)
-        north = np.float32(pos[0]) + t * rays[..., 0]
-        east = np.float32(pos[1]) + t * rays[..., 1]
+        along = cv2.remap(dist.reshape(len(rows), len(cols)).astype(np.float32), map_x, map_y, cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_REPLICATE)
+        north = np.float32(pos[0]) + along * rays[..., 0]
+        east = np.float32(pos[1]) + along * rays[..., 1]
         return north.astype(np.float32), east.astype(np.float32), np.ones((h, w), bool)
 
     @staticmethod
