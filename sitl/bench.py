@@ -1,6 +1,8 @@
 """Benchmarks that need the simulator, registered as ``payload-app bench`` targets through the
 ``payload_app.benches`` entry-point group (see ``pyproject.toml``):
 
+* ``mavlink``: the product's link bench (:func:`payload_app.mavlink.bench.run`) plus time sync
+  against the simulated autopilot clock.
 * ``sensors``: the product's sensor bench (:func:`payload_app.sensors.bench.run`) plus the
   sustained rate with the SITL world cameras (``sitl.world.live``, scenario
   ``config/scenarios/defaults.toml``).
@@ -52,6 +54,15 @@ def world_cameras() -> list[Camera]:
                            lambda t_ns: 20.0 + (t_ns - t0_ns) / 1e9)  # fmt: skip
     # cast: SyntheticCamera.modality is inferred as a Literal subset of Modality (structurally fine)
     return [cast(Camera, c) for c in synthetic_cameras(scene)]
+
+
+def mavlink(quick: bool) -> dict[str, Any]:
+    """``payload-app bench mavlink``: the product's link numbers plus time sync against the
+    simulated autopilot clock (:class:`sitl.clock_peer.SimulatedClockPeer`)."""
+    from payload_app.mavlink.bench import run
+    from sitl.clock_peer import SimulatedClockPeer
+
+    return run(quick, clock_peer=SimulatedClockPeer)
 
 
 def sensors(quick: bool) -> dict[str, Any]:

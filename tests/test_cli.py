@@ -86,7 +86,7 @@ def test_simulator_commands_and_benches_come_from_entry_points() -> None:
     targets = bench.all_targets()
     assert not [v for v in bench.TARGETS.values() if v.startswith("sitl")]
     assert targets["pipeline"] == "sitl.bench:pipeline" and targets["world"] == "sitl.world.bench:run"
-    assert targets["sensors"] == "sitl.bench:sensors"
+    assert targets["sensors"] == "sitl.bench:sensors" and targets["mavlink"] == "sitl.bench:mavlink"
 
 
 def _imported_modules(path: Path) -> list[str]:

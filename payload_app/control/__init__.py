@@ -7,5 +7,5 @@ Modules: ``server`` (routing, addressing, signing, ACKs), ``camera_protocol`` (o
 component), ``capture_state`` (the shared trigger state), ``detection_control`` and
 ``detection_state`` (MAV_CMD_USER_1, warm-up, OFF/WARMING/ACTIVE/DEGRADED), ``parameters`` and
 ``param_protocol`` (persisted REAL32 parameters), ``statustext`` (rate-limited outbox),
-``commands`` (request/reply types, parameter checks), ``timed_capture`` (software trigger).
+``commands`` (request/reply types, parameter checks).
 """

@@ -14,7 +14,7 @@ Modules, by what they do:
   boot <-> monotonic <-> UTC mapping.
 * :mod:`.telemetry` - ``TelemetryHistory.state_at(t_boot_ms) -> VehicleState`` over
   :mod:`.series` ring buffers.
-* :mod:`.bench`, :mod:`.sim_peer`, :mod:`.cli` - benchmark and ``payload-app mavlink inspect``.
+* :mod:`.bench`, :mod:`.cli` - benchmark and ``payload-app mavlink inspect``.
 
 Importing this package selects MAVLink 2 for pymavlink (``MAVLINK20=1``) before any pymavlink
 module is loaded; every module here imports pymavlink only after this line has run.

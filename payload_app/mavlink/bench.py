@@ -3,10 +3,12 @@
 * ``rx``: packets per second through the real parser and dispatcher of a
   :class:`~payload_app.mavlink.link.MavlinkLink` (one datagram per packet, as over UDP), with a
   counting subscriber and with a :class:`TelemetryHistory` attached, on one core.
-* ``timesync``: convergence time and offset error of :class:`TimeSync` against
-  :class:`~payload_app.mavlink.sim_peer.SimulatedClockPeer` over real UDP on 127.0.0.1 with
-  5 ms +- 2 ms one-way delay and 5 % loss each way, with ``max_rtt_ms`` 20 (and, unless quick,
-  the default 10, which rejects most samples under this delay).
+* ``timesync``: convergence time and offset error of :class:`TimeSync` against a simulated
+  autopilot clock (:class:`ClockPeer`; the simulator's ``sitl.clock_peer.SimulatedClockPeer``,
+  passed in by ``sitl.bench.mavlink``, the installed ``mavlink`` target) over real UDP on
+  127.0.0.1 with 5 ms +- 2 ms one-way delay and 5 % loss each way, with ``max_rtt_ms`` 20 (and,
+  unless quick, the default 10, which rejects most samples under this delay). Without a peer
+  (the product alone) only ``rx`` runs.
 """
 
 from __future__ import annotations
@@ -15,14 +17,28 @@ import asyncio
 import math
 import statistics
 import time
-from typing import Any
+from types import ModuleType
+from typing import Any, Protocol
 
 from payload_app.mavlink.dialect import load_dialect
 from payload_app.mavlink.link import MavlinkLink
 from payload_app.mavlink.settings import LinkSettings, TelemetrySettings, TimeSyncSettings
-from payload_app.mavlink.sim_peer import SimulatedClockPeer
 from payload_app.mavlink.telemetry import TelemetryHistory
 from payload_app.mavlink.timesync import TimeSync
+
+
+class ClockPeer(Protocol):
+    """A simulated autopilot on 127.0.0.1 whose boot clock is ``monotonic_ns() - origin_ns``."""
+
+    port: int
+
+    async def open(self) -> ClockPeer: ...
+
+    def close(self) -> None: ...
+
+
+class ClockPeerFactory(Protocol):
+    def __call__(self, dialect: ModuleType, *, origin_ns: int, seed: int) -> ClockPeer: ...
 
 
 def _telemetry_packets(dialect: Any, count: int) -> list[bytes]:
@@ -59,11 +75,11 @@ def _rx_rate(packets: list[bytes], with_history: bool) -> dict[str, float]:
 
 
 async def _timesync_run(
-    max_rtt_ms: float, rate_hz: float, settle_s: float, timeout_s: float, seed: int
+    clock_peer: ClockPeerFactory, max_rtt_ms: float, rate_hz: float, settle_s: float, timeout_s: float, seed: int
 ) -> dict[str, Any]:
     dialect = load_dialect()
     origin_ns = time.monotonic_ns() - 987_654_321_000
-    peer = await SimulatedClockPeer(dialect, origin_ns=origin_ns, seed=seed).open()
+    peer = await clock_peer(dialect, origin_ns=origin_ns, seed=seed).open()
     settings = TimeSyncSettings(rate_hz=rate_hz, max_rtt_ms=max_rtt_ms)
     try:
         link_settings = LinkSettings(url=f"udpout:127.0.0.1:{peer.port}", heartbeat_hz=10.0, message_rates_hz={})
@@ -99,19 +115,22 @@ async def _timesync_run(
     }
 
 
-def run(quick: bool) -> dict[str, Any]:
-    """Numbers for ``payload-app bench mavlink`` (``quick``: fewer packets, faster TIMESYNC)."""
+def run(quick: bool, clock_peer: ClockPeerFactory | None = None) -> dict[str, Any]:
+    """Numbers for ``payload-app bench mavlink`` (``quick``: fewer packets, faster TIMESYNC);
+    the time-sync part needs ``clock_peer`` (see the module doc)."""
     dialect = load_dialect()
     packets = _telemetry_packets(dialect, 5_000 if quick else 50_000)
     results: dict[str, Any] = {
         "rx_dispatch": _rx_rate(packets, with_history=False),
         "rx_dispatch_with_telemetry_history": _rx_rate(packets, with_history=True),
-        "timesync_conditions": "5 ms +- 2 ms one-way delay (uniform) and 5 % loss each way, real UDP",
     }
+    if clock_peer is None:
+        return results
+    results["timesync_conditions"] = "5 ms +- 2 ms one-way delay (uniform) and 5 % loss each way, real UDP"
     rate_hz = 100.0 if quick else 50.0
     settle_s = 1.0 if quick else 5.0
     results["timesync"] = [
-        asyncio.run(_timesync_run(max_rtt, rate_hz, settle_s, timeout_s=20.0 if quick else 90.0, seed=i))
+        asyncio.run(_timesync_run(clock_peer, max_rtt, rate_hz, settle_s, timeout_s=20.0 if quick else 90.0, seed=i))
         for i, max_rtt in enumerate((20.0,) if quick else (10.0, 20.0))
     ]
     return results

@@ -19,13 +19,13 @@ from typing import Any
 from payload_app.control.parameters import ParameterTable, payload_parameters
 from payload_app.control.server import ControlServer
 from payload_app.control.settings import ControlSettings
-from payload_app.control.timed_capture import TimedCapture
 from payload_app.mavlink.dialect import load_dialect
 from payload_app.mavlink.link import MavlinkLink
 from payload_app.mavlink.settings import LinkSettings
 from payload_app.mavlink.signing import enable_signing
 from payload_app.report.settings import ReportSettings
 from payload_app.report.sink import ReportSink
+from tests.control.timed_capture import TimedCapture
 
 D = load_dialect("payload_app")
 PAYLOAD_SYSID = 1

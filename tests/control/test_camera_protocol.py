@@ -11,11 +11,11 @@ import pytest
 from payload_app.control.parameters import ParameterTable, payload_parameters
 from payload_app.control.server import ControlServer
 from payload_app.control.settings import ControlSettings
-from payload_app.control.timed_capture import TimedCapture
 from payload_app.mavlink.link import MavlinkLink
 from payload_app.mavlink.settings import LinkSettings
 from payload_app.report.settings import ReportSettings
 from tests.control.harness import D, WarmingDetector, control_rig
+from tests.control.timed_capture import TimedCapture
 
 ACCEPTED, DENIED, UNSUPPORTED = 0, 2, 3
 

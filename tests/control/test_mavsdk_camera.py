@@ -11,13 +11,13 @@ import pytest
 from payload_app.control.parameters import ParameterTable, payload_parameters
 from payload_app.control.server import ControlServer
 from payload_app.control.settings import ControlSettings
-from payload_app.control.timed_capture import TimedCapture
 from payload_app.mavlink.link import MavlinkLink
 from payload_app.mavlink.settings import LinkSettings
 from payload_app.report.settings import ReportSettings
 from payload_app.report.sink import ReportSink
 from sitl.hub import UdpHub
 from tests.control.harness import D, WarmingDetector, free_udp_port
+from tests.control.timed_capture import TimedCapture
 from tests.report.factories import make_frame_set
 
 mavsdk_asyncio = pytest.importorskip("mavsdk.asyncio")

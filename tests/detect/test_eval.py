@@ -85,9 +85,9 @@ def test_predictions_on_a_dataset_scale_back_and_honour_the_modality_mask(tmp_pa
     from payload_app.detect.data import DatasetIndex, DetectionDataset
     from payload_app.detect.evaluate import predict_dataset
     from payload_app.detect.model import build_from_config
-    from payload_app.detect.train import tiny_cpu_config
     from payload_app.types import Modality
     from tests.detect.test_data_toy import make_toy_dataset
+    from tests.detect.tiny import tiny_cpu_config
 
     index = DatasetIndex(make_toy_dataset(tmp_path / "ds", n_frames=2))
     dataset = DetectionDataset(index, index.stems, build_transform(train=False, input_size_hw=(32, 40)))

@@ -14,8 +14,9 @@ import torch
 from payload_app.detect.augment import AugmentConfig
 from payload_app.detect.checkpoint import load_checkpoint
 from payload_app.detect.data import SplitSpec
-from payload_app.detect.train import TrainConfig, TrainingError, tiny_cpu_config, train, warmup_cosine_factor
+from payload_app.detect.train import TrainConfig, TrainingError, train, warmup_cosine_factor
 from tests.detect.test_data_toy import make_toy_dataset
+from tests.detect.tiny import tiny_cpu_config
 
 
 def _cfg(data: Path, out: Path, **kw: object) -> TrainConfig:

@@ -11,6 +11,7 @@ import pytest
 from payload_app.cli import main
 from payload_app.mavlink import bench
 from payload_app.mavlink.dialect import load_dialect
+from sitl.clock_peer import SimulatedClockPeer
 from tests.mavlink.clock_peer import JitteryClockAutopilot
 
 
@@ -21,14 +22,20 @@ def test_rx_rate_counts_every_packet() -> None:
         assert out["packets"] == 501 and out["packets_per_s"] > 1000
 
 
+def test_product_bench_without_a_peer_measures_rx_only() -> None:
+    out = bench.run(quick=True)
+    assert "timesync" not in out and out["rx_dispatch"]["packets"] == 5001
+
+
 def test_timesync_bench_run_converges() -> None:
-    out = asyncio.run(bench._timesync_run(20.0, rate_hz=100.0, settle_s=0.2, timeout_s=10.0, seed=0))
+    run = bench._timesync_run(SimulatedClockPeer, 20.0, rate_hz=100.0, settle_s=0.2, timeout_s=10.0, seed=0)
+    out = asyncio.run(run)
     assert out["converged"] and abs(out["error_after_convergence_max_abs_ms"]) < 1.0
 
 
 @pytest.mark.slow
 def test_full_quick_bench() -> None:
-    out = bench.run(quick=True)
+    out = bench.run(quick=True, clock_peer=SimulatedClockPeer)
     assert out["timesync"][0]["converged"]
 
 

@@ -1,5 +1,5 @@
-"""A software trigger: the :class:`~payload_app.control.protocols.CaptureController` used when no
-hardware trigger drives the cameras (SITL, bench tests, a payload without trigger wiring).
+"""A software trigger for the control tests: a :class:`~payload_app.control.protocols.CaptureController`
+that needs no cameras (moved out of the product: nothing there used it).
 
 Each shot calls ``on_trigger(shot_index, t_mono_ns)`` on the event loop; ``shot_index`` counts
 from 0 for the whole session. Repeated starts replace the running schedule.

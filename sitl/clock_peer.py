@@ -1,5 +1,5 @@
-"""An in-process simulated autopilot clock for benchmarks: a UDP endpoint on 127.0.0.1 that
-heartbeats as an autopilot and answers TIMESYNC after a one-way delay of ``delay_ms +-
+"""An in-process simulated autopilot clock for benchmarks (``payload-app bench mavlink``): a UDP
+endpoint on 127.0.0.1 that heartbeats as an autopilot and answers TIMESYNC after a one-way delay of ``delay_ms +-
 jitter_ms`` (uniform) in each direction, losing ``loss`` of the requests and of the replies.
 
 Its boot clock is ``time.monotonic_ns() - origin_ns``, so the offset a time sync must find
