@@ -9,7 +9,7 @@
       -> flight record (SQLite writer thread) and MAVLink reports (bandwidth budget)
 
 :class:`Pipeline` only moves values between stages; each stage is a small Protocol below, built
-and owned by :func:`payload_app.service.supervisor.build_pipeline`. Degradation instead of
+and owned by :func:`payload_app.service.payload_service.build_pipeline`. Degradation instead of
 failure: with stale or missing telemetry, detections are recorded but not geolocated, tracked
 or reported (counted as ``no_pose``); a frame set with a missing modality is detected on the
 others (the detector masks it); a detector slower than the trigger makes the frame source drop
@@ -24,19 +24,19 @@ from collections.abc import AsyncIterator, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
-import numpy as np
-
-from payload_app.types import Detection, FrameSet, GeoTarget, Track, VehicleState
+from payload_app.types import Detection, Footprint, FrameSet, GeoTarget, Track, VehicleState
 
 log = logging.getLogger(__name__)
 
 
 class Detector(Protocol):
+    """The switched detector (:class:`payload_app.service.detection_switch.DetectionSwitch`)."""
+
+    def detection_active(self) -> bool:
+        """Whether detection runs now (the pilot's switch and the model's readiness)."""
+        ...
+
     async def detect(self, frame_set: FrameSet) -> list[Detection]: ...
-
-
-class Footprint(Protocol):
-    def contains(self, points_ne_m: np.ndarray) -> np.ndarray: ...
 
 
 class Locator(Protocol):
@@ -53,7 +53,9 @@ class GroundTracker(Protocol):
     ) -> list[Track]: ...
 
 
-class Recorder(Protocol):
+class FlightRecord(Protocol):
+    """The flight record (:class:`payload_app.report.store.SessionStore`)."""
+
     def record_frame_set(self, frame_set: FrameSet) -> None: ...
 
     def record_detections(
@@ -67,12 +69,6 @@ class Reporter(Protocol):
     def on_frame_set(self, frame_set: FrameSet, *, file_url: str = "") -> int: ...
 
     def on_tracks(self, tracks: Sequence[Track], *, t_unix_s: float | None = None) -> None: ...
-
-
-class DetectionGate(Protocol):
-    """Whether detection runs now (the pilot's switch and the model's readiness)."""
-
-    def detection_active(self) -> bool: ...
 
 
 class StageBeat(Protocol):
@@ -119,29 +115,27 @@ class Pipeline:
         detector: Detector,
         locator: Locator,
         tracker: GroundTracker,
-        recorder: Recorder,
+        record: FlightRecord,
         reporter: Reporter,
-        gate: DetectionGate,
         health: StageBeat,
     ) -> None:
         self.frames = frames
         self.detector = detector
         self.locator = locator
         self.tracker = tracker
-        self.recorder = recorder
+        self.record = record
         self.reporter = reporter
-        self.gate = gate
         self.health = health
         self.stats = PipelineStats()
 
     async def run(self) -> None:
         """Process frame sets until the source ends or the task is cancelled."""
         async for frame_set in self.frames:
-            self.recorder.record_frame_set(frame_set)
+            self.record.record_frame_set(frame_set)
             self.reporter.on_frame_set(frame_set)
             self.stats.frame_sets += 1
             self.health.beat("frames")
-            if self.gate.detection_active():
+            if self.detector.detection_active():
                 await self.process(frame_set)
 
     async def process(self, frame_set: FrameSet) -> list[Track]:
@@ -153,15 +147,15 @@ class Pipeline:
         state = usable_pose(frame_set)
         if state is None or frame_set.t_boot_ms is None:
             self.stats.no_pose += 1
-            self.recorder.record_detections(detections, frame_seq=frame_set.seq, t_boot_ms=frame_set.t_boot_ms)
+            self.record.record_detections(detections, frame_seq=frame_set.seq, t_boot_ms=frame_set.t_boot_ms)
             return []
         targets, rejected = self.locator.locate_all(detections, state)
         self.stats.located += len(targets)
         self.stats.rejected += len(rejected)
-        self.recorder.record_detections([*targets, *(d for d, _ in rejected)], frame_seq=frame_set.seq,
+        self.record.record_detections([*targets, *(d for d, _ in rejected)], frame_seq=frame_set.seq,
                                         t_boot_ms=frame_set.t_boot_ms)
         tracks = self.tracker.update(targets, frame_set.t_boot_ms, self.locator.footprint(state))
-        self.recorder.record_tracks(tracks)
+        self.record.record_tracks(tracks)
         self.reporter.on_tracks(tracks, t_unix_s=frame_set.t_unix_s)
         self.stats.last_tracks = sum(t.state in ("confirmed", "coasting") for t in tracks)
         self.stats.note_latency((time.monotonic_ns() - frame_set.t_mono_ns) / 1e6)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import IntFlag
+from typing import Protocol
 
 import numpy as np
 
@@ -171,3 +172,12 @@ class Track:
     @property
     def speed_m_s(self) -> float:
         return float(np.hypot(*self.vel_ned_m_s))
+
+
+class Footprint(Protocol):
+    """What the camera sees on the ground (:class:`payload_app.geo.footprint.GroundFootprint`);
+    the tracker tells a miss in view from a target out of view with it."""
+
+    def contains(self, points_ne_m: np.ndarray) -> np.ndarray:
+        """(N,) bool for (N, 2) local north/east points in metres."""
+        ...

@@ -39,7 +39,7 @@ from payload_app.geo.geolocate import build_camera
 from payload_app.mavlink.dialect import load_dialect
 from payload_app.report.gcs import GroundTool
 from payload_app.sensors.camera import Camera
-from payload_app.service.supervisor import PayloadService, build_pipeline
+from payload_app.service.payload_service import PayloadService, build_pipeline
 from payload_app.track.evaluate import evaluate_run_dir
 from sitl.autopilot.stub import AutopilotStub
 from sitl.hub import UdpHub

@@ -3,7 +3,7 @@
 The link it talks through is :class:`payload_app.mavlink.protocols.MessageLink`.
 
 * :class:`CaptureController` - the synchronized trigger of the three cameras.
-* :class:`DetectorControl` - the detector runtime (switch, warm-up state, profiles) and the
+* :class:`DetectionSwitchProtocol` - the detector runtime (switch, warm-up state, profiles) and the
   health of its inputs.
 * :class:`MessageRates`, :class:`TrackSelection` - the report sink's rates and primary track.
 """
@@ -29,7 +29,7 @@ class CaptureController(Protocol):
 
 
 @runtime_checkable
-class DetectorControl(Protocol):
+class DetectionSwitchProtocol(Protocol):
     """The detector runtime as control sees it."""
 
     def set_detection_enabled(self, enabled: bool) -> None:

@@ -41,12 +41,12 @@ from payload_app.control.commands import (
     finite,
     whole,
 )
-from payload_app.control.detection_control import DetectionSupervisor
+from payload_app.control.detection_command import DetectionCommand
 from payload_app.control.param_protocol import ParameterProtocol
 from payload_app.control.parameters import ParameterError, ParameterTable
 from payload_app.control.protocols import (
     CaptureController,
-    DetectorControl,
+    DetectionSwitchProtocol,
     MessageRates,
     TrackSelection,
 )
@@ -85,7 +85,7 @@ class ControlServer:
 
     def __init__(
         self, settings: ControlSettings, link: MessageLink, dialect: ModuleType, *,
-        capture: CaptureController, detector: DetectorControl, params: ParameterTable, storage_dir: Path,
+        capture: CaptureController, detector: DetectionSwitchProtocol, params: ParameterTable, storage_dir: Path,
         rates: MessageRates | None = None, tracking: TrackSelection | None = None,
         images_captured: Callable[[], int] = lambda: 0, require_signed: bool = False,
         video_interval_s: float = 0.2, tick_hz: float = 10.0,
@@ -114,7 +114,7 @@ class ControlServer:
         )
         self.params = params
         self.param_protocol = ParameterProtocol(params, dialect, self._send_from_supervisor)
-        self.detection = DetectionSupervisor(detector, params, self.outbox, clock=clock)
+        self.detection = DetectionCommand(detector, params, self.outbox, clock=clock)
         self.capture = CaptureState(capture, images_captured=images_captured, clock=clock)
         self.cameras: dict[int, CameraComponent] = {
             ident.component_id: CameraComponent(

@@ -1,6 +1,6 @@
 """The tri-modal fused vehicle detector (models, checkpoints, runtime, export).
 
-Public entry points: :func:`build_detector`, :class:`DetectorConfig`, :func:`save_checkpoint`,
+Public entry points: :func:`build_detector`, :class:`ModelConfig`, :func:`save_checkpoint`,
 :func:`load_checkpoint`, the fusion registry (:data:`FUSIONS`, :func:`register_fusion`); the
 payload's inference worker is :class:`payload_app.detect.runtime.DetectorRuntime`.
 
@@ -25,8 +25,8 @@ _EXPORTS: dict[str, str] = {
     "Normalization": "payload_app.detect.checkpoint",
     "load_checkpoint": "payload_app.detect.checkpoint",
     "save_checkpoint": "payload_app.detect.checkpoint",
-    "DetectorConfig": "payload_app.detect.config",
-    "DetectorConfigError": "payload_app.detect.config",
+    "ModelConfig": "payload_app.detect.model_config",
+    "ModelConfigError": "payload_app.detect.model_config",
     "FUSIONS": "payload_app.detect.fusion",
     "register_fusion": "payload_app.detect.fusion",
     "TriModalFasterRCNN": "payload_app.detect.model",
@@ -42,9 +42,9 @@ if TYPE_CHECKING:
         load_checkpoint,
         save_checkpoint,
     )
-    from payload_app.detect.config import DetectorConfig, DetectorConfigError
     from payload_app.detect.fusion import FUSIONS, register_fusion
     from payload_app.detect.model import TriModalFasterRCNN, build_detector, build_from_config
+    from payload_app.detect.model_config import ModelConfig, ModelConfigError
 
 
 def __getattr__(name: str) -> Any:
@@ -59,9 +59,9 @@ def __getattr__(name: str) -> Any:
 __all__ = [
     "FUSIONS",
     "CheckpointError",
-    "DetectorConfig",
-    "DetectorConfigError",
     "LoadedCheckpoint",
+    "ModelConfig",
+    "ModelConfigError",
     "Normalization",
     "TriModalFasterRCNN",
     "build_detector",

@@ -6,13 +6,13 @@ A grid file (TOML, see ``config/ablations/``)::
     name = "backbone"
     title = "Backbone capacity study (MAGE+BiTE, RGB+Thermal+Event)"
     paper_table = "Table 1"
-    [base]                      # DetectorConfig keys shared by every run
+    [base]                      # ModelConfig keys shared by every run
     backbone = "mit_b1"
     [schedule]                  # TrainConfig keys shared by every run (epochs, optimizer, ...)
     epochs = 15
     [[runs]]
     name = "MiT-B0"
-    model = { backbone = "mit_b0" }   # DetectorConfig overrides of this run
+    model = { backbone = "mit_b0" }   # ModelConfig overrides of this run
     train = {}                        # TrainConfig overrides of this run (e.g. train_condition)
     paper = { map = 80.63, map50 = 97.85, params_m = 27.79 }   # the paper's numbers, in %
     [[reference]]               # rows reported by the paper that this project cannot run
@@ -35,8 +35,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from payload_app.detect.config import DetectorConfig, DetectorConfigError
 from payload_app.detect.evaluate import METRIC_NAMES, evaluate_checkpoint, format_percent
+from payload_app.detect.model_config import ModelConfig, ModelConfigError
 from payload_app.detect.train import TrainConfig, train
 from payload_app.tomlcompat import tomllib
 
@@ -51,7 +51,7 @@ class GridError(ValueError):
 
 @dataclass(frozen=True)
 class AblationRun:
-    """One configuration: DetectorConfig and TrainConfig overrides plus the paper's numbers (%)."""
+    """One configuration: ModelConfig and TrainConfig overrides plus the paper's numbers (%)."""
 
     name: str
     model: Mapping[str, Any] = field(default_factory=dict)
@@ -83,7 +83,7 @@ class AblationGrid:
         run: AblationRun,
         overrides: Mapping[str, Any] | None = None,
         defaults: Mapping[str, Any] | None = None,
-    ) -> DetectorConfig:
+    ) -> ModelConfig:
         """``base`` < ``defaults`` < run ``model`` < ``overrides``, validated.
 
         ``defaults`` (e.g. a CPU preset) shrink every run without undoing what the run varies;
@@ -98,9 +98,9 @@ class AblationGrid:
         if options:
             merged["fusion_options"] = options
         try:
-            config = DetectorConfig.from_dict(merged)
+            config = ModelConfig.from_dict(merged)
             check_fusion_options(config)
-        except (DetectorConfigError, ValueError, TypeError) as exc:
+        except (ModelConfigError, ValueError, TypeError) as exc:
             raise GridError(f"{self.source}: run {run.name!r}: {exc}") from None
         return config
 
@@ -116,7 +116,7 @@ class AblationGrid:
             raise GridError(f"{self.source}: run {run.name!r}: {exc}") from None
 
 
-def check_fusion_options(config: DetectorConfig) -> None:
+def check_fusion_options(config: ModelConfig) -> None:
     """Build the configured fusion block once at a small width, so a bad option (e.g. an
     unknown GAFF merge) fails before any training starts."""
     from payload_app.detect.fusion import build_fusion
@@ -186,7 +186,7 @@ def load_grid(path: str | Path) -> AblationGrid:
     )
 
 
-def _describe(config: DetectorConfig) -> str:
+def _describe(config: ModelConfig) -> str:
     stages = "s" + "".join(str(s) for s in config.stages)
     options = ",".join(f"{k}={v}" for k, v in sorted(config.fusion_options.items()))
     mods = "+".join(m[0].upper() for m in config.modalities)

@@ -1,7 +1,7 @@
 """Detector checkpoints: one ``torch.save`` file holding only tensors and primitive containers.
 
 Layout (a dict): ``format`` (:data:`CHECKPOINT_FORMAT`), ``version``, ``config``
-(:meth:`DetectorConfig.to_dict`), ``state_dict``, ``normalization`` (``{"mean": [5], "std":
+(:meth:`ModelConfig.to_dict`), ``state_dict``, ``normalization`` (``{"mean": [5], "std":
 [5]}``), ``metrics`` (str -> float) and ``extra`` (user data of primitives). It is read with
 ``torch.load(weights_only=True)``, so loading never executes code from the file; every problem
 (missing, corrupt, foreign or incompatible file) raises :class:`CheckpointError` naming the
@@ -17,8 +17,8 @@ from typing import Any
 
 import torch
 
-from payload_app.detect.config import DetectorConfig, DetectorConfigError
 from payload_app.detect.model import TriModalFasterRCNN, build_from_config
+from payload_app.detect.model_config import ModelConfig, ModelConfigError
 from payload_app.detect.normalize import check_mean_std
 
 CHECKPOINT_FORMAT = "payload_app.detector"
@@ -42,7 +42,7 @@ class LoadedCheckpoint:
     """What :func:`load_checkpoint` returns; ``model`` is in eval mode with weights loaded."""
 
     model: TriModalFasterRCNN
-    config: DetectorConfig
+    config: ModelConfig
     normalization: Normalization
     metrics: dict[str, float] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)
@@ -67,7 +67,7 @@ def _as_normalization(value: NormalizationLike) -> Normalization:
 def save_checkpoint(
     path: str | Path,
     model: TriModalFasterRCNN,
-    config: DetectorConfig,
+    config: ModelConfig,
     *,
     normalization: NormalizationLike,
     metrics: Mapping[str, float] | None = None,
@@ -138,9 +138,9 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     path = Path(path)
     payload = _read(path, map_location)
     try:
-        config = DetectorConfig.from_dict(payload["config"])
+        config = ModelConfig.from_dict(payload["config"])
         normalization = _as_normalization(payload["normalization"])
-    except (DetectorConfigError, ValueError, KeyError, TypeError) as exc:
+    except (ModelConfigError, ValueError, KeyError, TypeError) as exc:
         raise CheckpointError(f"{path}: incompatible checkpoint: {exc}") from None
     model = build_from_config(config)
     result = model.load_state_dict(payload["state_dict"], strict=False)

@@ -153,7 +153,7 @@ def schedule_from_args(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _add_model_args(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("model (DetectorConfig)")
+    g = p.add_argument_group("model (ModelConfig)")
     g.add_argument(
         "--preset",
         default=None,
@@ -170,7 +170,7 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="any DetectorConfig key",
+        help="any ModelConfig key",
     )
 
 
@@ -181,7 +181,7 @@ def preset_from_args(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def model_overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
-    """DetectorConfig keys from explicit flags (not the preset)."""
+    """ModelConfig keys from explicit flags (not the preset)."""
     out: dict[str, Any] = {}
     for key in ("backbone", "fusion", "stages", "modalities"):
         if getattr(args, key) is not None:
@@ -206,11 +206,11 @@ def _expected_errors() -> tuple[type[BaseException], ...]:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from payload_app.detect.config import DetectorConfig
+    from payload_app.detect.model_config import ModelConfig
     from payload_app.detect.train import TrainConfig, train
 
     try:
-        model_cfg = DetectorConfig.from_dict({**preset_from_args(args), **model_overrides_from_args(args)})
+        model_cfg = ModelConfig.from_dict({**preset_from_args(args), **model_overrides_from_args(args)})
         schedule = schedule_from_args(args)
         schedule.update(data_dir=args.data, out_dir=args.out, resume=args.resume)
         result = train(model_cfg, TrainConfig.from_mapping(schedule))

@@ -28,7 +28,7 @@ from torchvision.ops import FeaturePyramidNetwork, MultiScaleRoIAlign
 from torchvision.ops.feature_pyramid_network import LastLevelMaxPool
 
 from payload_app.detect.backbone import MultiStreamBackbone
-from payload_app.detect.config import DetectorConfig
+from payload_app.detect.model_config import ModelConfig
 from payload_app.detect.normalize import DEFAULT_MEAN5, DEFAULT_STD5, channel_keep, check_mean_std, mask_absent
 from payload_app.types import Modality
 
@@ -112,7 +112,7 @@ class TriModalFasterRCNN(FasterRCNN):
 
     transform: FusedTransform
 
-    def __init__(self, config: DetectorConfig) -> None:
+    def __init__(self, config: ModelConfig) -> None:
         body = MultiStreamBackbone(
             backbone=config.backbone,
             fusion=config.fusion,
@@ -189,7 +189,7 @@ class TriModalFasterRCNN(FasterRCNN):
         return self.transform.postprocess(detections, image_list.image_sizes, original_sizes)
 
 
-def build_from_config(config: DetectorConfig) -> TriModalFasterRCNN:
+def build_from_config(config: ModelConfig) -> TriModalFasterRCNN:
     """Build the detector described by ``config`` (randomly initialized)."""
     return TriModalFasterRCNN(config)
 
@@ -224,7 +224,7 @@ def build_detector(
         fusion: registered fusion operator (``mage_bite``, ``mage``, ``bite``, ``cssa``, ``gaff``).
         stages: 1-based fusion hooks, a subset of (1, 2, 3, 4).
         form: ``reference`` (authors' code, default) or ``paper`` (equations as written).
-        modalities: one of the subsets in :data:`payload_app.detect.config.MODALITY_SUBSETS`.
+        modalities: one of the subsets in :data:`payload_app.detect.model_config.MODALITY_SUBSETS`.
         streams: ``dual`` (RGB | thermal+event) or ``triple`` (RGB | thermal | event).
         fusion_options: operator options (CSSA ``tau``; GAFF ``se_ratio``, ``guidance``, ``merge``).
         num_classes: including background (2 = background + vehicle).
@@ -232,9 +232,9 @@ def build_detector(
         min_score: box score threshold of the RoI head.
 
     Raises:
-        DetectorConfigError: a bad value (the message names it and what is allowed).
+        ModelConfigError: a bad value (the message names it and what is allowed).
     """
-    config = DetectorConfig.from_dict(
+    config = ModelConfig.from_dict(
         dict(
             backbone=backbone,
             fusion=fusion,

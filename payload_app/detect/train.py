@@ -32,7 +32,6 @@ from tqdm import tqdm
 from payload_app.detect import distributed as ddp
 from payload_app.detect.augment import AugmentConfig, build_transform
 from payload_app.detect.checkpoint import load_checkpoint, save_checkpoint
-from payload_app.detect.config import DetectorConfig
 from payload_app.detect.data import (
     ChannelStats,
     DatasetIndex,
@@ -45,6 +44,7 @@ from payload_app.detect.data import (
 )
 from payload_app.detect.evaluate import METRIC_NAMES, EvalResult, evaluate_model
 from payload_app.detect.model import TriModalFasterRCNN, build_from_config
+from payload_app.detect.model_config import ModelConfig
 
 log = logging.getLogger(__name__)
 
@@ -61,7 +61,7 @@ class TrainingError(RuntimeError):
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Schedule, data handling and outputs of one training run (model: :class:`DetectorConfig`).
+    """Schedule, data handling and outputs of one training run (model: :class:`ModelConfig`).
 
     ``batch_size`` is per process (default 2; the paper's global batch is 16: the shipped
     ablation grids set it). ``lr=None`` means 0.02 x global batch / 16 for SGD, 1e-3 for
@@ -251,7 +251,7 @@ def _restore(
     path: Path,
     cfg: TrainConfig,
     device: torch.device,
-) -> tuple[TriModalFasterRCNN, DetectorConfig, ChannelStats, dict[str, Any]]:
+) -> tuple[TriModalFasterRCNN, ModelConfig, ChannelStats, dict[str, Any]]:
     loaded = load_checkpoint(path, map_location=device)
     state = loaded.extra.get("train_state")
     if not isinstance(state, dict):
@@ -264,7 +264,7 @@ def _restore(
     return loaded.model, loaded.config, stats, state
 
 
-def train(model_config: DetectorConfig, cfg: TrainConfig) -> TrainResult:
+def train(model_config: ModelConfig, cfg: TrainConfig) -> TrainResult:
     """Train a detector on ``cfg.data_dir`` (see the module docstring for outputs).
 
     With ``cfg.resume`` set, the model config, normalization, optimizer, scheduler, scaler,
@@ -296,7 +296,7 @@ class Trainer:
     trains on its own shard of the training split.
     """
 
-    def __init__(self, model_config: DetectorConfig, cfg: TrainConfig, ctx: ddp.DistContext, device: torch.device):
+    def __init__(self, model_config: ModelConfig, cfg: TrainConfig, ctx: ddp.DistContext, device: torch.device):
         _seed_everything(cfg.seed)
         self.cfg, self.ctx, self.device = cfg, ctx, device
         self.out = Path(cfg.out_dir)

@@ -43,7 +43,7 @@ MSG_CAMERA_TRACKING_IMAGE_STATUS = 275
 MSG_CAMERA_TRACKING_GEO_STATUS = 276
 
 
-class ReportRecorder(Protocol):
+class SentReportLog(Protocol):
     """Where sent reports are recorded (:class:`~payload_app.report.store.SessionStore`)."""
 
     def record_report(self, msg_name: str, msg_id: int, n_bytes: int, track_id: int | None = None) -> None: ...
@@ -82,7 +82,7 @@ class ReportSink:
 
     def __init__(
         self, settings: ReportSettings, link: MessageLink, dialect: ModuleType, *,
-        store: ReportRecorder | None = None, mirror: TrackMirror | None = None, signed: bool = False,
+        store: SentReportLog | None = None, mirror: TrackMirror | None = None, signed: bool = False,
         fov_deg: tuple[float, float] = (enc.NAN, enc.NAN), clock: Callable[[], float] = time.monotonic,
         tick_hz: float = 20.0,
     ) -> None:

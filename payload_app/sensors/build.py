@@ -18,8 +18,8 @@ from payload_app.sensors.calibration import RigCalibration, identity_rig, load_c
 from payload_app.sensors.camera import Camera
 from payload_app.sensors.clock import ClockMapper
 from payload_app.sensors.event_camera import EventCamera
+from payload_app.sensors.frame_recorder import FrameRecorder
 from payload_app.sensors.opencv_camera import OpenCVCamera
-from payload_app.sensors.record import Recorder
 from payload_app.sensors.replay import DatasetReplay
 from payload_app.sensors.settings import SensorSettings
 from payload_app.sensors.source import FrameSource, StateAt
@@ -78,12 +78,12 @@ def build_frame_source(
     cams = list(cameras) if cameras is not None else build_cameras(settings, rig)
     trigger = TriggerScheduler(settings.trigger, clock)
     assembler = Assembler(rig, ThermalAgc(settings.agc))
-    recorder = build_recorder(settings, session_dir)
+    recorder = build_frame_recorder(settings, session_dir)
     return FrameSource(cams, trigger, assembler, settings.capture, state_at=state_at, recorder=recorder)
 
 
-def build_recorder(settings: SensorSettings, session_dir: str | Path | None = None) -> Recorder | None:
-    """A :class:`Recorder` (started by the frame source) when ``record.enabled``, else None."""
+def build_frame_recorder(settings: SensorSettings, session_dir: str | Path | None = None) -> FrameRecorder | None:
+    """A :class:`FrameRecorder` (started by the frame source) when ``record.enabled``, else None."""
     if not settings.record.enabled:
         return None
-    return Recorder(settings.record, session_dir if session_dir is not None else settings.record.dir)
+    return FrameRecorder(settings.record, session_dir if session_dir is not None else settings.record.dir)

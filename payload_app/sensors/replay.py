@@ -1,6 +1,6 @@
 """Replay of a recorded session or of the paper's dataset directory as three cameras.
 
-Both are the same layout (:mod:`payload_app.sensors.record`): ``images/*.npy`` holding
+Both are the same layout (:mod:`payload_app.sensors.frame_recorder`): ``images/*.npy`` holding
 uint8 (H, W, 5) arrays already in the common plane (pair with
 :func:`payload_app.sensors.calibration.identity_rig`). Each trigger takes the next array, in
 file-name order (or ``frames.jsonl`` order when present); the three replay cameras split it

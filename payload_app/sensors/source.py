@@ -13,7 +13,7 @@ is marked missing: a degraded frame set). Frame sets come out in trigger order. 
 dropped and counted. Disconnected cameras are retried by their capture threads and reported
 in :meth:`FrameSource.health`; the stream never stops because of a camera.
 
-With a :class:`~payload_app.sensors.record.Recorder` every frame set is also queued for
+With a :class:`~payload_app.sensors.frame_recorder.FrameRecorder` every frame set is also queued for
 recording (never blocking); the recorder is started and closed with the source.
 :meth:`FrameSource.trigger_of` gives the trigger behind a recent frame set (``capture`` tells
 whether a capture command asked for it).
@@ -33,7 +33,7 @@ from payload_app.aio import cancel_and_wait
 from payload_app.sensors.assemble import Assembler
 from payload_app.sensors.camera import Camera, RawFrame
 from payload_app.sensors.capture import CameraHealth, CaptureThread
-from payload_app.sensors.record import Recorder, RecorderStatus
+from payload_app.sensors.frame_recorder import FrameRecorder, FrameRecorderStatus
 from payload_app.sensors.settings import CaptureSettings
 from payload_app.sensors.trigger import Trigger, TriggerScheduler
 from payload_app.types import FrameSet, Modality, VehicleState
@@ -56,7 +56,7 @@ class SourceHealth:
     triggers_missed: int
     boot_clock_jumps: int
     assembly_errors: dict[str, str] = field(default_factory=dict)
-    recorder: RecorderStatus | None = None
+    recorder: FrameRecorderStatus | None = None
     no_state_sets: int = 0
     """Frame sets for which ``state_at`` had no vehicle state (telemetry unavailable)."""
 
@@ -86,7 +86,7 @@ class FrameSource:
         settings: CaptureSettings,
         *,
         state_at: StateAt | None = None,
-        recorder: Recorder | None = None,
+        recorder: FrameRecorder | None = None,
     ) -> None:
         modalities = [c.modality for c in cameras]
         if len(set(modalities)) != len(modalities):

@@ -42,7 +42,7 @@ def _run(args: argparse.Namespace) -> int:
     if cfg is None:
         print("payload-app: refusing to start with an invalid configuration", file=sys.stderr)
         return EXIT_CONFIG
-    from payload_app.service.supervisor import run_service
+    from payload_app.service.payload_service import run_service
 
     return run_service(cfg, duration_s=args.duration)
 

@@ -1,7 +1,7 @@
 """The detector as mission control sees it: the pilot's switch, warm-up, profiles, missing inputs.
 
-:class:`DetectionSwitch` implements control's ``DetectorControl`` protocol and the pipeline's
-``DetectionGate`` and ``Detector`` protocols around one :class:`DetectorRuntime`. Profiles are
+:class:`DetectionSwitch` implements control's ``DetectionSwitchProtocol`` and the pipeline's
+``Detector`` protocol around one :class:`DetectorRuntime`. Profiles are
 modality subsets a ground station selects with MAV_CMD_USER_1 (``param1 = 2``, ``param2`` =
 index): the frame set's modality mask is narrowed before detection, so e.g. a pilot can fly
 thermal-only at night without a restart.
@@ -45,7 +45,7 @@ class DetectionSwitch:
         self._profile = 0
         self.load_error: str | None = None
 
-    # ---- warm-up (called by the supervisor in a worker thread) ------------------------------
+    # ---- warm-up (called by the payload service in a worker thread) -------------------------
     def warm_up(self) -> None:
         """Load the model and run it once (blocking); raises on a fatal model error."""
         try:
@@ -55,7 +55,7 @@ class DetectionSwitch:
             raise
         self._ready.set()
 
-    # ---- DetectorControl (mission control) --------------------------------------------------
+    # ---- DetectionSwitchProtocol (mission control) --------------------------------------------------
     def set_detection_enabled(self, enabled: bool) -> None:
         if enabled != self._enabled:
             log.info("detection %s", "on" if enabled else "off")
@@ -80,7 +80,7 @@ class DetectionSwitch:
     def profile_name(self) -> str:
         return list(PROFILES)[self._profile]
 
-    # ---- DetectionGate and Detector (pipeline) ----------------------------------------------
+    # ---- Detector (pipeline) -----------------------------------------------------------------
     @property
     def enabled(self) -> bool:
         return self._enabled

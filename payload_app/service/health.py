@@ -3,7 +3,7 @@
 Each stage calls :meth:`HealthMonitor.beat` when it completes a unit of work (a frame set
 captured, a detector call, a report sent). A stage that has not beaten within its own
 ``max_silence_s`` is *stalled*; while any stage is stalled :meth:`healthy` is false and the
-supervisor stops sending ``WATCHDOG=1``, so systemd restarts a hung service. Stages can be
+payload service stops sending ``WATCHDOG=1``, so systemd restarts a hung service. Stages can be
 paused (detection switched off) without counting as stalled.
 """
 

@@ -15,13 +15,13 @@ from pathlib import Path
 from types import ModuleType, TracebackType
 
 from payload_app.control.parameters import ParameterTable, payload_parameters
-from payload_app.control.protocols import CaptureController, DetectorControl
+from payload_app.control.protocols import CaptureController, DetectionSwitchProtocol
 from payload_app.control.server import ControlServer
 from payload_app.control.settings import ControlSettings
 from payload_app.mavlink.protocols import MessageLink
 from payload_app.report.adsb_mirror import AdsbMirror
 from payload_app.report.settings import ReportSettings
-from payload_app.report.sink import ReportRecorder, ReportSink
+from payload_app.report.sink import ReportSink, SentReportLog
 
 
 @dataclass
@@ -47,8 +47,8 @@ class MissionControl:
 
 def build_mission_control(
     control: ControlSettings, report: ReportSettings, link: MessageLink, dialect: ModuleType, *,
-    capture: CaptureController, detector: DetectorControl, state_dir: Path, autopilot_url: str,
-    store: ReportRecorder | None = None, mirror_link: MessageLink | None = None, signed: bool = False,
+    capture: CaptureController, detector: DetectionSwitchProtocol, state_dir: Path, autopilot_url: str,
+    store: SentReportLog | None = None, mirror_link: MessageLink | None = None, signed: bool = False,
     fov_deg: tuple[float, float] = (float("nan"), float("nan")),
 ) -> MissionControl:
     """Build and connect control and reports (see the module docstring).

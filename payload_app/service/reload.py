@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 from payload_app.config import PayloadConfig
 
 if TYPE_CHECKING:
-    from payload_app.service.supervisor import PayloadService
+    from payload_app.service.payload_service import PayloadService
 
 LIVE_KEYS = ("service.log_level", "detector.score_threshold")
 """Dotted keys applied on SIGHUP; every other changed key is listed as needing a restart."""

@@ -18,7 +18,6 @@ from __future__ import annotations
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Protocol
 
 import numpy as np
 import pymap3d
@@ -27,17 +26,9 @@ from payload_app.track.association import Assignment, assign, chi2_gate, pair_co
 from payload_app.track.kalman import KalmanBank
 from payload_app.track.lifecycle import TrackRecord, TrackState
 from payload_app.track.settings import TrackerSettings
-from payload_app.types import GeoTarget, Track
+from payload_app.types import Footprint, GeoTarget, Track
 
 log = logging.getLogger(__name__)
-
-
-class Footprint(Protocol):
-    """What the camera sees on the ground (e.g. :class:`payload_app.geo.footprint.GroundFootprint`)."""
-
-    def contains(self, points_ne_m: np.ndarray) -> np.ndarray:
-        """(N,) bool for (N, 2) local north/east points in metres."""
-        ...
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,7 @@ import inspect
 import pytest
 import torch
 
-from payload_app.detect import DetectorConfig, DetectorConfigError, build_detector
+from payload_app.detect import ModelConfig, ModelConfigError, build_detector
 from payload_app.detect.mit import build_mit, count_parameters
 from payload_app.types import Modality
 from tests.detect.test_models_support import one_box_targets, random_images, tiny_detector
@@ -40,7 +40,7 @@ def test_mit_stage_strides_and_widths() -> None:
 
 def test_builder_defaults_match_config_defaults() -> None:
     params = inspect.signature(build_detector).parameters
-    defaults = DetectorConfig().to_dict()
+    defaults = ModelConfig().to_dict()
     for name, param in params.items():
         value = param.default
         value = list(value) if isinstance(value, tuple) else value
@@ -132,7 +132,7 @@ def test_set_normalization_is_stored_in_state_dict() -> None:
     ],
 )
 def test_bad_builder_arguments_are_named(kwargs: dict[str, object], match: str) -> None:
-    with pytest.raises(DetectorConfigError, match=match):
+    with pytest.raises(ModelConfigError, match=match):
         tiny_detector(**kwargs)
 
 

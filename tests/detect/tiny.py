@@ -5,10 +5,10 @@ from __future__ import annotations
 
 from typing import Any
 
-from payload_app.detect.config import DetectorConfig
+from payload_app.detect.model_config import ModelConfig
 
 
-def tiny_cpu_config(**overrides: Any) -> DetectorConfig:
+def tiny_cpu_config(**overrides: Any) -> ModelConfig:
     """A ~1.8 M-parameter model at well under 0.1 s a step on small inputs, for tests.
 
     The ``test_tiny`` preset with a 16-channel FPN and 50 training proposals (it learns the
@@ -27,4 +27,4 @@ def tiny_cpu_config(**overrides: Any) -> DetectorConfig:
         box_detections_per_img=100,
         min_score=0.05,
     )
-    return DetectorConfig.from_dict(preset("test_tiny", **{**tuned, **overrides}))
+    return ModelConfig.from_dict(preset("test_tiny", **{**tuned, **overrides}))

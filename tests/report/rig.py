@@ -11,7 +11,7 @@ from payload_app.mavlink.link import MavlinkLink
 from payload_app.mavlink.settings import LinkSettings
 from payload_app.report.gcs import GroundTool
 from payload_app.report.settings import ReportSettings
-from payload_app.report.sink import ReportRecorder, ReportSink, TrackMirror
+from payload_app.report.sink import ReportSink, SentReportLog, TrackMirror
 from tests.control.harness import free_udp_port
 
 D = load_dialect("payload_app")
@@ -25,7 +25,7 @@ class ReportRig:
 
 
 @asynccontextmanager
-async def report_rig(settings: ReportSettings | None = None, *, store: ReportRecorder | None = None,
+async def report_rig(settings: ReportSettings | None = None, *, store: SentReportLog | None = None,
                      mirror: TrackMirror | None = None) -> AsyncIterator[ReportRig]:
     port = free_udp_port()
     async with GroundTool(f"udpin:127.0.0.1:{port}", dialect=D) as gcs:

@@ -12,7 +12,7 @@ import pytest
 from payload_app.sensors.assemble import Assembler
 from payload_app.sensors.calibration import identity_rig
 from payload_app.sensors.camera import CameraError
-from payload_app.sensors.record import Recorder
+from payload_app.sensors.frame_recorder import FrameRecorder
 from payload_app.sensors.replay import DatasetReplay
 from payload_app.sensors.settings import CaptureSettings, RecordSettings, TriggerSettings
 from payload_app.sensors.source import FrameSource
@@ -28,7 +28,7 @@ def _frame_set(seq: int, modalities: Modality = Modality.ALL) -> FrameSet:
 
 
 def test_recording_layout_and_index(tmp_path: Path) -> None:
-    rec = Recorder(RecordSettings(enabled=True, min_free_mb=0), tmp_path / "s1")
+    rec = FrameRecorder(RecordSettings(enabled=True, min_free_mb=0), tmp_path / "s1")
     rec.start()
     for seq in range(3):
         assert rec.submit(_frame_set(seq, Modality.ALL if seq != 1 else Modality.RGB))
@@ -46,7 +46,7 @@ def test_recording_layout_and_index(tmp_path: Path) -> None:
 
 
 def test_free_space_guard_with_the_real_file_system(tmp_path: Path) -> None:
-    rec = Recorder(RecordSettings(enabled=True, min_free_mb=1e12), tmp_path / "s2")  # no disk has an exabyte
+    rec = FrameRecorder(RecordSettings(enabled=True, min_free_mb=1e12), tmp_path / "s2")  # no disk has an exabyte
     rec.start()
     rec.submit(_frame_set(0))
     rec.close()
@@ -62,7 +62,7 @@ def test_free_space_running_out_mid_session_stops_cleanly(tmp_path: Path) -> Non
         free["bytes"] -= 300_000_000  # every frame eats a lot of a small card
         return free["bytes"]
 
-    rec = Recorder(RecordSettings(enabled=True, min_free_mb=200), tmp_path / "s3", free_space=probe)
+    rec = FrameRecorder(RecordSettings(enabled=True, min_free_mb=200), tmp_path / "s3", free_space=probe)
     rec.start()
     for seq in range(5):
         rec.submit(_frame_set(seq))
@@ -74,14 +74,14 @@ def test_free_space_running_out_mid_session_stops_cleanly(tmp_path: Path) -> Non
 def test_recorder_on_unwritable_directory(tmp_path: Path) -> None:
     blocker = tmp_path / "file"
     blocker.write_text("x")
-    rec = Recorder(RecordSettings(enabled=True, min_free_mb=0), blocker / "sub")
+    rec = FrameRecorder(RecordSettings(enabled=True, min_free_mb=0), blocker / "sub")
     rec.start()
     assert not rec.submit(_frame_set(0)) and "cannot create" in (rec.status.stopped_reason or "")
     rec.close()
 
 
 def test_session_replays_through_frame_source_and_degrades_where_it_did(tmp_path: Path) -> None:
-    rec = Recorder(RecordSettings(enabled=True, min_free_mb=0), tmp_path / "s4")
+    rec = FrameRecorder(RecordSettings(enabled=True, min_free_mb=0), tmp_path / "s4")
     rec.start()
     for seq in range(4):
         rec.submit(_frame_set(seq, Modality.RGB | Modality.EVENT if seq == 2 else Modality.ALL))
@@ -138,7 +138,7 @@ def test_frame_source_records_commanded_captures(tmp_path: Path) -> None:
     from payload_app.sensors.pattern_camera import PatternCamera
 
     cams = [PatternCamera(m, (391, 301)) for m in (Modality.RGB, Modality.THERMAL, Modality.EVENT)]
-    recorder = Recorder(RecordSettings(enabled=True, min_free_mb=0), tmp_path / "s5")
+    recorder = FrameRecorder(RecordSettings(enabled=True, min_free_mb=0), tmp_path / "s5")
 
     async def main() -> None:
         trigger = TriggerScheduler(TriggerSettings(mode="command"))

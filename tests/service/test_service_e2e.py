@@ -20,7 +20,7 @@ from pymavlink import mavutil
 
 from payload_app.config import load_config
 from payload_app.sensors.pattern_camera import PatternCamera
-from payload_app.service.supervisor import build_pipeline
+from payload_app.service.payload_service import build_pipeline
 from payload_app.types import Modality
 from sitl.autopilot.stub import AutopilotStub
 from sitl.hub import UdpHub

@@ -103,7 +103,7 @@ class PayloadService:
             self._on_parameter(name, self.params.get(name))
         self.pipeline = Pipeline(
             frames=self.frames, detector=self.detector, locator=self.locator, tracker=self.tracker,
-            recorder=self.store, reporter=self.reporter, gate=self.detector, health=self.health,
+            record=self.store, reporter=self.reporter, health=self.health,
         )
         self._stop = asyncio.Event()
         self._stack = contextlib.AsyncExitStack()

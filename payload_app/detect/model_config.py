@@ -1,7 +1,7 @@
-"""``DetectorConfig``: everything :func:`payload_app.detect.model.build_detector` needs.
+"""``ModelConfig``: everything :func:`payload_app.detect.model.build_detector` needs.
 
 A frozen pydantic model (unknown keys rejected), so a checkpoint can store it as a plain dict
-(:meth:`DetectorConfig.to_dict`) and validate it again on load (:meth:`DetectorConfig.from_dict`).
+(:meth:`ModelConfig.to_dict`) and validate it again on load (:meth:`ModelConfig.from_dict`).
 """
 
 from __future__ import annotations
@@ -24,11 +24,11 @@ MODALITY_SUBSETS: tuple[tuple[str, ...], ...] = (
 """The modality subsets a detector can be built for (order normalized to rgb, thermal, event)."""
 
 
-class DetectorConfigError(ValueError):
+class ModelConfigError(ValueError):
     """A detector configuration that does not validate; the message names every bad key."""
 
 
-class DetectorConfig(Settings):
+class ModelConfig(Settings):
     """Architecture and inference settings of one detector (defaults: the paper's MiT-B1 model).
 
     ``stages`` are 1-based fusion hooks (s1..s4). ``form`` is ``reference`` (the authors' code
@@ -111,12 +111,12 @@ class DetectorConfig(Settings):
         return data
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> DetectorConfig:
-        """Validate a stored dict; :class:`DetectorConfigError` lists each bad key."""
+    def from_dict(cls, data: Mapping[str, Any]) -> ModelConfig:
+        """Validate a stored dict; :class:`ModelConfigError` lists each bad key."""
         try:
             return cls.model_validate(dict(data))
         except ValidationError as exc:
             problems = "; ".join(
                 f"{'.'.join(str(p) for p in e['loc']) or '(top level)'}: {e['msg']}" for e in exc.errors()
             )
-            raise DetectorConfigError(f"invalid detector config: {problems}") from None
+            raise ModelConfigError(f"invalid detector config: {problems}") from None

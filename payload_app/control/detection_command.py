@@ -6,7 +6,7 @@ state change is announced by STATUSTEXT (through the rate-limited outbox). ``DET
 the command stay consistent: each sets the other.
 
 MAV_CMD_USER_1 on the supervisor: ``param1`` 0 = detection off, 1 = on, 2 = select profile
-``param2`` (0-based index into :meth:`DetectorControl.profiles`). Other params are ignored.
+``param2`` (0-based index into :meth:`DetectionSwitchProtocol.profiles`). Other params are ignored.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from payload_app.control.commands import CommandReply, CommandRequest, MavResult, denied, whole
 from payload_app.control.detection_state import DetectionState, DetectionStateMachine, StateChange
 from payload_app.control.parameters import ParameterTable
-from payload_app.control.protocols import DetectorControl
+from payload_app.control.protocols import DetectionSwitchProtocol
 from payload_app.control.statustext import SEVERITY_INFO, SEVERITY_WARNING, StatusTextOutbox
 
 log = logging.getLogger(__name__)
@@ -35,11 +35,11 @@ class FinalAck:
     result: MavResult
 
 
-class DetectionSupervisor:
+class DetectionCommand:
     """Keeps the detector, the DET_ENABLE parameter and the state machine in step."""
 
     def __init__(
-        self, detector: DetectorControl, params: ParameterTable, outbox: StatusTextOutbox, *,
+        self, detector: DetectionSwitchProtocol, params: ParameterTable, outbox: StatusTextOutbox, *,
         warmup_timeout_s: float = 120.0, clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self._detector = detector

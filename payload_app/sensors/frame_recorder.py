@@ -12,7 +12,7 @@ A session directory gets::
 ``state`` is the vehicle state interpolated at the frame set's own time (``FrameSet.state``).
 Writing happens on a writer thread behind a bounded queue (full: the frame set is dropped
 and counted). Before every write the free space is checked; below ``min_free_mb`` (or on any
-``OSError``) recording stops for good, the reason is kept in :attr:`Recorder.status`, and the
+``OSError``) recording stops for good, the reason is kept in :attr:`FrameRecorder.status`, and the
 service carries on.
 """
 
@@ -69,7 +69,7 @@ def frame_record(fs: FrameSet, file: str) -> dict[str, Any]:
 
 
 @dataclass(frozen=True)
-class RecorderStatus:
+class FrameRecorderStatus:
     recording: bool
     directory: str
     written: int
@@ -77,7 +77,7 @@ class RecorderStatus:
     stopped_reason: str | None
 
 
-class Recorder:
+class FrameRecorder:
     """Writes frame sets into ``directory`` (see module doc). ``free_space`` is injectable for tests."""
 
     def __init__(
@@ -98,10 +98,11 @@ class Recorder:
         self._lock = threading.Lock()
 
     @property
-    def status(self) -> RecorderStatus:
+    def status(self) -> FrameRecorderStatus:
         with self._lock:
             recording = self._thread is not None and self._stopped_reason is None
-            return RecorderStatus(recording, str(self.directory), self._written, self._dropped, self._stopped_reason)
+            return FrameRecorderStatus(recording, str(self.directory), self._written, self._dropped,
+                                       self._stopped_reason)
 
     def _stop_recording(self, reason: str) -> None:
         with self._lock:
