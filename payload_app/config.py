@@ -14,7 +14,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from payload_app.control.settings import ControlSettings
 from payload_app.detect.settings import DetectorSettings
@@ -23,7 +23,7 @@ from payload_app.mavlink.settings import LinkSettings, TelemetrySettings, TimeSy
 from payload_app.report.settings import ReportSettings
 from payload_app.sensors.settings import SensorSettings
 from payload_app.service.settings import ServiceSettings
-from payload_app.settings_base import Settings, SettingsError, read_toml, validate_mapping
+from payload_app.settings_base import Settings, SettingsError, cross_check_error, read_toml, validate_mapping
 from payload_app.tomlcompat import tomllib
 from payload_app.track.settings import TrackerSettings
 
@@ -43,6 +43,43 @@ class PayloadConfig(Settings):
     tracker: TrackerSettings = Field(default_factory=TrackerSettings)
     control: ControlSettings = Field(default_factory=ControlSettings)
     report: ReportSettings = Field(default_factory=ReportSettings)
+
+    @model_validator(mode="after")
+    def _sections_agree(self) -> PayloadConfig:
+        """Contradictions between sections are configuration errors (``check-config`` exit 2)."""
+        problems = cross_section_problems(self)
+        if problems:
+            raise cross_check_error(problems)
+        return self
+
+
+def cross_section_problems(cfg: PayloadConfig) -> list[str]:
+    """``key.path = value: reason`` for each value that contradicts another section's."""
+    problems: list[str] = []
+    det, trk, link, rep = cfg.detector, cfg.tracker, cfg.link, cfg.report
+    if det.score_threshold > trk.low_score:
+        problems.append(
+            f"detector.score_threshold = {det.score_threshold!r}: above tracker.low_score = {trk.low_score!r}, so "
+            "the tracker's low-score pass gets no input; lower it or raise tracker.low_score")
+    cameras = sorted(c.component_id for c in cfg.control.cameras)
+    if not set(cameras) <= set(link.camera_component_ids):
+        problems.append(
+            f"control.cameras = {cameras}: component ids not in link.camera_component_ids = "
+            f"{list(link.camera_component_ids)} (the link heartbeats for each camera)")
+    if rep.camera_component_id not in link.camera_component_ids:
+        problems.append(
+            f"report.camera_component_id = {rep.camera_component_id!r}: not in link.camera_component_ids = "
+            f"{list(link.camera_component_ids)}")
+    if rep.adsb_mirror_enabled and rep.adsb_mirror_url is None:
+        problems.append("report.adsb_mirror_enabled = True: needs report.adsb_mirror_url (a GCS-only endpoint)")
+    if rep.adsb_mirror_url is not None:
+        from payload_app.report.adsb_mirror import check_mirror_endpoint
+
+        try:
+            check_mirror_endpoint(rep.adsb_mirror_url, link.url)
+        except ValueError as exc:
+            problems.append(f"report.adsb_mirror_url = {rep.adsb_mirror_url!r}: {exc}")
+    return problems
 
 
 class ConfigError(SettingsError):

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from pydantic import BaseModel, ConfigDict, ValidationError
+from pydantic_core import PydanticCustomError
 
 from payload_app.tomlcompat import tomllib
 
@@ -40,12 +41,29 @@ def describe_error(error: Mapping[str, Any], source: str) -> str:
     return f"{source}: {loc} = {error['input']!r}: {error['msg']}"
 
 
+CROSS_CHECK = "cross_section"
+"""Error type of :func:`cross_check_error`: its ``ctx["problems"]`` are ready-made lines."""
+
+
+def cross_check_error(problems: list[str]) -> PydanticCustomError:
+    """The error a model validator raises for contradictions between sections; each problem is
+    ``key.path = value: reason`` and becomes its own line (see :func:`validate_mapping`)."""
+    return PydanticCustomError(CROSS_CHECK, "; ".join(p.replace("{", "(").replace("}", ")") for p in problems),
+                               {"problems": problems})
+
+
 def validate_mapping(model: type[M], data: Mapping[str, Any], source: str, error: type[E]) -> M:
     """``model`` validated from ``data``; raises ``error`` with one line per problem."""
     try:
         return model.model_validate(data)
     except ValidationError as exc:
-        raise error([describe_error(e, source) for e in exc.errors()]) from None
+        lines: list[str] = []
+        for e in exc.errors():
+            if e["type"] == CROSS_CHECK:
+                lines += [f"{source}: {p}" for p in e["ctx"]["problems"]]
+            else:
+                lines.append(describe_error(e, source))
+        raise error(lines) from None
 
 
 def read_toml(path: str | Path, error: type[E], what: str = "file") -> dict[str, Any]:

@@ -52,7 +52,6 @@ from sitl.world.world import World
 log = logging.getLogger(__name__)
 
 MAV_CMD_USER_1 = 31010
-SUPERVISOR_COMPONENT = 191
 
 
 @dataclass(frozen=True)
@@ -142,7 +141,8 @@ async def switch_detection_on(gcs: GroundTool, service: PayloadService, timeout_
     deadline = time.monotonic() + timeout_s
     acks = gcs.message_counts["COMMAND_ACK"]
     while time.monotonic() < deadline:
-        gcs.send(dialect.MAVLink_command_long_message(1, SUPERVISOR_COMPONENT, MAV_CMD_USER_1, 0, 1, 0, 0, 0, 0, 0, 0))
+        supervisor = service.cfg.link.supervisor_component_id
+        gcs.send(dialect.MAVLink_command_long_message(1, supervisor, MAV_CMD_USER_1, 0, 1, 0, 0, 0, 0, 0, 0))
         await gcs.wait_for("COMMAND_ACK", count=acks + 1, timeout_s=2.0)
         acks = gcs.message_counts["COMMAND_ACK"]
         if service.detector.detection_active():

@@ -1,9 +1,11 @@
 """The payload's parameters: definitions, validation, persistence and change listeners.
 
 All values are REAL32 on the wire (MAVSDK mis-reads integer parameters sent as floats), so the
-table stores floats; integer-valued parameters are checked to be whole numbers. Values set by a
-ground station persist in a JSON file in the state directory (atomic write) and win over the
-configured defaults at the next start.
+table stores floats; integer-valued parameters are checked to be whole numbers. Each default
+comes from the configuration section that owns the value (:func:`payload_parameters`). Values
+set by a ground station persist in a JSON file in the state directory (atomic write) and win
+over the configured defaults at the next start; parameters never set follow the configuration
+(only set values are written, so a changed profile default takes effect).
 """
 
 from __future__ import annotations
@@ -18,9 +20,16 @@ from pathlib import Path
 
 from payload_app.atomic_file import write_json_atomic
 from payload_app.control.settings import ControlSettings
+from payload_app.detect.settings import DetectorSettings
 from payload_app.report.settings import ReportSettings
+from payload_app.track.settings import TrackerSettings
 
 log = logging.getLogger(__name__)
+
+PARAM_MIN_CONFIDENCE = "DET_MIN_CONF"
+"""Tunes the detector's score floor; default ``[detector] score_threshold``."""
+PARAM_CONFIRM_HITS = "TRK_CONFIRM_HITS"
+"""Tunes the tracker's confirmation count; default ``[tracker] confirm_hits``."""
 
 _NAME_RE = re.compile(r"^[A-Z][A-Z0-9_]{0,15}$")
 
@@ -59,18 +68,26 @@ class ParameterSpec:
         return float(value)
 
 
-def payload_parameters(control: ControlSettings, report: ReportSettings) -> tuple[ParameterSpec, ...]:
-    """The payload's parameter set, defaults taken from the configuration."""
+def payload_parameters(
+    control: ControlSettings | None = None, report: ReportSettings | None = None,
+    detector: DetectorSettings | None = None, tracker: TrackerSettings | None = None,
+) -> tuple[ParameterSpec, ...]:
+    """The payload's parameter set; each default comes from the one section that owns the value
+    (a section left out: its model defaults)."""
+    control = control or ControlSettings()
+    report = report or ReportSettings()
+    detector = detector or DetectorSettings()
+    tracker = tracker or TrackerSettings()
     return (
         ParameterSpec("DET_ENABLE", float(control.detection_enabled_at_start), 0, 1, True,
                       "Detection on (1) or off (0)"),
-        ParameterSpec("DET_MIN_CONF", control.min_confidence, 0.0, 1.0, False,
-                      "Minimum detection confidence reported and tracked"),
-        ParameterSpec("TRK_CONFIRM_HITS", float(control.track_confirm_hits), 1, 50, True,
+        ParameterSpec(PARAM_MIN_CONFIDENCE, detector.score_threshold, 0.0, 1.0, False,
+                      "Detector score floor: detections scoring below are dropped"),
+        ParameterSpec(PARAM_CONFIRM_HITS, float(tracker.confirm_hits), 1, 50, True,
                       "Detections before a track is confirmed and reported"),
         ParameterSpec("RPT_RATE_HZ", report.report_rate_hz, 0.1, 50.0, False,
                       "Per-track report rate (Hz)"),
-        ParameterSpec("ADSB_MIRROR", float(control.adsb_mirror_at_start or report.adsb_mirror_enabled), 0, 1, True,
+        ParameterSpec("ADSB_MIRROR", float(report.adsb_mirror_enabled), 0, 1, True,
                       "Mirror tracks as simulated ADSB_VEHICLE on the GCS-only endpoint"),
     )
 
@@ -91,6 +108,8 @@ class ParameterTable:
         self._specs = {s.name: s for s in specs}
         self._order = names
         self._values = {s.name: float(s.default) for s in specs}
+        self._overridden: set[str] = set()
+        """Names set by a ground station (now or in an earlier session): only these persist."""
         self._listeners: list[ChangeListener] = []
         self.path = path
         if path is not None:
@@ -114,6 +133,7 @@ class ParameterTable:
                 continue
             try:
                 self._values[name] = spec.check(value)
+                self._overridden.add(name)
             except ParameterError as exc:
                 log.warning("parameters file %s: %s; default kept", path, exc)
 
@@ -156,16 +176,40 @@ class ParameterTable:
         the current value unchanged. Setting the current value again is a no-op.
         """
         new = self.spec(name).check(value)
+        first = name not in self._overridden
+        self._overridden.add(name)
         if new == self._values[name]:
+            if first:
+                self._persist()
             return new
         self._values[name] = new
         self._persist()
+        self._announce(name, new)
+        return new
+
+    def overridden(self, name: str) -> bool:
+        """True when a ground station has set ``name`` (its value wins over the configuration)."""
+        self.spec(name)
+        return name in self._overridden
+
+    def set_default(self, name: str, value: float) -> float:
+        """A new configured default (SIGHUP reload). It becomes the value unless a ground station
+        has set the parameter; returns the value in force. Not persisted."""
+        spec = self.spec(name)
+        new = spec.check(value)
+        self._specs[name] = ParameterSpec(spec.name, new, spec.min_value, spec.max_value, spec.integer,
+                                          spec.description)
+        if name not in self._overridden and new != self._values[name]:
+            self._values[name] = new
+            self._announce(name, new)
+        return self._values[name]
+
+    def _announce(self, name: str, new: float) -> None:
         for listener in list(self._listeners):
             try:
                 listener(name, new)
             except Exception:  # a listener bug must not break the parameter protocol
                 log.exception("parameter listener failed for %s = %g", name, new)
-        return new
 
     def on_change(self, listener: ChangeListener) -> Callable[[], None]:
         """Call ``listener(name, value)`` after every change; returns the unsubscribe function."""
@@ -177,6 +221,6 @@ class ParameterTable:
             return
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            write_json_atomic(self.path, dict(self._values))
+            write_json_atomic(self.path, {n: self._values[n] for n in self._order if n in self._overridden})
         except OSError as exc:  # keep flying with the value in memory
             log.error("cannot persist parameters to %s: %s", self.path, exc)

@@ -91,12 +91,12 @@ class ControlServer:
         video_interval_s: float = 0.2, tick_hz: float = 10.0,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
-        ours = {settings.supervisor_component_id, *(c.component_id for c in settings.cameras)}
+        ours = {link.supervisor_component_id, *(c.component_id for c in settings.cameras)}
         link_components = getattr(link, "components", None)
         if link_components is not None and not ours <= set(link_components):
             raise ValueError(
                 f"control components {sorted(ours)} are not all link components {sorted(link_components)}; "
-                "make link.camera_component_ids / supervisor_component_id match control.cameras"
+                "make link.camera_component_ids match control.cameras"
             )
         self.settings = settings
         self._link = link
@@ -107,7 +107,7 @@ class ControlServer:
         self._t0_s = clock()
         self._clock = clock
         self.counters = ControlCounters()
-        self.supervisor_id = settings.supervisor_component_id
+        self.supervisor_id = link.supervisor_component_id
         self.outbox = StatusTextOutbox(
             link, dialect, component_id=self.supervisor_id, min_interval_s=settings.statustext_min_interval_s,
             max_queued=settings.statustext_queue_size, clock=clock,

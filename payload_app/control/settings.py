@@ -29,18 +29,18 @@ def _default_cameras() -> tuple[CameraIdentity, ...]:
 
 
 class ControlSettings(Settings):
-    """Mission control: camera protocol on the camera components, commands and parameters on 191.
+    """Mission control: camera protocol on the camera components, commands and parameters on the
+    supervisor component (``[link] supervisor_component_id``).
 
-    The first four keys are the defaults of the persisted parameters (``DET_ENABLE``,
-    ``DET_MIN_CONF``, ``TRK_CONFIRM_HITS``, ``ADSB_MIRROR``); once a ground station sets a
-    parameter, the persisted value wins over these.
+    Each ground-station parameter takes its default from the one section that owns the value
+    (:func:`payload_app.control.parameters.payload_parameters`): ``DET_ENABLE`` from
+    ``detection_enabled_at_start`` here, ``DET_MIN_CONF`` from ``[detector] score_threshold``,
+    ``TRK_CONFIRM_HITS`` from ``[tracker] confirm_hits``, ``RPT_RATE_HZ`` and ``ADSB_MIRROR``
+    from ``[report]``. Once a ground station sets a parameter, its value persists in the state
+    directory and wins over the configured default at the next start.
     """
 
     detection_enabled_at_start: bool = False
-    min_confidence: float = Field(0.5, ge=0, le=1)
-    track_confirm_hits: int = Field(3, ge=1, le=50)
-    adsb_mirror_at_start: bool = False
-    supervisor_component_id: int = Field(191, ge=1, le=255)
     cameras: tuple[CameraIdentity, ...] = Field(default_factory=_default_cameras, min_length=1, max_length=6)
     """Camera components; they all drive the one synchronized trigger."""
     firmware_version: int = Field(0x00010000, ge=0)

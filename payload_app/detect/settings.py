@@ -33,8 +33,10 @@ class DetectorSettings(Settings):
     """``auto`` (CUDA when available), ``cpu``, ``cuda`` or ``cuda:N``."""
     half_precision: bool = True
     """fp16 autocast on CUDA (ignored on CPU)."""
-    score_threshold: float = Field(0.5, ge=0, le=1)
-    """Detections scoring below this are dropped."""
+    score_threshold: float = Field(0.1, ge=0, le=1)
+    """Score floor: detections scoring below this are dropped. At most ``[tracker] low_score``
+    (checked), so the tracker's second pass gets its ``[low_score, high_score)`` input; tracks
+    start only from ``high_score``. The default of the ground-station parameter ``DET_MIN_CONF``."""
     proposals: int = Field(100, ge=1, le=5000)
     """RPN proposals kept after NMS per image (test time)."""
     pre_nms_proposals: int = Field(500, ge=1, le=10000)

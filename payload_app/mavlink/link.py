@@ -168,6 +168,11 @@ class MavlinkLink:
         return self._system_id
 
     @property
+    def supervisor_component_id(self) -> int:
+        """Our main component id (``[link] supervisor_component_id``, the one owner of it)."""
+        return self.settings.supervisor_component_id
+
+    @property
     def autopilot_sysid(self) -> int | None:
         return self._watch.sysid
 

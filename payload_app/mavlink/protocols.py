@@ -21,6 +21,11 @@ class MessageLink(Protocol):
         """The system id we send with (the autopilot's once known)."""
         ...
 
+    @property
+    def supervisor_component_id(self) -> int:
+        """Our main component (commands, parameters, STATUSTEXT, reports); ``[link]`` owns it."""
+        ...
+
     def subscribe(
         self, msg_type: str, callback: MessageCallback, *, component: int | None = None
     ) -> Callable[[], None]:

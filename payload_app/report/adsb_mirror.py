@@ -89,7 +89,7 @@ class AdsbMirror:
             except ValueError as exc:
                 log.warning("track %d not mirrored: %s", track.track_id, exc)
                 continue
-            if self._link.send(msg, component_id=self._settings.supervisor_component_id):
+            if self._link.send(msg, component_id=self._link.supervisor_component_id):
                 self._last_sent_s[track.track_id] = now
                 self.sent += 1
         live = {t.track_id for t in tracks}

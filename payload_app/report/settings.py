@@ -11,7 +11,8 @@ class ReportSettings(Settings):
     """Reports over MAVLink, their bandwidth budget, the optional ADS-B mirror and the flight record."""
 
     report_rate_hz: float = Field(2.0, gt=0, le=50)
-    """How often each confirmed track is re-reported (PAYLOAD_TRACK_REPORT), per track, Hz."""
+    """How often each confirmed track is re-reported (PAYLOAD_TRACK_REPORT), per track, Hz; the
+    default of the ``RPT_RATE_HZ`` parameter."""
     bandwidth_bytes_s: float = Field(2880.0, gt=0)
     """Everything the payload sends must fit this; default 40 % of a 57.6 kbit/s radio (7200 B/s)."""
     burst_bytes: float = Field(1200.0, gt=0)
@@ -25,10 +26,9 @@ class ReportSettings(Settings):
     """Rate of CAMERA_FOV_STATUS (0 disables it)."""
     camera_component_id: int = Field(100, ge=1, le=255)
     """Component id the camera reports (263, 271, 275, 276) are sent from."""
-    supervisor_component_id: int = Field(191, ge=1, le=255)
-    """Component id PAYLOAD_TRACK_REPORT and STATUSTEXT are sent from."""
     adsb_mirror_enabled: bool = False
-    """Mirror tracks as ADSB_VEHICLE (SIMULATED flag, private ICAO range) on ``adsb_mirror_url``."""
+    """Mirror tracks as ADSB_VEHICLE (SIMULATED flag, private ICAO range) on ``adsb_mirror_url``;
+    the default of the ``ADSB_MIRROR`` parameter (a ground station's change persists and wins)."""
     adsb_mirror_url: str | None = None
     """GCS-only endpoint for the ADS-B mirror (``udpout:HOST:PORT``); never the autopilot link."""
     adsb_icao_base: int = Field(0xF00000, ge=0xF00000, le=0xFFF000)

@@ -229,7 +229,7 @@ class ReportSink:
             if fov is not None and not self._send(fov, cam):
                 return
             self._fov_stream.last_s = now
-        sup = self.settings.supervisor_component_id
+        sup = self._link.supervisor_component_id
         for track in self.scheduler.due(now):
             try:
                 state = enc.track_report_state(track, self.scheduler.is_first_report(track.track_id))

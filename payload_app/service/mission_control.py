@@ -10,11 +10,12 @@ CAMERA_TRACK_* reach it, and CAMERA_CAPTURE_STATUS counts its captured frame set
 from __future__ import annotations
 
 import contextlib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import ModuleType, TracebackType
 
-from payload_app.control.parameters import ParameterTable, payload_parameters
+from payload_app.control.parameters import ParameterSpec, ParameterTable, payload_parameters
 from payload_app.control.protocols import CaptureController, DetectionSwitchProtocol
 from payload_app.control.server import ControlServer
 from payload_app.control.settings import ControlSettings
@@ -50,14 +51,19 @@ def build_mission_control(
     capture: CaptureController, detector: DetectionSwitchProtocol, state_dir: Path, autopilot_url: str,
     store: SentReportLog | None = None, mirror_link: MessageLink | None = None, signed: bool = False,
     fov_deg: tuple[float, float] = (float("nan"), float("nan")),
+    parameters: Sequence[ParameterSpec] | None = None,
 ) -> MissionControl:
     """Build and connect control and reports (see the module docstring).
 
     ``mirror_link``: a second link on ``report.adsb_mirror_url`` (GCS only); without it no mirror
     is built. ``signed``: the link signs (requires signed commands, counts signature bytes).
+    ``parameters``: the parameter set with its defaults from their owners (the service passes
+    :func:`payload_parameters` of the whole profile); default: from ``control`` and ``report``
+    and the model defaults of the other sections.
     Raises ``ValueError`` when the mirror endpoint is the autopilot's.
     """
-    params = ParameterTable(payload_parameters(control, report), Path(state_dir) / control.parameters_file)
+    specs = parameters if parameters is not None else payload_parameters(control, report)
+    params = ParameterTable(specs, Path(state_dir) / control.parameters_file)
     mirror = None
     if mirror_link is not None:
         mirror = AdsbMirror(report, mirror_link, dialect, autopilot_url=autopilot_url, autopilot_link=link)

@@ -30,6 +30,7 @@ from typing import Any
 
 from payload_app import __version__
 from payload_app.config import ConfigError, PayloadConfig, load_config
+from payload_app.control.parameters import PARAM_CONFIRM_HITS, PARAM_MIN_CONFIDENCE, payload_parameters
 from payload_app.detect.runtime import DetectorRuntime
 from payload_app.geo.geolocate import Geolocator
 from payload_app.mavlink.dialect import load_dialect
@@ -51,8 +52,6 @@ from payload_app.types import VehicleState
 
 log = logging.getLogger(__name__)
 
-PARAM_MIN_CONFIDENCE = "DET_MIN_CONF"
-PARAM_CONFIRM_HITS = "TRK_CONFIRM_HITS"
 
 STAGE_MAX_SILENCE_S = {"frames": 10.0, "detector": 60.0, "loop": 5.0}
 """A stage silent for longer than this (while not paused) stops the watchdog."""
@@ -96,6 +95,7 @@ class PayloadService:
             cfg.control, cfg.report, self.link, self.dialect, capture=self.frames.trigger, detector=self.detector,
             state_dir=state_dir, autopilot_url=cfg.link.url, store=self.store, mirror_link=self.mirror_link,
             signed=cfg.link.signing_key_file is not None, fov_deg=(camera.hfov_deg, camera.vfov_deg),
+            parameters=payload_parameters(cfg.control, cfg.report, cfg.detector, cfg.tracker),
         )
         self.control, self.reporter, self.params = self.mission.server, self.mission.sink, self.mission.params
         self.params.on_change(self._on_parameter)

@@ -1,10 +1,11 @@
 """SIGHUP: which settings can change while flying, and applying them.
 
-Live-safe: the log level and the detector score threshold (read on every call). Parameters a
-ground station can set (detection on/off, minimum confidence, report rate...) change live
-through the PARAM protocol instead. Everything else (link URL, sensors, model, camera model)
-needs a restart: it is reported, not applied, so a typo in the field never takes down a
-running payload.
+Live-safe: the log level and the detector score threshold. The threshold is the default of the
+ground-station parameter ``DET_MIN_CONF``: a reload changes it unless a ground station has set
+that parameter (its value wins, as at start). Parameters a ground station can set (detection
+on/off, score floor, report rate...) change live through the PARAM protocol. Everything else
+(link URL, sensors, model, camera model) needs a restart: it is reported, not applied, so a
+typo in the field never takes down a running payload.
 """
 
 from __future__ import annotations
@@ -13,6 +14,9 @@ import logging
 from typing import TYPE_CHECKING
 
 from payload_app.config import PayloadConfig
+from payload_app.control.parameters import PARAM_MIN_CONFIDENCE
+
+log = logging.getLogger(__name__)
 
 if TYPE_CHECKING:
     from payload_app.service.payload_service import PayloadService
@@ -43,6 +47,8 @@ def apply_reload(service: PayloadService, new: PayloadConfig) -> tuple[list[str]
     if "service.log_level" in applied:
         logging.getLogger().setLevel(new.service.log_level)
     if "detector.score_threshold" in applied:
-        runtime = service.detector.runtime
-        runtime.settings = runtime.settings.model_copy(update={"score_threshold": new.detector.score_threshold})
+        in_force = service.params.set_default(PARAM_MIN_CONFIDENCE, new.detector.score_threshold)
+        if service.params.overridden(PARAM_MIN_CONFIDENCE):
+            log.info("detector.score_threshold %g: %s = %g set by the ground station stays in force",
+                     new.detector.score_threshold, PARAM_MIN_CONFIDENCE, in_force)
     return applied, [k for k in changed if k not in LIVE_KEYS]

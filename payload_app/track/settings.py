@@ -30,8 +30,9 @@ class TrackerSettings(Settings):
     """Second-pass detections (ByteTrack): low_score <= score < high_score, matched to leftovers."""
 
     # Lifecycle.
-    confirm_hits: int = Field(3, ge=1)
-    """A tentative track is confirmed after this many associated detections."""
+    confirm_hits: int = Field(3, ge=1, le=50)
+    """A tentative track is confirmed after this many associated detections; the default of the
+    ground-station parameter ``TRK_CONFIRM_HITS``."""
     tentative_max_misses: int = Field(1, ge=1)
     """A tentative track is dropped after this many in-view misses."""
     min_misses: int = Field(3, ge=1)

@@ -11,11 +11,14 @@ import pytest
 from payload_app.control.parameters import ParameterTable, payload_parameters
 from payload_app.control.server import ControlServer
 from payload_app.control.settings import ControlSettings
+from payload_app.detect.settings import DetectorSettings
 from payload_app.mavlink.link import MavlinkLink
 from payload_app.mavlink.settings import LinkSettings
 from payload_app.report.settings import ReportSettings
 from tests.control.harness import D, WarmingDetector, control_rig
 from tests.control.timed_capture import TimedCapture
+
+DEFAULT_FLOOR = DetectorSettings().score_threshold  # DET_MIN_CONF's default comes from its owner
 
 ACCEPTED, DENIED, UNSUPPORTED = 0, 2, 3
 
@@ -146,7 +149,7 @@ def test_messages_for_other_systems_or_components_are_ignored(tmp_path: Path) ->
             c.send(D.MAVLink_param_set_message(42, 191, b"DET_MIN_CONF", 0.9, 9))
             await asyncio.sleep(0.3)
             assert c.of_type("COMMAND_ACK", start) == [] and c.of_type("PARAM_VALUE", start) == []
-            assert rig.shots == [] and rig.params.get("DET_MIN_CONF") == 0.5
+            assert rig.shots == [] and rig.params.get("DET_MIN_CONF") == DEFAULT_FLOOR
             _ack, _ = await c.command(0, 2000, 0, 0, 1)  # broadcast: handled once, by camera 100
             await asyncio.sleep(0.2)
             acks = [m for m in c.of_type("COMMAND_ACK", start) if m.command == 2000]

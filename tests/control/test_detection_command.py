@@ -13,8 +13,11 @@ import pytest
 from payload_app.control.detection_state import DetectionState, DetectionStateMachine, next_state
 from payload_app.control.parameters import ParameterError, ParameterSpec, ParameterTable, payload_parameters
 from payload_app.control.settings import ControlSettings
+from payload_app.detect.settings import DetectorSettings
 from payload_app.report.settings import ReportSettings
 from tests.control.harness import D, WarmingDetector, control_rig
+
+DEFAULT_FLOOR = DetectorSettings().score_threshold  # DET_MIN_CONF's default comes from its owner
 
 ACCEPTED, TEMPORARILY_REJECTED, DENIED, IN_PROGRESS = 0, 1, 2, 5
 
@@ -80,13 +83,13 @@ def test_parameter_spec_and_table_refuse_bad_values(tmp_path: Path) -> None:
                              ("TRK_CONFIRM_HITS", 2.5, "whole number"), ("NOPE", 1, "unknown parameter")):
         with pytest.raises(ParameterError, match=msg):
             table.set(name, value)
-    assert table.get("DET_MIN_CONF") == 0.5 and not (tmp_path / "p.json").exists()
+    assert table.get("DET_MIN_CONF") == DEFAULT_FLOOR and not (tmp_path / "p.json").exists()
     (tmp_path / "bad.json").write_text("{not json")
     assert ParameterTable(payload_parameters(ControlSettings(), ReportSettings()), tmp_path / "bad.json").get(
-        "DET_MIN_CONF") == 0.5  # corrupt file: defaults, no crash
+        "DET_MIN_CONF") == DEFAULT_FLOOR  # corrupt file: defaults, no crash
     (tmp_path / "range.json").write_text(json.dumps({"DET_MIN_CONF": 7, "ZZZ": 1, "RPT_RATE_HZ": 4}))
     t2 = ParameterTable(payload_parameters(ControlSettings(), ReportSettings()), tmp_path / "range.json")
-    assert t2.get("DET_MIN_CONF") == 0.5 and t2.get("RPT_RATE_HZ") == 4
+    assert t2.get("DET_MIN_CONF") == DEFAULT_FLOOR and t2.get("RPT_RATE_HZ") == 4
 
 
 def test_param_list_set_refuse_and_persist_across_restart(tmp_path: Path) -> None:

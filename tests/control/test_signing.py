@@ -5,7 +5,12 @@ from __future__ import annotations
 import asyncio
 from pathlib import Path
 
+import pytest
+
+from payload_app.detect.settings import DetectorSettings
 from tests.control.harness import D, control_rig
+
+DEFAULT_FLOOR = DetectorSettings().score_threshold  # DET_MIN_CONF's default comes from its owner
 
 KEY = bytes(range(32))
 WRONG_KEY = bytes(range(1, 33))
@@ -36,7 +41,7 @@ def test_unsigned_and_wrongly_signed_commands_are_refused_and_counted(tmp_path: 
                     bad.close()
             health = good.link.health()
             assert health.unsigned_dropped >= 2 and health.bad_signature >= 2
-            assert good.shots == [0] and good.params.get("DET_MIN_CONF") == 0.5
+            assert good.shots == [0] and good.params.get("DET_MIN_CONF") == DEFAULT_FLOOR
 
     asyncio.run(scenario())
 
@@ -51,7 +56,7 @@ def test_control_refuses_unsigned_commands_itself_when_signing_is_required(tmp_p
             assert ack.result == 2 and rig.shots == []
             rig.client.send(D.MAVLink_param_set_message(1, 191, b"DET_MIN_CONF", 0.9, 9))
             echo = await rig.client.expect("PARAM_VALUE", start=start)
-            assert echo.param_value == 0.5 and rig.params.get("DET_MIN_CONF") == 0.5
+            assert echo.param_value == pytest.approx(DEFAULT_FLOOR) and rig.params.get("DET_MIN_CONF") == DEFAULT_FLOOR
             assert rig.server.counters.unsigned_refused == 2
 
     asyncio.run(scenario())
