@@ -9,7 +9,7 @@
       -> flight record (SQLite writer thread) and MAVLink reports (bandwidth budget)
 
 :class:`Pipeline` only moves values between stages; each stage is a small Protocol below, built
-and owned by :func:`payload_app.service.payload_service.build_pipeline`. Degradation instead of
+and owned by :func:`payload_app.service.payload_service.build_service`. Degradation instead of
 failure: with stale or missing telemetry, detections are recorded but not geolocated, tracked
 or reported (counted as ``no_pose``); a frame set with a missing modality is detected on the
 others (the detector masks it); a detector slower than the trigger makes the frame source drop

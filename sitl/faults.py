@@ -361,15 +361,14 @@ def short_mission_options(out_dir: Path, hub_port: int, duration_s: float, *, se
                           **overrides: str) -> MissionOptions:
     """:class:`MissionOptions` for a short CPU run with the shipped SITL detector.
 
-    The confidence floor is lowered (at most the best 5 boxes of a frame are kept) and one hit
+    At most the best 5 boxes of a frame are kept (above the profile's score floor) and one hit
     confirms a track, so reports flow within seconds; the tests check the plumbing and the
     degradation, not accuracy. A dead camera is retried at least once a second.
     ``overrides`` add ``PAYLOAD_SECTION__KEY`` values.
     """
     config = {
-        "PAYLOAD_CONTROL__MIN_CONFIDENCE": "0.3",
         "PAYLOAD_DETECTOR__MAX_DETECTIONS": "5",
-        "PAYLOAD_CONTROL__TRACK_CONFIRM_HITS": "1",
+        "PAYLOAD_TRACKER__CONFIRM_HITS": "1",
         "PAYLOAD_SENSORS__CAPTURE__RETRY_MAX_S": "1.0",
         **overrides,
     }

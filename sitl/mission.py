@@ -6,7 +6,7 @@ Parts, all real and talking over UDP on 127.0.0.1 through the hub:
 * the autopilot stub flying the scenario (:class:`sitl.autopilot.stub.AutopilotStub`);
 * the synthetic tri-modal cameras rendering the world along the stub's TRUE trajectory
   (:mod:`sitl.world.live`), each render's visible vehicles kept as truth;
-* the payload service exactly as ``payload-app run`` builds it (:func:`build_pipeline`);
+* the payload service exactly as ``payload-app run`` builds it (:func:`build_service`);
 * the ground tool (:class:`payload_app.report.gcs.GroundTool`), which switches detection on with
   MAV_CMD_USER_1 as a pilot would and records every report it decodes.
 
@@ -39,7 +39,7 @@ from payload_app.geo.geolocate import build_camera
 from payload_app.mavlink.dialect import load_dialect
 from payload_app.report.gcs import GroundTool
 from payload_app.sensors.camera import Camera
-from payload_app.service.payload_service import PayloadService, build_pipeline
+from payload_app.service.payload_service import PayloadService, build_service
 from payload_app.track.evaluate import evaluate_run_dir
 from sitl.autopilot.stub import AutopilotStub
 from sitl.hub import UdpHub
@@ -210,7 +210,7 @@ async def fly(
             cameras: tuple[Camera, ...] = tuple(synthetic_cameras(scene))
             if wrap_camera is not None:
                 cameras = tuple(wrap_camera(c) for c in cameras)
-            service = build_pipeline(cfg, cameras=cameras, config_path=opts.config_path)
+            service = build_service(cfg, cameras=cameras, config_path=opts.config_path)
             async with GroundTool(f"udpout:127.0.0.1:{opts.hub_port}") as gcs, service:
                 print(f"payload ready after {time.monotonic() - t0:.1f} s; flying {opts.duration_s:.0f} s", flush=True)
                 parts = MissionParts(opts, hub, stub, scene, cameras, service, gcs, time.monotonic())

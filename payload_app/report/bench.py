@@ -27,7 +27,7 @@ def _track(i: int) -> Track:
 def _store_rows_per_s(n_rows: int) -> float:
     tracks = [_track(i) for i in range(100)]
     with tempfile.TemporaryDirectory() as tmp:
-        store = SessionStore(ReportSettings(), Path(tmp) / "s")
+        store = SessionStore(ReportSettings(), Path(tmp) / "s").open()
         t0 = time.perf_counter()
         for _ in range(n_rows // len(tracks)):
             store.record_tracks(tracks)

@@ -76,34 +76,39 @@ _STOP = object()
 class SessionStore:
     """Writer of one session's flight record (thread-safe enqueue, one writer thread).
 
-    Use as a (sync or async) context manager, or call :meth:`close`. ``manifest`` is the initial
-    content of ``manifest.json`` (config, model, time-sync, UTC source...); :meth:`update_manifest`
-    merges more keys, written at :meth:`close` together with ``ended_utc`` and row counts.
+    Constructing it does no I/O; :meth:`open` (or entering it as a sync or async context manager)
+    creates the session directory, writes ``manifest.json`` and starts the writer thread. Rows
+    queued before that are written once it runs. ``manifest`` is the initial content of
+    ``manifest.json`` (config, model, time-sync, UTC source...); :meth:`update_manifest` merges
+    more keys, written at :meth:`close` together with ``ended_utc`` and row counts.
     """
 
     def __init__(
         self,
         settings: ReportSettings,
-        session_dir: Path,
+        session_dir: Path | None = None,
         *,
+        state_dir: Path | None = None,
         manifest: Mapping[str, Any] | None = None,
         durability: Literal["normal", "full"] = "normal",
     ) -> None:
+        """``session_dir``: this directory; or ``state_dir``: a new ``sessions/<UTC start>_<pid>``
+        directory under it, chosen at :meth:`open`."""
         if durability not in ("normal", "full"):
             raise ValueError(f"durability {durability!r}: allowed 'normal' or 'full'")
+        if (session_dir is None) == (state_dir is None):
+            raise ValueError("SessionStore needs exactly one of session_dir and state_dir")
         self.settings = settings
-        self.session_dir = Path(session_dir)
-        self.session_dir.mkdir(parents=True, exist_ok=True)
-        self.db_path = self.session_dir / DB_NAME
-        self.manifest_path = self.session_dir / MANIFEST_NAME
+        self._session_dir = None if session_dir is None else Path(session_dir)
+        self._state_dir = None if state_dir is None else Path(state_dir)
+        self._durability = durability
         self._manifest: dict[str, Any] = {
             "schema_version": schema.SCHEMA_VERSION,
-            "started_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "started_utc": None,
             "ended_utc": None,
             **dict(manifest or {}),
         }
         self._manifest_lock = threading.Lock()
-        write_json_atomic(self.manifest_path, self._manifest)
         self._queue: queue.Queue[Any] = queue.Queue(maxsize=settings.store_queue_size)
         self._committed = dict.fromkeys(schema.COLUMNS, 0)
         self._dropped = 0
@@ -113,20 +118,53 @@ class SessionStore:
         """Why the latest row was dropped (bad value or constraint), for health reports."""
         self._closed = False
         self._ready = threading.Event()
-        self._thread = threading.Thread(
-            target=self._run, args=(durability,), name="flight-record-writer", daemon=True
-        )
-        self._thread.start()
-        self._ready.wait(timeout=10.0)
-        if self._error is not None:
-            raise OSError(f"cannot open flight record {self.db_path}: {self._error}")
+        self._thread: threading.Thread | None = None
 
     @classmethod
     def create(
         cls, settings: ReportSettings, state_dir: Path, *, manifest: Mapping[str, Any] | None = None
     ) -> SessionStore:
-        """Open a store in a new session directory under ``state_dir``."""
-        return cls(settings, new_session_dir(Path(state_dir)), manifest=manifest)
+        """A store in a new session directory under ``state_dir`` (created at :meth:`open`)."""
+        return cls(settings, state_dir=Path(state_dir), manifest=manifest)
+
+    def open(self) -> SessionStore:
+        """Create the session directory, write the manifest, start the writer (idempotent).
+
+        Raises ``OSError`` when the directory or the database cannot be created."""
+        if self._thread is not None:
+            return self
+        if self._closed:
+            raise RuntimeError("flight record closed before it was opened")
+        if self._session_dir is None:
+            assert self._state_dir is not None
+            self._session_dir = new_session_dir(self._state_dir)
+        self._session_dir.mkdir(parents=True, exist_ok=True)
+        with self._manifest_lock:
+            self._manifest["started_utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+            write_json_atomic(self.manifest_path, self._manifest)
+        self._thread = threading.Thread(
+            target=self._run, args=(self._durability,), name="flight-record-writer", daemon=True
+        )
+        self._thread.start()
+        self._ready.wait(timeout=10.0)
+        if self._error is not None:
+            raise OSError(f"cannot open flight record {self.db_path}: {self._error}")
+        return self
+
+    @property
+    def session_dir(self) -> Path:
+        """The session directory (known once opened, or from the start when given)."""
+        if self._session_dir is None:
+            raise RuntimeError("the flight record's session directory is chosen when it is opened")
+        return self._session_dir
+
+    @property
+    def db_path(self) -> Path:
+        return self.session_dir / DB_NAME
+
+    @property
+    def manifest_path(self) -> Path:
+        return self.session_dir / MANIFEST_NAME
 
     # ---- enqueue (any thread) ---------------------------------------------------------------
     def record_frame_set(self, frame_set: FrameSet) -> None:
@@ -155,7 +193,7 @@ class SessionStore:
         """Build the row here (caller's thread) and queue it; a value that cannot be stored is
         dropped and counted, never raised into the pipeline. Raises only when the store is closed."""
         if self._closed:
-            raise RuntimeError(f"flight record {self.session_dir} is closed")
+            raise RuntimeError(f"flight record {self._session_dir or self._state_dir} is closed")
         try:
             row = make_row(*args)
         except (TypeError, ValueError, AttributeError) as exc:
@@ -170,7 +208,7 @@ class SessionStore:
     # ---- control ----------------------------------------------------------------------------
     def flush(self, timeout_s: float = 10.0) -> bool:
         """Block until every row queued so far is committed; False on timeout or writer failure."""
-        if not self._thread.is_alive():
+        if self._thread is None or not self._thread.is_alive():
             return self._queue.empty()
         marker = _Flush()
         self._queue.put(marker)
@@ -180,7 +218,8 @@ class SessionStore:
         """Merge ``fields`` into the manifest and rewrite it atomically."""
         with self._manifest_lock:
             self._manifest.update(fields)
-            write_json_atomic(self.manifest_path, self._manifest)
+            if self._thread is not None:  # before open the manifest is written at open
+                write_json_atomic(self.manifest_path, self._manifest)
 
     @property
     def manifest(self) -> dict[str, Any]:
@@ -196,6 +235,8 @@ class SessionStore:
         if self._closed:
             return
         self._closed = True
+        if self._thread is None:  # never opened: nothing on disk to finish
+            return
         self._queue.put(_STOP)
         self._thread.join(timeout_s)
         st = self.stats()
@@ -205,13 +246,15 @@ class SessionStore:
         )
 
     def __enter__(self) -> SessionStore:
-        return self
+        return self.open()
 
     def __exit__(self, et: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None) -> None:
         self.close()
 
     async def __aenter__(self) -> SessionStore:
-        return self
+        import asyncio
+
+        return await asyncio.to_thread(self.open)
 
     async def __aexit__(
         self, et: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None

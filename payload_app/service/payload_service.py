@@ -1,9 +1,10 @@
 """The composition root: build every stage from the config and own their lifecycle.
 
-:func:`build_pipeline` constructs (no I/O); entering the returned :class:`PayloadService`
-starts the resources in data-flow order on one :class:`contextlib.AsyncExitStack` (flight
-record, MAVLink link, time sync, mission control, reports, frame source) and closes them in
-reverse. The model loads in a worker thread after the link is up, so the payload's components
+:func:`build_service` constructs: it reads the profile's input files (calibration, dialect,
+persisted parameters) but opens nothing. Entering the returned :class:`PayloadService` opens
+the resources in data-flow order on one :class:`contextlib.AsyncExitStack` (flight record,
+MAVLink link, time sync, mission control, reports, frame source) and closes them in reverse.
+The model loads in a worker thread after the link is up, so the payload's components
 heartbeat within seconds of start while commands get IN_PROGRESS / TEMPORARILY_REJECTED.
 READY=1 goes to systemd once the model has loaded and run once; WATCHDOG=1 only while every
 stage makes progress (:class:`HealthMonitor`).
@@ -61,7 +62,9 @@ class PayloadService:
     """Every stage of the payload, built from one config (see the module doc)."""
 
     def __init__(self, cfg: PayloadConfig, *, cameras: Sequence[Camera] | None = None,
-                 config_path: Path | None = None) -> None:
+                 config_path: Path | None = None, frames: FrameSource | None = None,
+                 detector: DetectionSwitch | None = None, locator: Geolocator | None = None,
+                 tracker: Tracker | None = None, store: SessionStore | None = None) -> None:
         self.cfg = cfg
         self.config_path = config_path
         self.dialect = load_dialect("payload_app")
@@ -73,19 +76,20 @@ class PayloadService:
         self.link = MavlinkLink(cfg.link, dialect=self.dialect)
         self.timesync = TimeSync(cfg.timesync).attach(self.link)
         self.telemetry = TelemetryHistory(cfg.telemetry).attach(self.link)
-        self.frames: FrameSource = build_frame_source(
+        self.frames: FrameSource = frames if frames is not None else build_frame_source(
             cfg.sensors, clock=self.timesync, cameras=cameras, state_at=self._state_at
         )
-        self.detector = DetectionSwitch(
+        self.detector = detector if detector is not None else DetectionSwitch(
             DetectorRuntime(cfg.detector),
             missing_inputs=self._missing_inputs,
             enabled=cfg.control.detection_enabled_at_start,
         )
-        self.locator = Geolocator(cfg.geo)
+        self.locator = locator if locator is not None else Geolocator(cfg.geo)
         self.link.subscribe("TERRAIN_REPORT", self._on_terrain_report, from_autopilot=True)
-        self.tracker = Tracker(cfg.tracker)
+        self.tracker = tracker if tracker is not None else Tracker(cfg.tracker)
         state_dir = Path(cfg.service.state_dir)
-        self.store = SessionStore.create(cfg.report, state_dir, manifest=self._manifest())
+        self.store = store if store is not None else SessionStore.create(cfg.report, state_dir,
+                                                                         manifest=self._manifest())
         self.mirror_link = (
             MavlinkLink(cfg.link.model_copy(update={"url": cfg.report.adsb_mirror_url}), dialect=self.dialect)
             if cfg.report.adsb_mirror_url else None
@@ -150,7 +154,7 @@ class PayloadService:
         stack = self._stack
         await stack.__aenter__()
         try:
-            stack.push_async_callback(asyncio.to_thread, self.store.close)
+            await stack.enter_async_context(self.store)
             await stack.enter_async_context(self.link)
             await stack.enter_async_context(self.timesync)
             if self.mirror_link is not None:
@@ -261,10 +265,18 @@ class PayloadService:
         log.info("SIGHUP: applied %s; needs a restart: %s", applied or "nothing", restart or "nothing")
 
 
-def build_pipeline(cfg: PayloadConfig, *, cameras: Sequence[Camera] | None = None,
-                   config_path: Path | None = None) -> PayloadService:
-    """Build every stage from ``cfg``; ``cameras`` replaces the configured sensors (SITL, tests)."""
-    return PayloadService(cfg, cameras=cameras, config_path=config_path)
+def build_service(cfg: PayloadConfig, *, cameras: Sequence[Camera] | None = None,
+                  config_path: Path | None = None, frames: FrameSource | None = None,
+                  detector: DetectionSwitch | None = None, locator: Geolocator | None = None,
+                  tracker: Tracker | None = None, store: SessionStore | None = None) -> PayloadService:
+    """The payload service with every stage built from ``cfg`` (no I/O until it is entered).
+
+    ``cameras`` replaces the configured sensors (SITL, tests). As torchvision's model builders
+    do, each pipeline stage can be replaced by passing it (``frames``, ``detector``,
+    ``locator``, ``tracker``, ``store``); the others are built from ``cfg``.
+    """
+    return PayloadService(cfg, cameras=cameras, config_path=config_path, frames=frames, detector=detector,
+                          locator=locator, tracker=tracker, store=store)
 
 
 async def serve(cfg: PayloadConfig, *, config_path: Path | None = None, duration_s: float | None = None) -> int:
@@ -273,7 +285,7 @@ async def serve(cfg: PayloadConfig, *, config_path: Path | None = None, duration
         # only `sitl run` (one process with the stub) has.
         raise ValueError("sensors.source = 'synthetic' runs inside 'payload-app sitl run'; for a standalone "
                          "service use source = 'opencv' (cameras) or 'replay' (a recorded session or dataset)")
-    service = build_pipeline(cfg, config_path=config_path)
+    service = build_service(cfg, config_path=config_path)
     loop = asyncio.get_running_loop()
     loop.add_signal_handler(signal.SIGTERM, service.request_stop)
     loop.add_signal_handler(signal.SIGINT, service.request_stop)

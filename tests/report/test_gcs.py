@@ -31,7 +31,7 @@ def test_ground_tool_receives_and_decodes_every_report_type(tmp_path: Path) -> N
                               adsb_mirror_url=f"udpout:127.0.0.1:{mirror_port}")
 
     async def scenario() -> None:
-        store = SessionStore(settings, tmp_path / "session")
+        store = SessionStore(settings, tmp_path / "session").open()
         async with GroundTool(f"udpin:127.0.0.1:{mirror_port}", dialect=D) as map_gcs:
             mirror_link = MavlinkLink(LinkSettings(url=settings.adsb_mirror_url or "", message_rates_hz={},
                                                    camera_component_ids=()), dialect=D)

@@ -22,6 +22,8 @@ from tests.report.factories import make_frame_set, make_track
 
 def test_rows_of_every_table_are_committed_and_readable(tmp_path: Path) -> None:
     store = SessionStore.create(ReportSettings(), tmp_path, manifest={"profile": "test", "model": "tiny"})
+    assert not (tmp_path / "sessions").exists()  # constructing does no I/O
+    store.open()
     store.record_frame_set(make_frame_set(0))
     store.record_frame_set(make_frame_set(1, with_pose=False))
     store.record_detections([Detection((1.0, 2.0, 30.0, 40.0), 0.9)], frame_seq=1, t_boot_ms=10_100.0)
@@ -75,7 +77,7 @@ WRITER = textwrap.dedent(
     from payload_app.report.settings import ReportSettings
     from payload_app.report.store import SessionStore
     from tests.report.factories import make_track
-    store = SessionStore(ReportSettings(store_flush_interval_s=0.05), Path(sys.argv[1]))
+    store = SessionStore(ReportSettings(store_flush_interval_s=0.05), Path(sys.argv[1])).open()
     n = 0
     while True:
         store.record_tracks([make_track(n + i) for i in range(50)])

@@ -20,7 +20,7 @@ def test_gcs_drives_detection_parameters_and_receives_reports(tmp_path: Path) ->
     async def scenario() -> None:
         port = free_udp_port()
         link = MavlinkLink(LinkSettings(url=f"udpin:127.0.0.1:{port}", message_rates_hz={}), dialect=D)
-        store = SessionStore(ReportSettings(), tmp_path / "session")
+        store = SessionStore(ReportSettings(), tmp_path / "session").open()
         async with link:
             frames: list[int] = []
             mc = build_mission_control(

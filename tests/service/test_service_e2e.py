@@ -1,7 +1,7 @@
 """The payload service end to end over real UDP: hub, autopilot stub, service, ground client.
 
 Real parts throughout: the UDP hub and the pymavlink autopilot stub from ``sitl/``, the service
-built by ``build_pipeline`` (link, time sync, telemetry, control, reports, flight record, the
+built by ``build_service`` (link, time sync, telemetry, control, reports, flight record, the
 shipped SITL detector), generated-frame cameras, a pymavlink ground client, and a
 notify socket standing in for systemd.
 """
@@ -20,7 +20,7 @@ from pymavlink import mavutil
 
 from payload_app.config import load_config
 from payload_app.sensors.pattern_camera import PatternCamera
-from payload_app.service.payload_service import build_pipeline
+from payload_app.service.payload_service import build_service
 from payload_app.types import Modality
 from sitl.autopilot.stub import AutopilotStub
 from sitl.hub import UdpHub
@@ -49,7 +49,7 @@ def _service(port: int, state_dir: Path, **env: str):
     }
     cfg = load_config(REPO / "config/sitl.toml", environ=environ)
     cams = [PatternCamera(m, (391, 301)) for m in (Modality.RGB, Modality.THERMAL, Modality.EVENT)]
-    return build_pipeline(cfg, cameras=cams)
+    return build_service(cfg, cameras=cams)
 
 
 class GroundClient:
