@@ -124,7 +124,7 @@ def schedule_from_args(args: argparse.Namespace) -> dict[str, Any]:
         "log_every": args.log_every,
         "progress": args.progress,
         "tensorboard": args.tensorboard,
-        "validate": args.validate,
+        "validate_every_epoch": args.validate,
         "ddp_find_unused_parameters": args.ddp_find_unused_parameters,
     }
     out = {k: v for k, v in direct.items() if v is not None}

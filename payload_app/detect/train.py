@@ -20,12 +20,13 @@ import math
 import random
 import time
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 import torch
+from pydantic import Field
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
@@ -45,6 +46,7 @@ from payload_app.detect.data import (
 from payload_app.detect.evaluate import METRIC_NAMES, EvalResult, evaluate_model
 from payload_app.detect.model import TriModalFasterRCNN, build_from_config
 from payload_app.detect.model_config import ModelConfig
+from payload_app.settings_base import Settings, SettingsError, validate_mapping
 
 log = logging.getLogger(__name__)
 
@@ -59,67 +61,52 @@ class TrainingError(RuntimeError):
     """Training cannot start or continue (bad data split, diverged loss, bad resume file)."""
 
 
-@dataclass(frozen=True)
-class TrainConfig:
+class TrainConfigError(SettingsError):
+    """Invalid training settings; ``problems`` holds one ``train: key = value: reason`` line each."""
+
+
+class TrainConfig(Settings):
     """Schedule, data handling and outputs of one training run (model: :class:`ModelConfig`).
 
-    ``batch_size`` is per process (default 2; the paper's global batch is 16: the shipped
-    ablation grids set it). ``lr=None`` means 0.02 x global batch / 16 for SGD, 1e-3 for
-    AdamW. ``max_iters`` caps the
-    optimizer steps (the cosine then spans ``min(max_iters, epochs x steps per epoch)``).
-    ``input_size_hw`` resizes frames (and boxes) before the model, e.g. (160, 208) on CPU;
-    None keeps the native size. ``device`` is ``auto``, ``cpu``, ``cuda`` or ``cuda:N``.
-    ``ddp_find_unused_parameters``: set it if DDP reports parameters without gradients.
-    ``train_condition`` keeps only ``day`` or ``night`` frames (manifest tags) in the train and
-    val splits (the paper's day-only / night-only study); the test split is left whole.
+    A settings model like every other configuration (frozen, unknown keys refused, each bound
+    checked by its field). ``batch_size`` is per process (default 2; the paper's global batch
+    is 16: the shipped ablation grids set it). ``lr=None`` means 0.02 x global batch / 16 for
+    SGD, 1e-3 for AdamW. ``max_iters`` caps the optimizer steps (the cosine then spans
+    ``min(max_iters, epochs x steps per epoch)``). ``input_size_hw`` resizes frames (and boxes)
+    before the model, e.g. (160, 208) on CPU; None keeps the native size. ``device`` is
+    ``auto``, ``cpu``, ``cuda`` or ``cuda:N``. ``ddp_find_unused_parameters``: set it if DDP
+    reports parameters without gradients. ``train_condition`` keeps only ``day`` or ``night``
+    frames (manifest tags) in the train and val splits (the paper's day-only / night-only
+    study); the test split is left whole. ``validate_every_epoch``: validation mAP after each
+    epoch (best checkpoint).
     """
 
     data_dir: Path
     out_dir: Path
-    epochs: int = 15
-    max_iters: int | None = None
-    batch_size: int = 2
-    workers: int = 2
+    epochs: int = Field(15, ge=1)
+    max_iters: int | None = Field(None, ge=1)
+    batch_size: int = Field(2, ge=1)
+    workers: int = Field(2, ge=0)
     device: str = "auto"
     seed: int = 0
     optimizer: Literal["sgd", "adamw"] = "sgd"
-    lr: float | None = None
-    momentum: float = 0.9
-    weight_decay: float = 1e-4
-    warmup_iters: int = 500
-    grad_clip_norm: float | None = 10.0
+    lr: float | None = Field(None, gt=0)
+    momentum: float = Field(0.9, ge=0, lt=1)
+    weight_decay: float = Field(1e-4, ge=0)
+    warmup_iters: int = Field(500, ge=0)
+    grad_clip_norm: float | None = Field(10.0, gt=0)
     amp: bool = True
     input_size_hw: tuple[int, int] | None = None
     train_condition: Literal["day", "night"] | None = None
-    split: SplitSpec = field(default_factory=SplitSpec)
+    split: SplitSpec = Field(default_factory=SplitSpec)
     normalization: NormalizationMode = "paper"
-    augment: AugmentConfig = field(default_factory=AugmentConfig)
-    validate: bool = True
-    log_every: int = 10
+    augment: AugmentConfig = Field(default_factory=AugmentConfig)
+    validate_every_epoch: bool = True
+    log_every: int = Field(10, ge=1)
     progress: bool = True
     tensorboard: bool = True
     resume: Path | None = None
     ddp_find_unused_parameters: bool = False
-
-    def __post_init__(self) -> None:
-        checks = [
-            (self.epochs >= 1, f"epochs={self.epochs}; must be >= 1"),
-            (self.max_iters is None or self.max_iters >= 1, f"max_iters={self.max_iters}; must be >= 1"),
-            (self.batch_size >= 1, f"batch_size={self.batch_size}; must be >= 1"),
-            (self.workers >= 0, f"workers={self.workers}; must be >= 0"),
-            (self.optimizer in ("sgd", "adamw"), f"optimizer={self.optimizer!r}; allowed 'sgd' or 'adamw'"),
-            (self.lr is None or self.lr > 0, f"lr={self.lr}; must be > 0"),
-            (self.warmup_iters >= 0, f"warmup_iters={self.warmup_iters}; must be >= 0"),
-            (self.grad_clip_norm is None or self.grad_clip_norm > 0, f"grad_clip_norm={self.grad_clip_norm}"),
-            (self.log_every >= 1, f"log_every={self.log_every}; must be >= 1"),
-            (
-                self.train_condition in (None, "day", "night"),
-                f"train_condition={self.train_condition!r}; allowed 'day', 'night' or none",
-            ),
-        ]
-        for ok, message in checks:
-            if not ok:
-                raise ValueError(message)
 
     def base_lr(self, world_size: int = 1) -> float:
         if self.lr is not None:
@@ -130,41 +117,28 @@ class TrainConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """Primitives only (stored in checkpoints and ``train_config.json``)."""
-        data = asdict(self)
-        for key in ("data_dir", "out_dir", "resume"):
-            data[key] = None if data[key] is None else str(data[key])
-        data["input_size_hw"] = None if self.input_size_hw is None else list(self.input_size_hw)
-        data["split"]["fractions"] = list(self.split.fractions)
-        return data
+        return self.model_dump(mode="json")
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any]) -> TrainConfig:
         """Build from primitives (a grid file's ``[schedule]``, :meth:`to_dict` output).
 
         ``split`` and ``augment`` may be tables of :class:`SplitSpec` / :class:`AugmentConfig`
-        fields. Raises ``ValueError`` naming an unknown key and the allowed ones.
+        fields. Raises :class:`TrainConfigError` (a ``ValueError``) naming each bad key, and for
+        an unknown key the allowed ones.
         """
-        allowed = {f.name for f in fields(cls)}
+        allowed = set(cls.model_fields)
         unknown = sorted(set(data) - allowed)
         if unknown:
-            raise ValueError(f"unknown training keys {unknown}; allowed: {', '.join(sorted(allowed))}")
-        values = dict(data)
+            raise TrainConfigError([f"unknown training keys {unknown}; allowed: {', '.join(sorted(allowed))}"])
         for key, kind in (("split", SplitSpec), ("augment", AugmentConfig)):
-            if isinstance(values.get(key), Mapping):
-                sub = dict(values[key])
+            sub = data.get(key)
+            if isinstance(sub, Mapping):
                 known = {f.name for f in fields(kind)}
                 bad = sorted(set(sub) - known)
                 if bad:
-                    raise ValueError(f"unknown {key} keys {bad}; allowed: {', '.join(sorted(known))}")
-                if "fractions" in sub:
-                    sub["fractions"] = tuple(sub["fractions"])
-                values[key] = kind(**sub)
-        for key in ("data_dir", "out_dir", "resume"):
-            if values.get(key) is not None:
-                values[key] = Path(values[key])
-        if values.get("input_size_hw") is not None:
-            values["input_size_hw"] = tuple(values["input_size_hw"])
-        return cls(**values)
+                    raise TrainConfigError([f"unknown {key} keys {bad}; allowed: {', '.join(sorted(known))}"])
+        return validate_mapping(cls, data, "train", TrainConfigError)
 
 
 @dataclass(frozen=True)
@@ -508,7 +482,7 @@ class Trainer:
 
     def _end_epoch(self, epoch: int, summary: dict[str, float]) -> None:
         result = None
-        if self.cfg.validate and len(self.val_set):
+        if self.cfg.validate_every_epoch and len(self.val_set):
             result = evaluate_model(self.model, self.val_set, device=self.device, batch_size=self.cfg.batch_size)
         row: dict[str, float] = {
             "epoch": float(epoch + 1),

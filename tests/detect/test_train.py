@@ -50,8 +50,9 @@ def test_schedule_is_linear_warmup_then_cosine() -> None:
     assert f[0] == pytest.approx(1e-3) and f[5] == pytest.approx(0.5005) and f[10] == pytest.approx(1.0)
     assert f[60] == pytest.approx(0.5) and f[110] == pytest.approx(0.0, abs=1e-12)
     assert all(a >= b for a, b in itertools.pairwise(f[10:]))
-    assert TrainConfig(Path("d"), Path("o"), batch_size=4).base_lr() == pytest.approx(0.005)  # 0.02 x 4/16
-    assert TrainConfig(Path("d"), Path("o"), batch_size=4).base_lr(world_size=4) == pytest.approx(0.02)
+    cfg = TrainConfig(data_dir=Path("d"), out_dir=Path("o"), batch_size=4)
+    assert cfg.base_lr() == pytest.approx(0.005)  # 0.02 x 4/16
+    assert cfg.base_lr(world_size=4) == pytest.approx(0.02)
 
 
 def test_loss_decreases_and_checkpoint_is_complete(tmp_path: Path) -> None:
@@ -94,7 +95,7 @@ def test_resume_continues_from_last_checkpoint(tmp_path: Path) -> None:
 
 def test_max_iters_caps_the_run_and_bad_inputs_fail_clearly(tmp_path: Path) -> None:
     data = make_toy_dataset(tmp_path / "ds", n_frames=6)
-    capped = train(tiny_cpu_config(), _cfg(data, tmp_path / "cap", epochs=5, max_iters=3, validate=False))
+    capped = train(tiny_cpu_config(), _cfg(data, tmp_path / "cap", epochs=5, max_iters=3, validate_every_epoch=False))
     assert capped.steps == 3 and capped.best_map is None
     with pytest.raises(ValueError, match="batch_size"):
         _cfg(data, tmp_path / "x", batch_size=0)
