@@ -8,6 +8,8 @@ and scaler state for ``resume``), ``best.pt`` (best validation mAP), ``epochs.cs
 per epoch), ``steps.csv`` (every ``log_every`` steps), ``tensorboard/``, ``curves.png``,
 ``dataset_report.txt`` and ``splits.json``. Under ``torchrun`` every rank trains its shard
 (DistributedDataParallel); rank 0 validates, logs and writes files.
+
+(Over 400 lines: one training loop whose checkpointing, logging and validation share its state.)
 """
 
 from __future__ import annotations
