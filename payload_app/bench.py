@@ -84,12 +84,15 @@ def run_target(name: str, quick: bool) -> dict[str, Any]:
 
 
 def _handle(args: argparse.Namespace) -> int:
-    doc = run_target(args.target, quick=args.quick)
-    out = args.out or DEFAULT_OUT_DIR / f"{args.target}.json"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(doc, indent=2) + "\n")
-    print(json.dumps(doc["results"], indent=2))
-    print(f"wrote {out}", file=sys.stderr)  # stdout is the JSON alone
+    from payload_app.json_output import json_stdout, print_json
+
+    with json_stdout() as stdout:  # a bench's progress lines go to stderr
+        doc = run_target(args.target, quick=args.quick)
+        out = args.out or DEFAULT_OUT_DIR / f"{args.target}.json"
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(doc, indent=2) + "\n")
+        print(f"wrote {out}", file=sys.stderr)
+        print_json(doc["results"], stdout, indent=2)
     return 0
 
 

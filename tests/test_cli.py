@@ -111,3 +111,20 @@ def test_control_and_report_do_not_import_each_other_both_ways() -> None:
                 for m in _imported_modules(p) if m.startswith(f"payload_app.{other}")]
 
     assert imports("report", "control") == []  # control may use report's encoders, not the reverse
+
+
+def _noisy_bench(quick: bool) -> dict[str, object]:
+    print("progress: flying the mission ...")  # a bench's own chatter
+    return {"quick": quick, "value": 1.5}
+
+
+def test_bench_prints_only_its_json_on_stdout(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    from payload_app.cli import main
+
+    monkeypatch.setitem(bench.TARGETS, "noisy", "tests.test_cli:_noisy_bench")
+    assert main(["bench", "noisy", "--quick", "--out", str(tmp_path / "n.json")]) == 0
+    out = capsys.readouterr()
+    assert json.loads(out.out) == {"quick": True, "value": 1.5}
+    assert "progress: flying" in out.err and "wrote" in out.err
+    assert json.loads((tmp_path / "n.json").read_text())["results"]["value"] == 1.5

@@ -39,7 +39,7 @@ def _params(args: argparse.Namespace) -> int:
     rows = params_table(backbones, **kwargs)
     is_paper_config = (args.fusion, args.form, args.streams) == ("mage_bite", "reference", "dual")
     if args.json:
-        print(json.dumps([{**asdict(r), "total": r.total} for r in rows], indent=2))
+        print(json.dumps([{**asdict(r), "total": r.total} for r in rows], indent=2))  # built before: no noise
     else:
         print(format_table(rows, paper=is_paper_config))
         if is_paper_config:
@@ -76,13 +76,15 @@ def _compact(args: argparse.Namespace) -> int:
 def _export(args: argparse.Namespace) -> int:
     from payload_app.detect.checkpoint import CheckpointError
     from payload_app.detect.export import ExportError, describe, export_checkpoint
+    from payload_app.json_output import json_stdout, print_json
 
-    try:
-        report = export_checkpoint(args.checkpoint, args.format, args.out, height=args.height, width=args.width)
-    except (CheckpointError, ExportError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    print(json.dumps(describe(report), indent=2))
+    with json_stdout() as stdout:  # the exporters' notices go to stderr
+        try:
+            report = export_checkpoint(args.checkpoint, args.format, args.out, height=args.height, width=args.width)
+        except (CheckpointError, ExportError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
+        print_json(describe(report), stdout, indent=2)
     return 0 if report.parity_ok else 3
 
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import json
 import sys
 from dataclasses import asdict
 from typing import Any
@@ -30,13 +29,16 @@ async def _inspect(settings: LinkSettings, seconds: float) -> dict[str, Any]:
 
 
 def _handle(args: argparse.Namespace) -> int:
-    try:
-        settings = LinkSettings(url=args.url, message_rates_hz={}, signing_key_file=args.signing_key)
-        report = asyncio.run(_inspect(settings, args.seconds))
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    print(json.dumps(report, indent=2))
+    from payload_app.json_output import json_stdout, print_json
+
+    with json_stdout() as stdout:
+        try:
+            settings = LinkSettings(url=args.url, message_rates_hz={}, signing_key_file=args.signing_key)
+            report = asyncio.run(_inspect(settings, args.seconds))
+        except ValueError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        print_json(report, stdout, indent=2)
     return 0 if report["health"]["autopilot_sysid"] is not None else 1
 
 

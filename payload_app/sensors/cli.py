@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import dataclasses
-import json
 import re
 import sys
 from pathlib import Path
@@ -118,14 +117,16 @@ async def _check(args: argparse.Namespace) -> dict[str, Any]:
 
 def sensors_check(args: argparse.Namespace) -> int:
     from payload_app.config import ConfigError
+    from payload_app.json_output import json_stdout, print_json
     from payload_app.sensors.calibration import CalibrationError
 
-    try:
-        report = asyncio.run(_check(args))
-    except (ConfigError, CalibrationError, ValueError) as exc:
-        print(f"sensors-check: {exc}", file=sys.stderr)
-        return 2
-    print(json.dumps(report, indent=2, default=str))
+    with json_stdout() as stdout:
+        try:
+            report = asyncio.run(_check(args))
+        except (ConfigError, CalibrationError, ValueError) as exc:
+            print(f"sensors-check: {exc}", file=sys.stderr)
+            return 2
+        print_json(report, stdout, indent=2, default=str)
     return 0 if report["health"]["degraded_sets"] == 0 else 1
 
 

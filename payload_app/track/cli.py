@@ -9,17 +9,23 @@ from pathlib import Path
 
 
 def _eval_track(args: argparse.Namespace) -> int:
+    from payload_app.json_output import json_stdout
     from payload_app.track.evaluate import EvalInputError, evaluate_run_dir, format_table
 
     try:
-        metrics = evaluate_run_dir(args.run, hold_s=args.hold_s, sim_zero_m=args.sim_zero_m, gate_m=args.gate_m)
+        with json_stdout():  # nothing but the report (or the JSON) on stdout
+            metrics = evaluate_run_dir(args.run, hold_s=args.hold_s, sim_zero_m=args.sim_zero_m, gate_m=args.gate_m)
     except EvalInputError as exc:
         print(f"eval-track: {exc}", file=sys.stderr)
         return 2
-    print(format_table(metrics))
-    if args.json:
+    written = f"wrote {args.run / 'metrics_track.json'} and {args.run / 'track_eval.png'}"
+    if args.json:  # stdout is the JSON alone; the table and the note go to stderr
+        print(format_table(metrics), file=sys.stderr)
+        print(written, file=sys.stderr)
         print(json.dumps(metrics, indent=2))
-    print(f"wrote {args.run / 'metrics_track.json'} and {args.run / 'track_eval.png'}")
+        return 0
+    print(format_table(metrics))
+    print(written)
     return 0
 
 
@@ -34,5 +40,5 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--hold-s", type=float, default=1.0, help="a report shows its track for this long (s)")
     p.add_argument("--sim-zero-m", type=float, default=5.0, help="distance of zero similarity (m)")
     p.add_argument("--gate-m", type=float, default=10.0, help="farther points are false alarms for CEP (m)")
-    p.add_argument("--json", action="store_true", help="also print all metrics as JSON")
+    p.add_argument("--json", action="store_true", help="print all metrics as JSON on stdout (the table on stderr)")
     p.set_defaults(handler=_eval_track)

@@ -110,6 +110,11 @@ def test_eval_track_cli_writes_json_and_png(tmp_path: Path, capsys: pytest.Captu
     assert metrics["reports"]["cep50_m"] == pytest.approx(0.5, abs=1e-3)
     png = (tmp_path / "track_eval.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+    args = parser.parse_args(["eval-track", "--run", str(tmp_path), "--json"])
+    assert args.handler(args) == 0
+    out = capsys.readouterr()
+    assert json.loads(out.out)["reports"]["cep50_m"] == pytest.approx(0.5, abs=1e-3)  # stdout: the JSON alone
+    assert "MOTA" in out.err
     args = parser.parse_args(["eval-track", "--run", str(tmp_path / "nope")])
     assert args.handler(args) == 2
 
