@@ -297,11 +297,20 @@ def print_summary(metrics: dict[str, Any], out_dir: Path) -> None:
         return "n/a" if v is None else format(v, fmt)
 
     single, tracks, mot = t.get("detections", {}), t.get("reports", {}), t.get("tracking", {})
+    coast = t.get("coasting", {})
+
+    def kind(m: dict[str, Any]) -> str:
+        return (f"CEP50 {num(m.get('cep50_m'))} m, R95 {num(m.get('r95_m'))} m, "
+                f"precision@5m {num(m.get('precision_5m'), '.3f')}, h_acc calibration "
+                f"{num(m.get('h_acc_calibration'), '.3f')}, recall {num(m.get('recall_5m'), '.3f')}, "
+                f"purity {num(m.get('purity'), '.3f')} ({m.get('n', 0)} of {m.get('reports_total', 0)} scored)")
+
     print(f"""
 SITL mission summary ({metrics['duration_s']:.0f} s, {Path(metrics['scenario']).name})
   vehicles reported        {metrics['vehicles_reported']} ({metrics['reports_received']} reports received)
   geolocation, detections  CEP50 {num(single.get('cep50_m'))} m, R95 {num(single.get('r95_m'))} m
-  geolocation, reports     CEP50 {num(tracks.get('cep50_m'))} m, R95 {num(tracks.get('r95_m'))} m
+  observed reports         {kind(tracks)}
+  coasting reports         {kind(coast)}; share of track reports {num(t.get('coasting_share'), '.3f')}
   tracking                 MOTA {num(mot.get('MOTA'), '.3f')}, IDF1 {num(mot.get('IDF1'), '.3f')}, \
 HOTA {num(mot.get('HOTA'), '.3f')}
   trigger-to-report        median {num(lat['median'], '.0f')} ms, p95 {num(lat['p95'], '.0f')} ms

@@ -6,6 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from payload_app.track import cli
@@ -130,3 +131,100 @@ def test_scored_scenario_run_is_plausible(tmp_path: Path) -> None:
     print(json.dumps({k: m[k] for k in ("detections", "reports", "tracking", "tracking_perfect_ids")}))
     assert m["reports"]["cep50_m"] < m["detections"]["cep50_m"] < 3.0
     assert m["tracking_perfect_ids"]["IDF1"] >= m["tracking"]["IDF1"] > 0.3
+
+
+def gap_run(run: Path, *, list_hidden: bool, coast_offset_m: float | None = None, h_acc_m: float = 1.0) -> None:
+    """Vehicle 5 drives east at 1 m/frame for 30 frames, out of view in frames 10..19 (a gap).
+
+    Track 1 reports it exactly whenever it is visible. ``list_hidden``: truth lists it in the gap
+    with ``visible: false`` (complete truth) instead of leaving it out. ``coast_offset_m``: track 1
+    also reports coasting in the gap, that far north of where the vehicle really is.
+    """
+    truth, reports = [], []
+    for k in range(30):
+        t = T0 + 0.1 * k
+        hidden = 10 <= k < 20
+        truth.append(point(0.0, 1.0 * k, vehicle_id=8, t_unix_s=t))  # a second vehicle keeps frame times
+        if not hidden or list_hidden:
+            truth.append(point(20.0, 1.0 * k, vehicle_id=5, t_unix_s=t, visible=not hidden))
+        reports.append(point(0.0, 1.0 * k, track_id=2, t_unix_s=t, h_acc_m=h_acc_m, state="updated"))
+        if not hidden:
+            reports.append(point(20.0, 1.0 * k, track_id=1, t_unix_s=t, h_acc_m=h_acc_m, state="updated"))
+        elif coast_offset_m is not None:
+            reports.append(point(20.0 + coast_offset_m, 1.0 * k, track_id=1, t_unix_s=t, h_acc_m=h_acc_m,
+                                 state="coasting"))
+    write(run / "truth.geojson", truth)
+    write(run / "reports.geojson", reports)
+
+
+@pytest.mark.parametrize("list_hidden", [False, True])
+def test_perfect_reports_at_every_visible_instant_score_one_across_a_gap(tmp_path: Path, list_hidden: bool) -> None:
+    gap_run(tmp_path, list_hidden=list_hidden)
+    m = score_run(load_run(tmp_path), hold_s=0.05)
+    assert m["tracking"]["MOTA"] == pytest.approx(1.0) and m["tracking"]["IDF1"] == pytest.approx(1.0)
+    assert m["tracking"]["CLR_FN"] == 0 and m["tracking"]["CLR_FP"] == 0
+    assert m["reports"]["recall_5m"] == pytest.approx(1.0) and m["reports"]["precision_5m"] == pytest.approx(1.0)
+    assert m["reports"]["purity"] == pytest.approx(1.0) and m["coasting"]["reports_total"] == 0
+
+
+def test_truth_is_not_interpolated_across_a_gap(tmp_path: Path) -> None:
+    from payload_app.track.evaluate import TruthIndex
+
+    gap_run(tmp_path, list_hidden=False)
+    index = TruthIndex(load_run(tmp_path).truth)
+    assert 5 not in index.at(T0 + 1.5, visible_only=False)[0].tolist()  # inside the gap
+    ids, pos = index.at(T0 + 0.25)  # between two joined points: interpolated
+    assert pos[ids.tolist().index(5)] == pytest.approx([20.0, 2.5], abs=1e-3)
+    lines = [ne for vid, ne, _ in index.segments() if vid == 5]
+    assert len(lines) == 2 and all(np.ptp(ne[:, 1]) <= 9.0 + 1e-3 for ne in lines)  # no line over the gap
+    gap_run(tmp_path, list_hidden=True)
+    index = TruthIndex(load_run(tmp_path).truth)
+    assert 5 not in index.at(T0 + 1.5)[0].tolist()
+    ids, pos = index.at(T0 + 1.5, visible_only=False)  # complete truth: out of view, still known
+    assert pos[ids.tolist().index(5)] == pytest.approx([20.0, 15.0], abs=1e-3)
+    assert [vis for vid, _, vis in index.segments() if vid == 5] == [True, False, True]
+
+
+def test_coasting_reports_are_scored_against_where_the_vehicle_really_was(tmp_path: Path) -> None:
+    gap_run(tmp_path, list_hidden=True, coast_offset_m=12.0, h_acc_m=4.0)
+    m = score_run(load_run(tmp_path), hold_s=0.05)
+    c = m["coasting"]
+    assert c["reports_total"] == 10 and c["n"] == 10 and c["unscored"] == 0 and c["false"] == 0
+    assert c["cep50_m"] == pytest.approx(12.0, abs=1e-3)  # beyond the 10 m gate: still its own vehicle
+    assert c["precision_5m"] == 0.0 and c["h_acc_calibration"] == 0.0  # 12 m > 2.45 * 4 m
+    assert m["coasting_share"] == pytest.approx(10 / 60)
+    assert m["tracking"]["MOTA"] == pytest.approx(1.0)  # coasting is out of the MOT picture
+    gap_run(tmp_path, list_hidden=True, coast_offset_m=3.0, h_acc_m=1.5)
+    c = score_run(load_run(tmp_path), hold_s=0.05)["coasting"]
+    assert c["precision_5m"] == 1.0 and c["h_acc_calibration"] == 1.0 and c["purity"] == 1.0
+    assert c["recall_5m"] == 0.0  # the vehicle was out of view: nothing visible to cover
+    gap_run(tmp_path, list_hidden=False, coast_offset_m=3.0)  # truth of today: visible vehicles only
+    c = score_run(load_run(tmp_path), hold_s=0.05)["coasting"]
+    assert c["reports_total"] == 10 and c["n"] == 0 and c["unscored"] == 10
+
+
+def test_h_acc_calibration_of_honest_gaussian_errors_is_about_95_percent(tmp_path: Path) -> None:
+    rng = np.random.default_rng(3)
+    truth, reports = [], []
+    for k in range(2000):
+        t = T0 + 0.1 * k
+        truth.append(point(0.0, 0.0, vehicle_id=1, t_unix_s=t))
+        dn, de = rng.normal(0.0, 2.0, 2)
+        reports.append(point(dn, de, track_id=1, t_unix_s=t, h_acc_m=2.0))
+    write(tmp_path / "truth.geojson", truth)
+    write(tmp_path / "reports.geojson", reports)
+    m = score_run(load_run(tmp_path))["reports"]
+    assert m["h_acc_calibration"] == pytest.approx(0.95, abs=0.015)
+    assert m["cep50_m"] == pytest.approx(2.0 * 1.1774, rel=0.06)  # Rayleigh median
+    assert m["precision_5m"] == pytest.approx(1 - np.exp(-(5.0**2) / 8.0), abs=0.03)
+
+
+def test_purity_counts_reports_of_a_track_on_another_vehicle(tmp_path: Path) -> None:
+    two_vehicle_run(tmp_path)
+    doc = json.loads((tmp_path / "reports.geojson").read_text())
+    for f in doc["features"]:  # track 1 jumps to vehicle 9 for its last 5 reports
+        if f["properties"]["track_id"] == 2 and f["properties"]["t_unix_s"] >= T0 + 1.45:
+            f["properties"]["track_id"] = 1
+    (tmp_path / "reports.geojson").write_text(json.dumps(doc))
+    m = score_run(load_run(tmp_path))["reports"]
+    assert m["purity"] == pytest.approx(35 / 40)
