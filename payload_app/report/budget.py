@@ -5,15 +5,20 @@ link's own traffic (heartbeats of four components, ACKs, parameters, STATUSTEXT)
 fixed reserve (``reserved_bytes_s``); reports spend the rest through :class:`TokenBucket`.
 :class:`TrackScheduler` decides which tracks go first: new and changed tracks (state change,
 first report, loss), then the others round-robin (least recently sent first), each at most at
-``report_rate_hz`` unless it changed.
+``report_rate_hz`` unless it changed. A coasting track is reported only while its h_acc stays
+within ``max_coast_h_acc_m``: then it is reported lost once and dropped (a later re-acquisition
+as a confirmed track is reported as new).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 
+from payload_app.report.encoders import h_acc_m
 from payload_app.types import Track
 
 REPORTED_STATES = ("confirmed", "coasting", "lost")
@@ -82,9 +87,26 @@ class TrackScheduler:
     the tracker's output without being reported lost.
     """
 
-    def __init__(self, report_rate_hz: float) -> None:
+    def __init__(self, report_rate_hz: float, max_coast_h_acc_m: float = math.inf) -> None:
         self.set_rate_hz(report_rate_hz)
+        self.max_coast_h_acc_m = max_coast_h_acc_m
         self._entries: dict[int, _Entry] = {}
+        self._retired: set[int] = set()
+        """Coasting tracks dropped for their h_acc; ignored until the tracker confirms them again."""
+        self.coasts_ended = 0
+        """Coasting tracks reported lost because their h_acc passed ``max_coast_h_acc_m``."""
+
+    def too_uncertain(self, track: Track) -> bool:
+        """A coasting track whose h_acc (1-sigma, m) exceeds ``max_coast_h_acc_m`` (or is not finite)."""
+        if track.state != "coasting":
+            return False
+        h_acc = h_acc_m(track.cov_ne_m2)
+        return not (math.isfinite(h_acc) and h_acc <= self.max_coast_h_acc_m)
+
+    def reportable(self, tracks: Iterable[Track]) -> list[Track]:
+        """Confirmed tracks and the coasting ones still within ``max_coast_h_acc_m`` (and not dropped)."""
+        return [t for t in tracks if t.state == "confirmed"
+                or (t.state == "coasting" and t.track_id not in self._retired and not self.too_uncertain(t))]
 
     def set_rate_hz(self, report_rate_hz: float) -> None:
         if not report_rate_hz > 0:
@@ -97,9 +119,20 @@ class TrackScheduler:
     def update(self, tracks: Iterable[Track], now_s: float) -> None:
         """Take the tracker's full current output; tracks absent from it are forgotten."""
         seen: set[int] = set()
+        present: set[int] = set()
         for track in tracks:
             if track.state not in REPORTED_STATES:
                 continue
+            present.add(track.track_id)
+            if track.track_id in self._retired:
+                if track.state != "confirmed":
+                    continue  # dropped: its lost report is out (or due) already
+                self._retired.discard(track.track_id)  # re-acquired: reported as new
+                self._entries.pop(track.track_id, None)
+            elif self.too_uncertain(track):
+                self._retired.add(track.track_id)
+                self.coasts_ended += 1
+                track = dataclasses.replace(track, state="lost")
             seen.add(track.track_id)
             entry = self._entries.get(track.track_id)
             if entry is None:
@@ -112,6 +145,7 @@ class TrackScheduler:
             entry.track = track
         for track_id in [t for t, e in self._entries.items() if t not in seen and e.track.state != "lost"]:
             del self._entries[track_id]
+        self._retired &= present
 
     def is_first_report(self, track_id: int) -> bool:
         entry = self._entries.get(track_id)

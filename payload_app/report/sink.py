@@ -9,7 +9,8 @@ timer, the sink sends, within the token bucket (``bandwidth_bytes_s - reserved_b
    at ``primary_track_rate_hz``, and CAMERA_FOV_STATUS (271) at ``fov_status_rate_hz``, from the
    camera component;
 3. PAYLOAD_TRACK_REPORT for confirmed, coasting and just-lost tracks, new and changed first,
-   the rest round-robin at ``report_rate_hz`` (from the supervisor component).
+   the rest round-robin at ``report_rate_hz`` (from the supervisor component). A coasting track
+   is reported while its h_acc stays within ``max_coast_h_acc_m``, then lost once.
 
 What does not fit waits for the next tick. Every sent report is recorded in the flight record
 when a store is given. Rates can be changed with SET_MESSAGE_INTERVAL (:meth:`set_message_interval`)
@@ -100,7 +101,7 @@ class ReportSink:
         self._tick_s = 1.0 / tick_hz
         self.bucket = TokenBucket(settings.bandwidth_bytes_s - settings.reserved_bytes_s, settings.burst_bytes,
                                   clock=clock)
-        self.scheduler = TrackScheduler(settings.report_rate_hz)
+        self.scheduler = TrackScheduler(settings.report_rate_hz, settings.max_coast_h_acc_m)
         self._primary = PrimaryTrackSelector()
         self._primary_stream = _Periodic(settings.primary_track_rate_hz)
         self._fov_stream = _Periodic(settings.fov_status_rate_hz)
@@ -118,9 +119,9 @@ class ReportSink:
     def on_tracks(self, tracks: Sequence[Track], *, t_unix_s: float | None = None) -> None:
         """The tracker's full output for one frame (any states); sends what the budget allows now."""
         now = self._clock()
-        self._tracks = list(tracks)
+        self.scheduler.update(tracks, now)
+        self._tracks = self.scheduler.reportable(tracks)  # primary, mirror, image picks: no stale coasting
         self._t_unix_s = t_unix_s
-        self.scheduler.update(self._tracks, now)
         if self.mirror is not None and self.mirror.enabled:
             try:
                 self.mirror.publish([t for t in self._tracks if t.state in ("confirmed", "coasting")])

@@ -3,7 +3,17 @@
 State per track ``x = [north_m, east_m, vn_m_s, ve_m_s]`` in local NED with covariance ``P``
 (4x4); measurements are north/east positions (metres) with their own 2x2 covariance from the
 geolocation. The process noise is filterpy's discrete white-noise acceleration model
-(:func:`filterpy.common.Q_discrete_white_noise`). The predict/update equations are filterpy's
+(:func:`filterpy.common.Q_discrete_white_noise`): an unknown acceleration of 1-sigma
+``accel_sigma_m_s2``, constant over one step. Each prediction is **one step from the track's
+last update** (``F(T) P_u F(T)^T + Q(T)`` with ``T`` the time since that update), not a chain
+of frame-length steps: a vehicle that brakes, speeds up or turns keeps doing so for seconds,
+so the position uncertainty of a coasting track grows as ``accel_sigma T^2 / 2`` whatever the
+frame rate. A chain of independent frame-length steps would grow it only as
+``accel_sigma sqrt(dt T^3 / 3)``, ten times too slow after 10 s at 2 Hz against the SITL traffic
+(``sitl/world/traffic.py``: 1.8 m/s^2 acceleration, 2.8 m/s^2 braking, 4.5 m/s turns), whose
+constant-velocity prediction errors from the exact state have 95th percentiles of 2.2, 8.4, 29,
+55 m after 1, 2, 4, 6 s: 1.5 m/s^2 covers them (2.45 sigma = 1.8, 7.4, 29, 66 m). For a track
+updated every frame the two are the same. The predict/update equations are filterpy's
 ``KalmanFilter`` ones (update in Joseph form) evaluated for every track at once with numpy: a
 per-object filterpy update costs ~30 us in Python, 1.5 ms for 50 tracks, which alone would eat
 the 2 ms update budget. The test-suite checks the bank against ``filterpy.kalman.KalmanFilter``.
@@ -33,11 +43,15 @@ def cv_process_noise(dt_s: float, accel_sigma_m_s2: float) -> np.ndarray:
 
 
 class KalmanBank:
-    """Stacked filters: ``x`` (T, 4) and ``p`` (T, 4, 4), row i belonging to track i."""
+    """Stacked filters: ``x`` (T, 4) and ``p`` (T, 4, 4), row i belonging to track i; ``x_u``,
+    ``p_u`` the state at each filter's last update (or birth), ``since_u_s`` (T,) the time since."""
 
     def __init__(self) -> None:
         self.x = np.zeros((0, 4))
         self.p = np.zeros((0, 4, 4))
+        self.x_u = np.zeros((0, 4))
+        self.p_u = np.zeros((0, 4, 4))
+        self.since_u_s = np.zeros(0)
 
     def __len__(self) -> int:
         return len(self.x)
@@ -62,19 +76,29 @@ class KalmanBank:
         p[:, 2, 2] = p[:, 3, 3] = speed_sigma_m_s**2
         self.x = np.concatenate([self.x, x])
         self.p = np.concatenate([self.p, p])
+        self.x_u = np.concatenate([self.x_u, x])
+        self.p_u = np.concatenate([self.p_u, p])
+        self.since_u_s = np.concatenate([self.since_u_s, np.zeros(k)])
 
     def keep(self, mask: np.ndarray) -> None:
         """Drop the filters where ``mask`` (T,) is False."""
         self.x = self.x[mask]
         self.p = self.p[mask]
+        self.x_u = self.x_u[mask]
+        self.p_u = self.p_u[mask]
+        self.since_u_s = self.since_u_s[mask]
 
     def predict(self, dt_s: float, accel_sigma_m_s2: float) -> None:
-        """``x <- F x``, ``P <- F P F^T + Q`` for every filter."""
+        """Advance every filter by ``dt_s``: ``x = F(T) x_u``, ``P = F(T) P_u F(T)^T + Q(T)`` with
+        ``T`` the time since its last update (see the module doc)."""
         if dt_s <= 0 or not len(self):
             return
-        f = cv_transition(dt_s)
-        self.x = self.x @ f.T
-        self.p = f[None] @ self.p @ f.T[None] + cv_process_noise(dt_s, accel_sigma_m_s2)[None]
+        self.since_u_s = self.since_u_s + dt_s
+        for t_s in np.unique(self.since_u_s):  # one group per distinct time since update
+            rows = self.since_u_s == t_s
+            f = cv_transition(float(t_s))
+            self.x[rows] = self.x_u[rows] @ f.T
+            self.p[rows] = f[None] @ self.p_u[rows] @ f.T[None] + cv_process_noise(float(t_s), accel_sigma_m_s2)[None]
 
     def update(self, rows: np.ndarray, z_ne_m: np.ndarray, r_ne_m2: np.ndarray) -> None:
         """Position update of filters ``rows`` (K,) with measurements (K, 2) of covariance (K, 2, 2).
@@ -92,3 +116,6 @@ class KalmanBank:
         p = i_kh @ p @ np.transpose(i_kh, (0, 2, 1)) + gain @ r_ne_m2 @ np.transpose(gain, (0, 2, 1))
         self.x[rows] = x
         self.p[rows] = p
+        self.x_u[rows] = x
+        self.p_u[rows] = p
+        self.since_u_s[rows] = 0.0

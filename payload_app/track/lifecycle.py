@@ -83,9 +83,20 @@ class TrackRecord:
         self.state = TrackState.LOST if missed_in_view or timed_out else TrackState.COASTING
 
     def snapshot(self, x: np.ndarray, p: np.ndarray, lat_deg: float, lon_deg: float) -> Track:
-        """Frozen public view from the filter state ``x`` (4,), ``p`` (4, 4) and its geodetic position."""
+        """Frozen public view from the filter state ``x`` (4,), ``p`` (4, 4) and its geodetic position.
+
+        The public ``cov_ne_m2`` is the filter's position covariance **plus** the geolocation
+        covariance of the last associated target: the filter treats measurements as independent
+        and shrinks ``P`` as detections accumulate, but most of the geolocation error (attitude
+        and heading biases, correlated GPS error, mount misalignment, terrain) is common to
+        consecutive detections and does not average out, so ``P`` alone would claim an accuracy
+        the track does not have (its h_acc must cover its real error).
+        """
         n, e, vn, ve = x.tolist()
-        (c00, c01), (c10, c11) = p[:2, :2].tolist()
+        geo = np.asarray(self.anchor.cov_ne_m2, dtype=float)
+        if not np.isfinite(geo).all():
+            geo = np.zeros((2, 2))
+        (c00, c01), (c10, c11) = (p[:2, :2] + geo).tolist()
         return Track(
             track_id=self.track_id,
             class_id=self.class_id,

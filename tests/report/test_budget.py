@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import time
 
 import pytest
@@ -79,3 +80,24 @@ def test_200_tracks_fit_the_radio_budget_over_udp() -> None:
     assert rate >= 0.8 * settings.bandwidth_bytes_s  # the budget is used, not wasted
     assert ids == set(range(200)) | {999}  # round robin reached every track
     assert counts["CAMERA_TRACKING_GEO_STATUS"] >= 5 and counts["HEARTBEAT"] >= 4 * 6
+
+
+def test_coasting_track_reported_while_its_h_acc_holds_then_lost_once_and_dropped() -> None:
+
+    sched = TrackScheduler(report_rate_hz=100.0, max_coast_h_acc_m=5.0)
+
+    def step(t_s: float, state: str, sigma_m: float) -> list[tuple[int, str]]:
+        track = dataclasses.replace(make_track(7, state=state), cov_ne_m2=((sigma_m**2, 0.0), (0.0, 1.0)))
+        sched.update([track], t_s)
+        sent = list(sched.due(t_s))
+        for tr in sent:
+            sched.mark_sent(tr, t_s)
+        return [(tr.track_id, tr.state) for tr in sent]
+
+    assert step(0.0, "confirmed", 1.0) == [(7, "confirmed")]
+    assert step(1.0, "coasting", 4.0) == [(7, "coasting")]
+    assert step(2.0, "coasting", 6.0) == [(7, "lost")]  # h_acc 6 m > 5 m: lost, once
+    assert step(3.0, "coasting", 7.0) == [] and step(4.0, "coasting", 8.0) == []
+    assert sched.coasts_ended == 1
+    assert step(5.0, "confirmed", 1.0) == [(7, "confirmed")]  # re-acquired: a new report
+    assert sched.is_first_report(7) is False

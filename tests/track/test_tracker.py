@@ -44,7 +44,9 @@ def test_track_is_tentative_then_confirmed_and_follows_a_moving_vehicle() -> Non
     assert abs(track.lat_deg - lat) < 1e-7 and abs(track.lon_deg - lon) < 1e-7
     assert track.alt_amsl_m == HOME_AMSL
     assert track.first_seen_boot_ms == 0.0 and track.last_seen_boot_ms == 59 * DT_MS
-    assert np.trace(np.asarray(track.cov_ne_m2)) < 1.0  # filtered well below the 2 m^2 input
+    # The filter's own share is well below the 2 m^2 input; the public covariance adds the last
+    # target's geolocation covariance back (correlated errors do not average out).
+    assert 2.0 <= np.trace(np.asarray(track.cov_ne_m2)) < 3.0
 
 
 def test_identity_kept_through_a_2_s_occlusion_in_view() -> None:
