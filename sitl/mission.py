@@ -10,7 +10,8 @@ Parts, all real and talking over UDP on 127.0.0.1 through the hub:
 * the ground tool (:class:`payload_app.report.gcs.GroundTool`), which switches detection on with
   MAV_CMD_USER_1 as a pilot would and records every report it decodes.
 
-Outputs in ``out_dir``: ``truth.geojson`` (one Point per visible vehicle per frame time),
+Outputs in ``out_dir``: ``roads.geojson`` (the street centre lines, under ``map.png``),
+``truth.geojson`` (one Point per visible vehicle per frame time),
 ``reports.geojson`` (every report as received), ``detections.geojson`` (single geolocated
 detections), ``state/sessions/*/record.sqlite`` (the flight record), ``map.png`` (truth vs
 reported tracks), ``track_eval.png`` (truth vs reports, error histograms), ``metrics.json`` and
@@ -34,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from payload_app.config import PayloadConfig, load_config
-from payload_app.geo.frames import GeoOrigin
+from payload_app.geo.frames import GeoOrigin, ned_to_geodetic
 from payload_app.geo.geolocate import build_camera
 from payload_app.mavlink.dialect import load_dialect
 from payload_app.report.gcs import GroundTool
@@ -232,7 +233,8 @@ async def fly(
                                if isinstance(e, Exception) and not isinstance(e, asyncio.CancelledError)]
                 await asyncio.sleep(0.5)  # the last reports in flight
             gcs.write_geojson(opts.out_dir / "reports.geojson")
-            gcs.write_map(opts.out_dir / "map.png")
+            roads = write_roads_geojson(scene.world, opts.out_dir / "roads.geojson")
+            gcs.write_map(opts.out_dir / "map.png", roads=roads)
             stats = service.pipeline.stats
             source = service.frames.health()
         finally:
@@ -252,6 +254,19 @@ def write_truth_geojson(frames: list[TruthFrame], path: Path) -> None:
         for f in frames for vid, lat, lon, alt in f.vehicles
     ]
     path.write_text(json.dumps({"type": "FeatureCollection", "features": features}) + "\n")
+
+
+def write_roads_geojson(world: World, path: Path) -> Path:
+    """The world's street centre lines as GeoJSON LineStrings (the ground tool's map draws them)."""
+    features = []
+    for edge in world.roads.edges:
+        ne = np.asarray(edge.centre_ne_m, dtype=float)
+        lat, lon, _ = ned_to_geodetic(np.column_stack([ne, np.zeros(len(ne))]), world.origin)
+        features.append({"type": "Feature", "properties": {"width_m": edge.street.width_m},
+                         "geometry": {"type": "LineString",
+                                      "coordinates": [[float(x), float(y)] for x, y in zip(lon, lat, strict=True)]}})
+    path.write_text(json.dumps({"type": "FeatureCollection", "features": features}) + "\n")
+    return path
 
 
 def write_detections_geojson(db_path: Path, path: Path) -> None:

@@ -30,7 +30,7 @@ def _export(args: argparse.Namespace) -> int:
 async def _run_gcs(args: argparse.Namespace) -> int:
     from payload_app.report.gcs import GroundTool
 
-    async with GroundTool(args.listen) as gcs:
+    async with GroundTool(args.listen, max_age_s=args.max_age if args.max_age > 0 else None) as gcs:
         try:
             await gcs.run(args.duration, refresh_s=args.refresh)
         finally:
@@ -38,7 +38,7 @@ async def _run_gcs(args: argparse.Namespace) -> int:
                 gcs.write_geojson(args.geojson)
                 print(f"wrote {len(gcs.reports)} reports to {args.geojson}")
             if args.map:
-                gcs.write_map(args.map)
+                gcs.write_map(args.map, roads=args.roads)
                 print(f"wrote map {args.map}")
     return 0
 
@@ -46,6 +46,12 @@ async def _run_gcs(args: argparse.Namespace) -> int:
 def _gcs(args: argparse.Namespace) -> int:
     if args.duration is not None and args.duration <= 0:
         print(f"gcs: --duration {args.duration}: must be > 0 seconds", file=sys.stderr)
+        return 2
+    if args.max_age < 0:
+        print(f"gcs: --max-age {args.max_age}: must be >= 0 seconds (0: never age out)", file=sys.stderr)
+        return 2
+    if args.roads is not None and not args.roads.is_file():
+        print(f"gcs: --roads {args.roads}: no such file", file=sys.stderr)
         return 2
     try:
         return asyncio.run(_run_gcs(args))
@@ -71,4 +77,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--map", type=Path, default=None, help="write a PNG map of the tracks")
     g.add_argument("--duration", type=float, default=None, help="stop after S seconds (default: until Ctrl-C)")
     g.add_argument("--refresh", type=float, default=1.0, help="table refresh period, seconds")
+    g.add_argument("--max-age", type=float, default=10.0, metavar="S",
+                   help="tracks unheard of for S seconds leave the table and the map's current tracks "
+                   "(default 10; 0: never)")
+    g.add_argument("--roads", type=Path, default=None, metavar="GEOJSON",
+                   help="draw the map over these roads (LineStrings; sitl run writes roads.geojson)")
     g.set_defaults(handler=_gcs)

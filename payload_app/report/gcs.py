@@ -31,12 +31,20 @@ GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = 190
 MAV_TYPE_GCS = 6
 MAV_AUTOPILOT_INVALID = 8
+DEFAULT_MAX_AGE_S = 10.0
+"""Tracks unheard of for this long age out of the table (a coasting track is re-reported at
+``report.report_rate_hz``, so silence means the payload stopped reporting it)."""
 
 
 class GroundTool:
     """Receives and decodes reports on ``listen_url`` (see the module docstring)."""
 
-    def __init__(self, listen_url: str, *, dialect: ModuleType | None = None, heartbeat_hz: float = 1.0) -> None:
+    def __init__(self, listen_url: str, *, dialect: ModuleType | None = None, heartbeat_hz: float = 1.0,
+                 max_age_s: float | None = DEFAULT_MAX_AGE_S) -> None:
+        if max_age_s is not None and not max_age_s > 0:
+            raise ValueError(f"max_age_s {max_age_s!r}: must be > 0 seconds (or None: never age out)")
+        self.max_age_s = max_age_s
+        """A track without a report for this long leaves the table and the map's current tracks."""
         self.url = parse_url(listen_url)
         self._d = dialect if dialect is not None else load_dialect("payload_app")
         self._transport = make_transport(self.url)
@@ -105,8 +113,9 @@ class GroundTool:
         return True
 
     # ---- views ------------------------------------------------------------------------------
-    def vehicles(self) -> dict[int, ReceivedReport]:
-        """Latest PAYLOAD_TRACK_REPORT per track id (lost tracks removed)."""
+    def vehicles(self, now_unix_s: float | None = None) -> dict[int, ReceivedReport]:
+        """Latest PAYLOAD_TRACK_REPORT per track id; lost tracks and tracks unheard of for more than
+        ``max_age_s`` (receive time, against ``now_unix_s``, default now) removed."""
         latest: dict[int, ReceivedReport] = {}
         for r in self.reports:
             if r.msg_type == "PAYLOAD_TRACK_REPORT" and r.track_id is not None:
@@ -114,6 +123,9 @@ class GroundTool:
                     latest.pop(r.track_id, None)
                 else:
                     latest[r.track_id] = r
+        if self.max_age_s is not None:
+            now = time.time() if now_unix_s is None else now_unix_s
+            latest = {tid: r for tid, r in latest.items() if now - r.t_rx_unix_s <= self.max_age_s}
         return latest
 
     def table(self, now_unix_s: float | None = None) -> str:
@@ -121,7 +133,7 @@ class GroundTool:
         now = time.time() if now_unix_s is None else now_unix_s
         lines = [f"{'id':>6} {'lat_deg':>11} {'lon_deg':>12} {'alt_m':>7} {'speed_m_s':>9} {'h_acc_m':>7} "
                  f"{'state':>9} {'age_s':>6}"]
-        for tid, r in sorted(self.vehicles().items()):
+        for tid, r in sorted(self.vehicles(now).items()):
             lines.append(f"{tid:>6} {r.lat_deg:>11.6f} {r.lon_deg:>12.6f} {r.alt_amsl_m:>7.1f} {r.speed_m_s:>9.1f} "
                          f"{r.h_acc_m:>7.1f} {r.state:>9} {now - r.t_rx_unix_s:>6.1f}")
         counts = ", ".join(f"{k} {v}" for k, v in sorted(self.message_counts.items()))
@@ -154,11 +166,13 @@ class GroundTool:
     def write_geojson(self, path: Path) -> None:
         Path(path).write_text(json.dumps(self.geojson(), indent=1) + "\n", encoding="utf-8")
 
-    def write_map(self, path: Path) -> None:
-        """A PNG map of the track reports (longitude/latitude, one line per track; matplotlib Agg)."""
+    def write_map(self, path: Path, *, roads: Path | None = None, now_unix_s: float | None = None) -> None:
+        """A PNG map of the track reports in metres (:mod:`payload_app.report.track_map`), over the
+        roads of a GeoJSON file when given; tracks lost or aged out are drawn faded."""
         from payload_app.report.track_map import plot_tracks
 
-        plot_tracks([r for r in self.reports if r.msg_type == "PAYLOAD_TRACK_REPORT"], Path(path))
+        plot_tracks([r for r in self.reports if r.msg_type == "PAYLOAD_TRACK_REPORT"], Path(path),
+                    current=set(self.vehicles(now_unix_s)), roads=roads)
 
     async def run(self, duration_s: float | None, *, refresh_s: float = 1.0, out: TextIO = sys.stdout) -> None:
         """Receive for ``duration_s`` (None: until cancelled), redrawing the table every ``refresh_s``."""

@@ -17,6 +17,7 @@ from payload_app.mavlink.settings import LinkSettings
 from payload_app.report.adsb_mirror import AdsbMirror
 from payload_app.report.encoders import GroundPoint
 from payload_app.report.gcs import GroundTool
+from payload_app.report.received import ReceivedReport
 from payload_app.report.settings import ReportSettings
 from payload_app.report.sink import ReportSink
 from payload_app.report.store import SessionStore, read_rows
@@ -123,3 +124,42 @@ def test_gcs_cli_refuses_bad_arguments() -> None:
 
     assert main(["gcs", "--listen", "carrier-pigeon:1", "--duration", "1"]) == 2
     assert main(["gcs", "--listen", "udpin:127.0.0.1:14999", "--duration", "0"]) == 2
+    assert main(["gcs", "--listen", "udpin:127.0.0.1:14999", "--max-age", "-1"]) == 2
+    assert main(["gcs", "--listen", "udpin:127.0.0.1:14999", "--roads", "/nonexistent/roads.geojson"]) == 2
+
+
+def _report(track_id: int, t_rx: float, state: str, north_m: float, east_m: float = 0.0) -> ReceivedReport:
+    return ReceivedReport(msg_type="PAYLOAD_TRACK_REPORT", track_id=track_id, t_unix_s=t_rx, t_rx_unix_s=t_rx,
+                          lat_deg=LAT0_DEG + north_m / 111_195.0, lon_deg=8.5456 + east_m / 75_000.0,
+                          alt_amsl_m=488.0, h_acc_m=2.0, vel_n_m_s=1.0, vel_e_m_s=0.0, state=state,
+                          confidence=0.9, class_id=1, system_id=1, component_id=191)
+
+
+def test_table_and_map_age_tracks_out_and_draw_coasting_apart(tmp_path: Path) -> None:
+    from payload_app.report.track_map import _runs, read_road_lines
+
+    t0 = 1_765_000_000.0
+    gcs = GroundTool("udpin:127.0.0.1:14998", max_age_s=10.0)
+    gcs.reports += [_report(1, t0 + k, "updated" if k < 5 else "coasting", 2.0 * k) for k in range(8)]
+    gcs.reports += [_report(2, t0 + k, "updated", 50.0, 3.0 * k) for k in range(20)]
+    assert set(gcs.vehicles(now_unix_s=t0 + 17.0)) == {1, 2}  # track 1 last heard at t0 + 7
+    assert set(gcs.vehicles(now_unix_s=t0 + 18.0)) == {2}  # 11 s of silence: aged out
+    table = gcs.table(now_unix_s=t0 + 18.0)
+    assert [ln.split()[0] for ln in table.splitlines()[1:-1]] == ["2"]
+    assert set(GroundTool("udpin:127.0.0.1:14998", max_age_s=None).vehicles(now_unix_s=t0 + 1e6)) == set()
+    # Observed runs solid, coasting runs dashed, joined at the last observed report.
+    assert _runs(["new", "updated", "coasting", "coasting", "updated"]) == [(0, 3, False), (1, 4, True), (4, 5, False)]
+    roads = tmp_path / "roads.geojson"
+    roads.write_text(json.dumps({"type": "FeatureCollection", "features": [
+        {"type": "Feature", "properties": {}, "geometry": {"type": "LineString",
+                                                           "coordinates": [[8.5450, LAT0_DEG], [8.5470, LAT0_DEG]]}},
+        {"type": "Feature", "properties": {}, "geometry": {"type": "MultiLineString", "coordinates": [
+            [[8.5456, LAT0_DEG - 0.001], [8.5456, LAT0_DEG + 0.001]]]}}]}))
+    assert len(read_road_lines(roads)) == 2
+    gcs.write_map(tmp_path / "map.png", roads=roads, now_unix_s=t0 + 18.0)
+    assert (tmp_path / "map.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    (tmp_path / "bad.geojson").write_text("{oops")
+    with pytest.raises(ValueError, match=r"bad\.geojson"):
+        gcs.write_map(tmp_path / "map2.png", roads=tmp_path / "bad.geojson")
+    with pytest.raises(ValueError, match="max_age_s"):
+        GroundTool("udpin:127.0.0.1:14998", max_age_s=0.0)
