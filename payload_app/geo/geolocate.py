@@ -149,6 +149,8 @@ class Geolocator:
         except ValueError as exc:
             raise GeoRejected(GeoRejectReason.BAD_INPUT, str(exc)) from None
         veh_ned = geodetic_to_ned(state.lat_deg, state.lon_deg, state.alt_amsl_m, self._origin)
+        if s.exposure_latency_ms:  # where the vehicle was when the exposure really happened
+            veh_ned = veh_ned + np.asarray(state.vel_ned_m_s, dtype=float) * (s.exposure_latency_ms / 1000.0)
         cam = self.camera.camera_position_ned(veh_ned, state.q_ned_frd)
         ground_down = self._origin.alt_amsl_m - ground_alt
         if self._uses_terrain():
@@ -246,6 +248,33 @@ class Geolocator:
             v_acc_m=v_acc,
             ground_range_m=float(np.hypot(point[0] - cam[0], point[1] - cam[1])),
         )
+
+    def ground_points(self, uv_px: np.ndarray, pose: CameraPose, point_height_m: float = 0.0) -> np.ndarray:
+        """(K, 2) pixels of one pose -> (K, 3) NED ground points (NaN where rejected); no uncertainty
+        (for calibration, which locates the same pixels many times)."""
+        rays = self.camera.optical_rays(np.asarray(uv_px, dtype=float).reshape(-1, 2)) @ pose.r_ned_optical.T
+        out = np.full((len(rays), 3), np.nan)
+        steep = np.degrees(np.arcsin(np.clip(rays[:, 2], -1.0, 1.0))) >= self.settings.min_depression_deg
+        cam = pose.cam_pos_ned_m
+        if not self._uses_terrain():  # flat: one division per ray
+            if pose.ground_down_m - cam[2] <= 0.0:
+                return out
+            with np.errstate(divide="ignore", invalid="ignore"):
+                slant = (pose.ground_down_m - point_height_m - cam[2]) / rays[:, 2]
+            ok = steep & np.isfinite(slant) & (slant > 0) & (slant <= self.settings.max_range_m)
+            out[ok, :2] = cam[:2] + slant[ok, None] * rays[ok, :2]
+            out[ok, 2] = pose.ground_down_m
+            return out
+        for k, ray in enumerate(rays):
+            if not steep[k]:
+                continue
+            try:
+                slant, plane_down = self._intersect(ray, pose, point_height_m)
+            except GeoRejected:
+                continue
+            hit = cam + slant * ray
+            out[k] = (hit[0], hit[1], plane_down)
+        return out
 
     def _intersect(self, ray: np.ndarray, p: CameraPose, point_height_m: float) -> tuple[float, float]:
         """``(slant_range_m, ground_down_m at the hit)`` of a unit NED ray whose 3-D point lies

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from payload_app.settings_base import Settings
 from payload_app.types import FRAME_HEIGHT_PX, FRAME_WIDTH_PX
@@ -38,6 +38,13 @@ class GeoSettings(Settings):
     boresight_pitch_deg: float = Field(0.0, ge=-10, le=10)
     boresight_yaw_deg: float = Field(0.0, ge=-10, le=10)
     lever_arm_frd_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    exposure_latency_ms: float = Field(0.0, ge=-500, le=500)
+    """The exposure happens this long after the frame's time stamp: geolocation uses the camera
+    position ``vel_ned_m_s * latency`` further on (the attitude change is not modelled)."""
+    boresight_file: Path | None = None
+    """JSON written by ``payload-app calibrate boresight``; its ``boresight_roll_deg``,
+    ``boresight_pitch_deg``, ``boresight_yaw_deg`` and ``exposure_latency_ms`` replace the values
+    above (also ``PAYLOAD_GEO__BORESIGHT_FILE``). None: use the values above."""
 
     # Error model used for h_acc / v_acc and the tracker's measurement covariance.
     sigma_pixel_px: float = Field(1.0, ge=0)
@@ -82,3 +89,17 @@ class GeoSettings(Settings):
     range_max_tilt_deg: float = Field(20.0, ge=0, le=60)
     """The range sensor is used only while the body down axis is within this angle of vertical."""
     range_tolerance_m: float = Field(3.0, gt=0)
+
+    @model_validator(mode="after")
+    def _apply_boresight_file(self) -> GeoSettings:
+        if self.boresight_file is None:
+            return self
+        from payload_app.geo.boresight import read_boresight_file
+
+        values = read_boresight_file(self.boresight_file)  # ValueError naming the file and key
+        for name, value in values.items():
+            limit = 500.0 if name == "exposure_latency_ms" else 10.0
+            if not -limit <= value <= limit:
+                raise ValueError(f"boresight_file {self.boresight_file}: {name} = {value} outside +-{limit:g}")
+            object.__setattr__(self, name, value)
+        return self

@@ -7,7 +7,10 @@ Four tables, one row per item, all times kept in the time base they came in:
   scalar first; velocity NED m/s; altitudes AMSL / above home in m).
 * ``detections``: detector boxes in common-plane pixels (x_min, y_min, x_max, y_max) with their
   geolocation when known (WGS84 degrees, AMSL m, horizontal accuracy m).
-* ``tracks``: track snapshots (local NED metres, covariance m^2, WGS84 position).
+* ``tracks``: track snapshots (local NED metres, covariance m^2, WGS84 position); ``updated`` is 1
+  when a detection was associated in that frame, and ``box_*_px`` is the box of the track's last
+  associated detection (common-plane pixels): with the frame set's pose at the same ``t_boot_ms``
+  this is what ``payload-app calibrate boresight`` needs (since schema 2).
 * ``reports``: every report message sent (name, id, bytes on the wire, track id when it has one).
 """
 
@@ -17,7 +20,7 @@ from typing import Any
 
 from payload_app.types import Detection, FrameSet, GeoTarget, Track
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 DDL: tuple[str, ...] = (
     """CREATE TABLE IF NOT EXISTS frame_sets (
@@ -33,14 +36,15 @@ DDL: tuple[str, ...] = (
         t_boot_ms REAL NOT NULL, track_id INTEGER NOT NULL, class_id INTEGER NOT NULL, state TEXT NOT NULL,
         lat_deg REAL NOT NULL, lon_deg REAL NOT NULL, alt_amsl_m REAL NOT NULL, north_m REAL, east_m REAL,
         vel_n_m_s REAL, vel_e_m_s REAL, cov_nn_m2 REAL, cov_ne_m2 REAL, cov_ee_m2 REAL,
-        best_score REAL, last_score REAL, hits INTEGER, modalities INTEGER)""",
+        best_score REAL, last_score REAL, hits INTEGER, modalities INTEGER, updated INTEGER,
+        box_x_min_px REAL, box_y_min_px REAL, box_x_max_px REAL, box_y_max_px REAL)""",
     """CREATE TABLE IF NOT EXISTS reports (
         t_mono_ns INTEGER NOT NULL, t_unix_s REAL NOT NULL, msg_name TEXT NOT NULL, msg_id INTEGER NOT NULL,
         n_bytes INTEGER NOT NULL, track_id INTEGER)""",
     "CREATE INDEX IF NOT EXISTS tracks_by_id ON tracks (track_id, t_boot_ms)",
 )
 
-COLUMNS: dict[str, int] = {"frame_sets": 17, "detections": 13, "tracks": 18, "reports": 6}
+COLUMNS: dict[str, int] = {"frame_sets": 17, "detections": 13, "tracks": 23, "reports": 6}
 """Number of columns of each table (the row tuples below match them)."""
 
 
@@ -85,7 +89,8 @@ def track_row(track: Track) -> tuple[Any, ...]:
             *map(_f, (track.lat_deg, track.lon_deg, track.alt_amsl_m, track.pos_ned_m[0], track.pos_ned_m[1],
                       track.vel_ned_m_s[0], track.vel_ned_m_s[1], cnn, cne, cee, track.best_score,
                       track.last_score)),
-            _i(track.hits), int(track.modalities))
+            _i(track.hits), int(track.modalities), _i(track.extra.get("updated")),
+            *map(_f, track.last_box_xyxy_px if track.last_box_xyxy_px is not None else (None,) * 4))
 
 
 def report_row(t_mono_ns: int, t_unix_s: float, msg_name: str, msg_id: int, n_bytes: int,

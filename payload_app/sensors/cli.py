@@ -9,6 +9,10 @@ The camera's intrinsics and distortion (if the base file has them) are kept and 
 undistort the source points first; the homography and the fit's reprojection error are
 reported and written. Exit status 0 on success, 2 on bad input (the message says what).
 
+``calibrate boresight --record SESSION_DIR --out FILE [--config PROFILE]`` estimates the camera
+mount misalignment and the exposure latency from a flight record
+(:mod:`payload_app.geo.boresight`); ``geo.boresight_file = FILE`` applies it.
+
 ``sensors-check`` is the bring-up tool: it opens the cameras a profile names, takes a few
 frame sets and prints each camera's health (connected, frames, drops, errors, skew) as JSON;
 ``--save DIR`` also records them in the dataset layout. Exit status 0 when every frame set
@@ -66,6 +70,18 @@ def _camera_entry(rig: RigCalibration, args: argparse.Namespace) -> CameraCalibr
 
 
 def calibrate(args: argparse.Namespace) -> int:
+    if args.target == "boresight":
+        from payload_app.geo.boresight_cli import calibrate_boresight_command
+
+        return calibrate_boresight_command(args)
+    missing = [flag for flag, value in (("--pairs", args.pairs), ("--camera", args.camera)) if value is None]
+    if missing:
+        print(f"calibrate: {' and '.join(missing)} required for a camera homography "
+              "(or: calibrate boresight --record SESSION_DIR --out FILE)", file=sys.stderr)
+        return 2
+    if args.record is not None:
+        print("calibrate: --record belongs to 'calibrate boresight'", file=sys.stderr)
+        return 2
     try:
         rig = _base_rig(args)
         camera = _camera_entry(rig, args)
@@ -126,10 +142,24 @@ def sensors_check(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("calibrate", help="fit a camera's homography into the common plane from point pairs")
-    p.add_argument("--pairs", type=Path, required=True, help="CSV u_src,v_src,u_dst,v_dst (or JSON list)")
-    p.add_argument("--camera", required=True, help="camera name in the calibration file (e.g. thermal)")
-    p.add_argument("--out", type=Path, required=True, help="calibration file to write (.toml or .json)")
+    p = sub.add_parser(
+        "calibrate",
+        help="fit a camera's homography into the common plane from point pairs; "
+        "'calibrate boresight': mount misalignment and exposure latency from a flight record",
+        description="calibrate --pairs CSV --camera NAME --out FILE: a camera's homography. "
+        "calibrate boresight --record SESSION_DIR --out FILE [--config PROFILE]: the camera's "
+        "[roll, pitch, yaw] misalignment and exposure latency from the repeated geolocations of the "
+        "vehicles of a flight record (JSON on stdout and in FILE; apply with geo.boresight_file).",
+    )
+    p.add_argument("target", nargs="?", choices=("boresight",), default=None,
+                   help="'boresight' for the mount/latency calibration; omit for a homography")
+    p.add_argument("--pairs", type=Path, default=None, help="CSV u_src,v_src,u_dst,v_dst (or JSON list)")
+    p.add_argument("--camera", default=None, help="camera name in the calibration file (e.g. thermal)")
+    p.add_argument("--out", type=Path, required=True, help="file to write (.toml or .json; boresight: .json)")
+    p.add_argument("--record", type=Path, default=None, metavar="SESSION_DIR",
+                   help="boresight: a flight record's session directory (DIR/state/sessions/<session>)")
+    p.add_argument("--config", type=Path, default=None,
+                   help="boresight: the payload profile flown (its [geo] camera; default: defaults + env)")
     p.add_argument("--base", type=Path, default=None, help="start from this calibration (default: --out if present)")
     p.add_argument("--modality", choices=_MODALITIES, default=None, help="for a new camera not named after one")
     p.add_argument("--size", type=_size, default=None, help="native WIDTHxHEIGHT of a new camera")

@@ -1,0 +1,95 @@
+"""A deterministic synthetic flight record with a known camera misalignment and exposure latency.
+
+The aircraft flies four straight 400 m legs at 100 m above home (west->east, east->west,
+south->north, north->south) at different, slowly varying speeds, so the parked vehicles near the
+legs are seen from opposite headings and at different speeds. Pixels come from the project's own
+camera model with the true boresight (nominal + misalignment) at the true exposure pose (the
+stamped pose moved by ``velocity x latency``); the record stores the stamped poses, as flown.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from payload_app.geo.build import build_camera
+from payload_app.geo.camera import CameraModel
+from payload_app.geo.frames import GeoOrigin, ned_to_geodetic, quat_from_euler_deg
+from payload_app.geo.settings import GeoSettings
+from payload_app.report.settings import ReportSettings
+from payload_app.report.store import SessionStore
+from payload_app.types import FrameSet, VehicleState
+from tests.report.factories import make_track
+
+ORIGIN = GeoOrigin(47.3977, 8.5456, 488.0)
+AGL_M = 100.0
+FRAME_HZ = 2.0
+LEGS = (  # start (n, e), heading deg, mean speed m/s
+    ((0.0, -200.0), 90.0, 8.0), ((0.0, 200.0), 270.0, 14.0),
+    ((-200.0, 0.0), 0.0, 11.0), ((200.0, 0.0), 180.0, 6.0),
+)
+
+
+def sitl_like_geo() -> GeoSettings:
+    """The SITL camera: 40 deg horizontal FOV, 20 deg ahead of nadir."""
+    return GeoSettings(hfov_deg=40.0, mount_pitch_deg=-70.0)
+
+
+def write_record(session_dir: Path, settings: GeoSettings, misalignment_deg: tuple[float, float, float],
+                 latency_ms: float, *, seed: int = 0, pixel_noise_px: float = 0.3) -> int:
+    """Fly the legs and write ``session_dir/record.sqlite``; returns the number of sightings."""
+    rng = np.random.default_rng(seed)
+    nominal = build_camera(settings)
+    m = nominal.mount
+    true_camera = CameraModel(nominal.intrinsics, dataclasses.replace(
+        m, boresight_roll_deg=m.boresight_roll_deg + misalignment_deg[0],
+        boresight_pitch_deg=m.boresight_pitch_deg + misalignment_deg[1],
+        boresight_yaw_deg=m.boresight_yaw_deg + misalignment_deg[2]))
+    # Parked vehicles beside the legs (30 m ahead of the aircraft is the image centre).
+    along = np.linspace(-150.0, 150.0, 16) + rng.uniform(-3.0, 3.0, 16)  # about 20 m apart
+    side = rng.uniform(-20.0, 20.0, 16)
+    pairs = enumerate(zip(along, side, strict=True))
+    parked = np.array([(s, a) if k % 2 else (a, s) for k, (a, s) in pairs])  # beside E-W / N-S legs
+    centre_down_m = -settings.target_height_m / 2.0  # the box centre's 3-D point
+    store = SessionStore(ReportSettings(), session_dir)
+    n_sightings, seq, t_s, next_id = 0, 0, 0.0, 1
+    for leg, ((n0, e0), hdg_deg, speed) in enumerate(LEGS):
+        hdg = np.radians(hdg_deg)
+        direction = np.array([np.cos(hdg), np.sin(hdg)])
+        s_m, ids = 0.0, {}
+        while s_m < 400.0:
+            v = speed * (1.0 + 0.25 * np.sin(0.15 * t_s + leg))
+            pos = np.array([n0, e0]) + s_m * direction
+            vel = np.array([*(v * direction), 0.0])
+            roll = 2.0 * np.sin(0.3 * t_s)  # a little wobble keeps the attitude honest
+            q = tuple(float(c) for c in quat_from_euler_deg(roll, 1.0, hdg_deg))
+            veh_ned = np.array([pos[0], pos[1], -AGL_M])
+            lat, lon, alt = ned_to_geodetic(veh_ned, ORIGIN)
+            t_boot_ms = 10_000.0 + 1000.0 * t_s
+            state = VehicleState(t_boot_ms=t_boot_ms, lat_deg=float(lat), lon_deg=float(lon), alt_amsl_m=float(alt),
+                                 alt_rel_home_m=AGL_M, vel_ned_m_s=(float(vel[0]), float(vel[1]), 0.0), q_ned_frd=q)
+            store.record_frame_set(FrameSet(seq=seq, t_mono_ns=seq * 500_000_000, image=np.zeros((2, 2, 5), np.uint8),
+                                            t_boot_ms=t_boot_ms, t_unix_s=1_765_000_000.0 + t_s, state=state))
+            exposed = veh_ned + vel * latency_ms / 1000.0
+            cam = true_camera.camera_position_ned(exposed, q)
+            pts = np.column_stack([parked, np.full(len(parked), centre_down_m)])
+            uv, front = true_camera.project_ned(pts, cam, q)
+            seen = front & np.isfinite(uv).all(axis=1)
+            seen[seen] = true_camera.in_image(uv[seen])
+            tracks = []
+            for k in np.flatnonzero(seen):
+                u, w = uv[k] + rng.normal(0.0, pixel_noise_px, 2)
+                if k not in ids:
+                    ids[k], next_id = next_id, next_id + 1
+                track = dataclasses.replace(make_track(ids[k], t_boot_ms=t_boot_ms), last_box_xyxy_px=(
+                    float(u - 8), float(w - 5), float(u + 8), float(w + 5)), extra={"updated": 1.0})
+                tracks.append(track)
+            store.record_tracks(tracks)
+            n_sightings += len(tracks)
+            seq += 1
+            t_s += 1.0 / FRAME_HZ
+            s_m += v / FRAME_HZ
+    store.close()
+    return n_sightings
