@@ -5,7 +5,7 @@ link's own traffic (heartbeats of four components, ACKs, parameters, STATUSTEXT)
 fixed reserve (``reserved_bytes_s``); reports spend the rest through :class:`TokenBucket`.
 :class:`TrackScheduler` decides which tracks go first: new and changed tracks (state change,
 first report, loss), then the others round-robin (least recently sent first), each at most at
-``report_rate_hz`` unless it changed. A coasting track is reported only while its h_acc stays
+``report_rate_hz`` unless it changed (coasting tracks at ``coast_report_rate_hz``). A coasting track is reported only while its h_acc stays
 within ``max_coast_h_acc_m``: then it is reported lost once and dropped (a later re-acquisition
 as a confirmed track is reported as new).
 """
@@ -87,7 +87,11 @@ class TrackScheduler:
     the tracker's output without being reported lost.
     """
 
-    def __init__(self, report_rate_hz: float, max_coast_h_acc_m: float = math.inf) -> None:
+    def __init__(self, report_rate_hz: float, max_coast_h_acc_m: float = math.inf,
+                 coast_report_rate_hz: float | None = None) -> None:
+        if coast_report_rate_hz is not None and not coast_report_rate_hz > 0:
+            raise ValueError(f"coast_report_rate_hz {coast_report_rate_hz!r}: must be > 0")
+        self.coast_report_rate_hz = coast_report_rate_hz
         self.set_rate_hz(report_rate_hz)
         self.max_coast_h_acc_m = max_coast_h_acc_m
         self._entries: dict[int, _Entry] = {}
@@ -112,6 +116,10 @@ class TrackScheduler:
         if not report_rate_hz > 0:
             raise ValueError(f"report_rate_hz {report_rate_hz!r}: must be > 0")
         self.period_s = 1.0 / report_rate_hz
+        coast_hz = report_rate_hz if self.coast_report_rate_hz is None else min(report_rate_hz,
+                                                                                 self.coast_report_rate_hz)
+        self.coast_period_s = 1.0 / coast_hz
+        """Re-report period of a coasting track (a prediction carries no new measurement)."""
 
     def __len__(self) -> int:
         return len(self._entries)
@@ -156,7 +164,8 @@ class TrackScheduler:
         changed = sorted((e for e in self._entries.values() if e.changed), key=lambda e: e.changed_s)
         periodic = sorted(
             (e for e in self._entries.values()
-             if not e.changed and e.last_sent_s is not None and now_s - e.last_sent_s >= self.period_s),
+             if not e.changed and e.last_sent_s is not None
+             and now_s - e.last_sent_s >= (self.coast_period_s if e.track.state == "coasting" else self.period_s)),
             key=lambda e: e.last_sent_s or 0.0,
         )
         for entry in (*changed, *periodic):

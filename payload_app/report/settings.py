@@ -12,11 +12,14 @@ class ReportSettings(Settings):
 
     report_rate_hz: float = Field(2.0, gt=0, le=50)
     """How often each confirmed track is re-reported (PAYLOAD_TRACK_REPORT), per track, Hz."""
-    max_coast_h_acc_m: float = Field(10.0, gt=0)
+    max_coast_h_acc_m: float = Field(6.0, gt=0)
     """A coasting track (no detection) is reported only while its h_acc (1-sigma horizontal, m:
     the predicted filter covariance plus the geolocation error) stays within this; then it is
-    reported lost once and dropped. 10 m keeps the 95 % radius (2.45 h_acc) near 25 m: about
-    3.5 s of coasting for a vehicle that may brake or turn (1.5 m/s^2)."""
+    reported lost once and dropped. 6 m keeps the 95 % radius (2.45 h_acc) near 15 m: about
+    2.5-3 s of coasting for a vehicle that may brake or turn (1.5 m/s^2)."""
+    coast_report_rate_hz: float = Field(1.0, gt=0, le=50)
+    """How often a coasting track is re-reported, per track, Hz (at most ``report_rate_hz``): a
+    prediction carries no new measurement; the change to coasting is reported at once."""
     bandwidth_bytes_s: float = Field(2880.0, gt=0)
     """Everything the payload sends must fit this; default 40 % of a 57.6 kbit/s radio (7200 B/s)."""
     burst_bytes: float = Field(1200.0, gt=0)

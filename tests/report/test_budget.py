@@ -101,3 +101,19 @@ def test_coasting_track_reported_while_its_h_acc_holds_then_lost_once_and_droppe
     assert sched.coasts_ended == 1
     assert step(5.0, "confirmed", 1.0) == [(7, "confirmed")]  # re-acquired: a new report
     assert sched.is_first_report(7) is False
+
+
+def test_coasting_tracks_are_re_reported_at_their_own_slower_rate() -> None:
+    sched = TrackScheduler(report_rate_hz=8.0, coast_report_rate_hz=1.0)
+    sent: list[tuple[float, str]] = []
+    for k in range(32):  # 4 s at 8 Hz (exact binary times): 1 s confirmed, then coasting
+        t = k / 8.0
+        sched.update([make_track(3, state="confirmed" if t < 1.0 else "coasting")], t)
+        for tr in sched.due(t):
+            sched.mark_sent(tr, t)
+            sent.append((round(t, 1), tr.state))
+    confirmed = [t for t, s in sent if s == "confirmed"]
+    coasting = [t for t, s in sent if s == "coasting"]
+    assert len(confirmed) == 8 and coasting == [1.0, 2.0, 3.0]  # the change at once, then 1 Hz
+    with pytest.raises(ValueError, match="coast_report_rate_hz"):
+        TrackScheduler(report_rate_hz=1.0, coast_report_rate_hz=0.0)
