@@ -5,9 +5,9 @@ link's own traffic (heartbeats of four components, ACKs, parameters, STATUSTEXT)
 fixed reserve (``reserved_bytes_s``); reports spend the rest through :class:`TokenBucket`.
 :class:`TrackScheduler` decides which tracks go first: new and changed tracks (state change,
 first report, loss), then the others round-robin (least recently sent first), each at most at
-``report_rate_hz`` unless it changed (coasting tracks at ``coast_report_rate_hz``). A coasting track is reported only while its h_acc stays
-within ``max_coast_h_acc_m``: then it is reported lost once and dropped (a later re-acquisition
-as a confirmed track is reported as new).
+``report_rate_hz`` unless it changed (coasting tracks at ``coast_report_rate_hz``). A coasting
+track is reported only while its h_acc stays within ``max_coast_h_acc_m``: then it is reported
+lost once and dropped (a later re-acquisition as a confirmed track is reported as new).
 """
 
 from __future__ import annotations
