@@ -6,7 +6,7 @@ Parts, all real and talking over UDP on 127.0.0.1 through the hub:
 * the autopilot stub flying the scenario (:class:`sitl.autopilot.stub.AutopilotStub`);
 * the synthetic tri-modal cameras rendering the world along the stub's TRUE trajectory
   (:mod:`sitl.world.live`), each render's visible vehicles kept as truth;
-* the payload service exactly as ``payload-app run`` builds it (:func:`build_pipeline`);
+* the payload service exactly as ``payload-app run`` builds it (:func:`build_service`);
 * the ground tool (:class:`payload_app.report.gcs.GroundTool`), which switches detection on with
   MAV_CMD_USER_1 as a pilot would and records every report it decodes.
 
@@ -40,7 +40,7 @@ from payload_app.geo.geolocate import build_camera
 from payload_app.mavlink.dialect import load_dialect
 from payload_app.report.gcs import GroundTool
 from payload_app.sensors.camera import Camera
-from payload_app.service.supervisor import PayloadService, build_pipeline
+from payload_app.service.payload_service import PayloadService, build_service
 from payload_app.track.evaluate import evaluate_run_dir
 from sitl.autopilot.stub import AutopilotStub
 from sitl.hub import UdpHub
@@ -53,7 +53,6 @@ from sitl.world.world import World
 log = logging.getLogger(__name__)
 
 MAV_CMD_USER_1 = 31010
-SUPERVISOR_COMPONENT = 191
 
 
 @dataclass(frozen=True)
@@ -143,7 +142,8 @@ async def switch_detection_on(gcs: GroundTool, service: PayloadService, timeout_
     deadline = time.monotonic() + timeout_s
     acks = gcs.message_counts["COMMAND_ACK"]
     while time.monotonic() < deadline:
-        gcs.send(dialect.MAVLink_command_long_message(1, SUPERVISOR_COMPONENT, MAV_CMD_USER_1, 0, 1, 0, 0, 0, 0, 0, 0))
+        supervisor = service.cfg.link.supervisor_component_id
+        gcs.send(dialect.MAVLink_command_long_message(1, supervisor, MAV_CMD_USER_1, 0, 1, 0, 0, 0, 0, 0, 0))
         await gcs.wait_for("COMMAND_ACK", count=acks + 1, timeout_s=2.0)
         acks = gcs.message_counts["COMMAND_ACK"]
         if service.detector.detection_active():
@@ -211,7 +211,7 @@ async def fly(
             cameras: tuple[Camera, ...] = tuple(synthetic_cameras(scene))
             if wrap_camera is not None:
                 cameras = tuple(wrap_camera(c) for c in cameras)
-            service = build_pipeline(cfg, cameras=cameras, config_path=opts.config_path)
+            service = build_service(cfg, cameras=cameras, config_path=opts.config_path)
             async with GroundTool(f"udpout:127.0.0.1:{opts.hub_port}") as gcs, service:
                 print(f"payload ready after {time.monotonic() - t0:.1f} s; flying {opts.duration_s:.0f} s", flush=True)
                 parts = MissionParts(opts, hub, stub, scene, cameras, service, gcs, time.monotonic())

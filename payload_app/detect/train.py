@@ -32,7 +32,6 @@ from tqdm import tqdm
 from payload_app.detect import distributed as ddp
 from payload_app.detect.augment import AugmentConfig, build_transform
 from payload_app.detect.checkpoint import load_checkpoint, save_checkpoint
-from payload_app.detect.config import DetectorConfig
 from payload_app.detect.data import (
     ChannelStats,
     DatasetIndex,
@@ -45,6 +44,7 @@ from payload_app.detect.data import (
 )
 from payload_app.detect.evaluate import METRIC_NAMES, EvalResult, evaluate_model
 from payload_app.detect.model import TriModalFasterRCNN, build_from_config
+from payload_app.detect.model_config import ModelConfig
 
 log = logging.getLogger(__name__)
 
@@ -61,7 +61,7 @@ class TrainingError(RuntimeError):
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Schedule, data handling and outputs of one training run (model: :class:`DetectorConfig`).
+    """Schedule, data handling and outputs of one training run (model: :class:`ModelConfig`).
 
     ``batch_size`` is per process (default 2; the paper's global batch is 16: the shipped
     ablation grids set it). ``lr=None`` means 0.02 x global batch / 16 for SGD, 1e-3 for
@@ -251,7 +251,7 @@ def _restore(
     path: Path,
     cfg: TrainConfig,
     device: torch.device,
-) -> tuple[TriModalFasterRCNN, DetectorConfig, ChannelStats, dict[str, Any]]:
+) -> tuple[TriModalFasterRCNN, ModelConfig, ChannelStats, dict[str, Any]]:
     loaded = load_checkpoint(path, map_location=device)
     state = loaded.extra.get("train_state")
     if not isinstance(state, dict):
@@ -264,7 +264,7 @@ def _restore(
     return loaded.model, loaded.config, stats, state
 
 
-def train(model_config: DetectorConfig, cfg: TrainConfig) -> TrainResult:
+def train(model_config: ModelConfig, cfg: TrainConfig) -> TrainResult:
     """Train a detector on ``cfg.data_dir`` (see the module docstring for outputs).
 
     With ``cfg.resume`` set, the model config, normalization, optimizer, scheduler, scaler,
@@ -296,7 +296,7 @@ class Trainer:
     trains on its own shard of the training split.
     """
 
-    def __init__(self, model_config: DetectorConfig, cfg: TrainConfig, ctx: ddp.DistContext, device: torch.device):
+    def __init__(self, model_config: ModelConfig, cfg: TrainConfig, ctx: ddp.DistContext, device: torch.device):
         _seed_everything(cfg.seed)
         self.cfg, self.ctx, self.device = cfg, ctx, device
         self.out = Path(cfg.out_dir)
@@ -573,25 +573,3 @@ class Trainer:
             plot_training_curves(self.out, self.out / "curves.png")
         except (OSError, ValueError) as exc:
             log.warning("training curves not plotted: %s", exc)
-
-
-def tiny_cpu_config(**overrides: Any) -> DetectorConfig:
-    """A ~1.8 M-parameter model at well under 0.1 s a step on small inputs, for tests and smoke runs.
-
-    The ``test_tiny`` preset with a 16-channel FPN and 50 training proposals (it learns the
-    toy data in a dozen steps; the preset's 20 proposals learn more slowly).
-    """
-    from payload_app.detect.presets import preset
-
-    tuned: dict[str, Any] = dict(
-        fpn_channels=16,
-        box_head_dim=32,
-        drop_path_rate=0.0,
-        rpn_pre_nms_top_n_train=100,
-        rpn_post_nms_top_n_train=50,
-        rpn_pre_nms_top_n_test=100,
-        rpn_post_nms_top_n_test=50,
-        box_detections_per_img=100,
-        min_score=0.05,
-    )
-    return DetectorConfig.from_dict(preset("test_tiny", **{**tuned, **overrides}))

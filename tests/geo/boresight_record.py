@@ -53,7 +53,7 @@ def write_record(session_dir: Path, settings: GeoSettings, misalignment_deg: tup
     pairs = enumerate(zip(along, side, strict=True))
     parked = np.array([(s, a) if k % 2 else (a, s) for k, (a, s) in pairs])  # beside E-W / N-S legs
     centre_down_m = -settings.target_height_m / 2.0  # the box centre's 3-D point
-    store = SessionStore(ReportSettings(), session_dir)
+    store = SessionStore(ReportSettings(), session_dir).open()
     n_sightings, seq, t_s, next_id = 0, 0, 0.0, 1
     for leg, ((n0, e0), hdg_deg, speed) in enumerate(LEGS):
         hdg = np.radians(hdg_deg)

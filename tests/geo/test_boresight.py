@@ -107,7 +107,7 @@ def test_missing_or_corrupt_record_exits_2(tmp_path: Path, capsys: pytest.Captur
     assert run_cli(["calibrate", "boresight", "--out", str(out)]) == 2
     assert not out.exists()
     empty = tmp_path / "empty"
-    SessionStore(ReportSettings(), empty).close()  # a real record of a flight that saw nothing
+    SessionStore(ReportSettings(), empty).open().close()  # a real record of a flight that saw nothing
     with pytest.raises(BoresightError, match="no associated detections"):
         calibrate_boresight(empty, sitl_like_geo())
     assert run_cli(["calibrate", "boresight", "--record", str(empty), "--out", str(out)]) == 2
