@@ -600,7 +600,8 @@ def plot_run(run: RunData, path: str | Path, gate_m: float = 10.0, index: TruthI
             ax_hist.hist(np.minimum(err, bins[-1]), bins=bins, alpha=0.5,
                          label=f"{name}: CEP50 {np.median(err):.2f} m (last bin: beyond)")
     ax_hist.set(xlabel="horizontal error (m)", ylabel="count", title="geolocation error")
-    ax_hist.legend()
+    if ax_hist.get_legend_handles_labels()[1]:
+        ax_hist.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
