@@ -80,7 +80,7 @@ def plot_tracks(reports: Sequence[ReceivedReport], path: Path, *, title: str = "
     by_track: dict[int | None, list[ReceivedReport]] = defaultdict(list)
     for r in pts:
         by_track[r.track_id].append(r)
-    cmap = matplotlib.colormaps["tab20"]
+    cmap = matplotlib.colormaps["tab10"]
     all_n: list[np.ndarray] = []
     all_e: list[np.ndarray] = []
     for k, (tid, group) in enumerate(sorted(by_track.items(), key=lambda kv: -1 if kv[0] is None else kv[0])):
@@ -88,7 +88,7 @@ def plot_tracks(reports: Sequence[ReceivedReport], path: Path, *, title: str = "
         all_n.append(n)
         all_e.append(e)
         live = group[-1].state != "lost" and (current is None or tid in current)
-        colour, alpha = cmap(k % 20), (1.0 if live else 0.35)
+        colour, alpha = cmap(k % 10), (1.0 if live else 0.35)
         for a, b, coasting in _runs([r.state for r in group]):
             ax.plot(e[a:b], n[a:b], "--" if coasting else "-", lw=0.8 if coasting else 1.6, color=colour, alpha=alpha)
         if live:
@@ -109,7 +109,7 @@ def plot_tracks(reports: Sequence[ReceivedReport], path: Path, *, title: str = "
         if all_n:
             ax.set_xlim(xlim)
             ax.set_ylim(ylim)
-    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_aspect("equal", adjustable="box")
     ax.set_xlabel(f"east [m] of {lat0:.6f}, {lon0:.6f}")
     ax.set_ylabel("north [m]")
     ax.set_title(f"{title} ({len(by_track)} tracks, {len(reports)} reports)")
