@@ -28,16 +28,25 @@ class LinkHealth:
     garbage_bytes: int
     truncated: int
     unknown_ids: int
+    unknown_dropped: int
+    """Unknown-id packets dropped because signing is on (never tlogged or dispatched)."""
     unsigned_dropped: int
     bad_signature: int
     misaddressed: int
     other_system_rx: int
     tx_dropped: int
+    """Tx queue overflow plus packets dropped on a full OS send buffer (TCP peer not reading)."""
+    rx_rejected_peers: int
+    """Datagrams dropped unparsed: sender outside ``allowed_peers`` (udpin) or not the remote (udpout)."""
     tx_failed: int
     callback_errors: int
     autopilot_losses: int
     autopilot_reboots: int
     signing: bool
+    signing_suspended: bool
+    """Signing is configured but no plausible time is known yet: packets go out unsigned."""
+    unsigned_sent: int
+    tlog_rotations: int
 
 
 class AutopilotState(str, Enum):

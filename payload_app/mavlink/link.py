@@ -13,9 +13,12 @@
 * watches the autopilot: lost after ``autopilot_timeout_s`` without heartbeat, recovered when
   it returns, rebooted when its ``time_boot_ms`` steps back; asks for the configured message
   rates when the autopilot is found, recovers or reboots;
-* optionally signs (and requires signatures) and records a tlog.
+* optionally signs (and requires signatures: then only verified packets reach subscribers, the
+  tlog or the ``udpin`` reply address; signing timestamps follow the clock, see
+  :mod:`.signing_clock`) and records a size-capped tlog.
 
-Time base: local times are ``time.monotonic_ns()``.
+Time base: local times are ``time.monotonic_ns()``; signing timestamps come from ``unix_time_s``
+(``time.time`` unless a test drives it).
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 from types import ModuleType, TracebackType
 from typing import Any
 
@@ -40,8 +44,10 @@ from payload_app.mavlink.dialect import load_dialect
 from payload_app.mavlink.dispatch import Callback, Dispatcher
 from payload_app.mavlink.health import AutopilotEvent, AutopilotState, LinkHealth
 from payload_app.mavlink.parser import PacketParser
+from payload_app.mavlink.peer_filter import PeerFilter
 from payload_app.mavlink.settings import LinkSettings
 from payload_app.mavlink.signing import enable_signing, read_key_file
+from payload_app.mavlink.signing_clock import PERSIST_INTERVAL_S, SigningClock
 from payload_app.mavlink.tlog import TlogWriter
 from payload_app.mavlink.transport import Transport, make_transport
 from payload_app.mavlink.txqueue import TxQueue
@@ -62,12 +68,20 @@ class MavlinkLink:
 
     ``dialect``: a pymavlink dialect module (default: :func:`load_dialect` of
     ``settings.dialect``). ``transport``: replaces the one built from ``settings.url`` (tests).
-    Raises ``ValueError`` for a bad URL, an unknown message name in ``message_rates_hz`` or a bad
-    signing key file.
+    ``signing_timestamp_file``: where the latest signing timestamp is persisted across restarts
+    (the service passes one in its state directory; None: not persisted). ``unix_time_s``: the
+    wall clock signing timestamps follow. Raises ``ValueError`` for a bad URL, an unknown message
+    name in ``message_rates_hz`` or a bad signing key file.
     """
 
     def __init__(
-        self, settings: LinkSettings, *, dialect: ModuleType | None = None, transport: Transport | None = None
+        self,
+        settings: LinkSettings,
+        *,
+        dialect: ModuleType | None = None,
+        transport: Transport | None = None,
+        signing_timestamp_file: Path | None = None,
+        unix_time_s: Callable[[], float] = time.time,
     ) -> None:
         self.settings = settings
         self.url = parse_url(settings.url, default_baud=settings.baud)
@@ -80,15 +94,27 @@ class MavlinkLink:
             )
         self.components: tuple[int, ...] = (settings.supervisor_component_id, *settings.camera_component_ids)
         self._signing_key = read_key_file(settings.signing_key_file) if settings.signing_key_file else None
-        self._transport: Transport = transport if transport is not None else make_transport(self.url)
+        self._transport: Transport = (
+            transport
+            if transport is not None
+            else make_transport(
+                self.url,
+                allowed_peers=PeerFilter(settings.allowed_peers),
+                tx_buffer_max_bytes=settings.tx_buffer_max_bytes,
+            )
+        )
 
         self._system_id = settings.default_system_id
         self._encoders = {cid: self.dialect.MAVLink(None, self._system_id, cid) for cid in self.components}
         rx_mav = self.dialect.MAVLink(None)
+        self._signing_clock: SigningClock | None = None
         if self._signing_key is not None:
             for enc in self._encoders.values():
                 enable_signing(enc, self._signing_key, link_id=settings.signing_link_id)
             enable_signing(rx_mav, self._signing_key, sign_outgoing=False)
+            self._signing_clock = SigningClock(
+                rx_mav, self._encoders.values(), timestamp_file=signing_timestamp_file, unix_time_s=unix_time_s
+            )
         self._parser = PacketParser(self.dialect, rx_mav)
         self._dispatcher = Dispatcher(self.components, self._system_id)
         self._pending = PendingCommands()
@@ -132,7 +158,9 @@ class MavlinkLink:
         self._loop_thread = threading.get_ident()
         self._tx_wakeup = asyncio.Event()
         if self.settings.tlog_file is not None:
-            self._tlog = TlogWriter(self.settings.tlog_file)
+            self._tlog = TlogWriter(
+                self.settings.tlog_file, max_bytes=self.settings.tlog_max_bytes, keep_files=self.settings.tlog_keep_files
+            )
         await self._transport.open(self._on_bytes)
         self._open = True
         self._send_heartbeats()  # udpout: the first datagram lets a hub learn our address
@@ -141,6 +169,8 @@ class MavlinkLink:
             asyncio.create_task(self._heartbeat_loop(), name="mavlink-heartbeat"),
             asyncio.create_task(self._watchdog_loop(), name="mavlink-watchdog"),
         ]
+        if self._signing_clock is not None and self._signing_clock.timestamp_file is not None:
+            self._tasks.append(asyncio.create_task(self._persist_loop(), name="mavlink-signing-timestamp"))
         _log.info("MAVLink link open on %s as system %d, components %s", self.url, self._system_id, self.components)
 
     async def close(self) -> None:
@@ -157,6 +187,8 @@ class MavlinkLink:
         self._tasks, self._rate_task = [], None
         self._drain_tx()
         await self._transport.close()
+        if self._signing_clock is not None:
+            await asyncio.to_thread(self._signing_clock.persist)
         if self._tlog is not None:
             self._tlog.close()
             self._tlog = None
@@ -266,6 +298,8 @@ class MavlinkLink:
 
     def _transmit(self, msg: Any, component_id: int) -> bool:
         enc = self._encoders[component_id]
+        if self._signing_clock is not None:
+            self._signing_clock.before_send(enc)
         try:
             buf = msg.pack(enc)
         except Exception as exc:  # a bad field value in a caller's message
@@ -273,8 +307,10 @@ class MavlinkLink:
             _log.error("cannot encode %s from component %d: %s", msg.get_type(), component_id, exc)
             return False
         enc.seq = (enc.seq + 1) % 256
+        dropped_before = self._transport.tx_dropped
         if not self._transport.write(buf):
-            self._counts["tx_failed"] += 1
+            if self._transport.tx_dropped == dropped_before:  # a full send buffer counts as tx_dropped
+                self._counts["tx_failed"] += 1
             return False
         self._counts["tx_packets"] += 1
         self._counts["tx_bytes"] += len(buf)
@@ -309,35 +345,49 @@ class MavlinkLink:
             await asyncio.sleep(period)
             self._send_heartbeats()
 
+    async def _persist_loop(self) -> None:
+        assert self._signing_clock is not None
+        while True:
+            await asyncio.sleep(PERSIST_INTERVAL_S)
+            await asyncio.to_thread(self._signing_clock.persist)
+
     # ----------------------------------------------------------------- receive
-    def _on_bytes(self, data: bytes, is_datagram: bool) -> None:
-        """Transport callback (event loop thread): parse, then dispatch each message."""
+    def _on_bytes(self, data: bytes, is_datagram: bool) -> bool:
+        """Transport callback (event loop thread): parse, then dispatch each message. True when
+        ``data`` held a packet with a known id that parsed (and, with signing on, verified): only
+        such a datagram may move a ``udpin`` reply address."""
         self._counts["rx_bytes"] += len(data)
+        if self._signing_clock is not None:
+            self._signing_clock.on_receive()
+        accepted = False
         for msg in self._parser.feed(data):
-            self._handle(msg)
+            accepted = self._handle(msg) or accepted
         if is_datagram:
             self._parser.end_datagram()
+        return accepted
 
-    def feed(self, data: bytes, *, is_datagram: bool = True) -> None:
+    def feed(self, data: bytes, *, is_datagram: bool = True) -> bool:
         """Inject received bytes as if they came from the transport (replay, benchmarks)."""
-        self._on_bytes(data, is_datagram)
+        return self._on_bytes(data, is_datagram)
 
-    def _handle(self, msg: Any) -> None:
+    def _handle(self, msg: Any) -> bool:
+        """Record and dispatch one parsed message; True when its id is known (CRC checked)."""
         if self._tlog is not None:
             self._tlog.write(msg.get_msgbuf())
-        if msg.get_type().startswith("UNKNOWN_"):  # id not in the dialect: no header was decoded
+        if msg.get_type().startswith("UNKNOWN_"):  # id not in the dialect: no header, no CRC (never with signing)
             self._dispatcher.dispatch(msg)
-            return
+            return False
         src = msg.get_srcSystem()
         if src == self._system_id and msg.get_srcComponent() in self._encoders:
             self._counts["own_echo"] += 1
-            return
+            return False
         autopilot = self._watch.sysid
         if autopilot is not None and src != autopilot:
             self._counts["other_system_rx"] += 1
         else:
             self._transition(self._watch.on_message(msg))
         self._dispatcher.dispatch(msg)
+        return True
 
     def _on_heartbeat(self, msg: Any) -> None:
         self._transition(self._watch.on_heartbeat(msg, time.monotonic_ns()))
@@ -469,14 +519,19 @@ class MavlinkLink:
             garbage_bytes=c.garbage_bytes,
             truncated=c.truncated,
             unknown_ids=c.unknown_ids,
+            unknown_dropped=c.unknown_dropped,
             unsigned_dropped=c.unsigned_dropped,
             bad_signature=c.bad_signature,
             misaddressed=self._dispatcher.misaddressed,
             other_system_rx=self._counts["other_system_rx"],
-            tx_dropped=self._tx.dropped,
+            tx_dropped=self._tx.dropped + self._transport.tx_dropped,
+            rx_rejected_peers=self._transport.rx_rejected,
             tx_failed=self._counts["tx_failed"],
             callback_errors=self._dispatcher.callback_errors,
             autopilot_losses=self._watch.losses,
             autopilot_reboots=self._watch.reboots,
             signing=self._signing_key is not None,
+            signing_suspended=self._signing_clock is not None and not self._signing_clock.signing,
+            unsigned_sent=self._signing_clock.unsigned_sent if self._signing_clock is not None else 0,
+            tlog_rotations=self._tlog.rotations if self._tlog is not None else 0,
         )

@@ -5,6 +5,11 @@ bad CRCs, truncated packets and signature failures come back as counted events i
 exceptions. For datagram transports call :meth:`PacketParser.end_datagram` after each datagram:
 a packet never spans datagrams, so a leftover partial packet is counted as truncated and
 discarded instead of corrupting the next datagram.
+
+With signing on (the ``MAVLink`` object holds a secret key), only authenticated packets come
+out: pymavlink returns a message id it does not know (``MAVLink_unknown``) before it checks the
+CRC or the signature, so such packets are dropped and counted (``unknown_dropped``) instead of
+being passed on to the tlog or to ``"*"`` subscribers.
 """
 
 from __future__ import annotations
@@ -24,7 +29,8 @@ class ParserCounters:
     """Running counts of what the parser saw (mutable, owned by one :class:`PacketParser`)."""
 
     packets: int = 0
-    """Packets decoded with a valid CRC (known ids) or an unknown id."""
+    """Packets passed on: known ids with a valid CRC (and signature, with signing on), and
+    unknown ids without signing."""
     garbage_bytes: int = 0
     """Bytes skipped while looking for a start-of-packet marker."""
     bad_crc: int = 0
@@ -32,6 +38,8 @@ class ParserCounters:
     """Partial packets left at the end of a datagram, or invalid lengths."""
     unknown_ids: int = 0
     """Packets with a message id the dialect does not define (CRC cannot be checked)."""
+    unknown_dropped: int = 0
+    """Unknown-id packets dropped because signing is on (their signature cannot be checked)."""
     unsigned_dropped: int = 0
     """Unsigned packets rejected because signing is required."""
     bad_signature: int = 0
@@ -62,12 +70,16 @@ class PacketParser:
             self._reset()
             return out
         for msg in msgs or ():
-            if msg.get_type() == "BAD_DATA":
+            msg_type = msg.get_type()
+            if msg_type == "BAD_DATA":
                 self._count_bad(msg)
                 continue
-            self.counters.packets += 1
-            if msg.get_type().startswith("UNKNOWN_"):
+            if msg_type.startswith("UNKNOWN_"):
                 self.counters.unknown_ids += 1
+                if self.mav.signing.secret_key is not None:
+                    self.counters.unknown_dropped += 1
+                    continue
+            self.counters.packets += 1
             out.append(msg)
         return out
 

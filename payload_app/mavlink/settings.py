@@ -7,6 +7,7 @@ from typing import Literal
 
 from pydantic import Field, field_validator
 
+from payload_app.mavlink.peer_filter import parse_network
 from payload_app.settings_base import Settings
 
 
@@ -31,6 +32,13 @@ class LinkSettings(Settings):
     """A step back of more than this in an autopilot ``time_boot_ms`` means it rebooted."""
     tx_queue_size: int = Field(512, ge=1)
     tx_overflow: Literal["drop_oldest", "reject_new"] = "drop_oldest"
+    tx_buffer_max_bytes: int = Field(256 * 1024, ge=1024, le=64 * 1024 * 1024)
+    """Most bytes left waiting in the OS-side send buffer (a TCP peer that stops reading, a full UDP
+    socket); packets beyond it are dropped and counted in ``tx_dropped``."""
+    allowed_peers: tuple[str, ...] = ()
+    """``udpin`` only: networks (CIDR, e.g. ``127.0.0.0/8``, ``192.168.1.10``) whose datagrams are
+    read; others are dropped unparsed. Empty: any sender (the reply address still moves only on a
+    packet that parsed and, with signing on, verified)."""
     command_timeout_s: float = Field(1.0, gt=0)
     command_retries: int = Field(3, ge=0, le=20)
     signing_key_file: Path | None = None
@@ -38,6 +46,10 @@ class LinkSettings(Settings):
     signing_link_id: int = Field(0, ge=0, le=255)
     tlog_file: Path | None = None
     """Record all traffic in pymavlink tlog format; unset = no tlog."""
+    tlog_max_bytes: int = Field(64 * 1024 * 1024, ge=64 * 1024)
+    """Largest size of one tlog file; the file is rotated before it would grow past this."""
+    tlog_keep_files: int = Field(4, ge=1, le=100)
+    """Rotated tlog files kept (``link.tlog.1`` newest ... ``link.tlog.N``), besides the current one."""
     message_rates_hz: dict[str, float] = Field(
         default_factory=lambda: {
             "ATTITUDE_QUATERNION": 50.0,
@@ -59,6 +71,11 @@ class LinkSettings(Settings):
         if len(set(value)) != len(value):
             raise ValueError(f"camera component ids must be distinct, got {list(value)}")
         return value
+
+    @field_validator("allowed_peers")
+    @classmethod
+    def _check_peers(cls, value: tuple[str, ...]) -> tuple[str, ...]:
+        return tuple(str(parse_network(v)) for v in value)
 
     @field_validator("message_rates_hz")
     @classmethod

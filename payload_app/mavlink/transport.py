@@ -1,35 +1,51 @@
 """Byte transports under the MAVLink link: UDP (in/out), TCP client and serial.
 
-Every transport delivers received bytes to ``on_bytes(data, is_datagram)`` on the event loop
-thread (``is_datagram`` tells the parser a packet cannot continue past ``data``) and offers a
-non-blocking ``write(data) -> bool`` that returns False when the bytes could not be handed to
-the OS (no peer yet, disconnected, device error). None of them raises on network trouble: they
-log, count and retry.
+Every transport delivers received bytes to ``on_bytes(data, is_datagram) -> accepted`` on the
+event loop thread (``is_datagram`` tells the parser a packet cannot continue past ``data``;
+``accepted`` is True when the bytes held at least one packet that parsed and, with signing
+on, verified) and offers a non-blocking ``write(data) -> bool`` that returns False when the
+bytes could not be handed to the OS (no peer yet, disconnected, device error) or were dropped
+because the OS-side send buffer already holds ``tx_buffer_max_bytes`` (counted in
+``tx_dropped``). None of them raises on network trouble: they log, count and retry.
+
+``udpin`` answers the latest sender whose datagram was *accepted*: a datagram that does not
+parse (or, with signing on, does not verify) never moves the reply address, and with an
+allow-list (:mod:`.peer_filter`) senders outside it are dropped before parsing
+(``rx_rejected``).
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import ipaddress
 import logging
+import socket
 import threading
 from collections.abc import Callable
 from typing import Any, Protocol
 
 from payload_app.aio import cancel_and_wait
+from payload_app.mavlink.peer_filter import PeerFilter
 from payload_app.mavlink.urls import LinkUrl
 
 _log = logging.getLogger(__name__)
 
-OnBytes = Callable[[bytes, bool], None]
+OnBytes = Callable[[bytes, bool], bool]
+"""``on_bytes(data, is_datagram) -> accepted`` (see the module docstring)."""
 
 RECONNECT_DELAY_S = 1.0
+DEFAULT_TX_BUFFER_MAX_BYTES = 256 * 1024
 
 
 class Transport(Protocol):
     """What :class:`~payload_app.mavlink.link.MavlinkLink` needs from a byte transport."""
 
     write_errors: int
+    tx_dropped: int
+    """Packets dropped because the OS-side send buffer was full."""
+    rx_rejected: int
+    """Datagrams dropped unparsed because their sender is not allowed."""
 
     async def open(self, on_bytes: OnBytes) -> None: ...
 
@@ -51,15 +67,27 @@ class _DatagramProtocol(asyncio.DatagramProtocol):
 
 
 class UdpTransport:
-    """``udpin``: bind HOST:PORT and answer the latest sender. ``udpout``: send to HOST:PORT from an
-    ephemeral port (a hub or router learns us from the first datagram we send)."""
+    """``udpin``: bind HOST:PORT and answer the latest sender of an accepted datagram, optionally
+    only senders in ``allowed_peers``. ``udpout``: send to HOST:PORT (resolved once at open) from
+    an ephemeral port (a hub or router learns us from the first datagram we send) and listen
+    only to that address."""
 
-    def __init__(self, url: LinkUrl) -> None:
+    def __init__(
+        self,
+        url: LinkUrl,
+        *,
+        allowed_peers: PeerFilter | None = None,
+        tx_buffer_max_bytes: int = DEFAULT_TX_BUFFER_MAX_BYTES,
+    ) -> None:
         if url.kind not in ("udpin", "udpout"):
             raise ValueError(f"UdpTransport cannot serve {url}")
         self.url = url
-        self.peer: tuple[str, int] | None = (url.host, url.port) if url.kind == "udpout" else None
+        self.peer: tuple[str, int] | None = None
+        self.allowed_peers = allowed_peers if allowed_peers is not None else PeerFilter()
+        self.tx_buffer_max_bytes = tx_buffer_max_bytes
         self.write_errors = 0
+        self.tx_dropped = 0
+        self.rx_rejected = 0
         self._transport: asyncio.DatagramTransport | None = None
         self._on_bytes: OnBytes | None = None
 
@@ -70,26 +98,56 @@ class UdpTransport:
         host, port = self._transport.get_extra_info("sockname")[:2]
         return str(host), int(port)
 
+    async def _resolve_remote(self) -> tuple[int, tuple[str, int]]:
+        """(address family, (ip, port)) of the udpout remote; ``OSError`` names the URL."""
+        loop = asyncio.get_running_loop()
+        try:
+            infos = await loop.getaddrinfo(self.url.host, self.url.port, type=socket.SOCK_DGRAM)
+        except OSError as exc:
+            raise OSError(f"MAVLink {self.url}: cannot resolve {self.url.host!r}: {exc}") from None
+        if not infos:
+            raise OSError(f"MAVLink {self.url}: {self.url.host!r} resolves to no address")
+        infos.sort(key=lambda info: info[0] != socket.AF_INET)  # IPv4 first, as "localhost" users mean
+        family, _, _, _, sockaddr = infos[0]
+        return family, (str(sockaddr[0]), int(sockaddr[1]))
+
     async def open(self, on_bytes: OnBytes) -> None:
         self._on_bytes = on_bytes
         loop = asyncio.get_running_loop()
         if self.url.kind == "udpin":
             local: tuple[str, int] = (self.url.host, self.url.port)
         else:
-            local = ("127.0.0.1" if self.url.host in ("127.0.0.1", "localhost") else "0.0.0.0", 0)
+            family, self.peer = await self._resolve_remote()
+            loopback = ipaddress.ip_address(self.peer[0]).is_loopback
+            if family == socket.AF_INET6:
+                local = ("::1" if loopback else "::", 0)
+            else:
+                local = ("127.0.0.1" if loopback else "0.0.0.0", 0)
         transport, _ = await loop.create_datagram_endpoint(lambda: _DatagramProtocol(self), local_addr=local)
         self._transport = transport
 
     def _received(self, data: bytes, addr: tuple[Any, int]) -> None:
-        if self.url.kind == "udpin":
-            self.peer = (str(addr[0]), int(addr[1]))
-        elif self.peer is not None and (str(addr[0]), int(addr[1])) != self.peer:
-            return  # udpout: only the configured remote talks to us
-        if self._on_bytes is not None:
-            self._on_bytes(data, True)
+        sender = (str(addr[0]), int(addr[1]))
+        if self.url.kind == "udpout":
+            if sender != self.peer:
+                self.rx_rejected += 1
+                return  # udpout: only the configured remote talks to us
+            if self._on_bytes is not None:
+                self._on_bytes(data, True)
+            return
+        if not self.allowed_peers.allows(sender[0]):
+            self.rx_rejected += 1
+            return
+        if self._on_bytes is not None and self._on_bytes(data, True) and sender != self.peer:
+            if self.peer is not None:
+                _log.info("MAVLink %s: answering %s:%d (was %s:%d)", self.url, *sender, *self.peer)
+            self.peer = sender
 
     def write(self, data: bytes) -> bool:
         if self._transport is None or self.peer is None or self._transport.is_closing():
+            return False
+        if self._transport.get_write_buffer_size() + len(data) > self.tx_buffer_max_bytes:
+            self.tx_dropped += 1
             return False
         try:
             self._transport.sendto(data, self.peer)
@@ -106,13 +164,18 @@ class UdpTransport:
 
 
 class TcpTransport:
-    """TCP client to HOST:PORT that reconnects every second while the server is away."""
+    """TCP client to HOST:PORT that reconnects every second while the server is away. At most
+    ``tx_buffer_max_bytes`` wait in the send buffer (a peer that stops reading): above it new
+    packets are dropped and counted in ``tx_dropped``."""
 
-    def __init__(self, url: LinkUrl) -> None:
+    def __init__(self, url: LinkUrl, *, tx_buffer_max_bytes: int = DEFAULT_TX_BUFFER_MAX_BYTES) -> None:
         if url.kind != "tcp":
             raise ValueError(f"TcpTransport cannot serve {url}")
         self.url = url
+        self.tx_buffer_max_bytes = tx_buffer_max_bytes
         self.write_errors = 0
+        self.tx_dropped = 0
+        self.rx_rejected = 0
         self.connects = 0
         self._writer: asyncio.StreamWriter | None = None
         self._task: asyncio.Task[None] | None = None
@@ -153,6 +216,9 @@ class TcpTransport:
     def write(self, data: bytes) -> bool:
         if self._writer is None or self._writer.is_closing():
             return False
+        if self._writer.transport.get_write_buffer_size() + len(data) > self.tx_buffer_max_bytes:
+            self.tx_dropped += 1
+            return False
         self._writer.write(data)
         return True
 
@@ -175,6 +241,8 @@ class SerialTransport:
             raise ValueError(f"SerialTransport cannot serve {url}")
         self.url = url
         self.write_errors = 0
+        self.tx_dropped = 0
+        self.rx_rejected = 0
         self._port: Any = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -250,10 +318,12 @@ class SerialTransport:
                 port.close()
 
 
-def make_transport(url: LinkUrl) -> UdpTransport | TcpTransport | SerialTransport:
-    """The transport for a parsed URL."""
+def make_transport(
+    url: LinkUrl, *, allowed_peers: PeerFilter | None = None, tx_buffer_max_bytes: int = DEFAULT_TX_BUFFER_MAX_BYTES
+) -> UdpTransport | TcpTransport | SerialTransport:
+    """The transport for a parsed URL (``allowed_peers`` applies to ``udpin`` only)."""
     if url.kind in ("udpin", "udpout"):
-        return UdpTransport(url)
+        return UdpTransport(url, allowed_peers=allowed_peers, tx_buffer_max_bytes=tx_buffer_max_bytes)
     if url.kind == "tcp":
-        return TcpTransport(url)
+        return TcpTransport(url, tx_buffer_max_bytes=tx_buffer_max_bytes)
     return SerialTransport(url)
