@@ -190,8 +190,7 @@ class MavlinkLink:
         if self._signing_clock is not None:
             await asyncio.to_thread(self._signing_clock.persist)
         if self._tlog is not None:
-            self._tlog.close()
-            self._tlog = None
+            self._tlog.close()  # kept: its counters stay readable; writes after close are no-ops
 
     # ----------------------------------------------------------------- identity
     @property

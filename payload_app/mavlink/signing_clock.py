@@ -113,9 +113,9 @@ class SigningClock:
         """False while no plausible time is known (packets go out unsigned)."""
         self.unsigned_sent = 0
         """Packets sent unsigned because no plausible time was known."""
-        for enc in self._encoders:
-            enc.signing.timestamp = max(0, enc.signing.timestamp, self._floor)
-        self._rx.signing.timestamp = max(0, self._rx.signing.timestamp)
+        for enc in self._encoders:  # nothing sent yet: start from the saved value (the clock comes at send)
+            enc.signing.timestamp = self._floor
+        self._rx.signing.timestamp = max(0, self.now_ticks())
 
     def now_ticks(self) -> int:
         return ticks_from_unix_s(self._now())

@@ -160,10 +160,11 @@ class Rig:
 async def control_rig(
     state_dir: Path, *, key_file: Path | None = None, client_key: bytes | None = None,
     detector: WarmingDetector | None = None, control: ControlSettings | None = None, with_sink: bool = False,
+    link_overrides: dict[str, Any] | None = None,
 ) -> AsyncIterator[Rig]:
     port = free_udp_port()
-    link = MavlinkLink(LinkSettings(url=f"udpin:127.0.0.1:{port}", message_rates_hz={}, signing_key_file=key_file),
-                       dialect=D)
+    link = MavlinkLink(LinkSettings(url=f"udpin:127.0.0.1:{port}", message_rates_hz={}, signing_key_file=key_file,
+                                    **(link_overrides or {})), dialect=D)
     control = control or ControlSettings()
     detector = detector or WarmingDetector()
     shots: list[int] = []
