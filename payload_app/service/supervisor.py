@@ -35,6 +35,8 @@ from payload_app.detect.runtime import DetectorRuntime
 from payload_app.geo.geolocate import Geolocator
 from payload_app.mavlink.dialect import load_dialect
 from payload_app.mavlink.link import MavlinkLink
+from payload_app.mavlink.settings import LinkSettings
+from payload_app.mavlink.signing_clock import TIMESTAMP_FILE_NAME
 from payload_app.mavlink.telemetry import TelemetryHistory, TelemetryUnavailable
 from payload_app.mavlink.timesync import TimeSync
 from payload_app.pipeline import Pipeline
@@ -71,7 +73,9 @@ class PayloadService:
             self.health.register(name, max_silence_s)
         self.notifier = SystemdNotifier()
 
-        self.link = MavlinkLink(cfg.link, dialect=self.dialect)
+        state_dir = Path(cfg.service.state_dir)
+        self.link = MavlinkLink(cfg.link, dialect=self.dialect,
+                                signing_timestamp_file=state_dir / TIMESTAMP_FILE_NAME)
         self.timesync = TimeSync(cfg.timesync).attach(self.link)
         self.telemetry = TelemetryHistory(cfg.telemetry).attach(self.link)
         self.frames: FrameSource = build_frame_source(
@@ -85,10 +89,10 @@ class PayloadService:
         self.locator = Geolocator(cfg.geo)
         self.link.subscribe("TERRAIN_REPORT", self._on_terrain_report, from_autopilot=True)
         self.tracker = Tracker(cfg.tracker)
-        state_dir = Path(cfg.service.state_dir)
         self.store = SessionStore.create(cfg.report, state_dir, manifest=self._manifest())
         self.mirror_link = (
-            MavlinkLink(cfg.link.model_copy(update={"url": cfg.report.adsb_mirror_url}), dialect=self.dialect)
+            MavlinkLink(self._mirror_link_settings(cfg), dialect=self.dialect,
+                        signing_timestamp_file=state_dir / f"{TIMESTAMP_FILE_NAME}.mirror")
             if cfg.report.adsb_mirror_url else None
         )
         camera = self.locator.camera.intrinsics
@@ -108,6 +112,14 @@ class PayloadService:
         self._stop = asyncio.Event()
         self._stack = contextlib.AsyncExitStack()
         self._t_start_s = time.monotonic()
+
+    @staticmethod
+    def _mirror_link_settings(cfg: PayloadConfig) -> LinkSettings:
+        """The autopilot link's settings for the ADS-B mirror: its own URL and its own tlog file
+        (two writers appending to one tlog would interleave and rotate each other's file)."""
+        tlog = cfg.link.tlog_file
+        mirror_tlog = tlog.with_name(f"{tlog.stem}.mirror{tlog.suffix}") if tlog is not None else None
+        return cfg.link.model_copy(update={"url": cfg.report.adsb_mirror_url, "tlog_file": mirror_tlog})
 
     def _on_parameter(self, name: str, value: float) -> None:
         """Ground-station parameters that tune running stages (their settings objects are frozen)."""

@@ -469,3 +469,17 @@ def test_udpout_unresolvable_host_is_a_clear_error() -> None:
                 pass
 
     asyncio.run(main())
+
+
+def test_service_mirror_link_gets_its_own_tlog_file() -> None:
+    from payload_app.config import load_config
+    from payload_app.service.supervisor import PayloadService
+
+    env = {
+        "PAYLOAD_LINK__TLOG_FILE": "/var/lib/payload/link.tlog",
+        "PAYLOAD_REPORT__ADSB_MIRROR_URL": "udpout:127.0.0.1:14560",
+    }
+    cfg = load_config(None, environ=env)
+    mirror = PayloadService._mirror_link_settings(cfg)
+    assert mirror.url == "udpout:127.0.0.1:14560"
+    assert mirror.tlog_file == Path("/var/lib/payload/link.mirror.tlog") != cfg.link.tlog_file
