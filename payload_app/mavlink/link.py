@@ -158,9 +158,8 @@ class MavlinkLink:
         self._loop_thread = threading.get_ident()
         self._tx_wakeup = asyncio.Event()
         if self.settings.tlog_file is not None:
-            self._tlog = TlogWriter(
-                self.settings.tlog_file, max_bytes=self.settings.tlog_max_bytes, keep_files=self.settings.tlog_keep_files
-            )
+            s = self.settings
+            self._tlog = TlogWriter(s.tlog_file, max_bytes=s.tlog_max_bytes, keep_files=s.tlog_keep_files)
         await self._transport.open(self._on_bytes)
         self._open = True
         self._send_heartbeats()  # udpout: the first datagram lets a hub learn our address
@@ -356,8 +355,6 @@ class MavlinkLink:
         ``data`` held a packet with a known id that parsed (and, with signing on, verified): only
         such a datagram may move a ``udpin`` reply address."""
         self._counts["rx_bytes"] += len(data)
-        if self._signing_clock is not None:
-            self._signing_clock.on_receive()
         accepted = False
         for msg in self._parser.feed(data):
             accepted = self._handle(msg) or accepted
@@ -418,6 +415,8 @@ class MavlinkLink:
         while True:
             await asyncio.sleep(period)
             self._transition(self._watch.check(time.monotonic_ns()))
+            if self._signing_clock is not None:
+                self._signing_clock.refresh_receiver()
 
     # ----------------------------------------------------------------- commands
     async def command_long(

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import ipaddress
 from collections.abc import Iterable
-from typing import Union
+from typing import TypeAlias
 
-Network = Union[ipaddress.IPv4Network, ipaddress.IPv6Network]
+Network: TypeAlias = "ipaddress.IPv4Network | ipaddress.IPv6Network"
 
 
 def parse_network(text: str) -> Network:

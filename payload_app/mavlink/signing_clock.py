@@ -22,14 +22,13 @@ Units: signing ticks are MAVLink's, 10 us since 2015-01-01 00:00 UTC (:data:`SIG
 
 from __future__ import annotations
 
-import contextlib
+import json
 import logging
-import os
-import tempfile
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
+from payload_app.atomic_file import write_json_atomic
 from payload_app.mavlink.signing import SIGNING_EPOCH_UNIX_S
 
 _log = logging.getLogger(__name__)
@@ -43,7 +42,7 @@ PERSIST_INTERVAL_S = 10.0
 RESTART_MARGIN_TICKS = int(PERSIST_INTERVAL_S * TICKS_PER_S)
 """Added to a persisted timestamp at start: covers up to 100,000 packets a second sent after the
 last save and before a crash."""
-TIMESTAMP_FILE_NAME = "mavlink_signing_timestamp"
+TIMESTAMP_FILE_NAME = "mavlink_signing_timestamp.json"
 """File name the service uses inside its state directory."""
 
 
@@ -53,36 +52,26 @@ def ticks_from_unix_s(t_unix_s: float) -> int:
 
 
 def read_timestamp_file(path: Path) -> int | None:
-    """The ticks saved in ``path``, or None when absent or unreadable (logged, never raised)."""
+    """The ticks saved in ``path`` (``{"signing_timestamp": ticks}``), or None when absent or
+    unusable (logged, never raised)."""
     try:
-        text = path.read_text(encoding="ascii").strip()
+        document = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         return None
-    except (OSError, UnicodeDecodeError) as exc:
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
         _log.warning("signing timestamp file %s unreadable (%s); starting from the clock", path, exc)
         return None
-    try:
-        value = int(text)
-    except ValueError:
-        _log.warning("signing timestamp file %s holds %r, not an integer; starting from the clock", path, text[:40])
+    value = document.get("signing_timestamp") if isinstance(document, dict) else None
+    if not isinstance(value, int) or isinstance(value, bool) or not 0 < value <= MAX_TICKS:
+        _log.warning("signing timestamp file %s holds no valid signing_timestamp; starting from the clock", path)
         return None
-    return value if 0 < value <= MAX_TICKS else None
+    return value
 
 
 def write_timestamp_file(path: Path, ticks: int) -> None:
-    """Atomically save ``ticks`` in ``path`` (write, fsync, rename); ``OSError`` on failure."""
+    """Atomically save ``ticks`` in ``path`` (see :func:`read_timestamp_file`); ``OSError`` on failure."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, partial = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".partial")
-    try:
-        with os.fdopen(fd, "w", encoding="ascii") as f:
-            f.write(f"{ticks}\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(partial, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(partial)
-        raise
+    write_json_atomic(path, {"signing_timestamp": ticks, "unit": "10 us since 2015-01-01T00:00:00Z"})
 
 
 class SigningClock:
@@ -120,16 +109,19 @@ class SigningClock:
     def now_ticks(self) -> int:
         return ticks_from_unix_s(self._now())
 
-    def on_receive(self) -> None:
-        """Before parsing: keep the receiver's own timestamp (the 60 s window for new streams)
-        no older than the clock."""
+    def refresh_receiver(self) -> None:
+        """Keep the receiver's own timestamp, against which a new stream may be at most 60 s old,
+        no older than the clock (the link calls this at least every 0.1 s and before each send)."""
         now = self.now_ticks()
         if now > self._rx.signing.timestamp:
             self._rx.signing.timestamp = min(now, MAX_TICKS)
 
     def before_send(self, enc: Any) -> None:
         """Set ``enc``'s next timestamp, or turn its signing off while no plausible time is known."""
-        base = max(self.now_ticks(), self._rx.signing.timestamp, self._floor)
+        now = self.now_ticks()
+        if now > self._rx.signing.timestamp:
+            self._rx.signing.timestamp = min(now, MAX_TICKS)
+        base = max(now, self._rx.signing.timestamp, self._floor)
         plausible = base > 0
         if plausible != self.signing:
             self.signing = plausible

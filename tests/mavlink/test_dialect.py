@@ -81,10 +81,10 @@ def test_shipped_module_matches_its_xml() -> None:
     )
     fresh = dialect_gen.generate_source(xml)
     d = load_dialect()
-    if d.GENERATED_WITH_PYMAVLINK == dialect_gen.pymavlink_version():
+    if dialect_gen.pymavlink_version() == d.GENERATED_WITH_PYMAVLINK:
         assert fresh == shipped.read_text(encoding="utf-8")
     namespace: dict[str, Any] = {"__name__": "payload_app_dialect_fresh"}
-    exec(compile(fresh, "fresh", "exec"), namespace)  # noqa: S102 - code we just generated from our XML
+    exec(compile(fresh, "fresh", "exec"), namespace)
     assert _wire(types.SimpleNamespace(**namespace)) == _wire(d)
     assert Path(d.__file__).resolve() == shipped.resolve()
 
@@ -110,8 +110,9 @@ def test_regen_check_command() -> None:
 def test_planted_files_in_cache_and_temp_dirs_never_run(tmp_path: Path) -> None:
     """Issue 13 item 3: with the cache directory unwritable, the old loader imported
     ``$TMPDIR/payload_app-<uid>/mavlink_dialects/payload_app_<digest>.py`` unchecked."""
-    import pymavlink  # noqa: F401
     from importlib.metadata import version
+
+    import pymavlink  # noqa: F401
 
     xml = dialect_gen.PRIVATE_DIALECT_DIR / "payload_app.xml"
     digest = hashlib.sha256(xml.read_bytes() + version("pymavlink").encode()).hexdigest()[:16]

@@ -41,7 +41,8 @@ def _signer(key: bytes, sysid: int, compid: int, t_unix_s: float, link_id: int =
 def _hostile_packets(rng: random.Random, count: int) -> list[bytes]:
     """``count`` seeded hostile datagrams (see the module docstring)."""
     now = time.time()
-    wrong = [_signer(WRONG_KEY, rng.randrange(1, 256), rng.randrange(1, 256), now, rng.randrange(256)) for _ in range(8)]
+    wrong = [_signer(WRONG_KEY, rng.randrange(1, 256), rng.randrange(1, 256), now, rng.randrange(256))
+             for _ in range(8)]
     replay = _signer(KEY, GCS_SYSID, GCS_COMPID, now - 120.0)  # the GCS's own stream, 2 minutes old
     old_new_stream = _signer(KEY, 77, 1, now - 300.0)  # a new stream more than 60 s old
     unsigned = D.MAVLink(None, GCS_SYSID, GCS_COMPID)

@@ -101,10 +101,8 @@ def test_udpin_stranger_with_one_byte_datagrams_cannot_take_the_replies(tmp_path
             async def stranger_loop() -> None:
                 i = 0
                 while not stop.is_set():
-                    if i < 150:
-                        data = b"\x00"
-                    else:
-                        data = bytes(_gcs_heartbeat().pack(unsigned if i % 2 else forger))
+                    well_formed = bytes(_gcs_heartbeat().pack(unsigned if i % 2 else forger))
+                    data = b"\x00" if i < 150 else well_formed
                     stranger_t.sendto(data, ("127.0.0.1", port))
                     i += 1
                     await asyncio.sleep(0.01)
@@ -188,7 +186,8 @@ def test_unknown_ids_with_signing_are_dropped_never_tlogged_nor_dispatched(tmp_p
             async with link:
                 assert await link.wait_autopilot(2.0)
                 link.subscribe("*", lambda m: seen.append(m.get_type()), promiscuous=True)
-                template = bytearray(ap.pack(mavcommon.MAVLink_statustext_message(6, b"x" * 40, 0, 0), mavcommon.MAVLink(None, 1, 1)))
+                text = mavcommon.MAVLink_statustext_message(6, b"x" * 40, 0, 0)
+                template = bytearray(ap.pack(text, mavcommon.MAVLink(None, 1, 1)))
                 for i in range(3000):
                     frame = bytearray(template)
                     frame[7:10] = (60_000 + i % 900).to_bytes(3, "little")  # ids no dialect defines
@@ -265,7 +264,9 @@ def test_tlog_settings_reach_the_writer(tmp_path: Path) -> None:
     assert all(p.stat().st_size <= 65536 for p in tmp_path.iterdir())
 
 
-@pytest.mark.parametrize(("key", "value"), [("tlog_max_bytes", 100), ("tlog_keep_files", 0), ("tx_buffer_max_bytes", 10)])
+@pytest.mark.parametrize(
+    ("key", "value"), [("tlog_max_bytes", 100), ("tlog_keep_files", 0), ("tx_buffer_max_bytes", 10)]
+)
 def test_tlog_and_buffer_limits_are_validated(key: str, value: int) -> None:
     with pytest.raises(ValueError, match=key):
         LinkSettings(**{key: value})
@@ -347,7 +348,7 @@ def test_pre_2015_clock_sends_unsigned_says_so_once_then_signs(
 def test_timestamp_is_persisted_and_restart_with_a_clock_behind_never_goes_back(tmp_path: Path) -> None:
     """A receiver that kept its stream state across our restart accepts the new run's packets
     although our clock now reads a day earlier; a clock before 2015 signs from the saved value."""
-    ts_file = tmp_path / "state" / "mavlink_signing_timestamp"
+    ts_file = tmp_path / "state" / "mavlink_signing_timestamp.json"
     key_file = _key_file(tmp_path)
 
     async def run(clock: _Clock, receiver: Any, advance_s: float = 0.0) -> list[bytes]:
@@ -464,7 +465,7 @@ def test_udpout_localhost_receives_replies() -> None:
 
 def test_udpout_unresolvable_host_is_a_clear_error() -> None:
     async def main() -> None:
-        with pytest.raises(OSError, match="cannot resolve 'no-such-host.invalid'"):
+        with pytest.raises(OSError, match=r"cannot resolve 'no-such-host\.invalid'"):
             async with MavlinkLink(_settings("udpout:no-such-host.invalid:14550")):
                 pass
 
@@ -483,3 +484,15 @@ def test_service_mirror_link_gets_its_own_tlog_file() -> None:
     mirror = PayloadService._mirror_link_settings(cfg)
     assert mirror.url == "udpout:127.0.0.1:14560"
     assert mirror.tlog_file == Path("/var/lib/payload/link.mirror.tlog") != cfg.link.tlog_file
+
+
+@pytest.mark.parametrize("content", ["", "not json", '{"signing_timestamp": -5}', '{"signing_timestamp": true}', "[]"])
+def test_a_bad_timestamp_file_is_ignored_with_a_warning(
+    tmp_path: Path, content: str, caplog: pytest.LogCaptureFixture
+) -> None:
+    path = tmp_path / "ts.json"
+    path.write_text(content)
+    with caplog.at_level(logging.WARNING):
+        assert read_timestamp_file(path) is None
+    assert "starting from the clock" in caplog.text
+    assert read_timestamp_file(tmp_path / "absent.json") is None
