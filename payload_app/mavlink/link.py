@@ -157,8 +157,8 @@ class MavlinkLink:
         self._loop = asyncio.get_running_loop()
         self._loop_thread = threading.get_ident()
         self._tx_wakeup = asyncio.Event()
-        if self.settings.tlog_file is not None:
-            s = self.settings
+        s = self.settings
+        if s.tlog_file is not None:
             self._tlog = TlogWriter(s.tlog_file, max_bytes=s.tlog_max_bytes, keep_files=s.tlog_keep_files)
         await self._transport.open(self._on_bytes)
         self._open = True

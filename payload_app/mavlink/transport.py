@@ -31,8 +31,9 @@ from payload_app.mavlink.urls import LinkUrl
 
 _log = logging.getLogger(__name__)
 
-OnBytes = Callable[[bytes, bool], bool]
-"""``on_bytes(data, is_datagram) -> accepted`` (see the module docstring)."""
+OnBytes = Callable[[bytes, bool], "bool | None"]
+"""``on_bytes(data, is_datagram) -> accepted`` (see the module docstring). The link always says
+True or False; None (a tool that authenticates nothing, such as the ground tool) accepts."""
 
 RECONNECT_DELAY_S = 1.0
 DEFAULT_TX_BUFFER_MAX_BYTES = 256 * 1024
@@ -138,7 +139,7 @@ class UdpTransport:
         if not self.allowed_peers.allows(sender[0]):
             self.rx_rejected += 1
             return
-        if self._on_bytes is not None and self._on_bytes(data, True) and sender != self.peer:
+        if self._on_bytes is not None and self._on_bytes(data, True) is not False and sender != self.peer:
             if self.peer is not None:
                 _log.info("MAVLink %s: answering %s:%d (was %s:%d)", self.url, *sender, *self.peer)
             self.peer = sender
@@ -146,7 +147,8 @@ class UdpTransport:
     def write(self, data: bytes) -> bool:
         if self._transport is None or self.peer is None or self._transport.is_closing():
             return False
-        if self._transport.get_write_buffer_size() + len(data) > self.tx_buffer_max_bytes:
+        buffered = getattr(self._transport, "get_write_buffer_size", lambda: 0)()  # selector transports have it
+        if buffered + len(data) > self.tx_buffer_max_bytes:
             self.tx_dropped += 1
             return False
         try:
