@@ -171,6 +171,12 @@ class MavlinkLink:
         if self._signing_clock is not None and self._signing_clock.timestamp_file is not None:
             self._tasks.append(asyncio.create_task(self._persist_loop(), name="mavlink-signing-timestamp"))
         _log.info("MAVLink link open on %s as system %d, components %s", self.url, self._system_id, self.components)
+        if self.url.kind == "udpin" and self._signing_key is None and not self.settings.allowed_peers:
+            _log.warning(
+                "MAVLink %s listens without signing or allowed_peers: any host that reaches it can command "
+                "the payload and become the address it answers",
+                self.url,
+            )
 
     async def close(self) -> None:
         """Stop the tasks, flush what is queued, close the transport and the tlog."""
@@ -213,6 +219,11 @@ class MavlinkLink:
     @property
     def transport(self) -> Transport:
         return self._transport
+
+    @property
+    def signing_timestamp_file(self) -> Path | None:
+        """Where the latest signing timestamp is persisted (None: signing off or not persisted)."""
+        return self._signing_clock.timestamp_file if self._signing_clock is not None else None
 
     def message_id(self, msg_name: str) -> int:
         """MAVLink id of ``msg_name`` in this dialect; ``ValueError`` when the dialect lacks it."""

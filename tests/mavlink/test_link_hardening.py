@@ -496,3 +496,33 @@ def test_a_bad_timestamp_file_is_ignored_with_a_warning(
         assert read_timestamp_file(path) is None
     assert "starting from the clock" in caplog.text
     assert read_timestamp_file(tmp_path / "absent.json") is None
+
+
+def test_the_service_persists_signing_timestamps_in_its_state_directory(tmp_path: Path) -> None:
+    from payload_app.config import load_config
+    from payload_app.mavlink.signing_clock import TIMESTAMP_FILE_NAME
+    from payload_app.sensors.pattern_camera import PatternCamera
+    from payload_app.service.supervisor import build_pipeline
+    from payload_app.types import Modality
+
+    env = {
+        "PAYLOAD_SERVICE__STATE_DIR": str(tmp_path / "state"),
+        "PAYLOAD_LINK__SIGNING_KEY_FILE": str(_key_file(tmp_path)),
+    }
+    cfg = load_config(Path(__file__).resolve().parents[2] / "config" / "sitl.toml", environ=env)
+    cams = [PatternCamera(m, (391, 301)) for m in (Modality.RGB, Modality.THERMAL, Modality.EVENT)]
+    service = build_pipeline(cfg, cameras=cams)
+    assert service.link.signing_timestamp_file == tmp_path / "state" / TIMESTAMP_FILE_NAME
+
+
+def test_an_unprotected_udpin_link_warns(free_udp_port: Any, caplog: pytest.LogCaptureFixture) -> None:
+    async def main(**kw: Any) -> None:
+        async with MavlinkLink(_settings(f"udpin:127.0.0.1:{free_udp_port()}", **kw)):
+            pass
+
+    with caplog.at_level(logging.WARNING, logger="payload_app.mavlink.link"):
+        asyncio.run(main())
+        assert "without signing or allowed_peers" in caplog.text
+        caplog.clear()
+        asyncio.run(main(allowed_peers=["127.0.0.1"]))
+        assert "without signing" not in caplog.text
