@@ -526,3 +526,15 @@ def test_an_unprotected_udpin_link_warns(free_udp_port: Any, caplog: pytest.LogC
         caplog.clear()
         asyncio.run(main(allowed_peers=["127.0.0.1"]))
         assert "without signing" not in caplog.text
+
+
+def test_check_config_names_the_new_link_keys(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from payload_app.cli import main
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[link]\nallowed_peers = ["10.0.0.1/8"]\ntlog_keep_files = 0\ntx_buffer_max_bytes = 1\n')
+    assert main(["check-config", str(bad)]) == 2
+    err = capsys.readouterr()
+    text = err.out + err.err
+    for key in ("link.allowed_peers", "link.tlog_keep_files", "link.tx_buffer_max_bytes"):
+        assert key in text
