@@ -474,7 +474,7 @@ def test_udpout_unresolvable_host_is_a_clear_error() -> None:
 
 def test_service_mirror_link_gets_its_own_tlog_file() -> None:
     from payload_app.config import load_config
-    from payload_app.service.supervisor import PayloadService
+    from payload_app.service.payload_service import PayloadService
 
     env = {
         "PAYLOAD_LINK__TLOG_FILE": "/var/lib/payload/link.tlog",
@@ -502,7 +502,7 @@ def test_the_service_persists_signing_timestamps_in_its_state_directory(tmp_path
     from payload_app.config import load_config
     from payload_app.mavlink.signing_clock import TIMESTAMP_FILE_NAME
     from payload_app.sensors.pattern_camera import PatternCamera
-    from payload_app.service.supervisor import build_pipeline
+    from payload_app.service.payload_service import build_service
     from payload_app.types import Modality
 
     env = {
@@ -511,7 +511,7 @@ def test_the_service_persists_signing_timestamps_in_its_state_directory(tmp_path
     }
     cfg = load_config(Path(__file__).resolve().parents[2] / "config" / "sitl.toml", environ=env)
     cams = [PatternCamera(m, (391, 301)) for m in (Modality.RGB, Modality.THERMAL, Modality.EVENT)]
-    service = build_pipeline(cfg, cameras=cams)
+    service = build_service(cfg, cameras=cams)
     assert service.link.signing_timestamp_file == tmp_path / "state" / TIMESTAMP_FILE_NAME
 
 
