@@ -130,3 +130,17 @@ def test_error_budget_rows(scenario: Scenario, tmp_path: Path) -> None:
     data["errors"] = {"mount_misalignment_deg": (0.0, 1.0, 0.0)}
     row = budget_row(Scenario.model_validate(data), geo, 20, payload_terrain=True, dem_dir=tmp_path)
     assert row["cep50_m"] == pytest.approx(80.0 * np.tan(np.radians(1.0)), rel=0.1)  # 1 deg pitch at 80 m AGL
+
+
+def test_sitl_run_points_the_payload_at_the_world_dem(tmp_path: Path) -> None:
+    from sitl.mission import MissionOptions, payload_config
+
+    dem = tmp_path / "terrain.tif"
+    write_dem(World(small_world_settings()), dem, cell_m=10.0)
+    opts = MissionOptions(out_dir=tmp_path)
+    assert payload_config(opts, dem).geo.terrain_file == dem
+    assert payload_config(opts, None).geo.terrain_file is None
+    other = tmp_path / "other.tif"
+    other.write_bytes(dem.read_bytes())
+    opts = MissionOptions(out_dir=tmp_path, config_overrides={"PAYLOAD_GEO__TERRAIN_FILE": f'"{other}"'})
+    assert payload_config(opts, dem).geo.terrain_file == other  # an explicit choice wins
