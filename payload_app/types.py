@@ -15,11 +15,13 @@ Frozen dataclasses with units and frames in their field names. Conventions used 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from enum import IntFlag
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
-import numpy as np
+if TYPE_CHECKING:  # annotations only: loading a profile (check-config) needs no numpy
+    import numpy as np
 
 FRAME_HEIGHT_PX = 301
 FRAME_WIDTH_PX = 391
@@ -167,11 +169,11 @@ class Track:
     @property
     def heading_deg(self) -> float:
         """Course over ground, degrees clockwise from north in [0, 360)."""
-        return float(np.degrees(np.arctan2(self.vel_ned_m_s[1], self.vel_ned_m_s[0])) % 360.0)
+        return math.degrees(math.atan2(self.vel_ned_m_s[1], self.vel_ned_m_s[0])) % 360.0
 
     @property
     def speed_m_s(self) -> float:
-        return float(np.hypot(*self.vel_ned_m_s))
+        return math.hypot(*self.vel_ned_m_s)
 
 
 class Footprint(Protocol):
