@@ -8,6 +8,7 @@ to the right of the centre line. Streets carry a parking strip on each side.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -45,12 +46,17 @@ class Edge:
     centre_ne_m: np.ndarray
     street: Street
 
-    @property
+    @functools.cached_property
     def length_m(self) -> float:
+        """Polyline length (computed once: route planning asks for it thousands of times)."""
         return float(np.linalg.norm(np.diff(self.centre_ne_m, axis=0), axis=1).sum())
 
     def min_radius_m(self) -> float:
         """Smallest turning radius along the polyline (inf for a straight edge)."""
+        return self._min_radius_m
+
+    @functools.cached_property
+    def _min_radius_m(self) -> float:
         pts = self.centre_ne_m
         if len(pts) < 3:
             return float("inf")

@@ -9,6 +9,7 @@ then an exact, cheap evaluation - no time stepping, so any sim time can be asked
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,33 +49,42 @@ class VehiclePose:
                            self.engine_off_s + (dt_s if self.engine_off_s > 0 else 0.0))
 
 
+_BEZIER_T = np.linspace(0.0, 1.0, 7)[:, None]
+_BEZIER_W0, _BEZIER_W1, _BEZIER_W2 = (1 - _BEZIER_T) ** 2, 2 * (1 - _BEZIER_T) * _BEZIER_T, _BEZIER_T**2
+
+
 def _round_corners(pts: np.ndarray, node_idx: list[int], offsets: np.ndarray
                    ) -> tuple[np.ndarray, np.ndarray, list[int]]:
-    """Replace each sharp vertex at ``node_idx`` by a quadratic Bezier; carry lane offsets along."""
-    out_pts: list[np.ndarray] = []
-    out_off: list[float] = []
+    """Replace each sharp vertex at ``node_idx`` by a quadratic Bezier; carry lane offsets along.
+
+    Points between corners are copied in slices (the world's start-up cost was this loop)."""
+    pts_out: list[np.ndarray] = []
+    off_out: list[np.ndarray] = []
     new_nodes: list[int] = []
-    nodes = set(node_idx)
-    for i in range(len(pts)):
-        if i in nodes and 0 < i < len(pts) - 1:
-            d_in, d_out = pts[i] - pts[i - 1], pts[i + 1] - pts[i]
-            l_in, l_out = float(np.linalg.norm(d_in)), float(np.linalg.norm(d_out))
-            cos = float(np.dot(d_in, d_out) / max(l_in * l_out, 1e-9))
-            r = min(CORNER_RADIUS_M, 0.4 * l_in, 0.4 * l_out)
-            if cos < 0.996 and r > 0.2:
-                p0 = pts[i] - d_in / l_in * r
-                p2 = pts[i] + d_out / l_out * r
-                t = np.linspace(0.0, 1.0, 7)[:, None]
-                curve = (1 - t) ** 2 * p0 + 2 * (1 - t) * t * pts[i] + t**2 * p2
-                o = np.linspace(offsets[i - 1], offsets[i + 1], 7)
-                out_pts.extend(curve)
-                out_off.extend(o)
-                new_nodes.append(len(out_pts) - 4)
-                continue
-            new_nodes.append(len(out_pts))
-        out_pts.append(pts[i])
-        out_off.append(float(offsets[i]))
-    return np.array(out_pts), np.array(out_off), new_nodes
+    n_out = 0
+    start = 0  # first input point not yet copied
+    for i in sorted({i for i in node_idx if 0 < i < len(pts) - 1}):
+        pts_out.append(pts[start:i])
+        off_out.append(offsets[start:i])
+        n_out += i - start
+        d_in, d_out = pts[i] - pts[i - 1], pts[i + 1] - pts[i]
+        l_in, l_out = math.sqrt(float(d_in.dot(d_in))), math.sqrt(float(d_out.dot(d_out)))  # = np.linalg.norm
+        cos = float(np.dot(d_in, d_out) / max(l_in * l_out, 1e-9))
+        r = min(CORNER_RADIUS_M, 0.4 * l_in, 0.4 * l_out)
+        if cos < 0.996 and r > 0.2:
+            p0 = pts[i] - d_in / l_in * r
+            p2 = pts[i] + d_out / l_out * r
+            pts_out.append(_BEZIER_W0 * p0 + _BEZIER_W1 * pts[i] + _BEZIER_W2 * p2)
+            off_out.append(np.linspace(offsets[i - 1], offsets[i + 1], 7))
+            n_out += 7
+            new_nodes.append(n_out - 4)
+            start = i + 1
+        else:
+            new_nodes.append(n_out)
+            start = i
+    pts_out.append(pts[start:])
+    off_out.append(offsets[start:])
+    return np.concatenate(pts_out).astype(np.float64), np.concatenate(off_out).astype(np.float64), new_nodes
 
 
 def _offset_right(pts: np.ndarray, offsets: np.ndarray) -> np.ndarray:
