@@ -115,6 +115,7 @@ def test_fuzzed_signed_udpin_link_keeps_serving_the_gcs(tmp_path: Path) -> None:
             await gcs.command(100, MAV_CMD_REQUEST_MESSAGE, 259)  # the GCS is the peer now
             await asyncio.sleep(0.3)
             tx0, rx0 = link.health().tx_packets, len(gcs.received)
+            conf0 = rig.params.get("DET_MIN_CONF")
             acks: list[Any] = []
             done = asyncio.Event()
             talking = asyncio.Event()
@@ -173,7 +174,7 @@ def test_fuzzed_signed_udpin_link_keeps_serving_the_gcs(tmp_path: Path) -> None:
         beats = [m for m in gcs.received[rx0:] if m.get_type() == "HEARTBEAT"]
         assert {m.get_srcComponent() for m in beats} == {100, 101, 102, 191}
         assert len(acks) >= 5 and all(a.result == 0 for a in acks)
-        assert params == 0.5 and rig.shots == []  # no forged command or PARAM_SET acted
+        assert params == conf0 and rig.shots == []  # no forged command or PARAM_SET acted
         assert server.counters.unsigned_refused == 0
         # ~6,500 hostile packets between the two readings: less than 8 bytes each on average
         assert mem_after - mem_before < 50_000, (mem_before, mem_after)
