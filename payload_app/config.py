@@ -14,7 +14,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from payload_app.control.settings import ControlSettings
 from payload_app.detect.settings import DetectorSettings
@@ -43,6 +43,29 @@ class PayloadConfig(Settings):
     tracker: TrackerSettings = Field(default_factory=TrackerSettings)
     control: ControlSettings = Field(default_factory=ControlSettings)
     report: ReportSettings = Field(default_factory=ReportSettings)
+
+    # ---- cross-section checks (a model-level error has no location: each message names its keys)
+    @model_validator(mode="after")
+    def _supervisor_is_not_a_camera(self) -> PayloadConfig:
+        """No section may give the supervisor a component id another section gives a camera."""
+        cameras = {
+            "link.camera_component_ids": set(self.link.camera_component_ids),
+            "control.cameras": {c.component_id for c in self.control.cameras},
+            "report.camera_component_id": {self.report.camera_component_id},
+        }
+        supervisors = {
+            "link.supervisor_component_id": self.link.supervisor_component_id,
+            "control.supervisor_component_id": self.control.supervisor_component_id,
+            "report.supervisor_component_id": self.report.supervisor_component_id,
+        }
+        clashes = []
+        for key, cid in supervisors.items():
+            where = [name for name, ids in cameras.items() if cid in ids]
+            if where:
+                clashes.append(f"{key} = {cid} is also a camera component id ({', '.join(where)})")
+        if clashes:
+            raise ValueError("; ".join(clashes))
+        return self
 
 
 class ConfigError(SettingsError):

@@ -1,13 +1,23 @@
-"""Base class for every settings model (frozen pydantic v2, unknown keys rejected) and the
-shared reading of TOML files into validated settings with one error line per problem."""
+"""Base class for every settings model (frozen pydantic v2, unknown keys rejected, no silent
+coercion) and the shared reading of TOML files into validated settings with one error line per
+problem.
+
+No silent coercion: a bool is never taken as a number (``baud = true`` is not 1), a number or a
+string never as a bool, a string never as a number, and infinities and NaN are refused for
+every float unless a field opts in with ``Field(..., allow_inf_nan=True)`` (NaN meaning
+"unknown"). Pydantic's model-wide ``strict`` mode would also refuse ``"/dev/x"`` for a ``Path``
+and a TOML array for a tuple, so the rule is checked here, per field, before pydantic's own.
+"""
 
 from __future__ import annotations
 
+import types
+import typing
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
-from pydantic import BaseModel, ConfigDict, ValidationError
+from pydantic import BaseModel, ConfigDict, ValidationError, ValidationInfo, field_validator
 
 from payload_app.tomlcompat import tomllib
 
@@ -15,7 +25,53 @@ from payload_app.tomlcompat import tomllib
 class Settings(BaseModel):
     """Frozen settings with ``extra="forbid"``; each stage's settings derive from this."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid", validate_default=True)
+    model_config = ConfigDict(frozen=True, extra="forbid", validate_default=True, allow_inf_nan=False)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_silent_coercion(cls, value: Any, info: ValidationInfo) -> Any:
+        field = cls.model_fields.get(info.field_name) if info.field_name else None
+        if field is not None:
+            problem = coercion_problem(field.annotation, value)
+            if problem is not None:
+                raise ValueError(problem)
+        return value
+
+
+def coercion_problem(annotation: Any, value: Any) -> str | None:
+    """Why ``value`` would only fit ``annotation`` by a silent coercion (bool <-> number, str ->
+    number), or None. Looks through ``X | None``, ``Annotated``, ``tuple[X, ...]``, ``list[X]`` and
+    ``dict[K, X]``; other annotations are left to pydantic."""
+    origin = typing.get_origin(annotation)
+    args = typing.get_args(annotation)
+    if origin is typing.Annotated:
+        return coercion_problem(args[0], value)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        problems = [coercion_problem(arg, value) for arg in args if arg is not type(None)]
+        return None if any(p is None for p in problems) else problems[0]
+    if origin in (tuple, list) and isinstance(value, (list, tuple)):
+        items = args[:1] if len(args) == 2 and args[1] is Ellipsis else args
+        if origin is list or len(items) == 1:
+            items = items * len(value)
+        for item_type, item in zip(items, value, strict=False):
+            problem = coercion_problem(item_type, item)
+            if problem is not None:
+                return problem
+        return None
+    if origin is dict and isinstance(value, Mapping) and len(args) == 2:
+        for item in value.values():
+            problem = coercion_problem(args[1], item)
+            if problem is not None:
+                return problem
+        return None
+    if annotation is bool and not isinstance(value, bool):
+        return "must be true or false"
+    if annotation in (int, float) and isinstance(value, (bool, str)):
+        what = "a whole number" if annotation is int else "a number"
+        return f"must be {what}, not {'true/false' if isinstance(value, bool) else 'a string'}"
+    return None
 
 
 class SettingsError(ValueError):
@@ -31,13 +87,18 @@ E = TypeVar("E", bound=SettingsError)
 
 
 def describe_error(error: Mapping[str, Any], source: str) -> str:
-    """One pydantic error as ``source: key.path = value: what is allowed``."""
-    loc = ".".join(str(p) for p in error["loc"]) or "(top level)"
+    """One pydantic error as ``source: key.path = value: what is allowed``.
+
+    A model-level (cross-section) check has no location: its message names the keys itself."""
+    msg = str(error["msg"]).removeprefix("Value error, ")
+    if not error["loc"]:
+        return f"{source}: {msg}"
+    loc = ".".join(str(p) for p in error["loc"])
     if error["type"] == "extra_forbidden":
         return f"{source}: {loc}: unknown key (value {error['input']!r}); check the spelling"
     if error["type"] == "missing":
         return f"{source}: {loc}: required key is missing"
-    return f"{source}: {loc} = {error['input']!r}: {error['msg']}"
+    return f"{source}: {loc} = {error['input']!r}: {msg}"
 
 
 def validate_mapping(model: type[M], data: Mapping[str, Any], source: str, error: type[E]) -> M:

@@ -13,9 +13,10 @@ class CameraIdentity(Settings):
     component_id: int = Field(ge=100, le=105)
     model_name: str = Field(max_length=32)
     vendor_name: str = Field("payload_app", max_length=32)
-    focal_length_mm: float = Field(float("nan"))
-    sensor_size_h_mm: float = Field(float("nan"))
-    sensor_size_v_mm: float = Field(float("nan"))
+    # NaN = unknown (CAMERA_INFORMATION sends NaN for what the camera does not know).
+    focal_length_mm: float = Field(float("nan"), allow_inf_nan=True)
+    sensor_size_h_mm: float = Field(float("nan"), allow_inf_nan=True)
+    sensor_size_v_mm: float = Field(float("nan"), allow_inf_nan=True)
     resolution_h_px: int = Field(391, ge=0, le=65535)
     resolution_v_px: int = Field(301, ge=0, le=65535)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field, field_validator
+from pydantic import Field, ValidationInfo, field_validator
 
 from payload_app.settings_base import Settings
 
@@ -50,22 +50,62 @@ class LinkSettings(Settings):
     )
     """Message rates asked of the autopilot (MAV_CMD_SET_MESSAGE_INTERVAL); 0 disables a message."""
 
+    @field_validator("url")
+    @classmethod
+    def _check_url(cls, value: str, info: ValidationInfo) -> str:
+        from payload_app.mavlink.urls import parse_url
+
+        parse_url(value, default_baud=info.data.get("baud", 921600))  # ValueError names the allowed forms
+        return value
+
     @field_validator("camera_component_ids")
     @classmethod
-    def _check_components(cls, value: tuple[int, ...]) -> tuple[int, ...]:
+    def _check_components(cls, value: tuple[int, ...], info: ValidationInfo) -> tuple[int, ...]:
         bad = [c for c in value if not 1 <= c <= 255]
         if bad:
             raise ValueError(f"component ids must be 1..255, got {bad}")
         if len(set(value)) != len(value):
             raise ValueError(f"camera component ids must be distinct, got {list(value)}")
+        supervisor = info.data.get("supervisor_component_id")
+        if supervisor in value:
+            raise ValueError(f"supervisor_component_id {supervisor} is also a camera component id")
+        return value
+
+    @field_validator("signing_key_file")
+    @classmethod
+    def _check_key_file(cls, value: Path | None) -> Path | None:
+        if value is not None:
+            from payload_app.mavlink.signing import read_key_file
+
+            read_key_file(value)  # ValueError: missing, unreadable or not 32 bytes / 64 hex digits
         return value
 
     @field_validator("message_rates_hz")
     @classmethod
-    def _check_rates(cls, value: dict[str, float]) -> dict[str, float]:
+    def _check_rates(cls, value: dict[str, float], info: ValidationInfo) -> dict[str, float]:
         bad = {k: v for k, v in value.items() if not 0 <= v <= 1000}
         if bad:
             raise ValueError(f"message rates must be 0..1000 Hz (0 disables), got {bad}")
+        dialect_name = info.data.get("dialect")
+        if value and dialect_name is not None:
+            from payload_app.mavlink.dialect import load_dialect
+
+            dialect = load_dialect(dialect_name)
+            unknown = sorted(k for k in value
+                             if not isinstance(getattr(dialect, f"MAVLINK_MSG_ID_{k.upper()}", None), int))
+            if unknown:
+                raise ValueError(f"unknown message name(s) {unknown} in dialect {dialect_name!r}")
+        return value
+
+    @field_validator("dialect")
+    @classmethod
+    def _check_dialect(cls, value: str) -> str:
+        from payload_app.mavlink.dialect import DialectError, load_dialect
+
+        try:
+            load_dialect(value)  # ValueError: unknown name (lists the available ones); cached per process
+        except DialectError as exc:
+            raise ValueError(str(exc)) from None
         return value
 
 

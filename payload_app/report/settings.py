@@ -43,8 +43,14 @@ class ReportSettings(Settings):
     @field_validator("adsb_mirror_url")
     @classmethod
     def _url_shape(cls, value: str | None) -> str | None:
-        if value is not None and not value.startswith(("udpout:", "udpin:", "udp:", "tcp:")):
-            raise ValueError(
-                f"adsb_mirror_url {value!r}: allowed forms udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT"
-            )
+        if value is None:
+            return value
+        from payload_app.mavlink.urls import parse_url
+
+        try:
+            kind = parse_url(value).kind
+        except ValueError:
+            kind = "bad"
+        if kind not in ("udpout", "udpin", "tcp"):
+            raise ValueError("allowed forms udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT")
         return value

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -102,3 +104,68 @@ def test_standalone_service_explains_that_synthetic_cameras_need_sitl_run() -> N
     result = _cli("run", "--config", str(REPO / "config" / "sitl.toml"), "--duration", "1")
     assert result.returncode == 1
     assert "sensors.source = 'synthetic' runs inside 'payload-app sitl run'" in result.stderr
+
+
+# ---- semantic errors: caught by the models, so check-config and run both exit 2 naming the key ----
+SEMANTIC = {
+    "bad_url": ("[link]\nurl = 'udp:127.0.0.1'\n", "link.url = 'udp:127.0.0.1'", "allowed: udpin:HOST:PORT"),
+    "missing_key_file": ("[link]\nsigning_key_file = '{tmp}/absent.key'\n", "link.signing_key_file",
+                         "No such file"),
+    "short_key_file": ("[link]\nsigning_key_file = '{tmp}/short.key'\n", "link.signing_key_file",
+                       "got 5 bytes"),
+    "supervisor_is_camera": ("[control]\nsupervisor_component_id = 101\n", "control.supervisor_component_id = 101",
+                             "also a camera component id (link.camera_component_ids, control.cameras)"),
+    "link_supervisor_is_camera": ("[link]\nsupervisor_component_id = 100\n", "link.camera_component_ids",
+                                  "supervisor_component_id 100 is also a camera"),
+    "unknown_rate_name": ("[link.message_rates_hz]\nATTITUDE_QUATERNIONS = 50.0\n", "link.message_rates_hz",
+                          "unknown message name(s) ['ATTITUDE_QUATERNIONS']"),
+    "unknown_dialect": ("[link]\ndialect = 'klingon'\n", "link.dialect = 'klingon'", "unknown MAVLink dialect"),
+    "mirror_udp": ("[report]\nadsb_mirror_url = 'udp:10.0.0.2:14560'\n", "report.adsb_mirror_url",
+                   "allowed forms udpout:HOST:PORT"),
+    "mirror_serial": ("[report]\nadsb_mirror_url = '/dev/ttyUSB0'\n", "report.adsb_mirror_url", "allowed forms"),
+    "timeout_inf": ("[link]\nautopilot_timeout_s = inf\n", "link.autopilot_timeout_s = inf", "finite number"),
+    "rate_nan": ("[sensors.trigger]\nrate_hz = nan\n", "sensors.trigger.rate_hz = nan", "finite number"),
+    "baud_bool": ("[link]\nbaud = true\n", "link.baud = True", "whole number, not true/false"),
+    "hz_bool": ("[link]\nheartbeat_hz = true\n", "link.heartbeat_hz = True", "number, not true/false"),
+    "ids_bool": ("[link]\ncamera_component_ids = [100, true]\n", "link.camera_component_ids", "not true/false"),
+    "bool_from_int": ("[control]\ndetection_enabled_at_start = 1\n", "control.detection_enabled_at_start = 1",
+                      "true or false"),
+    "int_from_string": ("[link]\nbaud = '57600'\n", "link.baud = '57600'", "not a string"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(SEMANTIC))
+def test_check_config_cli_rejects_semantic_error_naming_the_key(
+    case: str, tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from payload_app.cli import main
+
+    for name in [n for n in os.environ if n.startswith("PAYLOAD_")]:
+        monkeypatch.delenv(name)
+    (tmp_path / "short.key").write_bytes(b"12345")
+    text, key, reason = SEMANTIC[case]
+    path = tmp_path / f"{case}.toml"
+    path.write_text(text.format(tmp=tmp_path))
+    assert main(["check-config", str(path)]) == 2
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if str(path) in ln]
+    assert len(lines) == 1, lines
+    assert key in lines[0] and reason in lines[0], lines[0]
+
+
+def test_semantic_error_from_the_environment_names_the_key(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError) as err:
+        load_config(None, environ={"PAYLOAD_LINK__BAUD": "true"})
+    assert err.value.problems == ["<defaults> (+env): link.baud = True: must be a whole number, not true/false"]
+
+
+def test_unknown_camera_values_may_stay_nan() -> None:
+    cfg = load_config(None, environ={})
+    assert math.isnan(cfg.control.cameras[0].focal_length_mm)  # NaN = unknown, sent as such
+
+
+def test_run_exits_2_on_a_semantic_error_instead_of_a_restart_loop(tmp_path: Path) -> None:
+    path = tmp_path / "inf.toml"
+    path.write_text("[link]\nautopilot_timeout_s = inf\n")
+    result = _cli("run", "--config", str(path), "--duration", "1")
+    assert result.returncode == 2, result.stderr
+    assert "link.autopilot_timeout_s = inf" in result.stderr and "refusing to start" in result.stderr
