@@ -9,7 +9,9 @@ to every received command, in order:
    PARAM_SET is refused the same way (the current value is echoed);
 3. a retransmission (``confirmation`` > 0, same sender, command and params within
    ``RETRY_WINDOW_S`` of the original) gets the original's ACK again and is not executed twice
-   (a lost ACK must not fire the trigger twice);
+   (a lost ACK must not fire the trigger twice). The cache of recent commands is time-ordered and
+   holds at most ``RETRY_CACHE_SIZE`` entries: expired and surplus entries leave from the old end,
+   so a flood of commands from spoofed senders costs O(1) per command, never a stall;
 4. the handler's reply -> COMMAND_ACK (always first), then the messages it produced.
 
 Commands to component 0 (broadcast) are handled once: camera commands by the first camera,
@@ -22,6 +24,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -57,6 +60,11 @@ from payload_app.control.statustext import SEVERITY_INFO, StatusTextOutbox
 log = logging.getLogger(__name__)
 
 RETRY_WINDOW_S = 3.0
+RETRY_CACHE_SIZE = 1024
+"""Most recent commands remembered for retransmission detection (oldest forgotten first)."""
+
+CommandKey = tuple[int, int, int, int]
+"""(source system, source component, our component, command)."""
 
 
 @dataclass
@@ -126,7 +134,8 @@ class ControlServer:
         self._primary_camera = settings.cameras[0].component_id
         self._unsubscribe: list[Callable[[], None]] = []
         self._task: asyncio.Task[None] | None = None
-        self._recent: dict[tuple[int, int, int, int], tuple[CommandRequest, float, CommandReply]] = {}
+        self._recent: OrderedDict[CommandKey, tuple[CommandRequest, float, CommandReply]] = OrderedDict()
+        """Recent commands, oldest first (insertion order = time order: the clock is monotonic)."""
 
     # ---- lifecycle --------------------------------------------------------------------------
     async def __aenter__(self) -> ControlServer:
@@ -224,11 +233,21 @@ class ControlServer:
             reply = previous[2]
         else:
             reply = self._execute(req, component)
-            self._recent = {k: v for k, v in self._recent.items() if now - v[1] < RETRY_WINDOW_S}
-            self._recent[key] = (req, now, reply)
+            self._remember(key, req, now, reply)
         self._ack(req, reply, component)
         for out in reply.messages:
             self._link.send(out, component_id=component)
+
+    def _remember(self, key: CommandKey, req: CommandRequest, now: float, reply: CommandReply) -> None:
+        """Cache ``reply`` for retransmissions of ``req``; drop expired and surplus entries (oldest first)."""
+        recent = self._recent
+        recent[key] = (req, now, reply)
+        recent.move_to_end(key)
+        while recent:
+            oldest = next(iter(recent.values()))
+            if len(recent) <= RETRY_CACHE_SIZE and now - oldest[1] < RETRY_WINDOW_S:
+                break
+            recent.popitem(last=False)
 
     def _execute(self, req: CommandRequest, component: int) -> CommandReply:
         try:
