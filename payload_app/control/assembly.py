@@ -9,6 +9,7 @@ CAMERA_TRACK_* reach it, and CAMERA_CAPTURE_STATUS counts its captured frame set
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,6 +35,8 @@ class MissionControl:
     _stack: contextlib.AsyncExitStack = field(default_factory=contextlib.AsyncExitStack)
 
     async def __aenter__(self) -> MissionControl:
+        # Closed last: every parameter set until the server stops is written (off the loop).
+        self._stack.push_async_callback(asyncio.to_thread, self.params.close)
         await self._stack.enter_async_context(self.sink)
         await self._stack.enter_async_context(self.server)
         return self

@@ -4,6 +4,11 @@ All values are REAL32 on the wire (MAVSDK mis-reads integer parameters sent as f
 table stores floats; integer-valued parameters are checked to be whole numbers. Values set by a
 ground station persist in a JSON file in the state directory (atomic write) and win over the
 configured defaults at the next start.
+
+Persisting never blocks the caller (the event loop): :class:`CoalescingSaver` writes from a
+worker thread, at most once per ``min_interval_s`` (a burst of PARAM_SET costs one or two
+writes, each with its two fsyncs), always the newest values, and :meth:`ParameterTable.close`
+writes whatever is still pending, so nothing set before shutdown is lost.
 """
 
 from __future__ import annotations
@@ -12,7 +17,8 @@ import json
 import logging
 import math
 import re
-from collections.abc import Callable, Iterator, Sequence
+import threading
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -77,14 +83,87 @@ def payload_parameters(control: ControlSettings, report: ReportSettings) -> tupl
 
 ChangeListener = Callable[[str, float], None]
 
+SAVE_MIN_INTERVAL_S = 1.0
+"""Parameters are written at most once per this interval (the newest values; none lost)."""
+
+
+class CoalescingSaver:
+    """Writes the newest version of a JSON document to ``path`` from a worker thread.
+
+    :meth:`save` only records the document and returns; a worker thread (alive only while there
+    is something to write) writes it at once, then at most once per ``min_interval_s``, always
+    the newest version. :meth:`close` waits for the worker and writes what is still pending; a
+    :meth:`save` after close writes in the caller. A failed write is logged and the values stay
+    in memory (the next save retries). ``writes`` counts completed writes.
+    """
+
+    def __init__(self, path: Path, min_interval_s: float = SAVE_MIN_INTERVAL_S) -> None:
+        self.path = path
+        self.min_interval_s = min_interval_s
+        self.writes = 0
+        self._cond = threading.Condition()
+        self._pending: dict[str, float] | None = None
+        self._worker: threading.Thread | None = None
+        self._closed = False
+
+    def save(self, document: Mapping[str, float]) -> None:
+        with self._cond:
+            self._pending = dict(document)
+            if self._closed:
+                write_now = True
+            else:
+                write_now = False
+                if self._worker is None:
+                    self._worker = threading.Thread(target=self._run, name="parameter-saver")
+                    self._worker.start()
+        if write_now:
+            self._write_pending()
+
+    def _run(self) -> None:
+        while True:
+            if self._write_pending():
+                with self._cond:  # coalesce: later saves wait out the interval (close cuts it short)
+                    self._cond.wait_for(lambda: self._closed, timeout=self.min_interval_s)
+                continue
+            with self._cond:
+                if self._pending is None:  # else a save slipped in after the last check: write it
+                    self._worker = None
+                    return
+
+    def _write_pending(self) -> bool:
+        """Write the pending document, if any; returns whether there was one."""
+        with self._cond:
+            document, self._pending = self._pending, None
+        if document is None:
+            return False
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            write_json_atomic(self.path, document)
+            self.writes += 1
+        except OSError as exc:  # keep flying with the value in memory
+            log.error("cannot persist parameters to %s: %s", self.path, exc)
+        return True
+
+    def close(self) -> None:
+        """Write everything pending (waits for the worker); later saves write synchronously."""
+        with self._cond:
+            self._closed = True
+            worker = self._worker
+            self._cond.notify_all()
+        if worker is not None:
+            worker.join()
+        self._write_pending()
+
 
 class ParameterTable:
     """Current values of a fixed parameter set, persisted to ``path`` (None: not persisted).
 
-    Not thread-safe: use from the asyncio loop.
+    Not thread-safe: use from the asyncio loop. Writes go through a :class:`CoalescingSaver`
+    (never on the caller's thread); call :meth:`close` at shutdown.
     """
 
-    def __init__(self, specs: Sequence[ParameterSpec], path: Path | None = None) -> None:
+    def __init__(self, specs: Sequence[ParameterSpec], path: Path | None = None, *,
+                 save_min_interval_s: float = SAVE_MIN_INTERVAL_S) -> None:
         names = [s.name for s in specs]
         if len(set(names)) != len(names):
             raise ValueError(f"duplicate parameter names in {names}")
@@ -93,6 +172,7 @@ class ParameterTable:
         self._values = {s.name: float(s.default) for s in specs}
         self._listeners: list[ChangeListener] = []
         self.path = path
+        self.saver = CoalescingSaver(path, save_min_interval_s) if path is not None else None
         if path is not None:
             self._load(path)
 
@@ -173,10 +253,10 @@ class ParameterTable:
         return lambda: self._listeners.remove(listener) if listener in self._listeners else None
 
     def _persist(self) -> None:
-        if self.path is None:
-            return
-        try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            write_json_atomic(self.path, dict(self._values))
-        except OSError as exc:  # keep flying with the value in memory
-            log.error("cannot persist parameters to %s: %s", self.path, exc)
+        if self.saver is not None:
+            self.saver.save(self._values)
+
+    def close(self) -> None:
+        """Write any change not yet persisted (blocks until written); idempotent."""
+        if self.saver is not None:
+            self.saver.close()

@@ -182,3 +182,4 @@ async def control_rig(
             finally:
                 client.close()
                 await capture.aclose()
+                params.close()
