@@ -78,6 +78,7 @@ class ControlCounters:
     unsupported: int = 0
     handler_failures: int = 0
     retransmissions: int = 0
+    tick_failures: int = 0
 
 
 class ControlServer:
@@ -187,13 +188,26 @@ class ControlServer:
             await asyncio.sleep(self._tick_s)
 
     def tick(self) -> None:
-        """Advance the detection state machine, send owed final ACKs and the next STATUSTEXT."""
+        """Advance the detection state machine, send owed final ACKs and the next STATUSTEXT.
+
+        Each part is guarded on its own (one failing never starves the other, and never ends the
+        tick task): the first failure is logged with its traceback, then one in 600 (once a
+        minute at 10 Hz); all are counted in ``counters.tick_failures``.
+        """
         try:
             for final in self.detection.tick():
                 self._ack(final.request, CommandReply(final.result), self.supervisor_id)
         except Exception:
-            log.exception("detection state update failed")
-        self.outbox.pump()
+            self._tick_failed("detection state update failed")
+        try:
+            self.outbox.pump()
+        except Exception:
+            self._tick_failed("STATUSTEXT outbox failed")
+
+    def _tick_failed(self, what: str) -> None:
+        self.counters.tick_failures += 1
+        if self.counters.tick_failures % 600 == 1:
+            log.exception("%s (failure %d of the control tick)", what, self.counters.tick_failures)
 
     # ---- receive ----------------------------------------------------------------------------
     def _addressed_component(self, req: CommandRequest) -> int | None:

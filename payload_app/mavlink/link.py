@@ -21,7 +21,6 @@ Time base: local times are ``time.monotonic_ns()``.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 import threading
 import time
@@ -152,8 +151,12 @@ class MavlinkLink:
         for task in tasks:
             task.cancel()
         for task in tasks:
-            with contextlib.suppress(asyncio.CancelledError, Exception):
+            try:
                 await task
+            except asyncio.CancelledError:
+                pass
+            except Exception:  # it had already died: never hide why
+                _log.exception("link task %r had failed", task.get_name())
         self._tasks, self._rate_task = [], None
         self._drain_tx()
         await self._transport.close()

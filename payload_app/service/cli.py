@@ -40,7 +40,7 @@ def _run(args: argparse.Namespace) -> int:
         return EXIT_CONFIG
     from payload_app.service.supervisor import run_service
 
-    return run_service(cfg, duration_s=args.duration)
+    return run_service(cfg, config_path=args.config, duration_s=args.duration)
 
 
 def register(sub: argparse._SubParsersAction) -> None:

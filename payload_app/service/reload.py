@@ -46,3 +46,14 @@ def apply_reload(service: PayloadService, new: PayloadConfig) -> tuple[list[str]
         runtime = service.detector.runtime
         runtime.settings = runtime.settings.model_copy(update={"score_threshold": new.detector.score_threshold})
     return applied, [k for k in changed if k not in LIVE_KEYS]
+
+
+def reloaded_config(old: PayloadConfig, new: PayloadConfig, applied: list[str]) -> PayloadConfig:
+    """``old`` with the ``applied`` dotted keys taken from ``new`` (what runs after a reload)."""
+    sections: dict[str, dict[str, object]] = {}
+    for key in applied:
+        section, name = key.split(".", 1)
+        sections.setdefault(section, {})[name] = getattr(getattr(new, section), name)
+    return old.model_copy(update={
+        section: getattr(old, section).model_copy(update=values) for section, values in sections.items()
+    })

@@ -8,9 +8,12 @@ without a dependency: the protocol is a single ``AF_UNIX`` datagram of newline-s
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import os
 import socket
+import time
+from typing import Any
 
 log = logging.getLogger(__name__)
 
@@ -61,6 +64,10 @@ class SystemdNotifier:
     def extend_timeout(self, seconds: float) -> bool:
         return self.notify(EXTEND_TIMEOUT_USEC=int(seconds * 1e6))
 
+    def reloading(self) -> bool:
+        """RELOADING=1 with the monotonic time, as systemd expects it (ready() ends the reload)."""
+        return self.notify(RELOADING=1, MONOTONIC_USEC=time.clock_gettime_ns(time.CLOCK_MONOTONIC) // 1000)
+
     def close(self) -> None:
         if self._sock is not None:
             self._sock.close()
@@ -74,3 +81,30 @@ def watchdog_interval_s() -> float | None:
     if not usec or (pid and int(pid) != os.getpid()):
         return None
     return int(usec) / 2e6
+
+
+EXTEND_STEP_S = 30.0
+"""Each start-timeout extension asks for this much more time (sent every ``poll_s``)."""
+
+
+async def await_extending_start(task: asyncio.Future[Any], notifier: SystemdNotifier, max_total_s: float, *,
+                                step_s: float = EXTEND_STEP_S, poll_s: float = 5.0) -> Any:
+    """Await ``task`` (start-up work), extending systemd's start timeout while it runs, capped.
+
+    Every ``poll_s`` an EXTEND_TIMEOUT_USEC asks for ``step_s`` more, but never past
+    ``max_total_s`` after this call: the last extension is shortened to end exactly there and
+    none follow, so a start that hangs fails at max(TimeoutStartSec, ``max_total_s``). Returns
+    the task's result (its exception propagates).
+    """
+    t_end = time.monotonic() + max_total_s
+    capped = False
+    while not task.done():
+        remaining_s = t_end - time.monotonic()
+        if remaining_s > 0:
+            notifier.extend_timeout(min(step_s, remaining_s))
+        elif not capped:
+            capped = True
+            log.warning("start-up still running after %.0f s (service.start_extend_max_s): no more start-timeout "
+                        "extensions; systemd's TimeoutStartSec now decides", max_total_s)
+        await asyncio.wait({task}, timeout=poll_s)
+    return task.result()

@@ -10,7 +10,13 @@ stage makes progress (:class:`HealthMonitor`).
 
 Signals: SIGTERM/SIGINT stop gracefully (stop triggers, drain the pipeline, flush the store,
 final STATUSTEXT) within ``service.stop_timeout_s``; SIGHUP re-reads the profile, applies what
-is safe to change live and logs what needs a restart.
+is safe to change live and logs what needs a restart (RELOADING=1 ... READY=1 to systemd).
+
+Failures are never swallowed: the pipeline, the housekeeping and every background task the
+stages started (link, time sync, control, reports, frame source) are supervised; one that
+ends with an exception, or an exception the event loop reports (a transport callback), is
+logged with its traceback and stops the service with :class:`ServiceFailure`, so
+``payload-app run`` exits 1 and systemd restarts it instead of leaving a zombie for the watchdog.
 """
 
 from __future__ import annotations
@@ -44,8 +50,8 @@ from payload_app.sensors.camera import Camera
 from payload_app.sensors.source import FrameSource
 from payload_app.service.detection_switch import DetectionSwitch
 from payload_app.service.health import HealthMonitor
-from payload_app.service.reload import apply_reload
-from payload_app.service.sdnotify import SystemdNotifier, watchdog_interval_s
+from payload_app.service.reload import apply_reload, reloaded_config
+from payload_app.service.sdnotify import SystemdNotifier, await_extending_start, watchdog_interval_s
 from payload_app.track.tracker import Tracker
 from payload_app.types import VehicleState
 
@@ -56,6 +62,13 @@ PARAM_CONFIRM_HITS = "TRK_CONFIRM_HITS"
 
 STAGE_MAX_SILENCE_S = {"frames": 10.0, "detector": 60.0, "loop": 5.0}
 """A stage silent for longer than this (while not paused) stops the watchdog."""
+
+EXIT_FAILURE = 1
+"""Exit status of a service that stopped on a failure (systemd's Restart=on-failure restarts it)."""
+
+
+class ServiceFailure(RuntimeError):
+    """A supervised task or the event loop failed; the service stopped (message: what and why)."""
 
 
 class PayloadService:
@@ -108,6 +121,9 @@ class PayloadService:
         self._stop = asyncio.Event()
         self._stack = contextlib.AsyncExitStack()
         self._t_start_s = time.monotonic()
+        self._stage_tasks: set[asyncio.Task[Any]] = set()
+        """Background tasks the stages started while entering (supervised by :meth:`run`)."""
+        self._failure: str | None = None
 
     def _on_parameter(self, name: str, value: float) -> None:
         """Ground-station parameters that tune running stages (their settings objects are frozen)."""
@@ -148,6 +164,7 @@ class PayloadService:
     # ---- lifecycle ----------------------------------------------------------------------------
     async def __aenter__(self) -> PayloadService:
         stack = self._stack
+        before = asyncio.all_tasks()
         await stack.__aenter__()
         try:
             stack.push_async_callback(asyncio.to_thread, self.store.close)
@@ -162,6 +179,7 @@ class PayloadService:
         except BaseException:
             await stack.aclose()
             raise
+        self._stage_tasks = {t for t in asyncio.all_tasks() - before if not t.done()}
         return self
 
     async def __aexit__(self, *exc: object) -> None:
@@ -174,38 +192,80 @@ class PayloadService:
         self.notifier.close()
 
     async def _load_model(self) -> None:
-        """Load and warm up the model off the loop, telling systemd we are still starting."""
+        """Load and warm up the model off the loop, telling systemd we are still starting (capped)."""
         self.notifier.status("loading the detector model")
         task = asyncio.create_task(asyncio.to_thread(self.detector.warm_up))
-        while not task.done():
-            self.notifier.extend_timeout(30)
-            await asyncio.wait({task}, timeout=5)
-        task.result()  # a fatal model error ends start-up with its message
+        # A fatal model error ends start-up with its message.
+        await await_extending_start(task, self.notifier, self.cfg.service.start_extend_max_s)
 
     def request_stop(self) -> None:
         self._stop.set()
 
+    def fail(self, reason: str) -> None:
+        """Stop the service as failed (the first reason is kept): :meth:`run` raises ServiceFailure."""
+        if self._failure is None:
+            self._failure = reason
+        self._stop.set()
+
+    def on_loop_exception(self, loop: asyncio.AbstractEventLoop, context: dict[str, Any]) -> None:
+        """Event-loop exception handler (``serve`` installs it): log with traceback; an exception fails."""
+        loop.default_exception_handler(context)
+        exc = context.get("exception")
+        if exc is not None:
+            self.fail(f"event loop: {context.get('message', 'unhandled exception')}: {type(exc).__name__}: {exc}")
+
     async def run(self, duration_s: float | None = None) -> None:
-        """Run until stopped (signal, :meth:`request_stop`) or ``duration_s`` elapsed."""
+        """Run until stopped (signal, :meth:`request_stop`) or ``duration_s`` elapsed.
+
+        Raises :class:`ServiceFailure` (after the same orderly stop) when the pipeline, the
+        housekeeping or a stage's background task ended with an exception, or :meth:`fail` was called.
+        """
         for name in STAGE_MAX_SILENCE_S:  # start-up (model load) does not count as silence
             self.health.beat(name)
         self.notifier.ready(self.status_line())
         log.info("payload ready: %s", self.status_line())
         pipeline = asyncio.create_task(self.pipeline.run(), name="pipeline")
         house = asyncio.create_task(self._housekeeping(), name="housekeeping")
-        stop = asyncio.create_task(self._stop.wait())
+        stop = asyncio.create_task(self._stop.wait(), name="stop-request")
         try:
-            done, _ = await asyncio.wait({pipeline, stop}, timeout=duration_s,
-                                         return_when=asyncio.FIRST_COMPLETED)
-            if pipeline in done:
-                pipeline.result()  # the pipeline never ends by itself: surface why
+            await self._supervise({pipeline, house}, stop, duration_s)
         finally:
             self.frames.trigger.stop_capture()
             for task in (pipeline, house, stop):
                 task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await asyncio.wait_for(asyncio.gather(pipeline, house, stop, return_exceptions=True),
-                                       self.cfg.service.stop_timeout_s)
+            done, pending = await asyncio.wait({pipeline, house, stop}, timeout=self.cfg.service.stop_timeout_s)
+            for task in done:
+                if not task.cancelled() and task.exception() is not None and self._failure is None:
+                    self._task_failed(task)
+            if pending:
+                log.error("still running after service.stop_timeout_s: %s", ", ".join(t.get_name() for t in pending))
+        if self._failure is not None:
+            raise ServiceFailure(self._failure)
+
+    async def _supervise(self, own: set[asyncio.Task[Any]], stop: asyncio.Task[Any], duration_s: float | None) -> None:
+        """Wait for stop or ``duration_s``; any failed task (or one of ``own`` ending at all) fails the service."""
+        loop = asyncio.get_running_loop()
+        deadline = None if duration_s is None else loop.time() + duration_s
+        waiting = {*own, *self._stage_tasks, stop}
+        while True:
+            timeout = None if deadline is None else max(0.0, deadline - loop.time())
+            done, waiting = await asyncio.wait(waiting, timeout=timeout, return_when=asyncio.FIRST_COMPLETED)
+            if not done or stop in done:
+                return
+            for task in done:
+                if not task.cancelled() and task.exception() is not None:
+                    self._task_failed(task)
+                    return
+                if task in own:  # the pipeline and the housekeeping never end by themselves
+                    self.fail(f"task {task.get_name()!r} ended unexpectedly")
+                    return
+                # a stage's one-shot task (e.g. the message-rate requests) finished normally
+
+    def _task_failed(self, task: asyncio.Task[Any]) -> None:
+        exc = task.exception()
+        assert exc is not None
+        log.error("task %r failed; stopping the service", task.get_name(), exc_info=exc)
+        self.fail(f"task {task.get_name()!r} failed: {type(exc).__name__}: {exc}")
 
     async def _housekeeping(self) -> None:
         """Feed the watchdog while every stage progresses; publish STATUS once a second."""
@@ -252,13 +312,19 @@ class PayloadService:
         if self.config_path is None:
             log.warning("SIGHUP: no config file to reload (started with defaults)")
             return
+        self.notifier.reloading()
         try:
-            new = load_config(self.config_path)
-        except ConfigError as exc:
-            log.error("SIGHUP: new config rejected, keeping the running one:\n%s", exc)
-            return
-        applied, restart = apply_reload(self, new)
-        log.info("SIGHUP: applied %s; needs a restart: %s", applied or "nothing", restart or "nothing")
+            try:
+                new = load_config(self.config_path)
+            except ConfigError as exc:
+                log.error("SIGHUP: new config rejected, keeping the running one:\n%s", exc)
+                return
+            applied, restart = apply_reload(self, new)
+            # Later reloads compare with what runs now: the applied keys from ``new``, the rest as before.
+            self.cfg = reloaded_config(self.cfg, new, applied)
+            log.info("SIGHUP: applied %s; needs a restart: %s", applied or "nothing", restart or "nothing")
+        finally:
+            self.notifier.ready(self.status_line())
 
 
 def build_pipeline(cfg: PayloadConfig, *, cameras: Sequence[Camera] | None = None,
@@ -275,6 +341,7 @@ async def serve(cfg: PayloadConfig, *, config_path: Path | None = None, duration
                          "service use source = 'opencv' (cameras) or 'replay' (a recorded session or dataset)")
     service = build_pipeline(cfg, config_path=config_path)
     loop = asyncio.get_running_loop()
+    loop.set_exception_handler(service.on_loop_exception)
     loop.add_signal_handler(signal.SIGTERM, service.request_stop)
     loop.add_signal_handler(signal.SIGINT, service.request_stop)
     loop.add_signal_handler(signal.SIGHUP, service.reload)
@@ -285,10 +352,13 @@ async def serve(cfg: PayloadConfig, *, config_path: Path | None = None, duration
 
 
 def run_service(cfg: PayloadConfig, *, config_path: Path | None = None, duration_s: float | None = None) -> int:
-    """Entry point of ``payload-app run``; fatal start-up errors exit 1 with a clear message."""
+    """Entry point of ``payload-app run``; fatal start-up errors and failures exit 1 with a clear message."""
     logging.getLogger().setLevel(cfg.service.log_level)
     try:
         return asyncio.run(serve(cfg, config_path=config_path, duration_s=duration_s))
+    except ServiceFailure as exc:
+        print(f"payload-app: stopped on a failure: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
     except (OSError, ValueError, RuntimeError) as exc:
         print(f"payload-app: cannot start: {type(exc).__name__}: {exc}", file=sys.stderr)
-        return 1
+        return EXIT_FAILURE
