@@ -5,6 +5,11 @@ to join a hub or router), heartbeats as a GCS (system 255, component 190, 1 Hz) 
 it, decodes every report type (:mod:`payload_app.report.received`) and keeps all of them in
 arrival order. Usable in-process (``async with GroundTool(url) as gcs: ...``) and from the CLI
 (``payload-app gcs``). Signed packets are accepted without verification (the tool has no key).
+
+What comes from the air is untrusted: message ids outside the dialect are counted in one
+``UNKNOWN`` bucket (a flood of made-up ids cannot grow the counters), only the latest
+``STATUSTEXT_KEEP`` STATUSTEXT are kept, and their control characters (terminal escape
+sequences, bells, carriage returns) are replaced by ``?`` before they are stored or printed.
 """
 
 from __future__ import annotations
@@ -15,7 +20,7 @@ import json
 import math
 import sys
 import time
-from collections import Counter
+from collections import Counter, deque
 from pathlib import Path
 from types import ModuleType, TracebackType
 from typing import Any, TextIO
@@ -31,6 +36,14 @@ GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = 190
 MAV_TYPE_GCS = 6
 MAV_AUTOPILOT_INVALID = 8
+UNKNOWN_BUCKET = "UNKNOWN"
+"""``message_counts`` key of every message whose id the dialect does not know."""
+STATUSTEXT_KEEP = 100
+
+
+def printable(text: str) -> str:
+    """``text`` with every non-printable character (C0/C1 controls, DEL, bidi overrides) as ``?``."""
+    return "".join(c if c.isprintable() else "?" for c in text)
 
 
 class GroundTool:
@@ -46,7 +59,8 @@ class GroundTool:
         self._task: asyncio.Task[None] | None = None
         self.reports: list[ReceivedReport] = []
         self.message_counts: Counter[str] = Counter()
-        self.statustexts: list[str] = []
+        self.statustexts: deque[str] = deque(maxlen=STATUSTEXT_KEEP)
+        """The latest STATUSTEXT, made printable (:func:`printable`)."""
         self._event = asyncio.Event()
 
     # ---- lifecycle --------------------------------------------------------------------------
@@ -82,9 +96,9 @@ class GroundTool:
         now = time.time()
         for msg in self._parser.feed(data):
             kind = msg.get_type()
-            self.message_counts[kind] += 1
+            self.message_counts[UNKNOWN_BUCKET if kind.startswith("UNKNOWN_") else kind] += 1
             if kind == "STATUSTEXT":
-                self.statustexts.append(msg.text)
+                self.statustexts.append(printable(str(msg.text)))
             report = decode_report(msg, t_rx_unix_s=now)
             if report is not None:
                 self.reports.append(report)

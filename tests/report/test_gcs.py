@@ -123,3 +123,58 @@ def test_gcs_cli_refuses_bad_arguments() -> None:
 
     assert main(["gcs", "--listen", "carrier-pigeon:1", "--duration", "1"]) == 2
     assert main(["gcs", "--listen", "udpin:127.0.0.1:14999", "--duration", "0"]) == 2
+
+
+def _unknown_id_frame(msg_id: int, seq: int) -> bytes:
+    """A MAVLink 2 frame with an id outside the dialect (pymavlink returns it before any CRC check)."""
+    payload = bytes([seq & 0xFF, 1, 2, 3])
+    header = bytes([0xFD, len(payload), 0, 0, seq & 0xFF, 42, 1]) + msg_id.to_bytes(3, "little")
+    return header + payload + b"\x00\x00"
+
+
+def test_ground_tool_counts_unknown_ids_in_one_bucket() -> None:
+    port = free_udp_port()
+    n_frames = 20_000
+
+    async def scenario() -> tuple[dict[str, int], int]:
+        async with GroundTool(f"udpin:127.0.0.1:{port}", dialect=D) as gcs:
+            loop = asyncio.get_running_loop()
+            transport, _ = await loop.create_datagram_endpoint(asyncio.DatagramProtocol,
+                                                               remote_addr=("127.0.0.1", port))
+            try:
+                for start in range(0, n_frames, 100):  # 200 datagrams of 100 frames, distinct ids
+                    transport.sendto(b"".join(_unknown_id_frame(0x100000 + i, i) for i in range(start, start + 100)))
+                    await asyncio.sleep(0.002)
+                await gcs.wait_for("UNKNOWN", n_frames, timeout_s=20)
+            finally:
+                transport.close()
+            return dict(gcs.message_counts), len(gcs.message_counts)
+
+    counts, n_keys = asyncio.run(scenario())
+    assert counts.get("UNKNOWN") == n_frames, counts
+    assert n_keys == 1  # was 20,001 keys: one per made-up id
+
+
+def test_ground_tool_strips_control_characters_from_statustext() -> None:
+    port = free_udp_port()
+    hostile = b"\x1b[2J\x1b]0;owned\x07GPS\r\nlost\x7f\x9b31m"  # clear, set title, bell, CR/LF, DEL, 8-bit CSI
+
+    async def scenario() -> tuple[list[str], str]:
+        async with GroundTool(f"udpin:127.0.0.1:{port}", dialect=D) as gcs:
+            mav = D.MAVLink(None, 1, 191)
+            loop = asyncio.get_running_loop()
+            transport, _ = await loop.create_datagram_endpoint(asyncio.DatagramProtocol,
+                                                               remote_addr=("127.0.0.1", port))
+            try:
+                for i in range(3):
+                    transport.sendto(bytes(D.MAVLink_statustext_message(4, hostile, i, 0).pack(mav)))
+                assert await gcs.wait_for("STATUSTEXT", 3)
+            finally:
+                transport.close()
+            return list(gcs.statustexts), gcs.table()
+
+    texts, table = asyncio.run(scenario())
+    assert texts[-1].startswith("?[2J?]0;owned?GPS??lost?"), texts  # every control character replaced
+    assert all(c.isprintable() for text in texts for c in text), texts
+    assert all(c.isprintable() for line in table.splitlines() for c in line), repr(table)
+    assert f"last STATUSTEXT: {texts[-1]}" in table
