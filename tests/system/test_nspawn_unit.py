@@ -13,9 +13,11 @@ Checked from the host through the container's own systemctl/journalctl:
 1. ``payload@systest`` reaches ``active (running)`` (Type=notify: READY=1 arrived) with the
    service's status line in StatusText and frames flowing, without a restart;
 2. ``payload@hang`` (``service.inject_hang_after_s``) is killed by the watchdog and restarted;
-3. ``systemctl stop payload@systest`` ends it cleanly within TimeoutStopSec.
+3. ``systemctl reload payload@systest`` (ExecReload: SIGHUP) after the profile's log level was
+   edited applies it live: the journal shows the reload applied, no restart;
+4. ``systemctl stop payload@systest`` ends it cleanly within TimeoutStopSec.
 
-These three are marked ``system`` and ``slow`` and share one container (about a minute). They
+These four are marked ``system`` and ``slow`` and share one container (about a minute). They
 need root and systemd-nspawn (``apt-get install -y systemd-container``) and are skipped, with
 the reason, where those are missing or a bare container cannot boot. The helpers and staged
 files are checked by fast tests at the end of this file.
@@ -139,7 +141,7 @@ def stage_binds(stage: Path) -> list[Bind]:
     dropins = {
         Path("/etc/systemd/system/payload@.service.d/python-under-root.conf"):
             (SYSTEMD_DIR / "testing/python-under-root.conf").read_text().replace(
-                CODE_PATHS_PLACEHOLDER, " ".join(str(p) for p in code_paths())),
+                CODE_PATHS_PLACEHOLDER, " ".join(str(p) for p in code_paths())).replace("@REPO@", str(REPO)),
         Path(f"/etc/systemd/system/{HANG_UNIT}.d/fast-watchdog.conf"):
             (SYSTEMD_DIR / "testing/fast-watchdog.conf").read_text(),
         Path("/etc/payload/systest.toml"): PROFILE.format(replay_dir=REPLAY_IN_CONTAINER),
@@ -165,7 +167,13 @@ def code_paths() -> list[Path]:
 
 
 @pytest.fixture(scope="module")
-def container(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Container]:
+def stage(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The host directory whose files are bound into the container (edit them to change its /etc)."""
+    return tmp_path_factory.mktemp("nspawn")
+
+
+@pytest.fixture(scope="module")
+def container(stage: Path) -> Iterator[Container]:
     """A booted container with both payload units started (not waited for)."""
     reason = unavailable_reason()
     if reason is not None:
@@ -174,7 +182,6 @@ def container(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Container]:
     error = tiny_boot_error(f"{machine}-tiny")
     if error is not None:
         pytest.skip(f"a systemd-nspawn container cannot boot here: {error}")
-    stage = tmp_path_factory.mktemp("nspawn")
     binds = stage_binds(stage)
     with Container(machine, binds, stage / "console.log", init_args=INIT_ARGS, lifetime_s=480) as box:
         box.wait_booted(BOOT_TIMEOUT_S)
@@ -203,6 +210,20 @@ def test_watchdog_kills_a_hung_service_and_systemd_restarts_it(container: Contai
     assert re.search(rf"{re.escape(HANG_UNIT)}: Watchdog timeout \(limit 5s\)", journal), journal[-3000:]
     assert "Scheduled restart job" in journal, journal[-3000:]
     assert state.n_restarts >= 1
+
+
+@pytest.mark.system
+@pytest.mark.slow
+def test_systemctl_reload_applies_the_edited_profile_live(container: Container, stage: Path) -> None:
+    wait_for(lambda: container.unit_state(UNIT), lambda s: s.running, READY_TIMEOUT_S, f"{UNIT} running")
+    profile = stage / "etc-files/etc/payload/systest.toml"  # bound read-only: edited in place from the host
+    with profile.open("a") as f:
+        f.write('\n[service]\nlog_level = "DEBUG"\n')
+    container.exec(["systemctl", "reload", UNIT], timeout_s=30)
+    journal = wait_for(lambda: container.journal(UNIT), lambda j: "SIGHUP: applied" in j, 20, "reload logged")
+    assert "SIGHUP: applied ['service.log_level']; needs a restart: nothing" in journal, journal[-3000:]
+    state = container.unit_state(UNIT)
+    assert state.running and state.n_restarts == 0, journal[-3000:]
 
 
 @pytest.mark.system
@@ -267,6 +288,7 @@ def test_staged_files_are_the_installed_units_plus_test_dropins(tmp_path: Path) 
     assert Path("/etc/systemd/system/payload.target") not in binds
     dropin = binds[Path("/etc/systemd/system/payload@.service.d/python-under-root.conf")].read_text()
     assert f"BindReadOnlyPaths={' '.join(map(str, code_paths()))}" in dropin and CODE_PATHS_PLACEHOLDER not in dropin
+    assert f"Environment=PYTHONPATH={REPO}" in dropin
     assert "WatchdogSec=5" in binds[Path(f"/etc/systemd/system/{HANG_UNIT}.d/fast-watchdog.conf")].read_text()
     frames = sorted((binds[REPLAY_IN_CONTAINER] / "images").glob("frame_*.npy"))
     assert len(frames) == 4
