@@ -54,6 +54,7 @@ def test_param_set_burst_is_answered_at_once_and_saved_coalesced_off_the_loop(
                     lags.append(time.perf_counter() - t0 - 0.005)
 
             tick = asyncio.create_task(ticker())
+            await asyncio.sleep(0.02)
             echo_s = []
             for value in values:
                 start = len(rig.client.received)
@@ -62,6 +63,7 @@ def test_param_set_burst_is_answered_at_once_and_saved_coalesced_off_the_loop(
                 echo = await rig.client.expect("PARAM_VALUE", lambda m: m.param_id == "DET_MIN_CONF", start=start)
                 echo_s.append(time.perf_counter() - t0)
                 assert echo.param_value == pytest.approx(value)
+            await asyncio.sleep(0.02)
             tick.cancel()
             assert rig.params.saver is not None
             assert rig.params.saver.writes <= 2  # the first set at once, the rest coalesced into one
