@@ -12,63 +12,74 @@ import time
 from pathlib import Path
 
 from payload_app.control.server import RETRY_CACHE_SIZE, RETRY_WINDOW_S
-from tests.control.harness import PAYLOAD_SYSID, D, control_rig
+from tests.control.harness import PAYLOAD_SYSID, D, Rig, control_rig
 
 N_COMMANDS = 6000
 PER_DATAGRAM = 1000
 UNSUPPORTED_COMMAND = 31013  # MAV_CMD_USER_4: cheap to handle (UNSUPPORTED), still ACKed and cached
-MAX_LOOP_LAG_S = 0.6
-MAX_BURST_S = 2.5
-"""Generous for a loaded 2-core machine. Measured there: the time-ordered cache handles the burst
-in 0.67 s with at most 0.27 s loop lag (one 1,000-command datagram); the old cache, rebuilt on
-every command (O(n^2)), took 4.3 s with a 1.06 s stall."""
+MAX_LOOP_LAG_S = 1.5
+"""Very generous for a loaded shared 2-core machine (one 1,000-command datagram is handled in one
+callback: 0.1-0.8 s measured there); the discriminating check is the ratio below."""
+MAX_SPOOFED_TO_SAME_SOURCE = 2.0
+"""6,000 senders may cost at most this times 6,000 commands from one sender (plus 0.3 s). Measured on
+the loaded shared machine: 1.0-1.1 s against 1.3-1.6 s from one sender (max loop lag 0.19 s) with
+the time-ordered cache; the old cache, rebuilt on every command (O(n^2)), 14.8 s against 1.2 s with
+a 3.2 s stall."""
 
 
-def spoofed_burst() -> list[bytes]:
-    """``N_COMMANDS`` COMMAND_LONG, each from another (system, component), as datagrams."""
+def burst(spoofed: bool) -> list[bytes]:
+    """``N_COMMANDS`` COMMAND_LONG, each from another (system, component) or all from one, as datagrams."""
     mav = D.MAVLink(None, 2, 1)
     packets = []
     for i in range(N_COMMANDS):
-        mav.srcSystem, mav.srcComponent = 2 + i % 240, 1 + i // 240
+        if spoofed:
+            mav.srcSystem, mav.srcComponent = 2 + i % 240, 1 + i // 240
         msg = D.MAVLink_command_long_message(PAYLOAD_SYSID, 191, UNSUPPORTED_COMMAND, 0, float(i), 0, 0, 0, 0, 0, 0)
         packets.append(bytes(msg.pack(mav)))
     return [b"".join(packets[i:i + PER_DATAGRAM]) for i in range(0, N_COMMANDS, PER_DATAGRAM)]
 
 
 def test_spoofed_command_burst_does_not_stall_the_loop(tmp_path: Path) -> None:
-    async def scenario() -> tuple[float, float, int, int]:
-        datagrams = spoofed_burst()
+    async def send(rig: Rig, datagrams: list[bytes]) -> tuple[float, float, int]:
+        """Send a burst; return (seconds until all handled, max loop lag, commands handled)."""
+        lags: list[float] = []
+
+        async def ticker() -> None:
+            while True:
+                t0 = time.perf_counter()
+                await asyncio.sleep(0.005)
+                lags.append(time.perf_counter() - t0 - 0.005)
+
+        tick = asyncio.create_task(ticker())
+        await asyncio.sleep(0.05)
+        start = rig.server.counters.commands
+        t_start = time.perf_counter()
+        assert rig.client.transport is not None
+        for datagram in datagrams:  # paced only so the kernel's receive buffer drops none
+            rig.client.transport.sendto(datagram)
+            await asyncio.sleep(0.002)
+        deadline = time.monotonic() + 60
+        while rig.server.counters.commands - start < N_COMMANDS and time.monotonic() < deadline:
+            await asyncio.sleep(0.01)
+        elapsed_s = time.perf_counter() - t_start
+        await asyncio.sleep(0.02)
+        tick.cancel()
+        return elapsed_s, max(lags, default=0.0), rig.server.counters.commands - start
+
+    async def scenario() -> tuple[tuple[float, float, int], tuple[float, float, int], int]:
         async with control_rig(tmp_path) as rig:
-            lags: list[float] = []
-
-            async def ticker() -> None:
-                while True:
-                    t0 = time.perf_counter()
-                    await asyncio.sleep(0.005)
-                    lags.append(time.perf_counter() - t0 - 0.005)
-
-            tick = asyncio.create_task(ticker())
-            await asyncio.sleep(0.05)
-            start = rig.server.counters.commands
-            t_start = time.perf_counter()
-            assert rig.client.transport is not None
-            for datagram in datagrams:  # paced only so the kernel's receive buffer drops none
-                rig.client.transport.sendto(datagram)
-                await asyncio.sleep(0.002)
-            deadline = time.monotonic() + 30
-            while rig.server.counters.commands - start < N_COMMANDS and time.monotonic() < deadline:
-                await asyncio.sleep(0.01)
-            elapsed_s = time.perf_counter() - t_start
-            tick.cancel()
+            same = await send(rig, burst(spoofed=False))
+            spoofed = await send(rig, burst(spoofed=True))
             ack, _ = await rig.client.command(191, UNSUPPORTED_COMMAND, 7.0)  # still answering
             assert ack.result == 3  # MAV_RESULT_UNSUPPORTED
-            return max(lags), elapsed_s, rig.server.counters.commands - start, len(rig.server._recent)
+            return same, spoofed, len(rig.server._recent)
 
-    max_lag_s, elapsed_s, handled, cached = asyncio.run(scenario())
-    print(f"burst of {handled} commands: handled in {elapsed_s:.3f} s, max loop lag {max_lag_s * 1000:.0f} ms")
-    assert handled >= N_COMMANDS  # every datagram arrived and every command was handled
+    (same_s, _, same_n), (spoofed_s, max_lag_s, spoofed_n), cached = asyncio.run(scenario())
+    print(f"6,000 commands from one sender: {same_s:.3f} s; from 6,000 senders: {spoofed_s:.3f} s, "
+          f"max loop lag {max_lag_s * 1000:.0f} ms")
+    assert same_n >= N_COMMANDS and spoofed_n >= N_COMMANDS  # every datagram arrived, every command handled
+    assert spoofed_s < MAX_SPOOFED_TO_SAME_SOURCE * same_s + 0.3, (spoofed_s, same_s)
     assert max_lag_s < MAX_LOOP_LAG_S, f"loop stalled {max_lag_s:.2f} s"
-    assert elapsed_s < MAX_BURST_S, f"burst took {elapsed_s:.2f} s"
     assert cached <= RETRY_CACHE_SIZE
 
 
