@@ -48,9 +48,9 @@ class ReportSettings(Settings):
         from payload_app.mavlink.urls import parse_url
 
         try:
-            kind = parse_url(value).kind
+            network = parse_url(value).kind in ("udpout", "udpin", "tcp")
         except ValueError:
-            kind = "bad"
-        if kind not in ("udpout", "udpin", "tcp"):
+            network = False
+        if not network:
             raise ValueError("allowed forms udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT")
         return value

@@ -231,12 +231,13 @@ class PayloadService:
             await self._supervise({pipeline, house}, stop, duration_s)
         finally:
             self.frames.trigger.stop_capture()
-            for task in (pipeline, house, stop):
+            ours: set[asyncio.Task[Any]] = {pipeline, house, stop}
+            for task in ours:
                 task.cancel()
-            done, pending = await asyncio.wait({pipeline, house, stop}, timeout=self.cfg.service.stop_timeout_s)
-            for task in done:
-                if not task.cancelled() and task.exception() is not None and self._failure is None:
-                    self._task_failed(task)
+            done, pending = await asyncio.wait(ours, timeout=self.cfg.service.stop_timeout_s)
+            for ended in done:
+                if not ended.cancelled() and ended.exception() is not None and self._failure is None:
+                    self._task_failed(ended)
             if pending:
                 log.error("still running after service.stop_timeout_s: %s", ", ".join(t.get_name() for t in pending))
         if self._failure is not None:
