@@ -6,11 +6,12 @@ Parts, all real and talking over UDP on 127.0.0.1 through the hub:
 * the autopilot stub flying the scenario (:class:`sitl.autopilot.stub.AutopilotStub`);
 * the synthetic tri-modal cameras rendering the world along the stub's TRUE trajectory
   (:mod:`sitl.world.live`), each render's visible vehicles kept as truth;
-* the payload service exactly as ``payload-app run`` builds it (:func:`build_pipeline`);
+* the payload service exactly as ``payload-app run`` builds it (:func:`build_service`);
 * the ground tool (:class:`payload_app.report.gcs.GroundTool`), which switches detection on with
   MAV_CMD_USER_1 as a pilot would and records every report it decodes.
 
-Outputs in ``out_dir``: ``truth.geojson`` (one Point per visible vehicle per frame time),
+Outputs in ``out_dir``: ``roads.geojson`` (the street centre lines, under ``map.png``),
+``truth.geojson`` (one Point per visible vehicle per frame time),
 ``reports.geojson`` (every report as received), ``detections.geojson`` (single geolocated
 detections), ``state/sessions/*/record.sqlite`` (the flight record), ``map.png`` (truth vs
 reported tracks), ``track_eval.png`` (truth vs reports, error histograms), ``metrics.json`` and
@@ -34,12 +35,12 @@ from typing import Any
 import numpy as np
 
 from payload_app.config import PayloadConfig, load_config
-from payload_app.geo.frames import GeoOrigin
+from payload_app.geo.frames import GeoOrigin, ned_to_geodetic
 from payload_app.geo.geolocate import build_camera
 from payload_app.mavlink.dialect import load_dialect
 from payload_app.report.gcs import GroundTool
 from payload_app.sensors.camera import Camera
-from payload_app.service.supervisor import PayloadService, build_pipeline
+from payload_app.service.payload_service import PayloadService, build_service
 from payload_app.track.evaluate import evaluate_run_dir
 from sitl.autopilot.stub import AutopilotStub
 from sitl.hub import UdpHub
@@ -52,7 +53,6 @@ from sitl.world.world import World
 log = logging.getLogger(__name__)
 
 MAV_CMD_USER_1 = 31010
-SUPERVISOR_COMPONENT = 191
 
 
 @dataclass(frozen=True)
@@ -142,7 +142,8 @@ async def switch_detection_on(gcs: GroundTool, service: PayloadService, timeout_
     deadline = time.monotonic() + timeout_s
     acks = gcs.message_counts["COMMAND_ACK"]
     while time.monotonic() < deadline:
-        gcs.send(dialect.MAVLink_command_long_message(1, SUPERVISOR_COMPONENT, MAV_CMD_USER_1, 0, 1, 0, 0, 0, 0, 0, 0))
+        supervisor = service.cfg.link.supervisor_component_id
+        gcs.send(dialect.MAVLink_command_long_message(1, supervisor, MAV_CMD_USER_1, 0, 1, 0, 0, 0, 0, 0, 0))
         await gcs.wait_for("COMMAND_ACK", count=acks + 1, timeout_s=2.0)
         acks = gcs.message_counts["COMMAND_ACK"]
         if service.detector.detection_active():
@@ -210,7 +211,7 @@ async def fly(
             cameras: tuple[Camera, ...] = tuple(synthetic_cameras(scene))
             if wrap_camera is not None:
                 cameras = tuple(wrap_camera(c) for c in cameras)
-            service = build_pipeline(cfg, cameras=cameras, config_path=opts.config_path)
+            service = build_service(cfg, cameras=cameras, config_path=opts.config_path)
             async with GroundTool(f"udpout:127.0.0.1:{opts.hub_port}") as gcs, service:
                 print(f"payload ready after {time.monotonic() - t0:.1f} s; flying {opts.duration_s:.0f} s", flush=True)
                 parts = MissionParts(opts, hub, stub, scene, cameras, service, gcs, time.monotonic())
@@ -230,7 +231,8 @@ async def fly(
                                if isinstance(e, Exception) and not isinstance(e, asyncio.CancelledError)]
                 await asyncio.sleep(0.5)  # the last reports in flight
             gcs.write_geojson(opts.out_dir / "reports.geojson")
-            gcs.write_map(opts.out_dir / "map.png")
+            roads = write_roads_geojson(scene.world, opts.out_dir / "roads.geojson")
+            gcs.write_map(opts.out_dir / "map.png", roads=roads)
             stats = service.pipeline.stats
             source = service.frames.health()
         finally:
@@ -250,6 +252,19 @@ def write_truth_geojson(frames: list[TruthFrame], path: Path) -> None:
         for f in frames for vid, lat, lon, alt in f.vehicles
     ]
     path.write_text(json.dumps({"type": "FeatureCollection", "features": features}) + "\n")
+
+
+def write_roads_geojson(world: World, path: Path) -> Path:
+    """The world's street centre lines as GeoJSON LineStrings (the ground tool's map draws them)."""
+    features = []
+    for edge in world.roads.edges:
+        ne = np.asarray(edge.centre_ne_m, dtype=float)
+        lat, lon, _ = ned_to_geodetic(np.column_stack([ne, np.zeros(len(ne))]), world.origin)
+        features.append({"type": "Feature", "properties": {"width_m": edge.street.width_m},
+                         "geometry": {"type": "LineString",
+                                      "coordinates": [[float(x), float(y)] for x, y in zip(lon, lat, strict=True)]}})
+    path.write_text(json.dumps({"type": "FeatureCollection", "features": features}) + "\n")
+    return path
 
 
 def write_detections_geojson(db_path: Path, path: Path) -> None:
@@ -295,11 +310,20 @@ def print_summary(metrics: dict[str, Any], out_dir: Path) -> None:
         return "n/a" if v is None else format(v, fmt)
 
     single, tracks, mot = t.get("detections", {}), t.get("reports", {}), t.get("tracking", {})
+    coast = t.get("coasting", {})
+
+    def kind(m: dict[str, Any]) -> str:
+        return (f"CEP50 {num(m.get('cep50_m'))} m, R95 {num(m.get('r95_m'))} m, "
+                f"precision@5m {num(m.get('precision_5m'), '.3f')}, h_acc calibration "
+                f"{num(m.get('h_acc_calibration'), '.3f')}, recall {num(m.get('recall_5m'), '.3f')}, "
+                f"purity {num(m.get('purity'), '.3f')} ({m.get('n', 0)} of {m.get('reports_total', 0)} scored)")
+
     print(f"""
 SITL mission summary ({metrics['duration_s']:.0f} s, {Path(metrics['scenario']).name})
   vehicles reported        {metrics['vehicles_reported']} ({metrics['reports_received']} reports received)
   geolocation, detections  CEP50 {num(single.get('cep50_m'))} m, R95 {num(single.get('r95_m'))} m
-  geolocation, reports     CEP50 {num(tracks.get('cep50_m'))} m, R95 {num(tracks.get('r95_m'))} m
+  observed reports         {kind(tracks)}
+  coasting reports         {kind(coast)}; share of track reports {num(t.get('coasting_share'), '.3f')}
   tracking                 MOTA {num(mot.get('MOTA'), '.3f')}, IDF1 {num(mot.get('IDF1'), '.3f')}, \
 HOTA {num(mot.get('HOTA'), '.3f')}
   trigger-to-report        median {num(lat['median'], '.0f')} ms, p95 {num(lat['p95'], '.0f')} ms

@@ -113,8 +113,9 @@ SEMANTIC = {
                          "No such file"),
     "short_key_file": ("[link]\nsigning_key_file = '{tmp}/short.key'\n", "link.signing_key_file",
                        "got 5 bytes"),
-    "supervisor_is_camera": ("[control]\nsupervisor_component_id = 101\n", "control.supervisor_component_id = 101",
-                             "also a camera component id (link.camera_component_ids, control.cameras)"),
+    "supervisor_is_camera": ("[link]\nsupervisor_component_id = 103\ncamera_component_ids = [100, 101, 102]\n"
+                             "[[control.cameras]]\ncomponent_id = 103\nmodel_name = 'X'\n",
+                             "link.supervisor_component_id = 103", "also a camera component id (control.cameras)"),
     "link_supervisor_is_camera": ("[link]\nsupervisor_component_id = 100\n", "link.camera_component_ids",
                                   "supervisor_component_id 100 is also a camera"),
     "unknown_rate_name": ("[link.message_rates_hz]\nATTITUDE_QUATERNIONS = 50.0\n", "link.message_rates_hz",
@@ -148,8 +149,9 @@ def test_check_config_cli_rejects_semantic_error_naming_the_key(
     path.write_text(text.format(tmp=tmp_path))
     assert main(["check-config", str(path)]) == 2
     lines = [ln for ln in capsys.readouterr().err.splitlines() if str(path) in ln]
-    assert len(lines) == 1, lines
-    assert key in lines[0] and reason in lines[0], lines[0]
+    # One line per problem; the cross-section case also breaks "control.cameras within link.camera_component_ids".
+    assert len(lines) == (2 if case == "supervisor_is_camera" else 1), lines
+    assert any(key in line and reason in line for line in lines), lines
 
 
 def test_semantic_error_from_the_environment_names_the_key(tmp_path: Path) -> None:

@@ -28,7 +28,7 @@ from payload_app.mavlink.link import MavlinkLink
 from payload_app.mavlink.parser import PacketParser
 from payload_app.service.health import HealthMonitor
 from payload_app.service.sdnotify import SystemdNotifier, await_extending_start
-from payload_app.service.supervisor import run_service
+from payload_app.service.payload_service import run_service
 from tests.system.test_nspawn_unit import write_replay_dataset
 
 PROFILE = """\
