@@ -27,8 +27,8 @@ from payload_app.config import load_config
 from payload_app.mavlink.link import MavlinkLink
 from payload_app.mavlink.parser import PacketParser
 from payload_app.service.health import HealthMonitor
-from payload_app.service.sdnotify import SystemdNotifier, await_extending_start
 from payload_app.service.payload_service import run_service
+from payload_app.service.sdnotify import SystemdNotifier, await_extending_start
 from tests.system.test_nspawn_unit import write_replay_dataset
 
 PROFILE = """\
