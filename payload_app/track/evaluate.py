@@ -435,11 +435,11 @@ def trackeval_data(
             latest[int(rep.ids[k])] = int(k)
         tids = np.array(sorted(latest), dtype=int)
         sim = np.zeros((len(vids), len(tids)))
+        vid_list = vids.tolist()
         for j, tid in enumerate(tids):
             d_by_vid = report_distances(latest[int(tid)])
-            for i, vid in enumerate(vids):
-                d = d_by_vid.get(int(vid), np.inf)
-                sim[i, j] = float(np.clip(1.0 - d / sim_zero_m, 0.0, 1.0))
+            d = np.array([d_by_vid.get(v, np.inf) for v in vid_list], dtype=float)
+            sim[:, j] = np.clip(1.0 - d / sim_zero_m, 0.0, 1.0)
         if perfect_ids and sim.size:
             rows, cols = linear_sum_assignment(-sim)
             relabelled = np.array([fake_id + int(t_id) for t_id in tids], dtype=int)
