@@ -32,9 +32,11 @@ def _eval_track(args: argparse.Namespace) -> int:
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "eval-track",
-        help="score a SITL run: CEP50/R95, MOTA, IDF1, HOTA (+ perfect-identity ceiling)",
-        description="Reads DIR/truth.geojson, DIR/reports.geojson (and DIR/detections.geojson if present); "
-        "writes DIR/metrics_track.json and DIR/track_eval.png.",
+        help="score a SITL run: for observed and coasting reports apart CEP50/R95, precision@5 m, h_acc "
+        "calibration, recall, purity; MOTA, IDF1, HOTA (+ perfect-identity ceiling)",
+        description="Reads DIR/truth.geojson (vehicles with 'visible'; without it, visible), DIR/reports.geojson "
+        "(and DIR/detections.geojson if present); writes DIR/metrics_track.json and DIR/track_eval.png. "
+        "Definitions: payload_app/track/evaluate.py.",
     )
     p.add_argument("--run", type=Path, required=True, metavar="DIR", help="run directory")
     p.add_argument("--hold-s", type=float, default=1.0, help="a report shows its track for this long (s)")
