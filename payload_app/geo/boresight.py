@@ -17,7 +17,8 @@ a later pass under a new track id). Each stationary object contributes its sight
 from their mean, weighted by ``stationary_weight``; each moving track, cut into pieces of at
 most ``moving_window_s``, contributes the offsets from a constant-velocity fit. The parameters
 minimise the robust (``soft_l1``, scale ``f_scale_m``) sum of squares with
-:func:`scipy.optimize.least_squares`; their covariance is ``s^2 (J^T J)^-1`` from its Jacobian
+:func:`scipy.optimize.least_squares`, with a weak prior about the profile's values
+(``prior_sigma``); their covariance is ``s^2 (J^T J)^-1`` from its Jacobian
 at the solution, ``s^2`` the residual variance per degree of freedom.
 
 Output (JSON, :meth:`BoresightEstimate.to_json`): ``boresight_roll_deg``, ``boresight_pitch_deg``,
@@ -78,6 +79,10 @@ class CalibrationSettings:
     moving_window_s: float = 4.0
     min_sightings: int = 3
     f_scale_m: float = 1.0
+    prior_sigma: tuple[float, float, float, float] = (2.0, 2.0, 2.0, 50.0)
+    """A weak prior about the profile's values (deg, deg, deg, ms), one residual of 1 m per sigma:
+    keeps directions the flight cannot tell apart (pitch and latency at one constant speed) near
+    the start instead of wandering; the Jacobian uncertainty then shows them as large."""
 
 
 @dataclass(frozen=True)
@@ -377,11 +382,15 @@ def _fit(sightings: Sightings, poses: _Poses, objects: list[_Object], cal: Calib
     sub = Sightings(sightings.states, sightings.frame[rows], sightings.track_id[rows], sightings.uv_px[rows],
                     sightings.t_s[rows], sightings.point_height_m)
 
+    prior_x = (start if before is None else before) / _PARAM_UNIT
+    prior_sigma_x = np.asarray(cal.prior_sigma, dtype=float) / _PARAM_UNIT
+
     def fun(x: np.ndarray) -> np.ndarray:
-        return _residuals(sub, locate(sub, poses.settings, x * _PARAM_UNIT, poses=poses), local, cal, len(rows))
+        data = _residuals(sub, locate(sub, poses.settings, x * _PARAM_UNIT, poses=poses), local, cal, len(rows))
+        return np.concatenate([data, (x - prior_x) / prior_sigma_x])
 
     x0 = start / _PARAM_UNIT
-    r0 = fun((start if before is None else before) / _PARAM_UNIT)
+    r0 = fun(prior_x)[:-4]
     result = least_squares(fun, x0, loss="soft_l1", f_scale=cal.f_scale_m, diff_step=1e-2, x_scale=1.0,
                            max_nfev=200)
     return _Fit(result.x, result, r0, len(rows))
@@ -389,9 +398,8 @@ def _fit(sightings: Sightings, poses: _Poses, objects: list[_Object], cal: Calib
 
 def _estimate(fit: _Fit, objects: list[_Object], start: np.ndarray, record: str, n_all: int) -> BoresightEstimate:
     result, r0 = fit.result, fit.r0
-    x0 = start / _PARAM_UNIT
     n_stationary = sum(o.stationary for o in objects)
-    dof = len(result.fun) - len(x0) - sum(2 if o.stationary else 4 for o in objects)
+    dof = len(result.fun) - 4 - sum(2 if o.stationary else 4 for o in objects)  # the prior rows pay for x
     values = result.x * _PARAM_UNIT
     jac = np.asarray(result.jac)
     try:
@@ -410,5 +418,5 @@ def _estimate(fit: _Fit, objects: list[_Object], start: np.ndarray, record: str,
         return float(np.sqrt(np.mean(r**2))) if len(r) else float("nan")
 
     return BoresightEstimate(values, sigma, covariance, fit.n_rows, len(objects), n_stationary, rms(r0),
-                             rms(result.fun), start, bool(result.success), message, record,
+                             rms(result.fun[:-4]), start, bool(result.success), message, record,
                              extra={"n_sightings_in_record": n_all})

@@ -38,7 +38,9 @@ def sitl_like_geo() -> GeoSettings:
 
 
 def write_record(session_dir: Path, settings: GeoSettings, misalignment_deg: tuple[float, float, float],
-                 latency_ms: float, *, seed: int = 0, pixel_noise_px: float = 0.3) -> int:
+                 latency_ms: float, *, seed: int = 0, pixel_noise_px: float = 0.3,
+                 legs: tuple[tuple[tuple[float, float], float, float], ...] = LEGS,
+                 speed_variation: float = 0.25) -> int:
     """Fly the legs and write ``session_dir/record.sqlite``; returns the number of sightings."""
     rng = np.random.default_rng(seed)
     nominal = build_camera(settings)
@@ -55,12 +57,12 @@ def write_record(session_dir: Path, settings: GeoSettings, misalignment_deg: tup
     centre_down_m = -settings.target_height_m / 2.0  # the box centre's 3-D point
     store = SessionStore(ReportSettings(), session_dir).open()
     n_sightings, seq, t_s, next_id = 0, 0, 0.0, 1
-    for leg, ((n0, e0), hdg_deg, speed) in enumerate(LEGS):
+    for leg, ((n0, e0), hdg_deg, speed) in enumerate(legs):
         hdg = np.radians(hdg_deg)
         direction = np.array([np.cos(hdg), np.sin(hdg)])
         s_m, ids = 0.0, {}
         while s_m < 400.0:
-            v = speed * (1.0 + 0.25 * np.sin(0.15 * t_s + leg))
+            v = speed * (1.0 + speed_variation * np.sin(0.15 * t_s + leg))
             pos = np.array([n0, e0]) + s_m * direction
             vel = np.array([*(v * direction), 0.0])
             roll = 2.0 * np.sin(0.3 * t_s)  # a little wobble keeps the attitude honest

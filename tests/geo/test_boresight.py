@@ -78,6 +78,20 @@ def test_the_calibrated_profile_locates_the_parked_vehicles_tighter(record: Path
     assert np.isfinite(ne).all()
 
 
+def test_at_one_constant_speed_pitch_and_latency_trade_off_and_the_uncertainty_says_so(tmp_path: Path) -> None:
+    """Two opposite legs at the same constant speed: a pitch error and a latency both move the
+    sightings along the track (apart only through how the pitch shift grows with the view angle):
+    the estimate is still within its uncertainty, which shows the two strongly anti-correlated."""
+    one_speed = (((0.0, -200.0), 90.0, 10.0), ((0.0, 200.0), 270.0, 10.0))
+    write_record(tmp_path / "s", sitl_like_geo(), TRUE[:3], TRUE[3], legs=one_speed, speed_variation=0.0)
+    est = calibrate_boresight(tmp_path / "s", sitl_like_geo())
+    corr = est.covariance[1, 3] / (est.sigma[1] * est.sigma[3])
+    assert corr < -0.9
+    for value, truth, sigma in zip(est.values, TRUE, est.sigma, strict=True):
+        assert abs(value - truth) <= 3.0 * sigma, (value, truth, sigma)
+    assert est.to_json()["sigma"]["exposure_latency_ms"] > 2.0
+
+
 def test_boresight_file_errors_name_the_file_and_key(tmp_path: Path) -> None:
     bad = tmp_path / "b.json"
     bad.write_text(json.dumps({"boresight_roll_deg": 0.1, "boresight_pitch_deg": "x"}))
