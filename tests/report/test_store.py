@@ -33,6 +33,8 @@ def test_rows_of_every_table_are_committed_and_readable(tmp_path: Path) -> None:
     assert store.stats().committed == {"frame_sets": 2, "detections": 1, "tracks": 2, "reports": 1}
     tracks = read_rows(store.session_dir, "tracks")
     assert [r["track_id"] for r in tracks] == [7, 8] and tracks[1]["state"] == "coasting"
+    # schema 2: the box of the last associated detection (calibrate boresight needs it)
+    assert (tracks[0]["box_x_min_px"], tracks[0]["box_y_max_px"]) == (100.0, 150.0) and tracks[0]["updated"] is None
     poses = read_rows(store.session_dir, "frame_sets")
     assert poses[0]["q_w"] == pytest.approx(0.9238795) and poses[1]["lat_deg"] is None
     store.close()

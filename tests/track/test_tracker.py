@@ -175,3 +175,13 @@ def test_long_coasting_track_does_not_grab_a_far_vehicle() -> None:
         tracker.update([], k * DT_MS, footprint=away)
     out = tracker.update([target_at(60.0, 0.0, 205 * DT_MS)], 205 * DT_MS, footprint=away)
     assert sorted(t.track_id for t in out) == [1, 2]  # a new track, not the old one
+
+
+def test_snapshots_say_whether_a_detection_was_associated_and_keep_its_box() -> None:
+    """What the flight record stores for ``calibrate boresight``: ``updated`` and the last box."""
+    tracker = Tracker(TrackerSettings(confirm_hits=1))
+    rng = np.random.default_rng(0)
+    first = tracker.update([target_at(10.0, 5.0, 0.0, rng=rng)], 0.0)[0]
+    second = tracker.update([], DT_MS)[0]
+    assert first.extra["updated"] == 1.0 and second.extra["updated"] == 0.0
+    assert second.last_box_xyxy_px == first.last_box_xyxy_px is not None
