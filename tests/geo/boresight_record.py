@@ -40,8 +40,10 @@ def sitl_like_geo() -> GeoSettings:
 def write_record(session_dir: Path, settings: GeoSettings, misalignment_deg: tuple[float, float, float],
                  latency_ms: float, *, seed: int = 0, pixel_noise_px: float = 0.3,
                  legs: tuple[tuple[tuple[float, float], float, float], ...] = LEGS,
-                 speed_variation: float = 0.25) -> int:
-    """Fly the legs and write ``session_dir/record.sqlite``; returns the number of sightings."""
+                 speed_variation: float = 0.25, attitude_noise_deg: float = 0.0) -> int:
+    """Fly the legs and write ``session_dir/record.sqlite``; returns the number of sightings.
+
+    ``attitude_noise_deg``: white noise per axis on the recorded (not the true) attitude."""
     rng = np.random.default_rng(seed)
     nominal = build_camera(settings)
     m = nominal.mount
@@ -70,8 +72,11 @@ def write_record(session_dir: Path, settings: GeoSettings, misalignment_deg: tup
             veh_ned = np.array([pos[0], pos[1], -AGL_M])
             lat, lon, alt = ned_to_geodetic(veh_ned, ORIGIN)
             t_boot_ms = 10_000.0 + 1000.0 * t_s
+            told = np.array([roll, 1.0, hdg_deg]) + attitude_noise_deg * rng.normal(size=3)
+            q_told = tuple(float(c) for c in quat_from_euler_deg(*told))
             state = VehicleState(t_boot_ms=t_boot_ms, lat_deg=float(lat), lon_deg=float(lon), alt_amsl_m=float(alt),
-                                 alt_rel_home_m=AGL_M, vel_ned_m_s=(float(vel[0]), float(vel[1]), 0.0), q_ned_frd=q)
+                                 alt_rel_home_m=AGL_M, vel_ned_m_s=(float(vel[0]), float(vel[1]), 0.0),
+                                 q_ned_frd=q_told)
             store.record_frame_set(FrameSet(seq=seq, t_mono_ns=seq * 500_000_000, image=np.zeros((2, 2, 5), np.uint8),
                                             t_boot_ms=t_boot_ms, t_unix_s=1_765_000_000.0 + t_s, state=state))
             exposed = veh_ned + vel * latency_ms / 1000.0

@@ -78,6 +78,15 @@ def test_the_calibrated_profile_locates_the_parked_vehicles_tighter(record: Path
     assert np.isfinite(ne).all()
 
 
+def test_noisy_attitude_and_pixels_still_give_an_estimate_within_its_uncertainty(tmp_path: Path) -> None:
+    """0.2 deg white attitude noise on the recorded poses, 1 px on the boxes (field-like)."""
+    write_record(tmp_path / "s", sitl_like_geo(), TRUE[:3], TRUE[3], attitude_noise_deg=0.2, pixel_noise_px=1.0)
+    est = calibrate_boresight(tmp_path / "s", sitl_like_geo())
+    for value, truth, sigma in zip(est.values, TRUE, est.sigma, strict=True):
+        assert abs(value - truth) <= 3.0 * sigma, (value, truth, sigma)
+    assert est.sigma[3] < 20.0 and est.scatter_rms_after_m < 0.6 * est.scatter_rms_before_m
+
+
 def test_at_one_constant_speed_pitch_and_latency_trade_off_and_the_uncertainty_says_so(tmp_path: Path) -> None:
     """Two opposite legs at the same constant speed: a pitch error and a latency both move the
     sightings along the track (apart only through how the pitch shift grows with the view angle):
