@@ -144,6 +144,15 @@ class AutopilotSettings(Settings):
     wobble_frequency_hz: float = Field(0.4, gt=0.0, le=20.0)
     params: dict[str, float] = Field(default_factory=lambda: dict(DEFAULT_PARAMS))
     """Parameter table served over the parameter protocol (REAL32 values)."""
+    payload_component_id: int = Field(191, ge=1, le=255)
+    """Where mission items MAV_CMD_USER_1 go (the payload's supervisor component)."""
+    camera_component_id: int = Field(100, ge=1, le=255)
+    """Where camera mission items go until a camera's heartbeat (MAV_TYPE_CAMERA) is seen."""
+    mission_retry_s: float = Field(1.0, gt=0.0, le=60.0)
+    """Mission upload: re-request an item not received this long."""
+    mission_timeout_s: float = Field(5.0, gt=0.0, le=600.0)
+    """Mission upload: give up (MISSION_ACK OPERATION_CANCELLED) after this long without an item."""
+    mission_max_items: int = Field(700, ge=1, le=65535)
 
     @field_validator("params")
     @classmethod
@@ -181,6 +190,9 @@ class Scenario(Settings):
     autopilot: AutopilotSettings = Field(default_factory=AutopilotSettings)
     faults: FaultSettings = Field(default_factory=FaultSettings)
     world: WorldSettings = Field(default_factory=WorldSettings)
+    mission_file: Path | None = None
+    """A QGroundControl ``.plan`` the vehicle flies (uploaded by the ground tool in ``sitl run``;
+    relative to the scenario file). None: fly the scripted ``[mission]``."""
 
 
 class ScenarioError(SettingsError):
@@ -194,4 +206,7 @@ def scenario_from_mapping(data: Mapping[str, Any], source: str = "<scenario>") -
 
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario TOML file; raises :class:`ScenarioError` naming file and key."""
-    return scenario_from_mapping(read_toml(path, ScenarioError, what="scenario file"), str(path))
+    scenario = scenario_from_mapping(read_toml(path, ScenarioError, what="scenario file"), str(path))
+    if scenario.mission_file is not None and not scenario.mission_file.is_absolute():
+        scenario = scenario.model_copy(update={"mission_file": Path(path).parent / scenario.mission_file})
+    return scenario

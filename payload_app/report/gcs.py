@@ -16,6 +16,7 @@ import math
 import sys
 import time
 from collections import Counter
+from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType, TracebackType
 from typing import Any, TextIO
@@ -48,6 +49,10 @@ class GroundTool:
         self.message_counts: Counter[str] = Counter()
         self.statustexts: list[str] = []
         self._event = asyncio.Event()
+        self.listeners: list[Callable[[Any], None]] = []
+        """Called with every decoded message (e.g. :meth:`payload_app.missions.upload.MissionClient.on_message`)."""
+        self.status_lines: list[Callable[[], str]] = []
+        """Extra lines under the table (e.g. mission progress)."""
 
     # ---- lifecycle --------------------------------------------------------------------------
     async def __aenter__(self) -> GroundTool:
@@ -85,6 +90,8 @@ class GroundTool:
             self.message_counts[kind] += 1
             if kind == "STATUSTEXT":
                 self.statustexts.append(msg.text)
+            for listener in self.listeners:
+                listener(msg)
             report = decode_report(msg, t_rx_unix_s=now)
             if report is not None:
                 self.reports.append(report)
@@ -128,6 +135,7 @@ class GroundTool:
         lines.append(f"{len(self.reports)} reports; received: {counts or 'nothing yet'}")
         if self.statustexts:
             lines.append(f"last STATUSTEXT: {self.statustexts[-1]}")
+        lines += [line() for line in self.status_lines]
         return "\n".join(lines)
 
     def geojson(self) -> dict[str, Any]:

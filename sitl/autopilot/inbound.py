@@ -39,6 +39,8 @@ class InboundHandler:
         send_message: Callable[[int], bool],
         boot_ns_now: Callable[[], int],
         now_mono_ns: Callable[[], int],
+        *,
+        vehicle_commands: Callable[[int, tuple[float, ...]], int | None] | None = None,
     ) -> None:
         self._mav = mav
         self._sysid, self._compid = system_id, component_id
@@ -47,6 +49,8 @@ class InboundHandler:
         self._send_message = send_message
         self._boot_ns_now = boot_ns_now
         self._now = now_mono_ns
+        self._vehicle_commands = vehicle_commands
+        """Arming, modes, mission start (:class:`~sitl.autopilot.mission_runner.MissionRunner`)."""
         self.commands_handled = 0
 
     def handle(self, msg: Any) -> None:
@@ -103,7 +107,8 @@ class InboundHandler:
         elif command == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             result, follow_up = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
         else:
-            result = mavlink.MAV_RESULT_UNSUPPORTED
+            vehicle = self._vehicle_commands(command, p) if self._vehicle_commands is not None else None
+            result = mavlink.MAV_RESULT_UNSUPPORTED if vehicle is None else vehicle
         self._mav.command_ack_send(
             command, result, target_system=msg.get_srcSystem(), target_component=msg.get_srcComponent()
         )

@@ -68,14 +68,17 @@ def custom_mode(settings: AutopilotSettings, flying: bool) -> int:
     return 3 if flying else 0  # Copter AUTO / STABILIZE
 
 
-def send_heartbeat(mav: mavlink.MAVLink, settings: AutopilotSettings, armed: bool, flying: bool) -> None:
+def send_heartbeat(mav: mavlink.MAVLink, settings: AutopilotSettings, armed: bool, flying: bool,
+                   mode: int | None = None) -> None:
+    """``mode``: the custom mode to report (None: AUTO while flying, else manual)."""
     vehicle = mavlink.MAV_TYPE_QUADROTOR if settings.vehicle_type == "quadrotor" else mavlink.MAV_TYPE_FIXED_WING
     firmware = mavlink.MAV_AUTOPILOT_PX4 if settings.firmware == "px4" else mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
     base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
-    if flying:
+    auto = flying if mode is None else mode in (custom_mode(settings, True),)
+    if auto:
         base |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
     status = mavlink.MAV_STATE_ACTIVE if armed else mavlink.MAV_STATE_STANDBY
-    mav.heartbeat_send(vehicle, firmware, base, custom_mode(settings, flying), status)
+    mav.heartbeat_send(vehicle, firmware, base, custom_mode(settings, flying) if mode is None else mode, status)
 
 
 def send_attitude(mav: mavlink.MAVLink, t_boot_ms: float, rot: Rotation, rates_frd_rad_s: tuple[float, ...]) -> None:

@@ -38,9 +38,10 @@ from sitl.autopilot.messages import (
     send_home_position,
     send_system_time,
 )
+from sitl.autopilot.mission_runner import MissionRunner
 from sitl.autopilot.params import ParamTable
 from sitl.autopilot.streams import StreamScheduler
-from sitl.autopilot.trajectory import Trajectory, TrueState
+from sitl.autopilot.trajectory import TrueState
 from sitl.autopilot.transport import UdpEndpoint, UdpUrl
 from sitl.autopilot.truth_log import TruthLog, TruthSample
 from sitl.scenario import Scenario
@@ -89,11 +90,14 @@ class AutopilotStub:
     ) -> None:
         self.scenario = scenario
         self.url = UdpUrl.parse(url) if url is not None else UdpUrl.parse(f"udpout:{host}:{port}")
-        self.trajectory = Trajectory(scenario, seed)
         ap, faults = scenario.autopilot, scenario.faults
         noise_rng, link_rng = np.random.default_rng(seed).spawn(2)
         self._delay = DelayLine(link_rng, faults.latency_ms, faults.jitter_ms, faults.loss_fraction)
         self._mav = mavlink.MAVLink(self._delay, srcSystem=ap.system_id, srcComponent=ap.component_id)
+        self.missions = MissionRunner(scenario, seed, self._mav, now_mono_ns=time.monotonic_ns,
+                                      sim_time_of=lambda ns: self._require_clock().sim_time_from_mono_ns(ns))
+        self.trajectory = self.missions.path
+        """The true flight (scripted, or the mission flown; see :mod:`sitl.autopilot.flight_path`)."""
         self._params = ParamTable(ap.params)
         self._noise = MeasurementNoise(ap, scenario.origin, noise_rng)
         self._truth_path = truth_path
@@ -132,6 +136,7 @@ class AutopilotStub:
             self._send_requested,
             lambda: round(self.boot_ms_now() * 1e6),
             time.monotonic_ns,
+            vehicle_commands=self.missions.command,
         )
         self._next_truth_ns = now
         self._stop.clear()
@@ -282,6 +287,7 @@ class AutopilotStub:
             if up:
                 for data in datagrams:
                     self._receive(data)
+            mission_wake = self.missions.step(now) if up else now + MAX_SLEEP_NS
             due = self._scheduler.pop_due(now)
             state: TrueState | None = None
             if due or now >= self._next_truth_ns:
@@ -297,7 +303,7 @@ class AutopilotStub:
             for packet in self._delay.pop_due(time.monotonic_ns()):
                 if self._endpoint.send(packet):
                     self._tx_packets += 1
-            candidates = [now + MAX_SLEEP_NS, self._next_truth_ns]
+            candidates = [now + MAX_SLEEP_NS, self._next_truth_ns, mission_wake]
             for t in (self._scheduler.next_due_mono_ns, self._delay.next_due_mono_ns):
                 if t is not None:
                     candidates.append(t)
@@ -313,7 +319,8 @@ class AutopilotStub:
             if msg.get_type() == "BAD_DATA":
                 continue
             self._rx_messages += 1
-            self._inbound.handle(msg)
+            if not self.missions.handle(msg):
+                self._inbound.handle(msg)
 
     def _scheduled_faults(self, now_ns: int) -> None:
         assert self._clock is not None
@@ -339,7 +346,7 @@ class AutopilotStub:
         t_boot_ms = self._clock.boot_ms_from_mono_ns(now_ns)
         if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             flying = state.armed and state.phase not in GROUND_PHASES
-            send_heartbeat(self._mav, ap, state.armed, flying)
+            send_heartbeat(self._mav, ap, state.armed, flying, self.missions.custom_mode(flying))
         elif msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
             send_attitude(self._mav, t_boot_ms, self._noise.attitude(state.q_ned_frd), state.rates_frd_rad_s)
         elif msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:

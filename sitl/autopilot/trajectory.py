@@ -154,14 +154,20 @@ class Trajectory:
     end the vehicle stays where the mission left it (landed at home when it returns to launch).
     """
 
-    def __init__(self, scenario: Scenario, seed: int = 0) -> None:
+    def __init__(self, scenario: Scenario, seed: int = 0, *, segments: list[Segment] | None = None,
+                 armed_interval_s: tuple[float, float] | None = None, initial_yaw_rad: float | None = None) -> None:
+        """``segments`` replaces the scripted ``[mission]`` timeline (an uploaded mission, see
+        :mod:`sitl.autopilot.plan_flight`), ``armed_interval_s`` (arm, disarm) the one derived from
+        it; ``initial_yaw_rad`` is the heading before the first horizontal motion (continuity when
+        a new timeline takes over from a flown one)."""
         self.scenario = scenario
         self.seed = seed
-        self._segments: list[Segment] = build_timeline(scenario.mission)
+        self._segments: list[Segment] = segments if segments is not None else build_timeline(scenario.mission)
+        self._initial_yaw_rad = initial_yaw_rad
         self.duration_s = self._segments[-1].t_end_s
         self.phases: tuple[Phase, ...] = tuple(Phase(s.phase, s.t_start_s, s.t_end_s) for s in self._segments)
         self._phase_ends_s = np.array([p.t_end_s for p in self.phases])
-        self.takeoff_s, self.touchdown_s = self._armed_interval()
+        self.takeoff_s, self.touchdown_s = armed_interval_s if armed_interval_s is not None else self._armed_interval()
 
         t = np.arange(0.0, self.duration_s + TABLE_DT_S, TABLE_DT_S)
         raw = sample_timeline(self._segments, t)
@@ -185,10 +191,17 @@ class Trajectory:
         vel = self._pos(t, 1)
         speed = np.hypot(vel[:, 0], vel[:, 1])
         moving = speed > COURSE_MIN_SPEED_M_S
+        initial = self._initial_yaw_rad
         if not moving.any():
-            return np.full(len(t), np.radians(self.scenario.mission.survey.heading_deg))
+            heading = np.radians(self.scenario.mission.survey.heading_deg) if initial is None else initial
+            return np.full(len(t), heading)
         course = np.unwrap(np.arctan2(vel[moving, 1], vel[moving, 0]))
-        yaw = np.interp(t, t[moving], course)
+        t_known = t[moving]
+        first = int(np.argmax(moving))
+        if initial is not None and first > 0:  # hold the given heading until the first motion
+            start = course[0] + (initial - course[0] + np.pi) % (2 * np.pi) - np.pi
+            t_known, course = np.concatenate([[t[first - 1]], t_known]), np.concatenate([[start], course])
+        yaw = np.interp(t, t_known, course)
         return gaussian_filter1d(yaw, YAW_SIGMA_S / TABLE_DT_S, mode="nearest")
 
     def phase_at(self, t_s: float) -> str:
