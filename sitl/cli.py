@@ -123,7 +123,7 @@ def run_mission(args: argparse.Namespace) -> int:
     from sitl.mission import MissionOptions, fly, print_summary
 
     opts = MissionOptions(out_dir=args.out, duration_s=args.duration, scenario_path=args.scenario,
-                          config_path=args.config, hub_port=args.port, seed=args.seed)
+                          config_path=args.config, hub_port=args.port, seed=args.seed, mission_path=args.mission)
     try:
         result = asyncio.run(fly(opts))
     except (ConfigError, ValueError) as exc:
@@ -144,7 +144,10 @@ def add_run_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[typ
     p = sub.add_parser("run", help="the whole SITL mission: hub, stub, world cameras, payload, ground tool")
     p.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO, help="scenario TOML (default: the demo's)")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="payload profile (default config/sitl.toml)")
-    p.add_argument("--duration", type=_positive, default=60.0, help="seconds of flight (default 60)")
+    p.add_argument("--duration", type=_positive, default=75.0, help="seconds of flight (default 75)")
+    p.add_argument("--mission", type=Path, default=None,
+                   help="QGroundControl .plan the ground tool uploads and starts (default: the scenario's mission_file; "
+                        "none: its scripted survey)")
     p.add_argument("--out", type=Path, required=True, help="output directory (truth, reports, record, metrics)")
     p.add_argument("--port", type=int, default=14550, help="hub UDP port on 127.0.0.1 (default 14550)")
     p.add_argument("--seed", type=int, default=0, help="world, noise and fault seed")

@@ -7,8 +7,10 @@ Parts, all real and talking over UDP on 127.0.0.1 through the hub:
 * the synthetic tri-modal cameras rendering the world along the stub's TRUE trajectory
   (:mod:`sitl.world.live`), each render's visible vehicles kept as truth;
 * the payload service exactly as ``payload-app run`` builds it (:func:`build_pipeline`);
-* the ground tool (:class:`payload_app.report.gcs.GroundTool`), which switches detection on with
-  MAV_CMD_USER_1 as a pilot would and records every report it decodes.
+* the ground tool (:class:`payload_app.report.gcs.GroundTool`), which records every report it
+  decodes and, as a pilot would, uploads and starts the scenario's plan (``mission_file``, or
+  ``MissionOptions.mission_path``; its items switch detection) or, for a scripted scenario,
+  switches detection on with MAV_CMD_USER_1.
 
 Outputs in ``out_dir``: ``truth.geojson`` (one Point per visible vehicle per frame time),
 ``reports.geojson`` (every report as received), ``detections.geojson`` (single geolocated
@@ -37,6 +39,8 @@ from payload_app.config import PayloadConfig, load_config
 from payload_app.geo.frames import GeoOrigin
 from payload_app.geo.geolocate import build_camera
 from payload_app.mavlink.dialect import load_dialect
+from payload_app.missions.plan_file import Plan, read_plan
+from payload_app.missions.upload import MissionClient, fly_plan
 from payload_app.report.gcs import GroundTool
 from payload_app.sensors.camera import Camera
 from payload_app.service.supervisor import PayloadService, build_pipeline
@@ -70,6 +74,8 @@ class MissionOptions:
     progress_every_s: float = 5.0
     config_overrides: dict[str, str] = field(default_factory=dict)
     """Extra ``PAYLOAD_SECTION__KEY`` overrides (tests, benchmarks)."""
+    mission_path: Path | None = None
+    """A QGroundControl plan to fly instead of the scenario's ``mission_file`` / scripted survey."""
 
 
 @dataclass(frozen=True)
@@ -154,12 +160,29 @@ async def switch_detection_on(gcs: GroundTool, service: PayloadService, timeout_
     return False
 
 
+def payload_ids(scenario: Scenario, cfg: PayloadConfig) -> Scenario:
+    """The scenario with the payload's component ids of the profile (where mission items go)."""
+    ap = scenario.autopilot.model_copy(update={
+        "payload_component_id": cfg.control.supervisor_component_id,
+        "camera_component_id": cfg.control.cameras[0].component_id})
+    return scenario.model_copy(update={"autopilot": ap})
+
+
+async def _pilot_flies(gcs: GroundTool, plan: Plan) -> None:
+    """The pilot's ground tool uploads the plan and starts it; progress joins the ground tool's table."""
+    client = MissionClient(gcs.send, load_dialect("payload_app"))
+    gcs.listeners.append(client.on_message)
+    gcs.status_lines.append(client.progress.line)
+    await fly_plan(client, plan, say=lambda text: print(text, flush=True))
+
+
 async def _progress(service: PayloadService, gcs: GroundTool, every_s: float, t0: float) -> None:
     while True:
         await asyncio.sleep(every_s)
         tracks = len({r.track_id for r in gcs.reports if r.track_id is not None})
+        extra = "".join(f" | {line()}" for line in gcs.status_lines)
         print(f"[{time.monotonic() - t0:5.0f} s] {service.status_line()} | ground tool: {len(gcs.reports)} reports, "
-              f"{tracks} vehicles", flush=True)
+              f"{tracks} vehicles{extra}", flush=True)
 
 
 @dataclass
@@ -202,11 +225,15 @@ async def fly(
     opts.out_dir.mkdir(parents=True, exist_ok=True)
     scenario = load_scenario(opts.scenario_path)
     cfg = payload_config(opts)
+    plan_path = opts.mission_path or scenario.mission_file
+    plan = read_plan(plan_path) if plan_path is not None else None  # PlanError (a ValueError) names line and reason
+    scenario = payload_ids(scenario, cfg)
     t0 = time.monotonic()
     errors: list[str] = []
     async with UdpHub(port=opts.hub_port) as hub:
         stub = AutopilotStub(scenario, url=f"udpout:127.0.0.1:{opts.hub_port}", seed=opts.seed,
-                             truth_path=opts.out_dir / "autopilot_truth.jsonl").start()
+                             truth_path=opts.out_dir / "autopilot_truth.jsonl",
+                             hold_until_mission=plan is not None).start()
         try:
             scene = build_scene(scenario, cfg, stub, opts.seed)
             cameras: tuple[Camera, ...] = tuple(synthetic_cameras(scene))
@@ -216,8 +243,9 @@ async def fly(
             async with GroundTool(f"udpout:127.0.0.1:{opts.hub_port}") as gcs, service:
                 print(f"payload ready after {time.monotonic() - t0:.1f} s; flying {opts.duration_s:.0f} s", flush=True)
                 parts = MissionParts(opts, hub, stub, scene, cameras, service, gcs, time.monotonic())
+                pilot = switch_detection_on(gcs, service) if plan is None else _pilot_flies(gcs, plan)
                 helpers = [asyncio.create_task(_progress(service, gcs, opts.progress_every_s, t0)),
-                           asyncio.create_task(switch_detection_on(gcs, service))]
+                           asyncio.create_task(pilot)]
                 if script is not None:
                     helpers.append(asyncio.create_task(script(parts)))
                 try:
@@ -228,8 +256,9 @@ async def fly(
                     for task in helpers:
                         task.cancel()
                     ended = await asyncio.gather(*helpers, return_exceptions=True)
-                    errors += [f"script: {type(e).__name__}: {e}" for e in ended[2:]
-                               if isinstance(e, Exception) and not isinstance(e, asyncio.CancelledError)]
+                    errors += [f"{'pilot' if i == 1 else 'script'}: {type(e).__name__}: {e}"
+                               for i, e in enumerate(ended) if i >= 1 and isinstance(e, Exception)
+                               and not isinstance(e, asyncio.CancelledError)]
                 await asyncio.sleep(0.5)  # the last reports in flight
             gcs.write_geojson(opts.out_dir / "reports.geojson")
             gcs.write_map(opts.out_dir / "map.png")

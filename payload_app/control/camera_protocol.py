@@ -3,7 +3,8 @@
 Answers what QGroundControl and MAVSDK ask a camera: REQUEST_MESSAGE (512) and the legacy
 request commands (521/522/525/527) with COMMAND_ACK then the message; IMAGE_START/STOP_CAPTURE
 (single, interval, count); VIDEO_START/STOP_CAPTURE (continuous detection); DO_DIGICAM_CONTROL
-with param5 = 1 (how ArduPilot missions trigger a MAVLink camera); SET_CAMERA_MODE; and, when a
+with param5 = 1 (how ArduPilot missions trigger a MAVLink camera); DO_SET_CAM_TRIGG_DIST (a frame set
+every param1 metres flown, 0 stops; param3 = 1 also one now); SET_CAMERA_MODE; and, when a
 :class:`~payload_app.control.protocols.TrackSelection` is given, CAMERA_TRACK_POINT /
 CAMERA_TRACK_RECTANGLE / CAMERA_STOP_TRACKING (the operator picks the primary track on video).
 Times in messages are ``time_boot_ms`` of this process (ms since control started).
@@ -131,7 +132,8 @@ class CameraComponent:
     # ---- commands ---------------------------------------------------------------------------
     HANDLED = frozenset({
         Cmd.REQUEST_MESSAGE, *_LEGACY_REQUESTS, Cmd.IMAGE_START_CAPTURE, Cmd.IMAGE_STOP_CAPTURE,
-        Cmd.VIDEO_START_CAPTURE, Cmd.VIDEO_STOP_CAPTURE, Cmd.DO_DIGICAM_CONTROL, Cmd.SET_CAMERA_MODE,
+        Cmd.VIDEO_START_CAPTURE, Cmd.VIDEO_STOP_CAPTURE, Cmd.DO_DIGICAM_CONTROL, Cmd.DO_SET_CAM_TRIGG_DIST,
+        Cmd.SET_CAMERA_MODE,
         Cmd.CAMERA_TRACK_POINT, Cmd.CAMERA_TRACK_RECTANGLE, Cmd.CAMERA_STOP_TRACKING,
     })
 
@@ -165,6 +167,14 @@ class CameraComponent:
             if shoot == 1:
                 return self._image_start(0.0, 1)
             return CommandReply(MavResult.ACCEPTED, reason="no shot requested (param5 != 1)")
+        if cmd == Cmd.DO_SET_CAM_TRIGG_DIST:
+            if not self._capture.distance_capable:
+                return CommandReply(MavResult.UNSUPPORTED, reason="this trigger cannot fire by distance")
+            distance_m = finite(req, 1, "distance m")
+            if distance_m < 0:
+                return denied(f"distance {distance_m:g} m: must be >= 0 (0 stops distance triggering)")
+            self._capture.set_distance(distance_m, finite(req, 3, "trigger once") == 1)
+            return CommandReply(MavResult.ACCEPTED)
         if cmd == Cmd.VIDEO_START_CAPTURE:
             self._capture.start_video(self._video_interval_s)
             if self._on_video is not None:

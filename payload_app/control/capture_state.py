@@ -9,7 +9,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
-from payload_app.control.protocols import CaptureController
+from payload_app.control.protocols import CaptureController, DistanceTrigger
 
 CAMERA_MODE_IMAGE = 0
 CAMERA_MODE_VIDEO = 1
@@ -34,6 +34,8 @@ class CaptureState:
         self._interval_until: int | None = None
         """Image count at which the running interval capture ends (-1: until stopped; None: idle)."""
         self.video_started_s: float | None = None
+        self.trigger_distance_m = 0.0
+        """Spacing of distance triggering in force (m, 0: off)."""
 
     @property
     def image_count(self) -> int:
@@ -63,6 +65,17 @@ class CaptureState:
     def interval_active(self) -> bool:
         until = self._interval_until
         return until is not None and (until < 0 or self.image_count < until)
+
+    @property
+    def distance_capable(self) -> bool:
+        return isinstance(self._capture, DistanceTrigger)
+
+    def set_distance(self, distance_m: float, trigger_now: bool) -> None:
+        """DO_SET_CAM_TRIGG_DIST: a frame set every ``distance_m`` flown (0: stop distance triggering)."""
+        if not isinstance(self._capture, DistanceTrigger):
+            raise ValueError("this trigger cannot fire by distance")
+        self._capture.set_distance(distance_m or None, trigger_now=trigger_now)
+        self.trigger_distance_m = distance_m
 
     def start_video(self, interval_s: float) -> None:
         """Continuous capture (the payload's "video" is continuous detection at ``interval_s``)."""

@@ -26,6 +26,7 @@ class Cmd(IntEnum):
     """Command ids handled here (MAV_CMD)."""
 
     DO_DIGICAM_CONTROL = 203
+    DO_SET_CAM_TRIGG_DIST = 206
     SET_MESSAGE_INTERVAL = 511
     REQUEST_MESSAGE = 512
     REQUEST_CAMERA_INFORMATION = 521

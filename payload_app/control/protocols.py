@@ -51,6 +51,15 @@ class CaptureController(Protocol):
 
 
 @runtime_checkable
+class DistanceTrigger(Protocol):
+    """A trigger that can also fire by distance flown (MAV_CMD_DO_SET_CAM_TRIGG_DIST)."""
+
+    def set_distance(self, distance_m: float | None, *, trigger_now: bool = False) -> None:
+        """Every ``distance_m`` metres of horizontal travel (None/0: stop); ``trigger_now``: one frame set now."""
+        ...
+
+
+@runtime_checkable
 class DetectorControl(Protocol):
     """The detector runtime as control sees it."""
 

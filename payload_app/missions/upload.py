@@ -188,3 +188,21 @@ class MissionClient:
             result = await self.command(command, *params)
             if result not in (MAV_RESULT_ACCEPTED, MAV_RESULT_IN_PROGRESS):
                 raise MissionTransferError(f"autopilot refused to {what} (MAV_RESULT {result})", result)
+
+
+async def fly_plan(client: MissionClient, plan: Any, *, heartbeat_timeout_s: float = 30.0,
+                   say: Callable[[str], None] = print) -> float:
+    """What a pilot does with a plan: wait for the autopilot, upload ``plan``
+    (:class:`~payload_app.missions.plan_file.Plan`, home item added for ArduPilot), arm, start.
+    Returns the upload's seconds; raises :class:`MissionTransferError`."""
+    deadline = time.monotonic() + heartbeat_timeout_s
+    while client.autopilot is None:
+        if time.monotonic() > deadline:
+            raise MissionTransferError(f"no heartbeat from autopilot {client.target} within {heartbeat_timeout_s:g} s")
+        await asyncio.sleep(0.1)
+    items = plan.for_autopilot(client.autopilot)
+    upload_s = await client.upload(items)
+    say(f"ground tool: mission of {len(items)} items uploaded in {upload_s:.2f} s")
+    await client.start()
+    say("ground tool: armed and started the mission (MAV_CMD_MISSION_START)")
+    return upload_s

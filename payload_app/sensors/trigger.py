@@ -9,6 +9,9 @@ Modes (``TriggerSettings.mode``):
   trigger; positions come from the caller (:meth:`TriggerScheduler.update_position`).
 * ``command``: nothing by itself.
 
+:meth:`TriggerScheduler.set_distance` (MAV_CMD_DO_SET_CAM_TRIGG_DIST) switches any mode to
+distance triggering at run time (and back with ``None``/0).
+
 In every mode :meth:`~TriggerScheduler.start_capture` starts a commanded capture (``count``
 frame sets, one every ``interval_s``; ``count = 0`` runs until :meth:`stop_capture`), which
 replaces the mode's own schedule while it runs. Distance and command triggers never come
@@ -92,13 +95,32 @@ class TriggerScheduler:
         self._ref_position: tuple[float, float, float] | None = None
         self._last_position: tuple[float, float, float] | None = None
         self._last_fire_ns: int | None = None
+        self._distance_m: float | None = settings.distance_m if settings.mode == "distance" else None
         self._seq = 0
         self.stats = TriggerStats()
         self._wake: asyncio.Event | None = None
 
     @property
     def mode(self) -> str:
-        return self._s.mode
+        """The mode in force: ``distance`` while :meth:`set_distance` holds a spacing, else the configured one."""
+        return "distance" if self._distance_m is not None else self._s.mode
+
+    @property
+    def distance_m(self) -> float | None:
+        """Spacing of distance triggering (m) when in force, else None."""
+        return self._distance_m
+
+    def set_distance(self, distance_m: float | None, *, trigger_now: bool = False) -> None:
+        """Trigger every ``distance_m`` metres of horizontal travel (None or 0: back to the configured
+        mode); ``trigger_now`` also takes one frame set at once (DO_SET_CAM_TRIGG_DIST param3)."""
+        if distance_m is not None and not (math.isfinite(distance_m) and distance_m >= 0):
+            raise ValueError(f"trigger distance must be >= 0 m, got {distance_m}")
+        configured = self._s.distance_m if self._s.mode == "distance" else None
+        self._distance_m = distance_m if distance_m else configured
+        self._ref_position = self._last_position
+        self._distance_due = trigger_now and self._distance_m is not None
+        self._next_time_ns = None
+        self._notify()
 
     @property
     def capturing(self) -> bool:
@@ -112,13 +134,13 @@ class TriggerScheduler:
             raise ValueError(f"position ({lat_deg}, {lon_deg}, {alt_amsl_m}) is not a valid WGS84 lat/lon/alt")
         pos = (lat_deg, lon_deg, alt_amsl_m)
         self._last_position = pos
-        if self._s.mode != "distance":
+        if self._distance_m is None:
             return
         if self._ref_position is None:
             self._ref_position, self._distance_due = pos, True  # first position: take a frame set
         else:
             n, e, _ = pymap3d.geodetic2ned(*pos, *self._ref_position)
-            if math.hypot(n, e) >= self._s.distance_m:
+            if math.hypot(n, e) >= self._distance_m:
                 self._distance_due = True
         self._notify()
 
@@ -178,10 +200,10 @@ class TriggerScheduler:
         if self._capture is not None:
             if gap_ok and self._capture_due(now_ns):
                 reason = "command"
-        elif self._s.mode == "time":
+        elif self.mode == "time":
             if self._time_due(now_ns):
                 reason = "time"
-        elif self._s.mode == "distance" and self._distance_due and gap_ok:
+        elif self.mode == "distance" and self._distance_due and gap_ok:
             self._distance_due = False
             self._ref_position = self._last_position
             reason = "distance"
@@ -197,7 +219,7 @@ class TriggerScheduler:
 
     def next_due_ns(self, now_ns: int) -> int | None:
         """Earliest instant a trigger may fire (None: waiting for a position or command)."""
-        if self._capture is None and self._s.mode == "time":
+        if self._capture is None and self.mode == "time":
             return self._next_time_ns if self._next_time_ns is not None else now_ns
         if self._capture is not None:
             due = self._capture.next_ns

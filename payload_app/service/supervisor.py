@@ -84,6 +84,7 @@ class PayloadService:
         )
         self.locator = Geolocator(cfg.geo)
         self.link.subscribe("TERRAIN_REPORT", self._on_terrain_report, from_autopilot=True)
+        self.link.subscribe("GLOBAL_POSITION_INT", self._on_position, from_autopilot=True)
         self.tracker = Tracker(cfg.tracker)
         state_dir = Path(cfg.service.state_dir)
         self.store = SessionStore.create(cfg.report, state_dir, manifest=self._manifest())
@@ -116,6 +117,13 @@ class PayloadService:
             runtime.settings = runtime.settings.model_copy(update={"score_threshold": float(value)})
         elif name == PARAM_CONFIRM_HITS:
             self.tracker.settings = self.tracker.settings.model_copy(update={"confirm_hits": int(value)})
+
+    def _on_position(self, msg: Any) -> None:
+        """Positions drive distance triggering (trigger mode ``distance``, DO_SET_CAM_TRIGG_DIST)."""
+        try:
+            self.frames.trigger.update_position(msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1000.0)
+        except ValueError as exc:
+            log.debug("position not used for the trigger: %s", exc)
 
     def _on_terrain_report(self, msg: Any) -> None:
         """The autopilot's terrain database heights refine the ground under each detection."""

@@ -2,9 +2,9 @@
 
 Owns the stored mission (:class:`~sitl.autopilot.mission_protocol.MissionProtocol`) and the
 true flight (:class:`~sitl.autopilot.flight_path.FlightPath`). A scenario without
-``mission_file`` flies its scripted ``[mission]`` until a mission is started; one with
-``mission_file`` holds where it starts (armed when airborne) until a ground station uploads and
-starts a mission.
+``hold_until_mission`` (``sitl run`` flying the scenario's ``mission_file``) holds where it starts
+(armed when airborne) until a ground station uploads and starts a mission; otherwise the scripted
+``[mission]`` flies until a mission is started.
 
 * Arming: MAV_CMD_COMPONENT_ARM_DISARM (disarm only on the ground unless forced with 21196).
 * Start: MAV_CMD_MISSION_START, or the AUTO mode (MAV_CMD_DO_SET_MODE / SET_MODE, custom modes of
@@ -80,7 +80,7 @@ class MissionRunner:
     """See the module doc. ``mav`` is the stub's encoder; ``sim_time_of(mono_ns)`` its sim clock."""
 
     def __init__(self, scenario: Scenario, seed: int, mav: mavlink.MAVLink, *, now_mono_ns: Callable[[], int],
-                 sim_time_of: Callable[[int], float]) -> None:
+                 sim_time_of: Callable[[int], float], hold_until_mission: bool = False) -> None:
         self.scenario = scenario
         self._seed = seed
         self._mav = mav
@@ -95,7 +95,7 @@ class MissionRunner:
                                         on_changed=self._on_mission_changed, on_set_current=self._set_current,
                                         retry_s=ap.mission_retry_s, timeout_s=ap.mission_timeout_s,
                                         max_items=ap.mission_max_items)
-        self.scripted = scenario.mission_file is None
+        self.scripted = not hold_until_mission
         if self.scripted:
             self.path = FlightPath(Trajectory(scenario, seed))
         else:

@@ -74,7 +74,9 @@ class AutopilotStub:
     """Simulated autopilot on ``url`` (pymavlink style, default ``udpout:host:port``).
 
     ``seed`` drives the wobble of the true trajectory, the measurement noise and the link
-    impairments; ``truth_path`` optionally writes the truth as JSON lines. Use as a context
+    impairments; ``truth_path`` optionally writes the truth as JSON lines. The scripted
+    ``[mission]`` flies until a ground station starts an uploaded mission; with
+    ``hold_until_mission`` the vehicle waits where it starts instead (:mod:`~sitl.autopilot.mission_runner`). Use as a context
     manager or call :meth:`start` / :meth:`stop`.
     """
 
@@ -87,6 +89,7 @@ class AutopilotStub:
         port: int = 14550,
         seed: int = 0,
         truth_path: str | Path | None = None,
+        hold_until_mission: bool = False,
     ) -> None:
         self.scenario = scenario
         self.url = UdpUrl.parse(url) if url is not None else UdpUrl.parse(f"udpout:{host}:{port}")
@@ -95,7 +98,8 @@ class AutopilotStub:
         self._delay = DelayLine(link_rng, faults.latency_ms, faults.jitter_ms, faults.loss_fraction)
         self._mav = mavlink.MAVLink(self._delay, srcSystem=ap.system_id, srcComponent=ap.component_id)
         self.missions = MissionRunner(scenario, seed, self._mav, now_mono_ns=time.monotonic_ns,
-                                      sim_time_of=lambda ns: self._require_clock().sim_time_from_mono_ns(ns))
+                                      sim_time_of=lambda ns: self._require_clock().sim_time_from_mono_ns(ns),
+                                      hold_until_mission=hold_until_mission)
         self.trajectory = self.missions.path
         """The true flight (scripted, or the mission flown; see :mod:`sitl.autopilot.flight_path`)."""
         self._params = ParamTable(ap.params)

@@ -29,7 +29,7 @@ def plan_scenario(name: str = "demo.toml", **autopilot: Any) -> Scenario:
     sc = load_scenario(SCENARIOS / name)
     ap = sc.autopilot.model_copy(update={"mission_retry_s": 0.2, "mission_timeout_s": 1.0, **autopilot})
     faults = sc.faults.model_copy(update={"latency_ms": 0.0, "jitter_ms": 0.0})
-    return sc.model_copy(update={"mission_file": Path("test.plan"), "autopilot": ap, "faults": faults})
+    return sc.model_copy(update={"autopilot": ap, "faults": faults})
 
 
 def waypoint(sc: Scenario, seq: int, north_m: float, east_m: float, alt_m: float, **kw: Any) -> MissionItem:
@@ -46,7 +46,7 @@ def short_mission(sc: Scenario) -> list[MissionItem]:
 @pytest.fixture
 def rig(free_udp_port: Any) -> Iterator[tuple[AutopilotStub, GroundPeer]]:
     sc = plan_scenario()
-    with UdpHub("127.0.0.1", free_udp_port()) as hub, AutopilotStub(sc, port=hub.port, seed=1) as stub:
+    with UdpHub("127.0.0.1", free_udp_port()) as hub, AutopilotStub(sc, port=hub.port, seed=1, hold_until_mission=True) as stub:
         gcs = GroundPeer(hub.port)
         assert gcs.wait_for("HEARTBEAT", 3.0) is not None
         try:
@@ -196,7 +196,7 @@ def test_fly_short_mission_reports_progress_and_clear(rig: tuple[AutopilotStub, 
 @pytest.mark.slow
 def test_px4_flies_from_item_0_on_auto_mission_mode(free_udp_port: Any) -> None:
     sc = plan_scenario("px4_plane.toml")
-    with UdpHub("127.0.0.1", free_udp_port()) as hub, AutopilotStub(sc, port=hub.port, seed=1) as stub:
+    with UdpHub("127.0.0.1", free_udp_port()) as hub, AutopilotStub(sc, port=hub.port, seed=1, hold_until_mission=True) as stub:
         gcs = GroundPeer(hub.port)
         try:
             alt = sc.mission.start_alt_agl_m or 30.0
