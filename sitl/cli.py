@@ -146,8 +146,8 @@ def add_run_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[typ
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="payload profile (default config/sitl.toml)")
     p.add_argument("--duration", type=_positive, default=75.0, help="seconds of flight (default 75)")
     p.add_argument("--mission", type=Path, default=None,
-                   help="QGroundControl .plan the ground tool uploads and starts (default: the scenario's mission_file; "
-                        "none: its scripted survey)")
+                   help="QGroundControl .plan the ground tool uploads and starts "
+                        "(default: the scenario's mission_file; none: its scripted survey)")
     p.add_argument("--out", type=Path, required=True, help="output directory (truth, reports, record, metrics)")
     p.add_argument("--port", type=int, default=14550, help="hub UDP port on 127.0.0.1 (default 14550)")
     p.add_argument("--seed", type=int, default=0, help="world, noise and fault seed")

@@ -40,8 +40,9 @@ from payload_app.geo.frames import GeoOrigin
 from payload_app.geo.geolocate import build_camera
 from payload_app.mavlink.dialect import load_dialect
 from payload_app.missions.plan_file import Plan, read_plan
-from payload_app.missions.upload import MissionClient, fly_plan
+from payload_app.missions.upload import attach, fly_plan
 from payload_app.report.gcs import GroundTool
+from payload_app.report.mission_log import detection_intervals, detection_switches
 from payload_app.sensors.camera import Camera
 from payload_app.service.supervisor import PayloadService, build_pipeline
 from payload_app.track.evaluate import evaluate_run_dir
@@ -170,9 +171,7 @@ def payload_ids(scenario: Scenario, cfg: PayloadConfig) -> Scenario:
 
 async def _pilot_flies(gcs: GroundTool, plan: Plan) -> None:
     """The pilot's ground tool uploads the plan and starts it; progress joins the ground tool's table."""
-    client = MissionClient(gcs.send, load_dialect("payload_app"))
-    gcs.listeners.append(client.on_message)
-    gcs.status_lines.append(client.progress.line)
+    client = attach(gcs, load_dialect("payload_app"))
     await fly_plan(client, plan, say=lambda text: print(text, flush=True))
 
 
@@ -243,6 +242,7 @@ async def fly(
             async with GroundTool(f"udpout:127.0.0.1:{opts.hub_port}") as gcs, service:
                 print(f"payload ready after {time.monotonic() - t0:.1f} s; flying {opts.duration_s:.0f} s", flush=True)
                 parts = MissionParts(opts, hub, stub, scene, cameras, service, gcs, time.monotonic())
+                t_run_unix_s = time.time()
                 pilot = switch_detection_on(gcs, service) if plan is None else _pilot_flies(gcs, plan)
                 helpers = [asyncio.create_task(_progress(service, gcs, opts.progress_every_s, t0)),
                            asyncio.create_task(pilot)]
@@ -270,6 +270,8 @@ async def fly(
     session_db = service.store.db_path
     write_detections_geojson(session_db, opts.out_dir / "detections.geojson")
     metrics = summarize(opts, gcs, stats.latencies_ms or [], source.sets, source.dropped_sets, session_db)
+    metrics["detection"] = detection_summary(session_db, t_run_unix_s)
+    metrics["mission"] = mission_summary(stub)
     (opts.out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return MissionResult(metrics, parts, session_db, tuple(errors))
 
@@ -318,6 +320,28 @@ def summarize(opts: MissionOptions, gcs: GroundTool, latencies_ms: list[float], 
     }
 
 
+def detection_summary(session_db: Path, t0_unix_s: float) -> list[dict[str, Any]]:
+    """Detection-on intervals (seconds since the payload ran) and who switched (flight record)."""
+    return [{"on_s": round(i.on_unix_s - t0_unix_s, 2), "on_by": i.on_by,
+             "off_s": None if i.off_unix_s is None else round(i.off_unix_s - t0_unix_s, 2), "off_by": i.off_by}
+            for i in detection_intervals(detection_switches(session_db))]
+
+
+def mission_summary(stub: AutopilotStub) -> dict[str, Any]:
+    """The flown mission as the autopilot saw it: items reached, payload commands and their ACK delays."""
+    runner = stub.missions
+    acks = [a.ack_ms for a in runner.actions if a.ack_ms is not None]
+    return {
+        "items": len(runner.items),
+        "items_reached": [seq for _, seq in runner.reached],
+        "uploads": [{"items": u.count, "result": u.result.name, "s": round(u.duration_s, 3)}
+                    for u in runner.protocol.uploads],
+        "payload_commands": [{"seq": a.seq, "command": a.command, "component": a.component_id, "result": a.result,
+                              "ack_ms": None if a.ack_ms is None else round(a.ack_ms, 1)} for a in runner.actions],
+        "item_to_ack_ms_p95": float(np.percentile(acks, 95)) if acks else None,
+    }
+
+
 def print_summary(metrics: dict[str, Any], out_dir: Path) -> None:
     t = metrics["tracking"]
     lat = metrics["trigger_to_report_latency_ms"]
@@ -335,5 +359,24 @@ SITL mission summary ({metrics['duration_s']:.0f} s, {Path(metrics['scenario']).
 HOTA {num(mot.get('HOTA'), '.3f')}
   trigger-to-report        median {num(lat['median'], '.0f')} ms, p95 {num(lat['p95'], '.0f')} ms
   frame sets               {metrics['frame_sets']} ({metrics['frames_dropped']} dropped)
+  detection on             {_detection_text(metrics.get('detection', []))}
+  mission                  {_mission_text(metrics.get('mission'))}
   outputs                  {out_dir}/ (truth.geojson, reports.geojson, map.png, metrics.json, state/)
 """)
+
+
+def _detection_text(intervals: list[dict[str, Any]]) -> str:
+    if not intervals:
+        return "never"
+    parts = [f"{i['on_s']:.1f}-{'end' if i['off_s'] is None else format(i['off_s'], '.1f')} s (on by {i['on_by']}"
+             + (f", off by {i['off_by']})" if i["off_by"] else ")") for i in intervals]
+    return "; ".join(parts)
+
+
+def _mission_text(mission: dict[str, Any] | None) -> str:
+    if not mission or not mission["items"]:
+        return "scripted survey (no plan)"
+    p95 = mission["item_to_ack_ms_p95"]
+    return (f"{mission['items']} items, {len(mission['items_reached'])} reached, "
+            f"{len(mission['payload_commands'])} payload commands (item to ACK p95 "
+            f"{'n/a' if p95 is None else format(p95, '.0f')} ms)")

@@ -58,6 +58,10 @@ log = logging.getLogger(__name__)
 
 RETRY_WINDOW_S = 3.0
 
+CommandLog = Callable[[CommandRequest, int, CommandReply, str], None]
+"""Told of every executed command: request, handling component, reply, source ("mission" or
+"ground station", :meth:`ControlServer.command_source`)."""
+
 
 @dataclass
 class ControlCounters:
@@ -90,6 +94,7 @@ class ControlServer:
         images_captured: Callable[[], int] = lambda: 0, require_signed: bool = False,
         video_interval_s: float = 0.2, tick_hz: float = 10.0,
         clock: Callable[[], float] = time.monotonic,
+        command_log: CommandLog | None = None,
     ) -> None:
         ours = {settings.supervisor_component_id, *(c.component_id for c in settings.cameras)}
         link_components = getattr(link, "components", None)
@@ -102,6 +107,7 @@ class ControlServer:
         self._link = link
         self._d = dialect
         self._rates = rates
+        self._command_log = command_log
         self._require_signed = require_signed
         self._tick_s = 1.0 / tick_hz
         self._t0_s = clock()
@@ -229,6 +235,17 @@ class ControlServer:
         self._ack(req, reply, component)
         for out in reply.messages:
             self._link.send(out, component_id=component)
+        if self._command_log is not None:
+            try:
+                self._command_log(req, component, reply, self.command_source(req))
+            except Exception:
+                log.exception("command log failed")
+
+    def command_source(self, req: CommandRequest) -> str:
+        """"mission" when our autopilot sent it (a mission item it reached), else "ground station"."""
+        autopilot = getattr(self._link, "autopilot_component", 1)
+        from_autopilot = (req.source_system, req.source_component) == (self._link.system_id, autopilot)
+        return "mission" if from_autopilot else "ground station"
 
     def _execute(self, req: CommandRequest, component: int) -> CommandReply:
         try:

@@ -206,3 +206,12 @@ async def fly_plan(client: MissionClient, plan: Any, *, heartbeat_timeout_s: flo
     await client.start()
     say("ground tool: armed and started the mission (MAV_CMD_MISSION_START)")
     return upload_s
+
+
+def attach(tool: Any, dialect: ModuleType) -> MissionClient:
+    """A client on a ground tool (``send``, ``listeners``, ``status_lines`` as
+    :class:`~payload_app.report.gcs.GroundTool` has them): fed its messages, progress in its table."""
+    client = MissionClient(tool.send, dialect)
+    tool.listeners.append(client.on_message)
+    tool.status_lines.append(client.progress.line)
+    return client

@@ -7,6 +7,7 @@ import asyncio
 import logging
 import sys
 from pathlib import Path
+from typing import Any
 
 log = logging.getLogger(__name__)
 
@@ -27,13 +28,24 @@ def _export(args: argparse.Namespace) -> int:
     return 0
 
 
-async def _run_gcs(args: argparse.Namespace) -> int:
+async def _run_gcs(args: argparse.Namespace, plan: Any = None) -> int:
     from payload_app.report.gcs import GroundTool
 
     async with GroundTool(args.listen) as gcs:
+        pilot = None
+        if plan is not None:  # upload and start the plan as a pilot would; progress joins the table
+            from payload_app.mavlink.dialect import load_dialect
+            from payload_app.missions.upload import attach, fly_plan
+
+            pilot = asyncio.create_task(fly_plan(attach(gcs, load_dialect("payload_app")), plan))
         try:
             await gcs.run(args.duration, refresh_s=args.refresh)
+            if pilot is not None and pilot.done() and pilot.exception() is not None:
+                print(f"gcs: mission not started: {pilot.exception()}", file=sys.stderr)
+                return 1
         finally:
+            if pilot is not None:
+                pilot.cancel()
             if args.geojson:
                 gcs.write_geojson(args.geojson)
                 print(f"wrote {len(gcs.reports)} reports to {args.geojson}")
@@ -47,8 +59,17 @@ def _gcs(args: argparse.Namespace) -> int:
     if args.duration is not None and args.duration <= 0:
         print(f"gcs: --duration {args.duration}: must be > 0 seconds", file=sys.stderr)
         return 2
+    plan = None
+    if args.upload_mission is not None:
+        from payload_app.missions.plan_file import PlanError, read_plan
+
+        try:
+            plan = read_plan(args.upload_mission)
+        except PlanError as exc:
+            print(f"gcs: {exc}", file=sys.stderr)
+            return 2
     try:
-        return asyncio.run(_run_gcs(args))
+        return asyncio.run(_run_gcs(args, plan))
     except ValueError as exc:  # bad URL
         print(f"gcs: {exc}", file=sys.stderr)
         return 2
@@ -71,4 +92,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--map", type=Path, default=None, help="write a PNG map of the tracks")
     g.add_argument("--duration", type=float, default=None, help="stop after S seconds (default: until Ctrl-C)")
     g.add_argument("--refresh", type=float, default=1.0, help="table refresh period, seconds")
+    g.add_argument("--upload-mission", type=Path, default=None, metavar="FILE.plan",
+                   help="upload this QGroundControl plan to the autopilot, arm and start it; show its progress")
     g.set_defaults(handler=_gcs)

@@ -1,6 +1,6 @@
 """Flight-record SQLite schema and the conversion of domain values to table rows.
 
-Four tables, one row per item, all times kept in the time base they came in:
+Five tables, one row per item, all times kept in the time base they came in:
 
 * ``frame_sets``: the interpolated vehicle pose of every assembled frame set (``t_boot_ms`` is
   autopilot boot time in ms, ``t_mono_ns`` local ``time.monotonic_ns()``; quaternion ``q_ned_frd``
@@ -9,6 +9,10 @@ Four tables, one row per item, all times kept in the time base they came in:
   geolocation when known (WGS84 degrees, AMSL m, horizontal accuracy m).
 * ``tracks``: track snapshots (local NED metres, covariance m^2, WGS84 position).
 * ``reports``: every report message sent (name, id, bytes on the wire, track id when it has one).
+* ``mission_events``: every mission item the autopilot reports reached (``kind`` "item_reached",
+  ``seq``) and every command the payload received (``kind`` "command": MAV_CMD, params as JSON,
+  the sender's system/component id, ``source`` "mission" when the autopilot sent it for a mission
+  item, else "ground station", the component that handled it and the MAV_RESULT).
 """
 
 from __future__ import annotations
@@ -37,10 +41,14 @@ DDL: tuple[str, ...] = (
     """CREATE TABLE IF NOT EXISTS reports (
         t_mono_ns INTEGER NOT NULL, t_unix_s REAL NOT NULL, msg_name TEXT NOT NULL, msg_id INTEGER NOT NULL,
         n_bytes INTEGER NOT NULL, track_id INTEGER)""",
+    """CREATE TABLE IF NOT EXISTS mission_events (
+        t_mono_ns INTEGER NOT NULL, t_unix_s REAL NOT NULL, kind TEXT NOT NULL, seq INTEGER, command INTEGER,
+        params TEXT, source_system INTEGER, source_component INTEGER, source TEXT, component INTEGER,
+        result INTEGER)""",
     "CREATE INDEX IF NOT EXISTS tracks_by_id ON tracks (track_id, t_boot_ms)",
 )
 
-COLUMNS: dict[str, int] = {"frame_sets": 17, "detections": 13, "tracks": 18, "reports": 6}
+COLUMNS: dict[str, int] = {"frame_sets": 17, "detections": 13, "tracks": 18, "reports": 6, "mission_events": 11}
 """Number of columns of each table (the row tuples below match them)."""
 
 
@@ -91,3 +99,10 @@ def track_row(track: Track) -> tuple[Any, ...]:
 def report_row(t_mono_ns: int, t_unix_s: float, msg_name: str, msg_id: int, n_bytes: int,
                track_id: int | None) -> tuple[Any, ...]:
     return (int(t_mono_ns), float(t_unix_s), str(msg_name), int(msg_id), int(n_bytes), _i(track_id))
+
+
+def mission_event_row(t_mono_ns: int, t_unix_s: float, kind: str, seq: int | None, command: int | None,
+                      params_json: str | None, source_system: int | None, source_component: int | None,
+                      source: str | None, component: int | None, result: int | None) -> tuple[Any, ...]:
+    return (int(t_mono_ns), float(t_unix_s), str(kind), _i(seq), _i(command), params_json, _i(source_system),
+            _i(source_component), source, _i(component), _i(result))

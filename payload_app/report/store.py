@@ -15,13 +15,15 @@ blocking the caller.
 
 from __future__ import annotations
 
+import json
 import logging
+import math
 import os
 import queue
 import sqlite3
 import threading
 import time
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -150,6 +152,18 @@ class SessionStore:
         """Queue one sent report (MAVLink message name, id, bytes on the wire)."""
         self._put("reports", schema.report_row, time.monotonic_ns(), time.time(), msg_name, msg_id, n_bytes,
                   track_id)
+
+    def record_item_reached(self, seq: int) -> None:
+        """Queue a MISSION_ITEM_REACHED of the autopilot."""
+        self._put("mission_events", schema.mission_event_row, time.monotonic_ns(), time.time(), "item_reached", seq,
+                  None, None, None, None, None, None, None)
+
+    def record_command(self, command: int, params: Sequence[float], source_system: int, source_component: int,
+                       source: str, component: int, result: int) -> None:
+        """Queue a command the payload received (who sent it, which component handled it, its MAV_RESULT)."""
+        params_json = json.dumps([p if math.isfinite(p) else None for p in params])
+        self._put("mission_events", schema.mission_event_row, time.monotonic_ns(), time.time(), "command", None,
+                  command, params_json, source_system, source_component, source, component, result)
 
     def _put(self, table: str, make_row: Callable[..., tuple[Any, ...]], *args: Any) -> None:
         """Build the row here (caller's thread) and queue it; a value that cannot be stored is

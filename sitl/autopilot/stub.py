@@ -76,8 +76,8 @@ class AutopilotStub:
     ``seed`` drives the wobble of the true trajectory, the measurement noise and the link
     impairments; ``truth_path`` optionally writes the truth as JSON lines. The scripted
     ``[mission]`` flies until a ground station starts an uploaded mission; with
-    ``hold_until_mission`` the vehicle waits where it starts instead (:mod:`~sitl.autopilot.mission_runner`). Use as a context
-    manager or call :meth:`start` / :meth:`stop`.
+    ``hold_until_mission`` the vehicle waits where it starts instead
+    (:mod:`~sitl.autopilot.mission_runner`). Use as a context manager or call :meth:`start` / :meth:`stop`.
     """
 
     def __init__(

@@ -27,8 +27,15 @@ def test_rows_of_every_table_are_committed_and_readable(tmp_path: Path) -> None:
     store.record_detections([Detection((1.0, 2.0, 30.0, 40.0), 0.9)], frame_seq=1, t_boot_ms=10_100.0)
     store.record_tracks([make_track(7), make_track(8, state="coasting")])
     store.record_report("PAYLOAD_TRACK_REPORT", 53100, 73, 7)
+    store.record_item_reached(4)
+    store.record_command(31010, (1.0, 0, 0, 0, 0, 0, float("nan")), 1, 1, "mission", 191, 0)
     assert store.flush()
-    assert store.stats().committed == {"frame_sets": 2, "detections": 1, "tracks": 2, "reports": 1}
+    assert store.stats().committed == {"frame_sets": 2, "detections": 1, "tracks": 2, "reports": 1,
+                                       "mission_events": 2}
+    events = read_rows(store.session_dir, "mission_events")
+    assert [(e["kind"], e["seq"], e["command"], e["source"]) for e in events] == [
+        ("item_reached", 4, None, None), ("command", None, 31010, "mission")]
+    assert json.loads(events[1]["params"]) == [1.0, 0, 0, 0, 0, 0, None]
     tracks = read_rows(store.session_dir, "tracks")
     assert [r["track_id"] for r in tracks] == [7, 8] and tracks[1]["state"] == "coasting"
     poses = read_rows(store.session_dir, "frame_sets")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import pymap3d
 import pytest
 
@@ -30,7 +32,7 @@ def test_set_distance_triggers_by_distance_flown_then_back_to_time() -> None:
         if t is not None:
             fired.append((d, t.reason))
     assert {r for _, r in fired} == {"distance"}, "no time triggers while distance triggering"
-    gaps = [b - a for (a, _), (b, _) in zip(fired, fired[1:], strict=False)]
+    gaps = [b - a for (a, _), (b, _) in itertools.pairwise(fired)]
     assert fired[0][0] == 0.0, "param3 = 1: one frame set at once"
     assert 1000 / 16 <= len(fired) <= 1000 / 15 + 1
     assert all(15.0 <= g <= 16.0 for g in gaps), gaps[:10]
@@ -38,7 +40,7 @@ def test_set_distance_triggers_by_distance_flown_then_back_to_time() -> None:
     trig.set_distance(0.0)  # DO_SET_CAM_TRIGG_DIST 0: back to the configured time mode
     assert trig.mode == "time"
     reasons = []
-    for k in range(1, 41):  # 4 s standing still
+    for _ in range(40):  # 4 s standing still
         now[0] += 100_000_000
         t = trig.poll(now[0])
         if t is not None:

@@ -46,7 +46,8 @@ def short_mission(sc: Scenario) -> list[MissionItem]:
 @pytest.fixture
 def rig(free_udp_port: Any) -> Iterator[tuple[AutopilotStub, GroundPeer]]:
     sc = plan_scenario()
-    with UdpHub("127.0.0.1", free_udp_port()) as hub, AutopilotStub(sc, port=hub.port, seed=1, hold_until_mission=True) as stub:
+    with UdpHub("127.0.0.1", free_udp_port()) as hub, \
+            AutopilotStub(sc, port=hub.port, seed=1, hold_until_mission=True) as stub:
         gcs = GroundPeer(hub.port)
         assert gcs.wait_for("HEARTBEAT", 3.0) is not None
         try:
@@ -196,7 +197,8 @@ def test_fly_short_mission_reports_progress_and_clear(rig: tuple[AutopilotStub, 
 @pytest.mark.slow
 def test_px4_flies_from_item_0_on_auto_mission_mode(free_udp_port: Any) -> None:
     sc = plan_scenario("px4_plane.toml")
-    with UdpHub("127.0.0.1", free_udp_port()) as hub, AutopilotStub(sc, port=hub.port, seed=1, hold_until_mission=True) as stub:
+    with UdpHub("127.0.0.1", free_udp_port()) as hub, \
+            AutopilotStub(sc, port=hub.port, seed=1, hold_until_mission=True) as stub:
         gcs = GroundPeer(hub.port)
         try:
             alt = sc.mission.start_alt_agl_m or 30.0
