@@ -1,0 +1,108 @@
+"""A planned mission switches detection: the whole SITL with the payload connected, real UDP, real model.
+
+The ground tool uploads a short plan and starts it like a pilot; the autopilot stub sends the
+plan's MAV_CMD_USER_1 and DO_SET_CAM_TRIGG_DIST items to the payload when it reaches them.
+Detection must go ACTIVE within 2 s of the first survey waypoint and OFF within 2 s of the last,
+track reports must come only from frames taken while it is on, frame sets must be spaced by
+distance flown while DO_SET_CAM_TRIGG_DIST is in force, and the flight record must tell mission
+commands from ground-station ones.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pymap3d
+import pytest
+
+from payload_app.missions.items import MavCmd, MavFrame, MissionItem
+from payload_app.missions.plan_file import plan_of_items, write_plan
+from payload_app.report.store import read_rows
+from sitl.faults import short_mission_options
+from sitl.mission import MissionParts, fly
+from sitl.scenario import load_scenario
+
+REPO = Path(__file__).resolve().parents[2]
+SWITCH_MAX_S = 2.0
+TRIGGER_DISTANCE_M = 12.0
+
+
+def _plan(tmp_path: Path) -> tuple[Path, int, int]:
+    """Take-off, a 3-waypoint survey leg with detection and distance triggering, hold; (path, first, last seq)."""
+    o = load_scenario(REPO / "config" / "scenarios" / "demo.toml").origin
+
+    def wp(n: float, e: float) -> MissionItem:
+        lat, lon, _ = pymap3d.ned2geodetic(n, e, 0.0, o.lat_deg, o.lon_deg, o.alt_amsl_m)
+        return MissionItem(0, MavCmd.NAV_WAYPOINT, frame=MavFrame.GLOBAL_RELATIVE_ALT, x=round(float(lat) * 1e7),
+                           y=round(float(lon) * 1e7), z=100.0)
+
+    def do(command: int, p1: float, p3: float = 0.0) -> MissionItem:
+        return MissionItem(0, command, frame=MavFrame.MISSION, param1=p1, param3=p3)
+
+    items = [MissionItem(0, MavCmd.NAV_TAKEOFF, frame=MavFrame.GLOBAL_RELATIVE_ALT, z=90.0), wp(30.0, 40.0),
+             do(MavCmd.USER_1, 1), do(MavCmd.DO_SET_CAM_TRIGG_DIST, TRIGGER_DISTANCE_M, 1), wp(90.0, 50.0),
+             wp(150.0, 60.0), do(MavCmd.USER_1, 0), do(MavCmd.DO_SET_CAM_TRIGG_DIST, 0.0), wp(160.0, 60.0)]
+    path = tmp_path / "short.plan"
+    write_plan(path, plan_of_items([it.renumbered(i) for i, it in enumerate(items)],
+                                   home=(o.lat_deg, o.lon_deg, o.alt_amsl_m)))
+    return path, 2, 6  # ArduPilot numbering: home is item 0
+
+
+@pytest.mark.slow
+def test_plan_switches_detection_on_and_off_at_its_waypoints(tmp_path: Path, free_udp_port: Any) -> None:
+    plan, first_seq, last_seq = _plan(tmp_path)
+    opts = short_mission_options(tmp_path / "out", free_udp_port(), 45.0)
+    opts = type(opts)(**{**opts.__dict__, "mission_path": plan})
+    active: list[tuple[float, bool]] = []
+
+    async def watch(parts: MissionParts) -> None:
+        state = False
+        while True:
+            now = parts.service.detector.detection_active()
+            if now != state:
+                active.append((time.time(), now))
+                state = now
+            await asyncio.sleep(0.02)
+
+    t0 = time.monotonic()
+    result = asyncio.run(fly(opts, script=watch))
+    print(f"wall {time.monotonic() - t0:.0f} s; mission {result.metrics['mission']}; "
+          f"detection {result.metrics['detection']}")
+    assert not result.errors, result.errors
+    mission = result.metrics["mission"]
+    assert {first_seq, last_seq} <= set(mission["items_reached"]), mission
+
+    session = result.session_db.parent
+    events = read_rows(session, "mission_events")
+    reached = {e["seq"]: e["t_unix_s"] for e in events if e["kind"] == "item_reached"}
+    on_at = next(t for t, on in active if on)
+    off_at = next(t for t, on in active if not on and t > on_at)
+    assert 0 <= on_at - reached[first_seq] < SWITCH_MAX_S, (on_at - reached[first_seq], active)
+    assert 0 <= off_at - reached[last_seq] < SWITCH_MAX_S, (off_at - reached[last_seq], active)
+
+    commands = [e for e in events if e["kind"] == "command"]
+    user_1 = [e for e in commands if e["command"] == MavCmd.USER_1]
+    assert [json.loads(e["params"])[0] for e in user_1] == [1, 0]
+    assert {(e["source"], e["source_system"], e["source_component"]) for e in user_1} == {("mission", 1, 1)}
+    assert any(e["command"] == MavCmd.DO_SET_CAM_TRIGG_DIST and e["result"] == 0 for e in commands)
+    assert result.metrics["detection"][0]["on_by"] == "mission"
+    assert all(c["ack_ms"] is not None and c["result"] == 0 for c in mission["payload_commands"])
+
+    tracks = [r for r in result.parts.gcs.reports if r.msg_type == "PAYLOAD_TRACK_REPORT"]
+    assert tracks, "no track report while detection was on"
+    for r in tracks:  # the frame behind each report was taken while detection was on
+        assert on_at - 0.5 <= r.t_unix_s <= off_at + 0.5, (r.t_unix_s - on_at, off_at - on_at)
+
+    # while DO_SET_CAM_TRIGG_DIST is in force frame sets are taken every TRIGGER_DISTANCE_M flown
+    frames = [f for f in read_rows(session, "frame_sets")
+              if f["lat_deg"] is not None and on_at + 1.0 <= f["t_unix_s"] <= off_at - 1.0]
+    assert len(frames) >= 3
+    ned = np.array([pymap3d.geodetic2ned(f["lat_deg"], f["lon_deg"], 0.0, frames[0]["lat_deg"],
+                                         frames[0]["lon_deg"], 0.0)[:2] for f in frames])
+    gaps_m = np.linalg.norm(np.diff(ned, axis=0), axis=1)
+    assert np.median(gaps_m) >= TRIGGER_DISTANCE_M - 1.0, gaps_m
