@@ -1,4 +1,4 @@
-"""Wiring of mission control and reports on one link, for the composition root.
+"""Wiring of mission control and reports on one link (composition: the service builds it).
 
 :func:`build_mission_control` builds the parameter table (persisted in the state directory), the
 report sink (with the optional ADS-B mirror) and the control server, and connects them: the
@@ -20,9 +20,10 @@ from typing import Protocol, runtime_checkable
 
 from payload_app.control.commands import CommandReply, CommandRequest
 from payload_app.control.parameters import ParameterTable, payload_parameters
-from payload_app.control.protocols import CaptureController, DetectorControl, MessageLink
+from payload_app.control.protocols import CaptureController, DetectorControl
 from payload_app.control.server import CommandLog, ControlServer
 from payload_app.control.settings import ControlSettings
+from payload_app.mavlink.protocols import MessageLink
 from payload_app.report.adsb_mirror import AdsbMirror
 from payload_app.report.settings import ReportSettings
 from payload_app.report.sink import ReportRecorder, ReportSink
