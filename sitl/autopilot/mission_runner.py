@@ -284,9 +284,10 @@ class MissionRunner:
                 self._send_current()
             elif self._next_event < len(events):
                 wake.append(now_ns + round((events[self._next_event].t_s - t_s) * 1e9))
-        if now_ns >= self._next_current_ns and not self.scripted:
-            self._send_current()
-        wake.append(self._next_current_ns)
+        if not self.scripted:  # a scripted flight has no mission to report
+            if now_ns >= self._next_current_ns:
+                self._send_current()
+            wake.append(self._next_current_ns)
         for key, pending in list(self._pending.items()):
             if now_ns - pending.last_sent_ns >= COMMAND_RETRY_S * 1e9:
                 if pending.confirmation >= COMMAND_RETRIES:
