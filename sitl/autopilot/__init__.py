@@ -10,4 +10,9 @@
   :mod:`~sitl.autopilot.messages` (encoders, measurement noise), :mod:`~sitl.autopilot.delay_line`
   (latency, jitter, loss), :mod:`~sitl.autopilot.transport` (UDP URLs) and
   :mod:`~sitl.autopilot.truth_log`.
+* Missions: :mod:`~sitl.autopilot.mission_protocol` (upload/download state machine),
+  :mod:`~sitl.autopilot.mission_runner` (arming, modes, start, progress, payload commands),
+  :mod:`~sitl.autopilot.plan_flight` (mission items -> the same timeline the scripted survey uses)
+  and :mod:`~sitl.autopilot.flight_path` (``stub.trajectory``: the flown trajectory, replaced when a
+  mission starts).
 """

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pymap3d
@@ -95,3 +96,21 @@ def test_unparsable_plan_exits_2_naming_line_and_reason(tmp_path: Path, capsys: 
     assert f"{bad}: line 3 column 25: Expecting property name" in err
     assert main(["sitl", "run", "--mission", str(bad), "--out", str(tmp_path / "out"), "--duration", "1"]) == 2
     assert "line 3 column 25" in capsys.readouterr().err
+
+
+def test_gcs_uploads_and_starts_a_plan_and_shows_progress(free_udp_port: Any, capsys: pytest.CaptureFixture[str]) \
+        -> None:
+    from sitl.autopilot.stub import AutopilotStub
+    from sitl.hub import UdpHub
+
+    scenario = load_scenario(DEMO_SCENARIO)
+    with UdpHub("127.0.0.1", free_udp_port()) as hub, \
+            AutopilotStub(scenario, port=hub.port, seed=4, hold_until_mission=True) as stub:
+        code = main(["gcs", "--listen", f"udpout:127.0.0.1:{hub.port}", "--upload-mission", str(DEMO_PLAN),
+                     "--duration", "8", "--refresh", "0.5"])
+        assert code == 0
+        assert list(stub.missions.items) == read_plan(DEMO_PLAN).for_autopilot(3)
+        assert stub.missions.flying_mission and stub.missions.mode == "auto"
+    out = capsys.readouterr().out
+    assert "mission of 23 items uploaded" in out
+    assert "mission: item 1 of 23 (active)" in out or "mission: item 2 of 23 (active)" in out
