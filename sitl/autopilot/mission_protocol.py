@@ -64,7 +64,7 @@ class MissionProtocol:
 
     def __init__(
         self, mav: mavlink.MAVLink, system_id: int, component_id: int, *, now_s: Callable[[], float],
-        on_changed: Callable[[tuple[MissionItem, ...]], None], on_set_current: Callable[[int], None],
+        on_changed: Callable[[tuple[MissionItem, ...]], None], on_set_current: Callable[[int], object],
         retry_s: float = 1.0, timeout_s: float = 5.0, max_items: int = 700,
     ) -> None:
         self._mav = mav
