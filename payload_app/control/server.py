@@ -41,12 +41,12 @@ from payload_app.control.commands import (
     finite,
     whole,
 )
-from payload_app.control.detection_control import DetectionSupervisor
+from payload_app.control.detection_command import DetectionCommand
 from payload_app.control.param_protocol import ParameterProtocol
 from payload_app.control.parameters import ParameterError, ParameterTable
 from payload_app.control.protocols import (
     CaptureController,
-    DetectorControl,
+    DetectionSwitchProtocol,
     MessageRates,
     TrackSelection,
 )
@@ -89,19 +89,19 @@ class ControlServer:
 
     def __init__(
         self, settings: ControlSettings, link: MessageLink, dialect: ModuleType, *,
-        capture: CaptureController, detector: DetectorControl, params: ParameterTable, storage_dir: Path,
+        capture: CaptureController, detector: DetectionSwitchProtocol, params: ParameterTable, storage_dir: Path,
         rates: MessageRates | None = None, tracking: TrackSelection | None = None,
         images_captured: Callable[[], int] = lambda: 0, require_signed: bool = False,
         video_interval_s: float = 0.2, tick_hz: float = 10.0,
         clock: Callable[[], float] = time.monotonic,
         command_log: CommandLog | None = None,
     ) -> None:
-        ours = {settings.supervisor_component_id, *(c.component_id for c in settings.cameras)}
+        ours = {link.supervisor_component_id, *(c.component_id for c in settings.cameras)}
         link_components = getattr(link, "components", None)
         if link_components is not None and not ours <= set(link_components):
             raise ValueError(
                 f"control components {sorted(ours)} are not all link components {sorted(link_components)}; "
-                "make link.camera_component_ids / supervisor_component_id match control.cameras"
+                "make link.camera_component_ids match control.cameras"
             )
         self.settings = settings
         self._link = link
@@ -113,14 +113,14 @@ class ControlServer:
         self._t0_s = clock()
         self._clock = clock
         self.counters = ControlCounters()
-        self.supervisor_id = settings.supervisor_component_id
+        self.supervisor_id = link.supervisor_component_id
         self.outbox = StatusTextOutbox(
             link, dialect, component_id=self.supervisor_id, min_interval_s=settings.statustext_min_interval_s,
             max_queued=settings.statustext_queue_size, clock=clock,
         )
         self.params = params
         self.param_protocol = ParameterProtocol(params, dialect, self._send_from_supervisor)
-        self.detection = DetectionSupervisor(detector, params, self.outbox, clock=clock)
+        self.detection = DetectionCommand(detector, params, self.outbox, clock=clock)
         self.capture = CaptureState(capture, images_captured=images_captured, clock=clock)
         self.cameras: dict[int, CameraComponent] = {
             ident.component_id: CameraComponent(

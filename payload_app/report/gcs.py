@@ -168,8 +168,9 @@ class GroundTool:
 
         plot_tracks([r for r in self.reports if r.msg_type == "PAYLOAD_TRACK_REPORT"], Path(path))
 
-    async def run(self, duration_s: float | None, *, refresh_s: float = 1.0, out: TextIO = sys.stdout) -> None:
+    async def run(self, duration_s: float | None, *, refresh_s: float = 1.0, out: TextIO | None = None) -> None:
         """Receive for ``duration_s`` (None: until cancelled), redrawing the table every ``refresh_s``."""
+        out = sys.stdout if out is None else out  # looked up now: sys.stdout may have been replaced
         deadline = None if duration_s is None else time.monotonic() + duration_s
         clear = "\x1b[H\x1b[2J" if out.isatty() else ""
         while deadline is None or time.monotonic() < deadline:

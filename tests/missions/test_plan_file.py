@@ -108,7 +108,7 @@ def test_gcs_uploads_and_starts_a_plan_and_shows_progress(free_udp_port: Any, ca
             AutopilotStub(scenario, port=hub.port, seed=4, hold_until_mission=True) as stub:
         code = main(["gcs", "--listen", f"udpout:127.0.0.1:{hub.port}", "--upload-mission", str(DEMO_PLAN),
                      "--duration", "8", "--refresh", "0.5"])
-        assert code == 0
+        assert code == 0, capsys.readouterr().err
         assert list(stub.missions.items) == read_plan(DEMO_PLAN).for_autopilot(3)
         assert stub.missions.flying_mission and stub.missions.mode == "auto"
     out = capsys.readouterr().out

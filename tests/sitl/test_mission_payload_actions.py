@@ -16,7 +16,6 @@ import numpy as np
 from payload_app.control.parameters import ParameterTable, payload_parameters
 from payload_app.control.server import ControlServer
 from payload_app.control.settings import ControlSettings
-from payload_app.control.timed_capture import TimedCapture
 from payload_app.mavlink.link import MavlinkLink
 from payload_app.mavlink.settings import LinkSettings
 from payload_app.missions.items import MavCmd, MavFrame, MissionItem
@@ -26,6 +25,7 @@ from payload_app.report.settings import ReportSettings
 from sitl.autopilot.stub import AutopilotStub
 from sitl.hub import UdpHub
 from tests.control.harness import D, WarmingDetector
+from tests.control.timed_capture import TimedCapture
 from tests.sitl.test_mission_protocol import plan_scenario, waypoint
 
 ITEM_TO_ACK_P95_MS = 200.0
