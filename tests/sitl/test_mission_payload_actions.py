@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 
 from payload_app.control.parameters import ParameterTable, payload_parameters
 from payload_app.control.server import ControlServer
@@ -31,6 +32,19 @@ from tests.sitl.test_mission_protocol import plan_scenario, waypoint
 ITEM_TO_ACK_P95_MS = 200.0
 
 
+class RecordingDetector(WarmingDetector):
+    """Warm at once; remembers every switch."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.switches: list[bool] = []
+
+    def set_detection_enabled(self, enabled: bool) -> None:
+        super().set_detection_enabled(enabled)
+        if not self.switches or self.switches[-1] != enabled:
+            self.switches.append(enabled)
+
+
 def _mission(stub: AutopilotStub, shots: int) -> list[MissionItem]:
     sc = stub.scenario
     items = [waypoint(sc, 0, 0, 0, 0), MissionItem(1, MavCmd.NAV_TAKEOFF, z=86.0)]
@@ -40,15 +54,21 @@ def _mission(stub: AutopilotStub, shots: int) -> list[MissionItem]:
             items.append(MissionItem(0, MavCmd.USER_1, frame=MavFrame.MISSION, param1=1))
         items.append(MissionItem(0, MavCmd.DO_DIGICAM_CONTROL, frame=MavFrame.MISSION, x=1))  # param5 1: shoot
     items.append(MissionItem(0, MavCmd.USER_1, frame=MavFrame.MISSION, param1=0))
+    items.append(waypoint(sc, 0, 6.0 * (shots + 1), 6.0, 86.0))
+    items += [MissionItem(0, MavCmd.IMAGE_START_CAPTURE, frame=MavFrame.MISSION, param2=0.0, param3=1.0),  # one image
+              MissionItem(0, MavCmd.VIDEO_START_CAPTURE, frame=MavFrame.MISSION)]  # continuous = detection on
+    items.append(waypoint(sc, 0, 6.0 * (shots + 1), 12.0, 86.0))
+    items += [MissionItem(0, MavCmd.VIDEO_STOP_CAPTURE, frame=MavFrame.MISSION),
+              MissionItem(0, MavCmd.IMAGE_STOP_CAPTURE, frame=MavFrame.MISSION)]
     return [it.renumbered(i) for i, it in enumerate(items)]
 
 
-async def _fly(stub: AutopilotStub, port: int, state_dir: Path, shots: int) -> tuple[list[int], WarmingDetector]:
+async def _fly(stub: AutopilotStub, port: int, state_dir: Path, shots: int) -> tuple[list[int], RecordingDetector]:
     link = MavlinkLink(LinkSettings(url=f"udpout:127.0.0.1:{port}", message_rates_hz={}), dialect=D)
     control = ControlSettings()
     taken: list[int] = []
     capture = TimedCapture(lambda index, t_ns: taken.append(index))
-    detector = WarmingDetector()
+    detector = RecordingDetector()
     params = ParameterTable(payload_parameters(control, ReportSettings()), state_dir / control.parameters_file)
     async with link:
         server = ControlServer(control, link, D, capture=capture, detector=detector, params=params,
@@ -68,6 +88,7 @@ async def _fly(stub: AutopilotStub, port: int, state_dir: Path, shots: int) -> t
     return taken, detector
 
 
+@pytest.mark.slow
 def test_mission_items_reach_the_payload_and_are_acked_fast(tmp_path: Path, free_udp_port: Any) -> None:
     sc = plan_scenario()
     shots = 10
@@ -80,9 +101,13 @@ def test_mission_items_reach_the_payload_and_are_acked_fast(tmp_path: Path, free
     digicam = [a for a in actions if a.command == MavCmd.DO_DIGICAM_CONTROL]
     assert len(digicam) == shots and {a.component_id for a in digicam} == {100}
     assert all(a.result == 0 for a in actions)
-    assert len(taken) == shots, "one shot per DO_DIGICAM_CONTROL item"
+    assert len(taken) >= shots + 2, "a shot per DO_DIGICAM_CONTROL, one for IMAGE_START_CAPTURE, then video"
     assert [a.command for a in actions if a.command == MavCmd.USER_1] == [MavCmd.USER_1] * 2
-    assert detector.enabled is False, "switched on after the first waypoint and off after the last"
+    commands = [a.command for a in actions]
+    assert commands[-4:] == [MavCmd.IMAGE_START_CAPTURE, MavCmd.VIDEO_START_CAPTURE, MavCmd.VIDEO_STOP_CAPTURE,
+                             MavCmd.IMAGE_STOP_CAPTURE]
+    assert detector.switches[-2:] == [True, False], "VIDEO_START/STOP_CAPTURE switched detection on and off"
+    assert detector.enabled is False
     ack_ms = np.array([a.ack_ms for a in actions])
     p95 = float(np.percentile(ack_ms, 95))
     print(f"item reached -> payload ACK over {len(ack_ms)} items: median {np.median(ack_ms):.1f} ms, p95 {p95:.1f} ms")
