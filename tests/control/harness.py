@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from payload_app.control.parameters import ParameterTable, payload_parameters
-from payload_app.control.server import ControlServer
+from payload_app.control.server import CommandLog, ControlServer
 from payload_app.control.settings import ControlSettings
 from payload_app.mavlink.dialect import load_dialect
 from payload_app.mavlink.link import MavlinkLink
@@ -160,7 +160,7 @@ class Rig:
 async def control_rig(
     state_dir: Path, *, key_file: Path | None = None, client_key: bytes | None = None,
     detector: WarmingDetector | None = None, control: ControlSettings | None = None, with_sink: bool = False,
-    supervisor_component_id: int = 191,
+    supervisor_component_id: int = 191, command_log: CommandLog | None = None,
 ) -> AsyncIterator[Rig]:
     port = free_udp_port()
     link = MavlinkLink(LinkSettings(url=f"udpin:127.0.0.1:{port}", message_rates_hz={}, signing_key_file=key_file,
@@ -174,7 +174,8 @@ async def control_rig(
         sink = ReportSink(ReportSettings(), link, D) if with_sink else None
         server = ControlServer(control, link, D, capture=capture, detector=detector, params=params,
                                storage_dir=state_dir, require_signed=key_file is not None,
-                               images_captured=lambda: len(shots), rates=sink, tracking=sink)
+                               images_captured=lambda: len(shots), rates=sink, tracking=sink,
+                               command_log=command_log)
         async with server, (sink if sink is not None else contextlib.nullcontext()):
             client = await GcsClient(port, key=client_key).start()
             await asyncio.sleep(0.05)
