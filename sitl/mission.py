@@ -12,7 +12,8 @@ Parts, all real and talking over UDP on 127.0.0.1 through the hub:
   ``MissionOptions.mission_path``; its items switch detection) or, for a scripted scenario,
   switches detection on with MAV_CMD_USER_1.
 
-Outputs in ``out_dir``: ``truth.geojson`` (one Point per visible vehicle per frame time),
+Outputs in ``out_dir``: ``roads.geojson`` (the street centre lines, under ``map.png``),
+``truth.geojson`` (one Point per visible vehicle per frame time),
 ``reports.geojson`` (every report as received), ``detections.geojson`` (single geolocated
 detections), ``state/sessions/*/record.sqlite`` (the flight record), ``map.png`` (truth vs
 reported tracks), ``track_eval.png`` (truth vs reports, error histograms), ``metrics.json`` and
@@ -36,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from payload_app.config import PayloadConfig, load_config
-from payload_app.geo.frames import GeoOrigin
+from payload_app.geo.frames import GeoOrigin, ned_to_geodetic
 from payload_app.geo.geolocate import build_camera
 from payload_app.mavlink.dialect import load_dialect
 from payload_app.missions.plan_file import Plan, read_plan
@@ -259,7 +260,8 @@ async def fly(
                                and not isinstance(e, asyncio.CancelledError)]
                 await asyncio.sleep(0.5)  # the last reports in flight
             gcs.write_geojson(opts.out_dir / "reports.geojson")
-            gcs.write_map(opts.out_dir / "map.png")
+            roads = write_roads_geojson(scene.world, opts.out_dir / "roads.geojson")
+            gcs.write_map(opts.out_dir / "map.png", roads=roads)
             stats = service.pipeline.stats
             source = service.frames.health()
         finally:
@@ -281,6 +283,19 @@ def write_truth_geojson(frames: list[TruthFrame], path: Path) -> None:
         for f in frames for vid, lat, lon, alt in f.vehicles
     ]
     path.write_text(json.dumps({"type": "FeatureCollection", "features": features}) + "\n")
+
+
+def write_roads_geojson(world: World, path: Path) -> Path:
+    """The world's street centre lines as GeoJSON LineStrings (the ground tool's map draws them)."""
+    features = []
+    for edge in world.roads.edges:
+        ne = np.asarray(edge.centre_ne_m, dtype=float)
+        lat, lon, _ = ned_to_geodetic(np.column_stack([ne, np.zeros(len(ne))]), world.origin)
+        features.append({"type": "Feature", "properties": {"width_m": edge.street.width_m},
+                         "geometry": {"type": "LineString",
+                                      "coordinates": [[float(x), float(y)] for x, y in zip(lon, lat, strict=True)]}})
+    path.write_text(json.dumps({"type": "FeatureCollection", "features": features}) + "\n")
+    return path
 
 
 def write_detections_geojson(db_path: Path, path: Path) -> None:
@@ -348,11 +363,20 @@ def print_summary(metrics: dict[str, Any], out_dir: Path) -> None:
         return "n/a" if v is None else format(v, fmt)
 
     single, tracks, mot = t.get("detections", {}), t.get("reports", {}), t.get("tracking", {})
+    coast = t.get("coasting", {})
+
+    def kind(m: dict[str, Any]) -> str:
+        return (f"CEP50 {num(m.get('cep50_m'))} m, R95 {num(m.get('r95_m'))} m, "
+                f"precision@5m {num(m.get('precision_5m'), '.3f')}, h_acc calibration "
+                f"{num(m.get('h_acc_calibration'), '.3f')}, recall {num(m.get('recall_5m'), '.3f')}, "
+                f"purity {num(m.get('purity'), '.3f')} ({m.get('n', 0)} of {m.get('reports_total', 0)} scored)")
+
     print(f"""
 SITL mission summary ({metrics['duration_s']:.0f} s, {Path(metrics['scenario']).name})
   vehicles reported        {metrics['vehicles_reported']} ({metrics['reports_received']} reports received)
   geolocation, detections  CEP50 {num(single.get('cep50_m'))} m, R95 {num(single.get('r95_m'))} m
-  geolocation, reports     CEP50 {num(tracks.get('cep50_m'))} m, R95 {num(tracks.get('r95_m'))} m
+  observed reports         {kind(tracks)}
+  coasting reports         {kind(coast)}; share of track reports {num(t.get('coasting_share'), '.3f')}
   tracking                 MOTA {num(mot.get('MOTA'), '.3f')}, IDF1 {num(mot.get('IDF1'), '.3f')}, \
 HOTA {num(mot.get('HOTA'), '.3f')}
   trigger-to-report        median {num(lat['median'], '.0f')} ms, p95 {num(lat['p95'], '.0f')} ms
