@@ -81,7 +81,8 @@ def pipeline(quick: bool) -> dict[str, Any]:
         cpu0 = time.process_time()
         t0 = time.monotonic()
         opts = MissionOptions(out_dir=Path(tmp), duration_s=duration_s, hub_port=_free_port(),
-                              config_overrides=FASTEST_CPU_DETECTOR, progress_every_s=10.0)
+                              config_overrides=FASTEST_CPU_DETECTOR, progress_every_s=10.0,
+                              use_mission_file=False)
         metrics = asyncio.run(fly(opts)).metrics
         wall_s = time.monotonic() - t0
         cpu_s = time.process_time() - cpu0

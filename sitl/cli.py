@@ -133,7 +133,8 @@ def run_mission(args: argparse.Namespace) -> int:
     from sitl.mission import MissionOptions, fly, print_summary
 
     opts = MissionOptions(out_dir=args.out, duration_s=args.duration, scenario_path=args.scenario,
-                          config_path=args.config, hub_port=args.port, seed=args.seed, mission_path=args.mission)
+                          config_path=args.config, hub_port=args.port, seed=args.seed, mission_path=args.mission,
+                          use_mission_file=not args.scripted)
     try:
         result = asyncio.run(fly(opts))
     except (ConfigError, ValueError) as exc:
@@ -156,6 +157,9 @@ def add_run_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[typ
     p.add_argument("--mission", type=Path, default=None,
                    help="QGroundControl .plan the ground tool uploads and starts "
                         "(default: the scenario's mission_file; none: its scripted survey)")
+    p.add_argument("--scripted", action="store_true",
+                   help="fly the scenario's scripted survey even if it names a mission_file "
+                        "(the ground tool switches detection on at once)")
     p.add_argument("--out", type=Path, required=True, help="output directory (truth, reports, record, metrics)")
     p.add_argument("--port", type=int, default=14550, help="hub UDP port on 127.0.0.1 (default 14550)")
     p.add_argument("--seed", type=int, default=0, help="world, noise and fault seed")

@@ -363,7 +363,8 @@ def short_mission_options(out_dir: Path, hub_port: int, duration_s: float, *, se
 
     At most the best 5 boxes of a frame are kept (above the profile's score floor) and one hit
     confirms a track, so reports flow within seconds; the tests check the plumbing and the
-    degradation, not accuracy. A dead camera is retried at least once a second.
+    degradation, not accuracy. A dead camera is retried at least once a second. The scripted
+    survey flies (detection on from the ground at once), not the scenario's plan.
     ``overrides`` add ``PAYLOAD_SECTION__KEY`` values.
     """
     config = {
@@ -373,4 +374,4 @@ def short_mission_options(out_dir: Path, hub_port: int, duration_s: float, *, se
         **overrides,
     }
     return MissionOptions(out_dir=out_dir, duration_s=duration_s, hub_port=hub_port, seed=seed,
-                          progress_every_s=duration_s, config_overrides=config)
+                          progress_every_s=duration_s, config_overrides=config, use_mission_file=False)

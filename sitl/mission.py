@@ -75,6 +75,9 @@ class MissionOptions:
     """Extra ``PAYLOAD_SECTION__KEY`` overrides (tests, benchmarks)."""
     mission_path: Path | None = None
     """A QGroundControl plan to fly instead of the scenario's ``mission_file`` / scripted survey."""
+    use_mission_file: bool = True
+    """False: ignore the scenario's ``mission_file`` and fly its scripted survey, detection switched on
+    from the ground at once (benchmarks and fault tests, which need detection on from the start)."""
 
 
 @dataclass(frozen=True)
@@ -223,7 +226,7 @@ async def fly(
     opts.out_dir.mkdir(parents=True, exist_ok=True)
     scenario = load_scenario(opts.scenario_path)
     cfg = payload_config(opts)
-    plan_path = opts.mission_path or scenario.mission_file
+    plan_path = opts.mission_path or (scenario.mission_file if opts.use_mission_file else None)
     plan = read_plan(plan_path) if plan_path is not None else None  # PlanError (a ValueError) names line and reason
     scenario = payload_ids(scenario, cfg)
     t0 = time.monotonic()

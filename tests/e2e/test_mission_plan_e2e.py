@@ -11,6 +11,7 @@ commands from ground-station ones.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -57,7 +58,7 @@ def _plan(tmp_path: Path) -> tuple[Path, int, int]:
 def test_plan_switches_detection_on_and_off_at_its_waypoints(tmp_path: Path, free_udp_port: Any) -> None:
     plan, first_seq, last_seq = _plan(tmp_path)
     opts = short_mission_options(tmp_path / "out", free_udp_port(), 45.0)
-    opts = type(opts)(**{**opts.__dict__, "mission_path": plan})
+    opts = dataclasses.replace(opts, mission_path=plan)
     active: list[tuple[float, bool]] = []
 
     async def watch(parts: MissionParts) -> None:
