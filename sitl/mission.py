@@ -8,8 +8,10 @@ Parts, all real and talking over UDP on 127.0.0.1 through the hub:
   the TRUE camera and exposure time (:mod:`sitl.world.live`, :mod:`sitl.world.true_camera`),
   each render's complete truth kept (:mod:`sitl.run_truth`);
 * the payload service exactly as ``payload-app run`` builds it (:func:`build_service`);
-* the ground tool (:class:`payload_app.report.gcs.GroundTool`), which switches detection on with
-  MAV_CMD_USER_1 as a pilot would and records every report it decodes.
+* the ground tool (:class:`payload_app.report.gcs.GroundTool`), which records every report it
+  decodes and, as a pilot would, uploads and starts the scenario's plan (``mission_file``, or
+  ``MissionOptions.mission_path``; its items switch detection) or, for a scripted scenario,
+  switches detection on with MAV_CMD_USER_1.
 
 Outputs in ``out_dir``: ``roads.geojson`` (the street centre lines, under ``map.png``),
 ``truth.geojson`` (every vehicle within the camera footprint + 100 m per
@@ -41,7 +43,10 @@ from payload_app.config import PayloadConfig, load_config
 from payload_app.geo.frames import GeoOrigin, ned_to_geodetic
 from payload_app.geo.geolocate import build_camera
 from payload_app.mavlink.dialect import load_dialect
+from payload_app.missions.plan_file import Plan, read_plan
+from payload_app.missions.upload import attach, fly_plan
 from payload_app.report.gcs import GroundTool
+from payload_app.report.mission_log import detection_intervals, detection_switches
 from payload_app.sensors.camera import Camera
 from payload_app.service.payload_service import PayloadService, build_service
 from payload_app.track.evaluate import evaluate_run_dir
@@ -76,6 +81,12 @@ class MissionOptions:
     payload_terrain: bool = True
     """Point the payload at the world's exported DEM (``geo.terrain_file``); False: it assumes
     flat ground (unless its profile names a terrain source)."""
+    mission_path: Path | None = None
+    """A QGroundControl plan to fly instead of the scenario's ``mission_file`` / scripted survey."""
+    use_mission_file: bool = True
+    """False: ignore the scenario's ``mission_file`` and fly its scripted survey, detection switched on
+    from the ground at once (benchmarks and fault tests, which need detection on from the start)."""
+
 
 
 def unix_of_mono_ns(t_mono_ns: int) -> float:
@@ -138,12 +149,27 @@ async def switch_detection_on(gcs: GroundTool, service: PayloadService, timeout_
     return False
 
 
+def payload_ids(scenario: Scenario, cfg: PayloadConfig) -> Scenario:
+    """The scenario with the payload's component ids of the profile (where mission items go)."""
+    ap = scenario.autopilot.model_copy(update={
+        "payload_component_id": cfg.link.supervisor_component_id,
+        "camera_component_id": cfg.control.cameras[0].component_id})
+    return scenario.model_copy(update={"autopilot": ap})
+
+
+async def _pilot_flies(gcs: GroundTool, plan: Plan) -> None:
+    """The pilot's ground tool uploads the plan and starts it; progress joins the ground tool's table."""
+    client = attach(gcs, load_dialect("payload_app"))
+    await fly_plan(client, plan, say=lambda text: print(text, flush=True))
+
+
 async def _progress(service: PayloadService, gcs: GroundTool, every_s: float, t0: float) -> None:
     while True:
         await asyncio.sleep(every_s)
         tracks = len({r.track_id for r in gcs.reports if r.track_id is not None})
+        extra = "".join(f" | {line()}" for line in gcs.status_lines)
         print(f"[{time.monotonic() - t0:5.0f} s] {service.status_line()} | ground tool: {len(gcs.reports)} reports, "
-              f"{tracks} vehicles", flush=True)
+              f"{tracks} vehicles{extra}", flush=True)
 
 
 @dataclass
@@ -188,11 +214,15 @@ async def fly(
     world = scenario_world(scenario)
     dem = write_dem(world, opts.out_dir / "terrain.tif")
     cfg = payload_config(opts, dem if opts.payload_terrain else None)
+    plan_path = opts.mission_path or (scenario.mission_file if opts.use_mission_file else None)
+    plan = read_plan(plan_path) if plan_path is not None else None  # PlanError (a ValueError) names line and reason
+    scenario = payload_ids(scenario, cfg)
     t0 = time.monotonic()
     errors: list[str] = []
     async with UdpHub(port=opts.hub_port) as hub:
         stub = AutopilotStub(scenario, url=f"udpout:127.0.0.1:{opts.hub_port}", seed=opts.seed,
-                             truth_path=opts.out_dir / "autopilot_truth.jsonl").start()
+                             truth_path=opts.out_dir / "autopilot_truth.jsonl",
+                             hold_until_mission=plan is not None).start()
         try:
             scene = build_scene(scenario, cfg, stub, opts.seed, world)
             cameras: tuple[Camera, ...] = tuple(synthetic_cameras(scene))
@@ -202,8 +232,10 @@ async def fly(
             async with GroundTool(f"udpout:127.0.0.1:{opts.hub_port}") as gcs, service:
                 print(f"payload ready after {time.monotonic() - t0:.1f} s; flying {opts.duration_s:.0f} s", flush=True)
                 parts = MissionParts(opts, hub, stub, scene, cameras, service, gcs, time.monotonic())
+                t_run_unix_s = time.time()
+                pilot = switch_detection_on(gcs, service) if plan is None else _pilot_flies(gcs, plan)
                 helpers = [asyncio.create_task(_progress(service, gcs, opts.progress_every_s, t0)),
-                           asyncio.create_task(switch_detection_on(gcs, service))]
+                           asyncio.create_task(pilot)]
                 if script is not None:
                     helpers.append(asyncio.create_task(script(parts)))
                 try:
@@ -214,8 +246,9 @@ async def fly(
                     for task in helpers:
                         task.cancel()
                     ended = await asyncio.gather(*helpers, return_exceptions=True)
-                    errors += [f"script: {type(e).__name__}: {e}" for e in ended[2:]
-                               if isinstance(e, Exception) and not isinstance(e, asyncio.CancelledError)]
+                    errors += [f"{'pilot' if i == 1 else 'script'}: {type(e).__name__}: {e}"
+                               for i, e in enumerate(ended) if i >= 1 and isinstance(e, Exception)
+                               and not isinstance(e, asyncio.CancelledError)]
                 await asyncio.sleep(0.5)  # the last reports in flight
             gcs.write_geojson(opts.out_dir / "reports.geojson")
             roads = write_roads_geojson(scene.world, opts.out_dir / "roads.geojson")
@@ -231,6 +264,8 @@ async def fly(
     session_db = service.store.db_path
     write_detections_geojson(session_db, opts.out_dir / "detections.geojson")
     metrics = summarize(opts, gcs, stats.latencies_ms or [], source.sets, source.dropped_sets, session_db)
+    metrics["detection"] = detection_summary(session_db, t_run_unix_s)
+    metrics["mission"] = mission_summary(stub)
     (opts.out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return MissionResult(metrics, parts, session_db, tuple(errors))
 
@@ -283,6 +318,28 @@ def summarize(opts: MissionOptions, gcs: GroundTool, latencies_ms: list[float], 
     }
 
 
+def detection_summary(session_db: Path, t0_unix_s: float) -> list[dict[str, Any]]:
+    """Detection-on intervals (seconds since the payload ran) and who switched (flight record)."""
+    return [{"on_s": round(i.on_unix_s - t0_unix_s, 2), "on_by": i.on_by,
+             "off_s": None if i.off_unix_s is None else round(i.off_unix_s - t0_unix_s, 2), "off_by": i.off_by}
+            for i in detection_intervals(detection_switches(session_db))]
+
+
+def mission_summary(stub: AutopilotStub) -> dict[str, Any]:
+    """The flown mission as the autopilot saw it: items reached, payload commands and their ACK delays."""
+    runner = stub.missions
+    acks = [a.ack_ms for a in runner.actions if a.ack_ms is not None]
+    return {
+        "items": len(runner.items),
+        "items_reached": [seq for _, seq in runner.reached],
+        "uploads": [{"items": u.count, "result": u.result.name, "s": round(u.duration_s, 3)}
+                    for u in runner.protocol.uploads],
+        "payload_commands": [{"seq": a.seq, "command": a.command, "component": a.component_id, "result": a.result,
+                              "ack_ms": None if a.ack_ms is None else round(a.ack_ms, 1)} for a in runner.actions],
+        "item_to_ack_ms_p95": float(np.percentile(acks, 95)) if acks else None,
+    }
+
+
 def print_summary(metrics: dict[str, Any], out_dir: Path) -> None:
     t = metrics["tracking"]
     lat = metrics["trigger_to_report_latency_ms"]
@@ -309,5 +366,24 @@ SITL mission summary ({metrics['duration_s']:.0f} s, {Path(metrics['scenario']).
 HOTA {num(mot.get('HOTA'), '.3f')}
   trigger-to-report        median {num(lat['median'], '.0f')} ms, p95 {num(lat['p95'], '.0f')} ms
   frame sets               {metrics['frame_sets']} ({metrics['frames_dropped']} dropped)
+  detection on             {_detection_text(metrics.get('detection', []))}
+  mission                  {_mission_text(metrics.get('mission'))}
   outputs                  {out_dir}/ (truth.geojson, reports.geojson, map.png, metrics.json, state/)
 """)
+
+
+def _detection_text(intervals: list[dict[str, Any]]) -> str:
+    if not intervals:
+        return "never"
+    parts = [f"{i['on_s']:.1f}-{'end' if i['off_s'] is None else format(i['off_s'], '.1f')} s (on by {i['on_by']}"
+             + (f", off by {i['off_by']})" if i["off_by"] else ")") for i in intervals]
+    return "; ".join(parts)
+
+
+def _mission_text(mission: dict[str, Any] | None) -> str:
+    if not mission or not mission["items"]:
+        return "scripted survey (no plan)"
+    p95 = mission["item_to_ack_ms_p95"]
+    return (f"{mission['items']} items, {len(mission['items_reached'])} reached, "
+            f"{len(mission['payload_commands'])} payload commands (item to ACK p95 "
+            f"{'n/a' if p95 is None else format(p95, '.0f')} ms)")
