@@ -79,7 +79,22 @@ def cross_section_problems(cfg: PayloadConfig) -> list[str]:
             check_mirror_endpoint(rep.adsb_mirror_url, link.url)
         except ValueError as exc:
             problems.append(f"report.adsb_mirror_url = {rep.adsb_mirror_url!r}: {exc}")
+    problems += supervisor_camera_clashes(cfg)
     return problems
+
+
+def supervisor_camera_clashes(cfg: PayloadConfig) -> list[str]:
+    """The supervisor's component id (``link``) must be no section's camera component id."""
+    cameras = {
+        "link.camera_component_ids": set(cfg.link.camera_component_ids),
+        "control.cameras": {c.component_id for c in cfg.control.cameras},
+        "report.camera_component_id": {cfg.report.camera_component_id},
+    }
+    supervisor = cfg.link.supervisor_component_id
+    where = [name for name, ids in cameras.items() if supervisor in ids]
+    if not where:
+        return []
+    return [f"link.supervisor_component_id = {supervisor}: also a camera component id ({', '.join(where)})"]
 
 
 class ConfigError(SettingsError):

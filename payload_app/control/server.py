@@ -9,7 +9,9 @@ to every received command, in order:
    PARAM_SET is refused the same way (the current value is echoed);
 3. a retransmission (``confirmation`` > 0, same sender, command and params within
    ``RETRY_WINDOW_S`` of the original) gets the original's ACK again and is not executed twice
-   (a lost ACK must not fire the trigger twice);
+   (a lost ACK must not fire the trigger twice). The cache of recent commands is time-ordered and
+   holds at most ``RETRY_CACHE_SIZE`` entries: expired and surplus entries leave from the old end,
+   so a flood of commands from spoofed senders costs O(1) per command, never a stall;
 4. the handler's reply -> COMMAND_ACK (always first), then the messages it produced.
 
 Commands to component 0 (broadcast) are handled once: camera commands by the first camera,
@@ -22,6 +24,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -57,6 +60,15 @@ from payload_app.mavlink.protocols import MessageLink
 log = logging.getLogger(__name__)
 
 RETRY_WINDOW_S = 3.0
+RETRY_CACHE_SIZE = 1024
+"""Most recent commands remembered for retransmission detection (oldest forgotten first)."""
+
+CommandKey = tuple[int, int, int, int]
+"""(source system, source component, our component, command)."""
+
+CommandLog = Callable[[CommandRequest, int, CommandReply, str], None]
+"""Told of every executed command: request, handling component, reply, source ("mission" or
+"ground station", :meth:`ControlServer.command_source`)."""
 
 
 @dataclass
@@ -70,6 +82,7 @@ class ControlCounters:
     unsupported: int = 0
     handler_failures: int = 0
     retransmissions: int = 0
+    tick_failures: int = 0
 
 
 class ControlServer:
@@ -90,6 +103,7 @@ class ControlServer:
         images_captured: Callable[[], int] = lambda: 0, require_signed: bool = False,
         video_interval_s: float = 0.2, tick_hz: float = 10.0,
         clock: Callable[[], float] = time.monotonic,
+        command_log: CommandLog | None = None,
     ) -> None:
         ours = {link.supervisor_component_id, *(c.component_id for c in settings.cameras)}
         link_components = getattr(link, "components", None)
@@ -102,6 +116,7 @@ class ControlServer:
         self._link = link
         self._d = dialect
         self._rates = rates
+        self._command_log = command_log
         self._require_signed = require_signed
         self._tick_s = 1.0 / tick_hz
         self._t0_s = clock()
@@ -126,7 +141,8 @@ class ControlServer:
         self._primary_camera = settings.cameras[0].component_id
         self._unsubscribe: list[Callable[[], None]] = []
         self._task: asyncio.Task[None] | None = None
-        self._recent: dict[tuple[int, int, int, int], tuple[CommandRequest, float, CommandReply]] = {}
+        self._recent: OrderedDict[CommandKey, tuple[CommandRequest, float, CommandReply]] = OrderedDict()
+        """Recent commands, oldest first (insertion order = time order: the clock is monotonic)."""
 
     # ---- lifecycle --------------------------------------------------------------------------
     async def __aenter__(self) -> ControlServer:
@@ -178,13 +194,26 @@ class ControlServer:
             await asyncio.sleep(self._tick_s)
 
     def tick(self) -> None:
-        """Advance the detection state machine, send owed final ACKs and the next STATUSTEXT."""
+        """Advance the detection state machine, send owed final ACKs and the next STATUSTEXT.
+
+        Each part is guarded on its own (one failing never starves the other, and never ends the
+        tick task): the first failure is logged with its traceback, then one in 600 (once a
+        minute at 10 Hz); all are counted in ``counters.tick_failures``.
+        """
         try:
             for final in self.detection.tick():
                 self._ack(final.request, CommandReply(final.result), self.supervisor_id)
         except Exception:
-            log.exception("detection state update failed")
-        self.outbox.pump()
+            self._tick_failed("detection state update failed")
+        try:
+            self.outbox.pump()
+        except Exception:
+            self._tick_failed("STATUSTEXT outbox failed")
+
+    def _tick_failed(self, what: str) -> None:
+        self.counters.tick_failures += 1
+        if self.counters.tick_failures % 600 == 1:
+            log.exception("%s (failure %d of the control tick)", what, self.counters.tick_failures)
 
     # ---- receive ----------------------------------------------------------------------------
     def _addressed_component(self, req: CommandRequest) -> int | None:
@@ -224,11 +253,32 @@ class ControlServer:
             reply = previous[2]
         else:
             reply = self._execute(req, component)
-            self._recent = {k: v for k, v in self._recent.items() if now - v[1] < RETRY_WINDOW_S}
-            self._recent[key] = (req, now, reply)
+            self._remember(key, req, now, reply)
         self._ack(req, reply, component)
         for out in reply.messages:
             self._link.send(out, component_id=component)
+        if self._command_log is not None:
+            try:
+                self._command_log(req, component, reply, self.command_source(req))
+            except Exception:
+                log.exception("command log failed")
+
+    def command_source(self, req: CommandRequest) -> str:
+        """"mission" when our autopilot sent it (a mission item it reached), else "ground station"."""
+        autopilot = getattr(self._link, "autopilot_component", 1)
+        from_autopilot = (req.source_system, req.source_component) == (self._link.system_id, autopilot)
+        return "mission" if from_autopilot else "ground station"
+
+    def _remember(self, key: CommandKey, req: CommandRequest, now: float, reply: CommandReply) -> None:
+        """Cache ``reply`` for retransmissions of ``req``; drop expired and surplus entries (oldest first)."""
+        recent = self._recent
+        recent[key] = (req, now, reply)
+        recent.move_to_end(key)
+        while recent:
+            oldest = next(iter(recent.values()))
+            if len(recent) <= RETRY_CACHE_SIZE and now - oldest[1] < RETRY_WINDOW_S:
+                break
+            recent.popitem(last=False)
 
     def _execute(self, req: CommandRequest, component: int) -> CommandReply:
         try:

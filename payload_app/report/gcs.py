@@ -5,6 +5,11 @@ to join a hub or router), heartbeats as a GCS (system 255, component 190, 1 Hz) 
 it, decodes every report type (:mod:`payload_app.report.received`) and keeps all of them in
 arrival order. Usable in-process (``async with GroundTool(url) as gcs: ...``) and from the CLI
 (``payload-app gcs``). Signed packets are accepted without verification (the tool has no key).
+
+What comes from the air is untrusted: message ids outside the dialect are counted in one
+``UNKNOWN`` bucket (a flood of made-up ids cannot grow the counters), only the latest
+``STATUSTEXT_KEEP`` STATUSTEXT are kept, and their control characters (terminal escape
+sequences, bells, carriage returns) are replaced by ``?`` before they are stored or printed.
 """
 
 from __future__ import annotations
@@ -15,7 +20,8 @@ import json
 import math
 import sys
 import time
-from collections import Counter
+from collections import Counter, deque
+from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType, TracebackType
 from typing import Any, TextIO
@@ -31,12 +37,28 @@ GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = 190
 MAV_TYPE_GCS = 6
 MAV_AUTOPILOT_INVALID = 8
+DEFAULT_MAX_AGE_S = 10.0
+"""Tracks unheard of for this long age out of the table (a coasting track is re-reported at
+``report.report_rate_hz``, so silence means the payload stopped reporting it)."""
+UNKNOWN_BUCKET = "UNKNOWN"
+"""``message_counts`` key of every message whose id the dialect does not know."""
+STATUSTEXT_KEEP = 100
+
+
+def printable(text: str) -> str:
+    """``text`` with every non-printable character (C0/C1 controls, DEL, bidi overrides) as ``?``."""
+    return "".join(c if c.isprintable() else "?" for c in text)
 
 
 class GroundTool:
     """Receives and decodes reports on ``listen_url`` (see the module docstring)."""
 
-    def __init__(self, listen_url: str, *, dialect: ModuleType | None = None, heartbeat_hz: float = 1.0) -> None:
+    def __init__(self, listen_url: str, *, dialect: ModuleType | None = None, heartbeat_hz: float = 1.0,
+                 max_age_s: float | None = DEFAULT_MAX_AGE_S) -> None:
+        if max_age_s is not None and not max_age_s > 0:
+            raise ValueError(f"max_age_s {max_age_s!r}: must be > 0 seconds (or None: never age out)")
+        self.max_age_s = max_age_s
+        """A track without a report for this long leaves the table and the map's current tracks."""
         self.url = parse_url(listen_url)
         self._d = dialect if dialect is not None else load_dialect("payload_app")
         self._transport = make_transport(self.url)
@@ -46,8 +68,13 @@ class GroundTool:
         self._task: asyncio.Task[None] | None = None
         self.reports: list[ReceivedReport] = []
         self.message_counts: Counter[str] = Counter()
-        self.statustexts: list[str] = []
+        self.statustexts: deque[str] = deque(maxlen=STATUSTEXT_KEEP)
+        """The latest STATUSTEXT, made printable (:func:`printable`)."""
         self._event = asyncio.Event()
+        self.listeners: list[Callable[[Any], None]] = []
+        """Called with every decoded message (e.g. :meth:`payload_app.missions.upload.MissionClient.on_message`)."""
+        self.status_lines: list[Callable[[], str]] = []
+        """Extra lines under the table (e.g. mission progress)."""
 
     # ---- lifecycle --------------------------------------------------------------------------
     async def __aenter__(self) -> GroundTool:
@@ -82,9 +109,11 @@ class GroundTool:
         now = time.time()
         for msg in self._parser.feed(data):
             kind = msg.get_type()
-            self.message_counts[kind] += 1
+            self.message_counts[UNKNOWN_BUCKET if kind.startswith("UNKNOWN_") else kind] += 1
             if kind == "STATUSTEXT":
-                self.statustexts.append(msg.text)
+                self.statustexts.append(printable(str(msg.text)))
+            for listener in self.listeners:
+                listener(msg)
             report = decode_report(msg, t_rx_unix_s=now)
             if report is not None:
                 self.reports.append(report)
@@ -105,8 +134,9 @@ class GroundTool:
         return True
 
     # ---- views ------------------------------------------------------------------------------
-    def vehicles(self) -> dict[int, ReceivedReport]:
-        """Latest PAYLOAD_TRACK_REPORT per track id (lost tracks removed)."""
+    def vehicles(self, now_unix_s: float | None = None) -> dict[int, ReceivedReport]:
+        """Latest PAYLOAD_TRACK_REPORT per track id; lost tracks and tracks unheard of for more than
+        ``max_age_s`` (receive time, against ``now_unix_s``, default now) removed."""
         latest: dict[int, ReceivedReport] = {}
         for r in self.reports:
             if r.msg_type == "PAYLOAD_TRACK_REPORT" and r.track_id is not None:
@@ -114,6 +144,9 @@ class GroundTool:
                     latest.pop(r.track_id, None)
                 else:
                     latest[r.track_id] = r
+        if self.max_age_s is not None:
+            now = time.time() if now_unix_s is None else now_unix_s
+            latest = {tid: r for tid, r in latest.items() if now - r.t_rx_unix_s <= self.max_age_s}
         return latest
 
     def table(self, now_unix_s: float | None = None) -> str:
@@ -121,13 +154,14 @@ class GroundTool:
         now = time.time() if now_unix_s is None else now_unix_s
         lines = [f"{'id':>6} {'lat_deg':>11} {'lon_deg':>12} {'alt_m':>7} {'speed_m_s':>9} {'h_acc_m':>7} "
                  f"{'state':>9} {'age_s':>6}"]
-        for tid, r in sorted(self.vehicles().items()):
+        for tid, r in sorted(self.vehicles(now).items()):
             lines.append(f"{tid:>6} {r.lat_deg:>11.6f} {r.lon_deg:>12.6f} {r.alt_amsl_m:>7.1f} {r.speed_m_s:>9.1f} "
                          f"{r.h_acc_m:>7.1f} {r.state:>9} {now - r.t_rx_unix_s:>6.1f}")
         counts = ", ".join(f"{k} {v}" for k, v in sorted(self.message_counts.items()))
         lines.append(f"{len(self.reports)} reports; received: {counts or 'nothing yet'}")
         if self.statustexts:
             lines.append(f"last STATUSTEXT: {self.statustexts[-1]}")
+        lines += [line() for line in self.status_lines]
         return "\n".join(lines)
 
     def geojson(self) -> dict[str, Any]:
@@ -154,14 +188,17 @@ class GroundTool:
     def write_geojson(self, path: Path) -> None:
         Path(path).write_text(json.dumps(self.geojson(), indent=1) + "\n", encoding="utf-8")
 
-    def write_map(self, path: Path) -> None:
-        """A PNG map of the track reports (longitude/latitude, one line per track; matplotlib Agg)."""
+    def write_map(self, path: Path, *, roads: Path | None = None, now_unix_s: float | None = None) -> None:
+        """A PNG map of the track reports in metres (:mod:`payload_app.report.track_map`), over the
+        roads of a GeoJSON file when given; tracks lost or aged out are drawn faded."""
         from payload_app.report.track_map import plot_tracks
 
-        plot_tracks([r for r in self.reports if r.msg_type == "PAYLOAD_TRACK_REPORT"], Path(path))
+        plot_tracks([r for r in self.reports if r.msg_type == "PAYLOAD_TRACK_REPORT"], Path(path),
+                    current=set(self.vehicles(now_unix_s)), roads=roads)
 
-    async def run(self, duration_s: float | None, *, refresh_s: float = 1.0, out: TextIO = sys.stdout) -> None:
+    async def run(self, duration_s: float | None, *, refresh_s: float = 1.0, out: TextIO | None = None) -> None:
         """Receive for ``duration_s`` (None: until cancelled), redrawing the table every ``refresh_s``."""
+        out = sys.stdout if out is None else out  # looked up now: sys.stdout may have been replaced
         deadline = None if duration_s is None else time.monotonic() + duration_s
         clear = "\x1b[H\x1b[2J" if out.isatty() else ""
         while deadline is None or time.monotonic() < deadline:

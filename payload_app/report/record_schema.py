@@ -1,14 +1,21 @@
 """Flight-record SQLite schema and the conversion of domain values to table rows.
 
-Four tables, one row per item, all times kept in the time base they came in:
+Five tables, one row per item, all times kept in the time base they came in:
 
 * ``frame_sets``: the interpolated vehicle pose of every assembled frame set (``t_boot_ms`` is
   autopilot boot time in ms, ``t_mono_ns`` local ``time.monotonic_ns()``; quaternion ``q_ned_frd``
   scalar first; velocity NED m/s; altitudes AMSL / above home in m).
 * ``detections``: detector boxes in common-plane pixels (x_min, y_min, x_max, y_max) with their
   geolocation when known (WGS84 degrees, AMSL m, horizontal accuracy m).
-* ``tracks``: track snapshots (local NED metres, covariance m^2, WGS84 position).
+* ``tracks``: track snapshots (local NED metres, covariance m^2, WGS84 position); ``updated`` is 1
+  when a detection was associated in that frame, and ``box_*_px`` is the box of the track's last
+  associated detection (common-plane pixels): with the frame set's pose at the same ``t_boot_ms``
+  this is what ``payload-app calibrate boresight`` needs (since schema 2).
 * ``reports``: every report message sent (name, id, bytes on the wire, track id when it has one).
+* ``mission_events``: every mission item the autopilot reports reached (``kind`` "item_reached",
+  ``seq``) and every command the payload received (``kind`` "command": MAV_CMD, params as JSON,
+  the sender's system/component id, ``source`` "mission" when the autopilot sent it for a mission
+  item, else "ground station", the component that handled it and the MAV_RESULT).
 """
 
 from __future__ import annotations
@@ -17,7 +24,7 @@ from typing import Any
 
 from payload_app.types import Detection, FrameSet, GeoTarget, Track
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 DDL: tuple[str, ...] = (
     """CREATE TABLE IF NOT EXISTS frame_sets (
@@ -33,14 +40,19 @@ DDL: tuple[str, ...] = (
         t_boot_ms REAL NOT NULL, track_id INTEGER NOT NULL, class_id INTEGER NOT NULL, state TEXT NOT NULL,
         lat_deg REAL NOT NULL, lon_deg REAL NOT NULL, alt_amsl_m REAL NOT NULL, north_m REAL, east_m REAL,
         vel_n_m_s REAL, vel_e_m_s REAL, cov_nn_m2 REAL, cov_ne_m2 REAL, cov_ee_m2 REAL,
-        best_score REAL, last_score REAL, hits INTEGER, modalities INTEGER)""",
+        best_score REAL, last_score REAL, hits INTEGER, modalities INTEGER, updated INTEGER,
+        box_x_min_px REAL, box_y_min_px REAL, box_x_max_px REAL, box_y_max_px REAL)""",
     """CREATE TABLE IF NOT EXISTS reports (
         t_mono_ns INTEGER NOT NULL, t_unix_s REAL NOT NULL, msg_name TEXT NOT NULL, msg_id INTEGER NOT NULL,
         n_bytes INTEGER NOT NULL, track_id INTEGER)""",
+    """CREATE TABLE IF NOT EXISTS mission_events (
+        t_mono_ns INTEGER NOT NULL, t_unix_s REAL NOT NULL, kind TEXT NOT NULL, seq INTEGER, command INTEGER,
+        params TEXT, source_system INTEGER, source_component INTEGER, source TEXT, component INTEGER,
+        result INTEGER)""",
     "CREATE INDEX IF NOT EXISTS tracks_by_id ON tracks (track_id, t_boot_ms)",
 )
 
-COLUMNS: dict[str, int] = {"frame_sets": 17, "detections": 13, "tracks": 18, "reports": 6}
+COLUMNS: dict[str, int] = {"frame_sets": 17, "detections": 13, "tracks": 23, "reports": 6, "mission_events": 11}
 """Number of columns of each table (the row tuples below match them)."""
 
 
@@ -85,9 +97,17 @@ def track_row(track: Track) -> tuple[Any, ...]:
             *map(_f, (track.lat_deg, track.lon_deg, track.alt_amsl_m, track.pos_ned_m[0], track.pos_ned_m[1],
                       track.vel_ned_m_s[0], track.vel_ned_m_s[1], cnn, cne, cee, track.best_score,
                       track.last_score)),
-            _i(track.hits), int(track.modalities))
+            _i(track.hits), int(track.modalities), _i(track.extra.get("updated")),
+            *map(_f, track.last_box_xyxy_px if track.last_box_xyxy_px is not None else (None,) * 4))
 
 
 def report_row(t_mono_ns: int, t_unix_s: float, msg_name: str, msg_id: int, n_bytes: int,
                track_id: int | None) -> tuple[Any, ...]:
     return (int(t_mono_ns), float(t_unix_s), str(msg_name), int(msg_id), int(n_bytes), _i(track_id))
+
+
+def mission_event_row(t_mono_ns: int, t_unix_s: float, kind: str, seq: int | None, command: int | None,
+                      params_json: str | None, source_system: int | None, source_component: int | None,
+                      source: str | None, component: int | None, result: int | None) -> tuple[Any, ...]:
+    return (int(t_mono_ns), float(t_unix_s), str(kind), _i(seq), _i(command), params_json, _i(source_system),
+            _i(source_component), source, _i(component), _i(result))

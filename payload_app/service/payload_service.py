@@ -11,7 +11,13 @@ stage makes progress (:class:`HealthMonitor`).
 
 Signals: SIGTERM/SIGINT stop gracefully (stop triggers, drain the pipeline, flush the store,
 final STATUSTEXT) within ``service.stop_timeout_s``; SIGHUP re-reads the profile, applies what
-is safe to change live and logs what needs a restart.
+is safe to change live and logs what needs a restart (RELOADING=1 ... READY=1 to systemd).
+
+Failures are never swallowed: the pipeline, the housekeeping and every background task the
+stages started (link, time sync, control, reports, frame source) are supervised; one that
+ends with an exception, or an exception the event loop reports (a transport callback), is
+logged with its traceback and stops the service with :class:`ServiceFailure`, so
+``payload-app run`` exits 1 and systemd restarts it instead of leaving a zombie for the watchdog.
 """
 
 from __future__ import annotations
@@ -36,6 +42,8 @@ from payload_app.detect.runtime import DetectorRuntime
 from payload_app.geo.geolocate import Geolocator
 from payload_app.mavlink.dialect import load_dialect
 from payload_app.mavlink.link import MavlinkLink
+from payload_app.mavlink.settings import LinkSettings
+from payload_app.mavlink.signing_clock import TIMESTAMP_FILE_NAME
 from payload_app.mavlink.telemetry import TelemetryHistory, TelemetryUnavailable
 from payload_app.mavlink.timesync import TimeSync
 from payload_app.pipeline import Pipeline
@@ -46,8 +54,8 @@ from payload_app.sensors.source import FrameSource
 from payload_app.service.detection_switch import DetectionSwitch
 from payload_app.service.health import HealthMonitor
 from payload_app.service.mission_control import build_mission_control
-from payload_app.service.reload import apply_reload
-from payload_app.service.sdnotify import SystemdNotifier, watchdog_interval_s
+from payload_app.service.reload import apply_reload, reloaded_config
+from payload_app.service.sdnotify import SystemdNotifier, await_extending_start, watchdog_interval_s
 from payload_app.track.tracker import Tracker
 from payload_app.types import VehicleState
 
@@ -56,6 +64,13 @@ log = logging.getLogger(__name__)
 
 STAGE_MAX_SILENCE_S = {"frames": 10.0, "detector": 60.0, "loop": 5.0}
 """A stage silent for longer than this (while not paused) stops the watchdog."""
+
+EXIT_FAILURE = 1
+"""Exit status of a service that stopped on a failure (systemd's Restart=on-failure restarts it)."""
+
+
+class ServiceFailure(RuntimeError):
+    """A supervised task or the event loop failed; the service stopped (message: what and why)."""
 
 
 class PayloadService:
@@ -73,7 +88,9 @@ class PayloadService:
             self.health.register(name, max_silence_s)
         self.notifier = SystemdNotifier()
 
-        self.link = MavlinkLink(cfg.link, dialect=self.dialect)
+        state_dir = Path(cfg.service.state_dir)
+        self.link = MavlinkLink(cfg.link, dialect=self.dialect,
+                                signing_timestamp_file=state_dir / TIMESTAMP_FILE_NAME)
         self.timesync = TimeSync(cfg.timesync).attach(self.link)
         self.telemetry = TelemetryHistory(cfg.telemetry).attach(self.link)
         self.frames: FrameSource = frames if frames is not None else build_frame_source(
@@ -86,12 +103,13 @@ class PayloadService:
         )
         self.locator = locator if locator is not None else Geolocator(cfg.geo)
         self.link.subscribe("TERRAIN_REPORT", self._on_terrain_report, from_autopilot=True)
+        self.link.subscribe("GLOBAL_POSITION_INT", self._on_position, from_autopilot=True)
         self.tracker = tracker if tracker is not None else Tracker(cfg.tracker)
-        state_dir = Path(cfg.service.state_dir)
         self.store = store if store is not None else SessionStore.create(cfg.report, state_dir,
                                                                          manifest=self._manifest())
         self.mirror_link = (
-            MavlinkLink(cfg.link.model_copy(update={"url": cfg.report.adsb_mirror_url}), dialect=self.dialect)
+            MavlinkLink(self._mirror_link_settings(cfg), dialect=self.dialect,
+                        signing_timestamp_file=state_dir / f"{TIMESTAMP_FILE_NAME}.mirror")
             if cfg.report.adsb_mirror_url else None
         )
         camera = self.locator.camera.intrinsics
@@ -112,6 +130,17 @@ class PayloadService:
         self._stop = asyncio.Event()
         self._stack = contextlib.AsyncExitStack()
         self._t_start_s = time.monotonic()
+        self._stage_tasks: set[asyncio.Task[Any]] = set()
+        """Background tasks the stages started while entering (supervised by :meth:`run`)."""
+        self._failure: str | None = None
+
+    @staticmethod
+    def _mirror_link_settings(cfg: PayloadConfig) -> LinkSettings:
+        """The autopilot link's settings for the ADS-B mirror: its own URL and its own tlog file
+        (two writers appending to one tlog would interleave and rotate each other's file)."""
+        tlog = cfg.link.tlog_file
+        mirror_tlog = tlog.with_name(f"{tlog.stem}.mirror{tlog.suffix}") if tlog is not None else None
+        return cfg.link.model_copy(update={"url": cfg.report.adsb_mirror_url, "tlog_file": mirror_tlog})
 
     def _on_parameter(self, name: str, value: float) -> None:
         """Ground-station parameters that tune running stages (their settings objects are frozen)."""
@@ -120,6 +149,13 @@ class PayloadService:
             runtime.settings = runtime.settings.model_copy(update={"score_threshold": float(value)})
         elif name == PARAM_CONFIRM_HITS:
             self.tracker.settings = self.tracker.settings.model_copy(update={"confirm_hits": int(value)})
+
+    def _on_position(self, msg: Any) -> None:
+        """Positions drive distance triggering (trigger mode ``distance``, DO_SET_CAM_TRIGG_DIST)."""
+        try:
+            self.frames.trigger.update_position(msg.lat / 1e7, msg.lon / 1e7, msg.alt / 1000.0)
+        except ValueError as exc:
+            log.debug("position not used for the trigger: %s", exc)
 
     def _on_terrain_report(self, msg: Any) -> None:
         """The autopilot's terrain database heights refine the ground under each detection."""
@@ -152,6 +188,7 @@ class PayloadService:
     # ---- lifecycle ----------------------------------------------------------------------------
     async def __aenter__(self) -> PayloadService:
         stack = self._stack
+        before = asyncio.all_tasks()
         await stack.__aenter__()
         try:
             await stack.enter_async_context(self.store)
@@ -166,6 +203,7 @@ class PayloadService:
         except BaseException:
             await stack.aclose()
             raise
+        self._stage_tasks = {t for t in asyncio.all_tasks() - before if not t.done()}
         return self
 
     async def __aexit__(self, *exc: object) -> None:
@@ -178,38 +216,81 @@ class PayloadService:
         self.notifier.close()
 
     async def _load_model(self) -> None:
-        """Load and warm up the model off the loop, telling systemd we are still starting."""
+        """Load and warm up the model off the loop, telling systemd we are still starting (capped)."""
         self.notifier.status("loading the detector model")
         task = asyncio.create_task(asyncio.to_thread(self.detector.warm_up))
-        while not task.done():
-            self.notifier.extend_timeout(30)
-            await asyncio.wait({task}, timeout=5)
-        task.result()  # a fatal model error ends start-up with its message
+        # A fatal model error ends start-up with its message.
+        await await_extending_start(task, self.notifier, self.cfg.service.start_extend_max_s)
 
     def request_stop(self) -> None:
         self._stop.set()
 
+    def fail(self, reason: str) -> None:
+        """Stop the service as failed (the first reason is kept): :meth:`run` raises ServiceFailure."""
+        if self._failure is None:
+            self._failure = reason
+        self._stop.set()
+
+    def on_loop_exception(self, loop: asyncio.AbstractEventLoop, context: dict[str, Any]) -> None:
+        """Event-loop exception handler (``serve`` installs it): log with traceback; an exception fails."""
+        loop.default_exception_handler(context)
+        exc = context.get("exception")
+        if exc is not None:
+            self.fail(f"event loop: {context.get('message', 'unhandled exception')}: {type(exc).__name__}: {exc}")
+
     async def run(self, duration_s: float | None = None) -> None:
-        """Run until stopped (signal, :meth:`request_stop`) or ``duration_s`` elapsed."""
+        """Run until stopped (signal, :meth:`request_stop`) or ``duration_s`` elapsed.
+
+        Raises :class:`ServiceFailure` (after the same orderly stop) when the pipeline, the
+        housekeeping or a stage's background task ended with an exception, or :meth:`fail` was called.
+        """
         for name in STAGE_MAX_SILENCE_S:  # start-up (model load) does not count as silence
             self.health.beat(name)
         self.notifier.ready(self.status_line())
         log.info("payload ready: %s", self.status_line())
         pipeline = asyncio.create_task(self.pipeline.run(), name="pipeline")
         house = asyncio.create_task(self._housekeeping(), name="housekeeping")
-        stop = asyncio.create_task(self._stop.wait())
+        stop = asyncio.create_task(self._stop.wait(), name="stop-request")
         try:
-            done, _ = await asyncio.wait({pipeline, stop}, timeout=duration_s,
-                                         return_when=asyncio.FIRST_COMPLETED)
-            if pipeline in done:
-                pipeline.result()  # the pipeline never ends by itself: surface why
+            await self._supervise({pipeline, house}, stop, duration_s)
         finally:
             self.frames.trigger.stop_capture()
-            for task in (pipeline, house, stop):
+            ours: set[asyncio.Task[Any]] = {pipeline, house, stop}
+            for task in ours:
                 task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await asyncio.wait_for(asyncio.gather(pipeline, house, stop, return_exceptions=True),
-                                       self.cfg.service.stop_timeout_s)
+            done, pending = await asyncio.wait(ours, timeout=self.cfg.service.stop_timeout_s)
+            for ended in done:
+                if not ended.cancelled() and ended.exception() is not None and self._failure is None:
+                    self._task_failed(ended)
+            if pending:
+                log.error("still running after service.stop_timeout_s: %s", ", ".join(t.get_name() for t in pending))
+        if self._failure is not None:
+            raise ServiceFailure(self._failure)
+
+    async def _supervise(self, own: set[asyncio.Task[Any]], stop: asyncio.Task[Any], duration_s: float | None) -> None:
+        """Wait for stop or ``duration_s``; any failed task (or one of ``own`` ending at all) fails the service."""
+        loop = asyncio.get_running_loop()
+        deadline = None if duration_s is None else loop.time() + duration_s
+        waiting = {*own, *self._stage_tasks, stop}
+        while True:
+            timeout = None if deadline is None else max(0.0, deadline - loop.time())
+            done, waiting = await asyncio.wait(waiting, timeout=timeout, return_when=asyncio.FIRST_COMPLETED)
+            if not done or stop in done:
+                return
+            for task in done:
+                if not task.cancelled() and task.exception() is not None:
+                    self._task_failed(task)
+                    return
+                if task in own:  # the pipeline and the housekeeping never end by themselves
+                    self.fail(f"task {task.get_name()!r} ended unexpectedly")
+                    return
+                # a stage's one-shot task (e.g. the message-rate requests) finished normally
+
+    def _task_failed(self, task: asyncio.Task[Any]) -> None:
+        exc = task.exception()
+        assert exc is not None
+        log.error("task %r failed; stopping the service", task.get_name(), exc_info=exc)
+        self.fail(f"task {task.get_name()!r} failed: {type(exc).__name__}: {exc}")
 
     async def _housekeeping(self) -> None:
         """Feed the watchdog while every stage progresses; publish STATUS once a second."""
@@ -256,13 +337,19 @@ class PayloadService:
         if self.config_path is None:
             log.warning("SIGHUP: no config file to reload (started with defaults)")
             return
+        self.notifier.reloading()
         try:
-            new = load_config(self.config_path)
-        except ConfigError as exc:
-            log.error("SIGHUP: new config rejected, keeping the running one:\n%s", exc)
-            return
-        applied, restart = apply_reload(self, new)
-        log.info("SIGHUP: applied %s; needs a restart: %s", applied or "nothing", restart or "nothing")
+            try:
+                new = load_config(self.config_path)
+            except ConfigError as exc:
+                log.error("SIGHUP: new config rejected, keeping the running one:\n%s", exc)
+                return
+            applied, restart = apply_reload(self, new)
+            # Later reloads compare with what runs now: the applied keys from ``new``, the rest as before.
+            self.cfg = reloaded_config(self.cfg, new, applied)
+            log.info("SIGHUP: applied %s; needs a restart: %s", applied or "nothing", restart or "nothing")
+        finally:
+            self.notifier.ready(self.status_line())
 
 
 def build_service(cfg: PayloadConfig, *, cameras: Sequence[Camera] | None = None,
@@ -287,6 +374,7 @@ async def serve(cfg: PayloadConfig, *, config_path: Path | None = None, duration
                          "service use source = 'opencv' (cameras) or 'replay' (a recorded session or dataset)")
     service = build_service(cfg, config_path=config_path)
     loop = asyncio.get_running_loop()
+    loop.set_exception_handler(service.on_loop_exception)
     loop.add_signal_handler(signal.SIGTERM, service.request_stop)
     loop.add_signal_handler(signal.SIGINT, service.request_stop)
     loop.add_signal_handler(signal.SIGHUP, service.reload)
@@ -297,10 +385,13 @@ async def serve(cfg: PayloadConfig, *, config_path: Path | None = None, duration
 
 
 def run_service(cfg: PayloadConfig, *, config_path: Path | None = None, duration_s: float | None = None) -> int:
-    """Entry point of ``payload-app run``; fatal start-up errors exit 1 with a clear message."""
+    """Entry point of ``payload-app run``; fatal start-up errors and failures exit 1 with a clear message."""
     logging.getLogger().setLevel(cfg.service.log_level)
     try:
         return asyncio.run(serve(cfg, config_path=config_path, duration_s=duration_s))
+    except ServiceFailure as exc:
+        print(f"payload-app: stopped on a failure: {exc}", file=sys.stderr)
+        return EXIT_FAILURE
     except (OSError, ValueError, RuntimeError) as exc:
         print(f"payload-app: cannot start: {type(exc).__name__}: {exc}", file=sys.stderr)
-        return 1
+        return EXIT_FAILURE

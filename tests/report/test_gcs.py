@@ -17,6 +17,7 @@ from payload_app.mavlink.settings import LinkSettings
 from payload_app.report.adsb_mirror import AdsbMirror
 from payload_app.report.encoders import GroundPoint
 from payload_app.report.gcs import GroundTool
+from payload_app.report.received import ReceivedReport
 from payload_app.report.settings import ReportSettings
 from payload_app.report.sink import ReportSink
 from payload_app.report.store import SessionStore, read_rows
@@ -123,3 +124,98 @@ def test_gcs_cli_refuses_bad_arguments() -> None:
 
     assert main(["gcs", "--listen", "carrier-pigeon:1", "--duration", "1"]) == 2
     assert main(["gcs", "--listen", "udpin:127.0.0.1:14999", "--duration", "0"]) == 2
+    assert main(["gcs", "--listen", "udpin:127.0.0.1:14999", "--max-age", "-1"]) == 2
+    assert main(["gcs", "--listen", "udpin:127.0.0.1:14999", "--roads", "/nonexistent/roads.geojson"]) == 2
+
+
+def _unknown_id_frame(msg_id: int, seq: int) -> bytes:
+    """A MAVLink 2 frame with an id outside the dialect (pymavlink returns it before any CRC check)."""
+    payload = bytes([seq & 0xFF, 1, 2, 3])
+    header = bytes([0xFD, len(payload), 0, 0, seq & 0xFF, 42, 1]) + msg_id.to_bytes(3, "little")
+    return header + payload + b"\x00\x00"
+
+
+def test_ground_tool_counts_unknown_ids_in_one_bucket() -> None:
+    port = free_udp_port()
+    n_frames = 20_000
+
+    async def scenario() -> tuple[dict[str, int], int]:
+        async with GroundTool(f"udpin:127.0.0.1:{port}", dialect=D) as gcs:
+            loop = asyncio.get_running_loop()
+            transport, _ = await loop.create_datagram_endpoint(asyncio.DatagramProtocol,
+                                                               remote_addr=("127.0.0.1", port))
+            try:
+                for start in range(0, n_frames, 100):  # 200 datagrams of 100 frames, distinct ids
+                    transport.sendto(b"".join(_unknown_id_frame(0x100000 + i, i) for i in range(start, start + 100)))
+                    await asyncio.sleep(0.002)
+                await gcs.wait_for("UNKNOWN", n_frames, timeout_s=20)
+            finally:
+                transport.close()
+            return dict(gcs.message_counts), len(gcs.message_counts)
+
+    counts, n_keys = asyncio.run(scenario())
+    assert counts.get("UNKNOWN") == n_frames, counts
+    assert n_keys == 1  # was 20,001 keys: one per made-up id
+
+
+def test_ground_tool_strips_control_characters_from_statustext() -> None:
+    port = free_udp_port()
+    hostile = b"\x1b[2J\x1b]0;owned\x07GPS\r\nlost\x7f\x9b31m"  # clear, set title, bell, CR/LF, DEL, 8-bit CSI
+
+    async def scenario() -> tuple[list[str], str]:
+        async with GroundTool(f"udpin:127.0.0.1:{port}", dialect=D) as gcs:
+            mav = D.MAVLink(None, 1, 191)
+            loop = asyncio.get_running_loop()
+            transport, _ = await loop.create_datagram_endpoint(asyncio.DatagramProtocol,
+                                                               remote_addr=("127.0.0.1", port))
+            try:
+                for i in range(3):
+                    transport.sendto(bytes(D.MAVLink_statustext_message(4, hostile, i, 0).pack(mav)))
+                assert await gcs.wait_for("STATUSTEXT", 3)
+            finally:
+                transport.close()
+            return list(gcs.statustexts), gcs.table()
+
+    texts, table = asyncio.run(scenario())
+    assert texts[-1].startswith("?[2J?]0;owned?GPS??lost?"), texts  # every control character replaced
+    assert all(c.isprintable() for text in texts for c in text), texts
+    assert all(c.isprintable() for line in table.splitlines() for c in line), repr(table)
+    assert f"last STATUSTEXT: {texts[-1]}" in table
+
+
+
+def _report(track_id: int, t_rx: float, state: str, north_m: float, east_m: float = 0.0) -> ReceivedReport:
+    return ReceivedReport(msg_type="PAYLOAD_TRACK_REPORT", track_id=track_id, t_unix_s=t_rx, t_rx_unix_s=t_rx,
+                          lat_deg=LAT0_DEG + north_m / 111_195.0, lon_deg=8.5456 + east_m / 75_000.0,
+                          alt_amsl_m=488.0, h_acc_m=2.0, vel_n_m_s=1.0, vel_e_m_s=0.0, state=state,
+                          confidence=0.9, class_id=1, system_id=1, component_id=191)
+
+
+def test_table_and_map_age_tracks_out_and_draw_coasting_apart(tmp_path: Path) -> None:
+    from payload_app.report.track_map import _runs, read_road_lines
+
+    t0 = 1_765_000_000.0
+    gcs = GroundTool("udpin:127.0.0.1:14998", max_age_s=10.0)
+    gcs.reports += [_report(1, t0 + k, "updated" if k < 5 else "coasting", 2.0 * k) for k in range(8)]
+    gcs.reports += [_report(2, t0 + k, "updated", 50.0, 3.0 * k) for k in range(20)]
+    assert set(gcs.vehicles(now_unix_s=t0 + 17.0)) == {1, 2}  # track 1 last heard at t0 + 7
+    assert set(gcs.vehicles(now_unix_s=t0 + 18.0)) == {2}  # 11 s of silence: aged out
+    table = gcs.table(now_unix_s=t0 + 18.0)
+    assert [ln.split()[0] for ln in table.splitlines()[1:-1]] == ["2"]
+    assert set(GroundTool("udpin:127.0.0.1:14998", max_age_s=None).vehicles(now_unix_s=t0 + 1e6)) == set()
+    # Observed runs solid, coasting runs dashed, joined at the last observed report.
+    assert _runs(["new", "updated", "coasting", "coasting", "updated"]) == [(0, 3, False), (1, 4, True), (4, 5, False)]
+    roads = tmp_path / "roads.geojson"
+    roads.write_text(json.dumps({"type": "FeatureCollection", "features": [
+        {"type": "Feature", "properties": {}, "geometry": {"type": "LineString",
+                                                           "coordinates": [[8.5450, LAT0_DEG], [8.5470, LAT0_DEG]]}},
+        {"type": "Feature", "properties": {}, "geometry": {"type": "MultiLineString", "coordinates": [
+            [[8.5456, LAT0_DEG - 0.001], [8.5456, LAT0_DEG + 0.001]]]}}]}))
+    assert len(read_road_lines(roads)) == 2
+    gcs.write_map(tmp_path / "map.png", roads=roads, now_unix_s=t0 + 18.0)
+    assert (tmp_path / "map.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    (tmp_path / "bad.geojson").write_text("{oops")
+    with pytest.raises(ValueError, match=r"bad\.geojson"):
+        gcs.write_map(tmp_path / "map2.png", roads=tmp_path / "bad.geojson")
+    with pytest.raises(ValueError, match="max_age_s"):
+        GroundTool("udpin:127.0.0.1:14998", max_age_s=0.0)

@@ -92,6 +92,7 @@ def test_only_values_a_ground_station_set_persist(tmp_path: Path) -> None:
     path = tmp_path / "parameters.json"
     table = ParameterTable(payload_parameters(tracker=TrackerSettings(confirm_hits=3)), path)
     table.set(PARAM_CONFIRM_HITS, 5)
+    table.close()  # saving is asynchronous (a worker thread, coalesced); close writes what is pending
     assert json.loads(path.read_text()) == {PARAM_CONFIRM_HITS: 5.0}
     # Next start with a new profile: the GCS value wins, the untouched parameter follows the profile.
     again = ParameterTable(payload_parameters(detector=DetectorSettings(score_threshold=0.05),
