@@ -314,3 +314,15 @@ def test_start_timeout_is_never_extended_with_a_zero_cap(tmp_path: Path) -> None
     finally:
         notifier.close()
         notify.close()
+
+
+def test_a_second_reload_compares_with_what_the_first_applied() -> None:
+    from payload_app.config import config_from_mapping
+    from payload_app.service.reload import changed_keys, reloaded_config
+
+    old = config_from_mapping({"service": {"log_level": "WARNING"}, "link": {"heartbeat_hz": 2.0}})
+    new = config_from_mapping({"service": {"log_level": "DEBUG"}, "link": {"heartbeat_hz": 5.0}})
+    running = reloaded_config(old, new, ["service.log_level"])
+    assert running.service.log_level == "DEBUG" and running.link.heartbeat_hz == 2.0  # restart-only kept
+    assert changed_keys(running, old) == ["service.log_level"]  # back to WARNING: seen as a change, applied
+    assert changed_keys(running, new) == ["link.heartbeat_hz"]  # still reported as needing a restart
