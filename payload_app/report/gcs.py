@@ -21,6 +21,7 @@ import math
 import sys
 import time
 from collections import Counter, deque
+from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType, TracebackType
 from typing import Any, TextIO
@@ -70,6 +71,10 @@ class GroundTool:
         self.statustexts: deque[str] = deque(maxlen=STATUSTEXT_KEEP)
         """The latest STATUSTEXT, made printable (:func:`printable`)."""
         self._event = asyncio.Event()
+        self.listeners: list[Callable[[Any], None]] = []
+        """Called with every decoded message (e.g. :meth:`payload_app.missions.upload.MissionClient.on_message`)."""
+        self.status_lines: list[Callable[[], str]] = []
+        """Extra lines under the table (e.g. mission progress)."""
 
     # ---- lifecycle --------------------------------------------------------------------------
     async def __aenter__(self) -> GroundTool:
@@ -107,6 +112,8 @@ class GroundTool:
             self.message_counts[UNKNOWN_BUCKET if kind.startswith("UNKNOWN_") else kind] += 1
             if kind == "STATUSTEXT":
                 self.statustexts.append(printable(str(msg.text)))
+            for listener in self.listeners:
+                listener(msg)
             report = decode_report(msg, t_rx_unix_s=now)
             if report is not None:
                 self.reports.append(report)
@@ -154,6 +161,7 @@ class GroundTool:
         lines.append(f"{len(self.reports)} reports; received: {counts or 'nothing yet'}")
         if self.statustexts:
             lines.append(f"last STATUSTEXT: {self.statustexts[-1]}")
+        lines += [line() for line in self.status_lines]
         return "\n".join(lines)
 
     def geojson(self) -> dict[str, Any]:
@@ -188,8 +196,9 @@ class GroundTool:
         plot_tracks([r for r in self.reports if r.msg_type == "PAYLOAD_TRACK_REPORT"], Path(path),
                     current=set(self.vehicles(now_unix_s)), roads=roads)
 
-    async def run(self, duration_s: float | None, *, refresh_s: float = 1.0, out: TextIO = sys.stdout) -> None:
+    async def run(self, duration_s: float | None, *, refresh_s: float = 1.0, out: TextIO | None = None) -> None:
         """Receive for ``duration_s`` (None: until cancelled), redrawing the table every ``refresh_s``."""
+        out = sys.stdout if out is None else out  # looked up now: sys.stdout may have been replaced
         deadline = None if duration_s is None else time.monotonic() + duration_s
         clear = "\x1b[H\x1b[2J" if out.isatty() else ""
         while deadline is None or time.monotonic() < deadline:
