@@ -1,4 +1,4 @@
-"""A burst of commands from spoofed senders must not stall the event loop (retransmission cache).
+"""Command bursts from spoofed senders must not stall the event loop; a failing tick part never ends the tick.
 
 Real parts: the MavlinkLink on a UDP socket, the ControlServer, pymavlink-encoded COMMAND_LONG
 packets from 6,000 different (system, component) pairs, packed 1,000 to a datagram as a
@@ -10,6 +10,8 @@ from __future__ import annotations
 import asyncio
 import time
 from pathlib import Path
+
+import pytest
 
 from payload_app.control.server import RETRY_CACHE_SIZE, RETRY_WINDOW_S
 from tests.control.harness import PAYLOAD_SYSID, D, Rig, control_rig
@@ -108,3 +110,23 @@ def _decoded(system: int, component: int) -> object:
     mav = D.MAVLink(None, system, component)
     msg = D.MAVLink_command_long_message(PAYLOAD_SYSID, 191, UNSUPPORTED_COMMAND, 0, 0, 0, 0, 0, 0, 0, 0)
     return D.MAVLink(None).parse_char(bytes(msg.pack(mav)))
+
+
+def test_a_failing_statustext_pump_never_ends_the_control_tick(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    async def scenario() -> None:
+        async with control_rig(tmp_path) as rig:
+            def broken() -> None:
+                raise OSError("injected outbox failure")
+
+            monkeypatch.setattr(rig.server.outbox, "pump", broken)
+            await asyncio.sleep(0.5)  # about five ticks
+            assert rig.server._task is not None and not rig.server._task.done()
+            assert rig.server.counters.tick_failures >= 3
+            ack, _ = await rig.client.command(191, UNSUPPORTED_COMMAND)  # commands still answered
+            assert ack.result == 3
+
+    asyncio.run(scenario())
+    failures = [r for r in caplog.records if "STATUSTEXT outbox failed" in r.getMessage()]
+    assert len(failures) == 1 and failures[0].exc_info is not None  # one traceback, then counted quietly
