@@ -80,7 +80,8 @@ class CalibrationSettings:
     min_sightings: int = 3
     f_scale_m: float = 1.0
     prior_sigma: tuple[float, float, float, float] = (2.0, 2.0, 2.0, 50.0)
-    """A weak prior about the profile's values (deg, deg, deg, ms), one residual of 1 m per sigma:
+    """A weak prior about the profile's values (deg, deg, deg, ms), weighed against the data's own
+    residual noise:
     keeps directions the flight cannot tell apart (pitch and latency at one constant speed) near
     the start instead of wandering; the Jacobian uncertainty then shows them as large."""
 
@@ -358,7 +359,12 @@ def calibrate_boresight(session_dir: Path, settings: GeoSettings,
     first = _fit(sightings, poses, _objects(sightings, ne0, cal, merge=False), cal, start)
     ne1 = locate(sightings, settings, first.x * _PARAM_UNIT, poses=poses)
     objects = _objects(sightings, ne1, cal)
-    estimate = _fit(sightings, poses, objects, cal, first.x * _PARAM_UNIT, before=start)
+    # The prior's residuals in units of the data's own noise (robust sigma of pass 1's offsets),
+    # so that it weighs as a prior of prior_sigma and no more.
+    data = first.result.fun[:-4]
+    scale_m = float(1.4826 * np.median(np.abs(data[data != 0]))) if np.any(data != 0) else 1.0
+    estimate = _fit(sightings, poses, objects, cal, first.x * _PARAM_UNIT, before=start,
+                    prior_scale_m=max(scale_m, 1e-3))
     return _estimate(estimate, objects, start, str(session_dir), len(sightings))
 
 
@@ -371,7 +377,7 @@ class _Fit:
 
 
 def _fit(sightings: Sightings, poses: _Poses, objects: list[_Object], cal: CalibrationSettings,
-         start: np.ndarray, before: np.ndarray | None = None) -> _Fit:
+         start: np.ndarray, before: np.ndarray | None = None, prior_scale_m: float = 1.0) -> _Fit:
     """Least squares from ``start``; the scatter ``r0`` is evaluated at ``before`` (default ``start``)."""
     from scipy.optimize import least_squares
 
@@ -387,7 +393,7 @@ def _fit(sightings: Sightings, poses: _Poses, objects: list[_Object], cal: Calib
 
     def fun(x: np.ndarray) -> np.ndarray:
         data = _residuals(sub, locate(sub, poses.settings, x * _PARAM_UNIT, poses=poses), local, cal, len(rows))
-        return np.concatenate([data, (x - prior_x) / prior_sigma_x])
+        return np.concatenate([data, prior_scale_m * (x - prior_x) / prior_sigma_x])
 
     x0 = start / _PARAM_UNIT
     r0 = fun(prior_x)[:-4]
