@@ -111,7 +111,8 @@ def run_scenario(duration_s: float = 20.0, rate_hz: float = 10.0, seed: int = 0,
     bias = rng.normal(0.0, np.radians(att_bias_deg), 3) if att_bias_deg > 0 else None
     geo_settings = GeoSettings(mount_pitch_deg=-65.0, sigma_attitude_deg=sigma_att_deg, sigma_altitude_m=sigma_alt_m,
                                sigma_timing_ms=sigma_timing_ms, box_anchor="centroid",
-                               target_height_m=VEHICLE_HEIGHT_M)
+                               target_height_m=VEHICLE_HEIGHT_M,
+                               flat_ground_sigma_m=0.0)  # this world IS flat: no unknown relief to allow for
     geo = Geolocator(geo_settings, origin=ORIGIN)
     tracker = Tracker(TrackerSettings())
     camera = geo.camera
