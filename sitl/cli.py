@@ -97,7 +97,8 @@ def run_autopilot(args: argparse.Namespace) -> int:
         print(f"sitl autopilot: {exc}", file=sys.stderr)
         return 2
     try:
-        stub = AutopilotStub(scenario, url=args.url, seed=args.seed, truth_path=args.truth)
+        stub = AutopilotStub(scenario, url=args.url, seed=args.seed, truth_path=args.truth,
+                             hold_until_mission=args.wait_for_mission)
     except ValueError as exc:
         print(f"sitl autopilot: {exc}", file=sys.stderr)
         return 2
@@ -122,6 +123,9 @@ def add_autopilot_parser(sub: argparse._SubParsersAction) -> None:  # type: igno
     p.add_argument("--duration", type=_positive, default=None, help="seconds (default: the scenario's)")
     p.add_argument("--seed", type=int, default=0, help="wobble, noise and link-fault seed")
     p.add_argument("--truth", type=Path, default=None, help="also write the true state to this .jsonl")
+    p.add_argument("--wait-for-mission", action="store_true",
+                   help="hold where the scenario starts until a ground station uploads and starts a mission "
+                        "(default: fly the scripted survey; an uploaded mission takes over when started)")
     p.add_argument("--status-every", type=_positive, default=5.0, help="status line period (s)")
     p.set_defaults(handler=run_autopilot)
 
