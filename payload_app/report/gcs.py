@@ -5,6 +5,11 @@ to join a hub or router), heartbeats as a GCS (system 255, component 190, 1 Hz) 
 it, decodes every report type (:mod:`payload_app.report.received`) and keeps all of them in
 arrival order. Usable in-process (``async with GroundTool(url) as gcs: ...``) and from the CLI
 (``payload-app gcs``). Signed packets are accepted without verification (the tool has no key).
+
+What comes from the air is untrusted: message ids outside the dialect are counted in one
+``UNKNOWN`` bucket (a flood of made-up ids cannot grow the counters), only the latest
+``STATUSTEXT_KEEP`` STATUSTEXT are kept, and their control characters (terminal escape
+sequences, bells, carriage returns) are replaced by ``?`` before they are stored or printed.
 """
 
 from __future__ import annotations
@@ -15,7 +20,7 @@ import json
 import math
 import sys
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType, TracebackType
@@ -35,6 +40,14 @@ MAV_AUTOPILOT_INVALID = 8
 DEFAULT_MAX_AGE_S = 10.0
 """Tracks unheard of for this long age out of the table (a coasting track is re-reported at
 ``report.report_rate_hz``, so silence means the payload stopped reporting it)."""
+UNKNOWN_BUCKET = "UNKNOWN"
+"""``message_counts`` key of every message whose id the dialect does not know."""
+STATUSTEXT_KEEP = 100
+
+
+def printable(text: str) -> str:
+    """``text`` with every non-printable character (C0/C1 controls, DEL, bidi overrides) as ``?``."""
+    return "".join(c if c.isprintable() else "?" for c in text)
 
 
 class GroundTool:
@@ -55,7 +68,8 @@ class GroundTool:
         self._task: asyncio.Task[None] | None = None
         self.reports: list[ReceivedReport] = []
         self.message_counts: Counter[str] = Counter()
-        self.statustexts: list[str] = []
+        self.statustexts: deque[str] = deque(maxlen=STATUSTEXT_KEEP)
+        """The latest STATUSTEXT, made printable (:func:`printable`)."""
         self._event = asyncio.Event()
         self.listeners: list[Callable[[Any], None]] = []
         """Called with every decoded message (e.g. :meth:`payload_app.missions.upload.MissionClient.on_message`)."""
@@ -95,9 +109,9 @@ class GroundTool:
         now = time.time()
         for msg in self._parser.feed(data):
             kind = msg.get_type()
-            self.message_counts[kind] += 1
+            self.message_counts[UNKNOWN_BUCKET if kind.startswith("UNKNOWN_") else kind] += 1
             if kind == "STATUSTEXT":
-                self.statustexts.append(msg.text)
+                self.statustexts.append(printable(str(msg.text)))
             for listener in self.listeners:
                 listener(msg)
             report = decode_report(msg, t_rx_unix_s=now)

@@ -11,6 +11,7 @@ station) and every MISSION_ITEM_REACHED.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -40,6 +41,8 @@ class MissionControl:
     _stack: contextlib.AsyncExitStack = field(default_factory=contextlib.AsyncExitStack)
 
     async def __aenter__(self) -> MissionControl:
+        # Closed last: every parameter set until the server stops is written (off the loop).
+        self._stack.push_async_callback(asyncio.to_thread, self.params.close)
         await self._stack.enter_async_context(self.sink)
         await self._stack.enter_async_context(self.server)
         return self

@@ -186,3 +186,4 @@ async def control_rig(
             finally:
                 client.close()
                 await capture.aclose()
+                params.close()

@@ -38,8 +38,12 @@ def sitl_like_geo() -> GeoSettings:
 
 
 def write_record(session_dir: Path, settings: GeoSettings, misalignment_deg: tuple[float, float, float],
-                 latency_ms: float, *, seed: int = 0, pixel_noise_px: float = 0.3) -> int:
-    """Fly the legs and write ``session_dir/record.sqlite``; returns the number of sightings."""
+                 latency_ms: float, *, seed: int = 0, pixel_noise_px: float = 0.3,
+                 legs: tuple[tuple[tuple[float, float], float, float], ...] = LEGS,
+                 speed_variation: float = 0.25, attitude_noise_deg: float = 0.0) -> int:
+    """Fly the legs and write ``session_dir/record.sqlite``; returns the number of sightings.
+
+    ``attitude_noise_deg``: white noise per axis on the recorded (not the true) attitude."""
     rng = np.random.default_rng(seed)
     nominal = build_camera(settings)
     m = nominal.mount
@@ -55,12 +59,12 @@ def write_record(session_dir: Path, settings: GeoSettings, misalignment_deg: tup
     centre_down_m = -settings.target_height_m / 2.0  # the box centre's 3-D point
     store = SessionStore(ReportSettings(), session_dir).open()
     n_sightings, seq, t_s, next_id = 0, 0, 0.0, 1
-    for leg, ((n0, e0), hdg_deg, speed) in enumerate(LEGS):
+    for leg, ((n0, e0), hdg_deg, speed) in enumerate(legs):
         hdg = np.radians(hdg_deg)
         direction = np.array([np.cos(hdg), np.sin(hdg)])
         s_m, ids = 0.0, {}
         while s_m < 400.0:
-            v = speed * (1.0 + 0.25 * np.sin(0.15 * t_s + leg))
+            v = speed * (1.0 + speed_variation * np.sin(0.15 * t_s + leg))
             pos = np.array([n0, e0]) + s_m * direction
             vel = np.array([*(v * direction), 0.0])
             roll = 2.0 * np.sin(0.3 * t_s)  # a little wobble keeps the attitude honest
@@ -68,8 +72,11 @@ def write_record(session_dir: Path, settings: GeoSettings, misalignment_deg: tup
             veh_ned = np.array([pos[0], pos[1], -AGL_M])
             lat, lon, alt = ned_to_geodetic(veh_ned, ORIGIN)
             t_boot_ms = 10_000.0 + 1000.0 * t_s
+            told = np.array([roll, 1.0, hdg_deg]) + attitude_noise_deg * rng.normal(size=3)
+            q_told = tuple(float(c) for c in quat_from_euler_deg(*told))
             state = VehicleState(t_boot_ms=t_boot_ms, lat_deg=float(lat), lon_deg=float(lon), alt_amsl_m=float(alt),
-                                 alt_rel_home_m=AGL_M, vel_ned_m_s=(float(vel[0]), float(vel[1]), 0.0), q_ned_frd=q)
+                                 alt_rel_home_m=AGL_M, vel_ned_m_s=(float(vel[0]), float(vel[1]), 0.0),
+                                 q_ned_frd=q_told)
             store.record_frame_set(FrameSet(seq=seq, t_mono_ns=seq * 500_000_000, image=np.zeros((2, 2, 5), np.uint8),
                                             t_boot_ms=t_boot_ms, t_unix_s=1_765_000_000.0 + t_s, state=state))
             exposed = veh_ned + vel * latency_ms / 1000.0
