@@ -46,6 +46,9 @@ def theirs(item: MissionItem) -> Any:
 @pytest.fixture
 def sdk_and_stub(free_udp_port: Any) -> Iterator[tuple[Any, AutopilotStub]]:
     scenario = load_scenario(REPO / "config" / "scenarios" / "demo.toml")
+    # no simulated link delay: the protocol's own speed (the demo's 5 ms + jitter adds ~0.6 s per 100 items)
+    scenario = scenario.model_copy(update={"faults": scenario.faults.model_copy(update={"latency_ms": 0.0,
+                                                                                        "jitter_ms": 0.0})})
     with UdpHub("127.0.0.1", free_udp_port()) as hub, \
             AutopilotStub(scenario, port=hub.port, seed=3, hold_until_mission=True) as stub:
         sdk = mavsdk.Mavsdk(mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION))
