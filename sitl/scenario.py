@@ -22,6 +22,7 @@ from typing import Any, Literal
 
 from pydantic import Field, field_validator, model_validator
 
+from payload_app.mavlink.settings import LinkSettings
 from payload_app.settings_base import Settings, SettingsError, read_toml, validate_mapping
 from sitl.world.settings import WorldSettings
 
@@ -150,8 +151,9 @@ class AutopilotSettings(Settings):
     wobble_frequency_hz: float = Field(0.4, gt=0.0, le=20.0)
     params: dict[str, float] = Field(default_factory=lambda: dict(DEFAULT_PARAMS))
     """Parameter table served over the parameter protocol (REAL32 values)."""
-    payload_component_id: int = Field(191, ge=1, le=255)
-    """Where mission items MAV_CMD_USER_1 go (the payload's supervisor component)."""
+    payload_component_id: int = Field(LinkSettings.model_fields["supervisor_component_id"].default, ge=1, le=255)
+    """Where mission items MAV_CMD_USER_1 go (the payload's supervisor component; default: the
+    product's default ``[link] supervisor_component_id``; ``sitl run`` sets it from the profile)."""
     camera_component_id: int = Field(100, ge=1, le=255)
     """Where camera mission items go until a camera's heartbeat (MAV_TYPE_CAMERA) is seen."""
     mission_retry_s: float = Field(1.0, gt=0.0, le=60.0)
