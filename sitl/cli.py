@@ -97,7 +97,8 @@ def run_autopilot(args: argparse.Namespace) -> int:
         print(f"sitl autopilot: {exc}", file=sys.stderr)
         return 2
     try:
-        stub = AutopilotStub(scenario, url=args.url, seed=args.seed, truth_path=args.truth)
+        stub = AutopilotStub(scenario, url=args.url, seed=args.seed, truth_path=args.truth,
+                             hold_until_mission=args.wait_for_mission)
     except ValueError as exc:
         print(f"sitl autopilot: {exc}", file=sys.stderr)
         return 2
@@ -122,6 +123,9 @@ def add_autopilot_parser(sub: argparse._SubParsersAction) -> None:  # type: igno
     p.add_argument("--duration", type=_positive, default=None, help="seconds (default: the scenario's)")
     p.add_argument("--seed", type=int, default=0, help="wobble, noise and link-fault seed")
     p.add_argument("--truth", type=Path, default=None, help="also write the true state to this .jsonl")
+    p.add_argument("--wait-for-mission", action="store_true",
+                   help="hold where the scenario starts until a ground station uploads and starts a mission "
+                        "(default: fly the scripted survey; an uploaded mission takes over when started)")
     p.add_argument("--status-every", type=_positive, default=5.0, help="status line period (s)")
     p.set_defaults(handler=run_autopilot)
 
@@ -134,7 +138,8 @@ def run_mission(args: argparse.Namespace) -> int:
 
     opts = MissionOptions(out_dir=args.out, duration_s=args.duration, scenario_path=args.scenario,
                           config_path=args.config, hub_port=args.port, seed=args.seed,
-                          payload_terrain=args.payload_terrain)
+                          payload_terrain=args.payload_terrain, mission_path=args.mission,
+                          use_mission_file=not args.scripted)
     try:
         result = asyncio.run(fly(opts))
     except (ConfigError, ValueError) as exc:
@@ -154,7 +159,13 @@ def add_run_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[typ
     p.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO,
                    help="scenario TOML (default: config/scenarios/field.toml, the field-grade demo)")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="payload profile (default config/sitl.toml)")
-    p.add_argument("--duration", type=_positive, default=60.0, help="seconds of flight (default 60)")
+    p.add_argument("--duration", type=_positive, default=75.0, help="seconds of flight (default 75)")
+    p.add_argument("--mission", type=Path, default=None,
+                   help="QGroundControl .plan the ground tool uploads and starts "
+                        "(default: the scenario's mission_file; none: its scripted survey)")
+    p.add_argument("--scripted", action="store_true",
+                   help="fly the scenario's scripted survey even if it names a mission_file "
+                        "(the ground tool switches detection on at once)")
     p.add_argument("--out", type=Path, required=True, help="output directory (truth, reports, record, metrics)")
     p.add_argument("--port", type=int, default=14550, help="hub UDP port on 127.0.0.1 (default 14550)")
     p.add_argument("--seed", type=int, default=0, help="world, noise and fault seed")

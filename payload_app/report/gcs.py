@@ -5,6 +5,11 @@ to join a hub or router), heartbeats as a GCS (system 255, component 190, 1 Hz) 
 it, decodes every report type (:mod:`payload_app.report.received`) and keeps all of them in
 arrival order. Usable in-process (``async with GroundTool(url) as gcs: ...``) and from the CLI
 (``payload-app gcs``). Signed packets are accepted without verification (the tool has no key).
+
+What comes from the air is untrusted: message ids outside the dialect are counted in one
+``UNKNOWN`` bucket (a flood of made-up ids cannot grow the counters), only the latest
+``STATUSTEXT_KEEP`` STATUSTEXT are kept, and their control characters (terminal escape
+sequences, bells, carriage returns) are replaced by ``?`` before they are stored or printed.
 """
 
 from __future__ import annotations
@@ -15,7 +20,8 @@ import json
 import math
 import sys
 import time
-from collections import Counter
+from collections import Counter, deque
+from collections.abc import Callable
 from pathlib import Path
 from types import ModuleType, TracebackType
 from typing import Any, TextIO
@@ -34,6 +40,14 @@ MAV_AUTOPILOT_INVALID = 8
 DEFAULT_MAX_AGE_S = 10.0
 """Tracks unheard of for this long age out of the table (a coasting track is re-reported at
 ``report.report_rate_hz``, so silence means the payload stopped reporting it)."""
+UNKNOWN_BUCKET = "UNKNOWN"
+"""``message_counts`` key of every message whose id the dialect does not know."""
+STATUSTEXT_KEEP = 100
+
+
+def printable(text: str) -> str:
+    """``text`` with every non-printable character (C0/C1 controls, DEL, bidi overrides) as ``?``."""
+    return "".join(c if c.isprintable() else "?" for c in text)
 
 
 class GroundTool:
@@ -54,8 +68,13 @@ class GroundTool:
         self._task: asyncio.Task[None] | None = None
         self.reports: list[ReceivedReport] = []
         self.message_counts: Counter[str] = Counter()
-        self.statustexts: list[str] = []
+        self.statustexts: deque[str] = deque(maxlen=STATUSTEXT_KEEP)
+        """The latest STATUSTEXT, made printable (:func:`printable`)."""
         self._event = asyncio.Event()
+        self.listeners: list[Callable[[Any], None]] = []
+        """Called with every decoded message (e.g. :meth:`payload_app.missions.upload.MissionClient.on_message`)."""
+        self.status_lines: list[Callable[[], str]] = []
+        """Extra lines under the table (e.g. mission progress)."""
 
     # ---- lifecycle --------------------------------------------------------------------------
     async def __aenter__(self) -> GroundTool:
@@ -90,9 +109,11 @@ class GroundTool:
         now = time.time()
         for msg in self._parser.feed(data):
             kind = msg.get_type()
-            self.message_counts[kind] += 1
+            self.message_counts[UNKNOWN_BUCKET if kind.startswith("UNKNOWN_") else kind] += 1
             if kind == "STATUSTEXT":
-                self.statustexts.append(msg.text)
+                self.statustexts.append(printable(str(msg.text)))
+            for listener in self.listeners:
+                listener(msg)
             report = decode_report(msg, t_rx_unix_s=now)
             if report is not None:
                 self.reports.append(report)
@@ -140,6 +161,7 @@ class GroundTool:
         lines.append(f"{len(self.reports)} reports; received: {counts or 'nothing yet'}")
         if self.statustexts:
             lines.append(f"last STATUSTEXT: {self.statustexts[-1]}")
+        lines += [line() for line in self.status_lines]
         return "\n".join(lines)
 
     def geojson(self) -> dict[str, Any]:
@@ -174,8 +196,9 @@ class GroundTool:
         plot_tracks([r for r in self.reports if r.msg_type == "PAYLOAD_TRACK_REPORT"], Path(path),
                     current=set(self.vehicles(now_unix_s)), roads=roads)
 
-    async def run(self, duration_s: float | None, *, refresh_s: float = 1.0, out: TextIO = sys.stdout) -> None:
+    async def run(self, duration_s: float | None, *, refresh_s: float = 1.0, out: TextIO | None = None) -> None:
         """Receive for ``duration_s`` (None: until cancelled), redrawing the table every ``refresh_s``."""
+        out = sys.stdout if out is None else out  # looked up now: sys.stdout may have been replaced
         deadline = None if duration_s is None else time.monotonic() + duration_s
         clear = "\x1b[H\x1b[2J" if out.isatty() else ""
         while deadline is None or time.monotonic() < deadline:
