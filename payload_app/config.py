@@ -16,6 +16,7 @@ from typing import Any
 
 from pydantic import Field
 
+from payload_app.companion.settings import CompanionSettings
 from payload_app.control.settings import ControlSettings
 from payload_app.detect.settings import DetectorSettings
 from payload_app.geo.settings import GeoSettings
@@ -43,6 +44,7 @@ class PayloadConfig(Settings):
     tracker: TrackerSettings = Field(default_factory=TrackerSettings)
     control: ControlSettings = Field(default_factory=ControlSettings)
     report: ReportSettings = Field(default_factory=ReportSettings)
+    companion: CompanionSettings = Field(default_factory=CompanionSettings)
 
 
 class ConfigError(SettingsError):

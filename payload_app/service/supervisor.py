@@ -29,8 +29,10 @@ from pathlib import Path
 from typing import Any
 
 from payload_app import __version__
+from payload_app.companion.status import LINK_TYPE_UART, LINK_TYPE_WIRED, CompanionReporter
 from payload_app.config import ConfigError, PayloadConfig, load_config
 from payload_app.control.assembly import build_mission_control
+from payload_app.control.statustext import SEVERITY_WARNING
 from payload_app.detect.runtime import DetectorRuntime
 from payload_app.geo.geolocate import Geolocator
 from payload_app.mavlink.dialect import load_dialect
@@ -105,9 +107,19 @@ class PayloadService:
             frames=self.frames, detector=self.detector, locator=self.locator, tracker=self.tracker,
             recorder=self.store, reporter=self.reporter, gate=self.detector, health=self.health,
         )
+        self.companion = CompanionReporter(
+            cfg.companion, self.link, self.dialect, component_id=cfg.link.supervisor_component_id,
+            storage_dir=state_dir, post_warning=lambda text: self.control.outbox.post(text, SEVERITY_WARNING),
+            link_bytes=self._link_bytes,
+            link_type=LINK_TYPE_UART if self.link.url.kind == "serial" else LINK_TYPE_WIRED,
+        )
         self._stop = asyncio.Event()
         self._stack = contextlib.AsyncExitStack()
         self._t_start_s = time.monotonic()
+
+    def _link_bytes(self) -> tuple[int, int]:
+        h = self.link.health()
+        return h.tx_bytes, h.rx_bytes
 
     def _on_parameter(self, name: str, value: float) -> None:
         """Ground-station parameters that tune running stages (their settings objects are frozen)."""
@@ -156,6 +168,7 @@ class PayloadService:
             if self.mirror_link is not None:
                 await stack.enter_async_context(self.mirror_link)
             await stack.enter_async_context(self.mission)
+            await stack.enter_async_context(self.companion)
             await self._load_model()
             stack.callback(self.detector.runtime.close)
             await stack.enter_async_context(self.frames)

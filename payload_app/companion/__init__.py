@@ -1,0 +1,1 @@
+"""Companion-computer health for ground stations: ONBOARD_COMPUTER_STATUS and STATUSTEXT warnings."""
