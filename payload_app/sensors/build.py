@@ -21,6 +21,7 @@ from payload_app.sensors.event_camera import EventCamera
 from payload_app.sensors.opencv_camera import OpenCVCamera
 from payload_app.sensors.record import Recorder
 from payload_app.sensors.replay import DatasetReplay
+from payload_app.sensors.rfp_camera import RfpEventCamera, RfpFrameCamera
 from payload_app.sensors.settings import SensorSettings
 from payload_app.sensors.source import FrameSource, StateAt
 from payload_app.sensors.trigger import TriggerScheduler
@@ -47,6 +48,18 @@ def build_cameras(settings: SensorSettings, rig: RigCalibration) -> list[Camera]
             cams.append(EventCamera(settings.event, latency_ns=_latency_ns(rig, Modality.EVENT)))
         if not cams:
             raise ValueError("sensors.source = 'opencv' but no camera has a device (sensors.rgb.device, ...)")
+        return cams
+    if settings.source == "network":
+        net = settings.network
+        cams = []
+        if net.rgb_url:
+            cams.append(RfpFrameCamera(net.rgb_url, Modality.RGB, net))
+        if net.thermal_url:
+            cams.append(RfpFrameCamera(net.thermal_url, Modality.THERMAL, net))
+        if net.event_url:
+            cams.append(RfpEventCamera(net.event_url, net, settings.event))
+        if not cams:
+            raise ValueError("sensors.source = 'network' but no camera has a URL (sensors.network.rgb_url, ...)")
         return cams
     raise ValueError("sensors.source = 'synthetic': pass the SITL world's cameras to build_frame_source(cameras=...)")
 

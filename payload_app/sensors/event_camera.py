@@ -11,6 +11,8 @@ Sensor clock -> local time (``clock`` setting):
 * ``replay`` (recording): the first event is put at the start of the first trigger's window,
   and sensor time then advances with local time.
 * ``auto``: ``replay`` for a regular file, ``arrival`` for a FIFO, pipe or device.
+* external (``sensor_offset_ns`` given, e.g. an RFP/1 network camera's clock exchange): the
+  offset comes from the caller for each window, ``sensor_offset_ns(newest_decoded_us)``.
 """
 
 from __future__ import annotations
@@ -32,8 +34,8 @@ class SensorClock:
     """Maps local ``time.monotonic_ns()`` to sensor microseconds (see module doc)."""
 
     def __init__(self, mode: str, latency_ns: int = 0) -> None:
-        if mode not in ("arrival", "replay"):
-            raise ValueError(f"event clock mode {mode!r}; allowed: arrival, replay")
+        if mode not in ("arrival", "replay", "external"):
+            raise ValueError(f"event clock mode {mode!r}; allowed: arrival, replay, external")
         self.mode = mode
         self.latency_ns = latency_ns
         self.offset_ns: int | None = None
@@ -81,6 +83,7 @@ class EventCamera:
         latency_ns: int = 0,
         opener: Callable[[], BinaryIO] | None = None,
         name: str = "event",
+        sensor_offset_ns: Callable[[int], int | None] | None = None,
     ) -> None:
         self._s = settings
         self.name = name
@@ -93,6 +96,7 @@ class EventCamera:
         self._clock = SensorClock("replay", latency_ns)
         self._eof = False
         self._seq = 0
+        self._sensor_offset_ns = sensor_offset_ns
         self.events_decoded = 0
 
     def open(self) -> None:
@@ -105,7 +109,9 @@ class EventCamera:
         )
         self._buffer = EventBuffer()
         mode = self._s.clock
-        if mode == "auto":
+        if self._sensor_offset_ns is not None:
+            mode = "external"
+        elif mode == "auto":
             mode = "arrival" if self._reader.is_live else "replay"
         self._clock = SensorClock(mode, self._latency_ns)
         self._eof = False
@@ -148,6 +154,8 @@ class EventCamera:
         while self._clock.offset_ns is None and self._buffer.newest_us is None and not self._eof:
             if not self._pull(max(0.0, deadline - time.monotonic())) and time.monotonic() >= deadline:
                 break
+        if self._sensor_offset_ns is not None and self._buffer.newest_us is not None:
+            self._clock.offset_ns = self._sensor_offset_ns(self._buffer.newest_us)
         if self._clock.offset_ns is None and self._buffer.oldest_us is not None:
             self._clock.anchor_replay(self._buffer.oldest_us, t_trigger_mono_ns - self._window_us * 500)
         centre_us = self._clock.sensor_us(t_trigger_mono_ns)

@@ -64,6 +64,31 @@ class EventCameraSettings(Settings):
     """Per-window scale: this percentile of |ON - OFF| over active pixels maps to full swing."""
 
 
+class NetworkCameraSettings(Settings):
+    """Network cameras speaking RFP/1 (``source = "network"``; protocol in :mod:`payload_app.sensors.rfp`).
+
+    Each ``*_url`` is ``tcp:HOST:PORT`` or ``unix:/PATH``; an empty one leaves that camera out.
+    Each ``read`` fires the camera's trigger line and waits ``frame_timeout_ms`` for its frame;
+    exposure times come from the camera's own clock, mapped by a two-way exchange at
+    ``clock_rate_hz``.
+    """
+
+    rgb_url: str = ""
+    thermal_url: str = ""
+    event_url: str = ""
+    connect_timeout_ms: float = Field(2000.0, gt=0, le=60_000)
+    frame_timeout_ms: float = Field(1000.0, gt=0, le=10_000)
+    clock_rate_hz: float = Field(10.0, gt=0, le=1000)
+
+    @model_validator(mode="after")
+    def _urls(self) -> NetworkCameraSettings:
+        for key in ("rgb_url", "thermal_url", "event_url"):
+            url = getattr(self, key)
+            if url and not (url.startswith("unix:/") or (url.startswith("tcp:") and url.rpartition(":")[2].isdigit())):
+                raise ValueError(f"{key} {url!r}: allowed forms tcp:HOST:PORT, unix:/PATH")
+        return self
+
+
 class AgcSettings(Settings):
     """Histogram (percentile) AGC from 16-bit thermal counts to 8 bits, like FLIR's linear AGC."""
 
@@ -84,6 +109,9 @@ class CaptureSettings(Settings):
     retry_max_s: float = Field(10.0, gt=0, le=600)
     pending_sets: int = Field(4, ge=1, le=64)
     """Frame sets in collection at once; beyond this the oldest is dropped (counted)."""
+    frame_time: Literal["trigger", "exposure"] = "trigger"
+    """The instant a frame set's pose, ``t_boot_ms`` and ``t_unix_s`` belong to: the trigger, or the
+    mean exposure mid-time the RGB and thermal cameras stamped (cameras with their own clock)."""
 
     @model_validator(mode="after")
     def _backoff_order(self) -> CaptureSettings:
@@ -106,10 +134,10 @@ class SensorSettings(Settings):
 
     ``source``: ``synthetic`` (SITL world cameras, supplied by the caller), ``opencv`` (V4L2 RGB and
     thermal plus the EVT 3.0 event device) or ``replay`` (``replay_dir``: a recorded session or
-    the paper's dataset directory with ``images/*.npy``).
+    the paper's dataset directory with ``images/*.npy``) or ``network`` (RFP/1 cameras, ``[sensors.network]``).
     """
 
-    source: Literal["synthetic", "opencv", "replay"] = "synthetic"
+    source: Literal["synthetic", "opencv", "replay", "network"] = "synthetic"
     calibration_file: str = "config/calibration/sitl.toml"
     replay_dir: str = ""
     replay_loop: bool = False
@@ -117,6 +145,7 @@ class SensorSettings(Settings):
     rgb: OpenCVCameraSettings = Field(default_factory=OpenCVCameraSettings)
     thermal: OpenCVCameraSettings = Field(default_factory=lambda: OpenCVCameraSettings(y16=True))
     event: EventCameraSettings = Field(default_factory=EventCameraSettings)
+    network: NetworkCameraSettings = Field(default_factory=NetworkCameraSettings)
     agc: AgcSettings = Field(default_factory=AgcSettings)
     capture: CaptureSettings = Field(default_factory=CaptureSettings)
     record: RecordSettings = Field(default_factory=RecordSettings)

@@ -24,6 +24,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
+import dataclasses
 import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -201,6 +202,20 @@ class FrameSource:
             self._by_seq.pop(pending.trigger.seq, None)
             return await asyncio.to_thread(self._assemble, pending)
 
+    def _frame_time(self, pending: _Pending) -> Trigger:
+        """The trigger, re-stamped at the cameras' mean exposure time when ``frame_time = "exposure"``."""
+        trig = pending.trigger
+        if self._s.frame_time != "exposure":
+            return trig
+        times = [f.t_mono_ns for m, f in pending.frames.items() if m in (Modality.RGB, Modality.THERMAL)]
+        if not times:
+            return trig
+        t_mono_ns = round(sum(times) / len(times))
+        mapper = self.trigger.stamper.mapper
+        t_boot_ms = mapper.boot_ms_from_mono_ns(t_mono_ns) if mapper is not None else None
+        t_unix_s = trig.t_unix_s + (t_mono_ns - trig.t_mono_ns) / 1e9
+        return dataclasses.replace(trig, t_boot_ms=t_boot_ms, t_unix_s=t_unix_s)
+
     def _state(self, trig: Trigger) -> VehicleState | None:
         if self._state_at is None or trig.t_boot_ms is None:
             return None
@@ -214,7 +229,7 @@ class FrameSource:
             return None
 
     def _assemble(self, pending: _Pending) -> FrameSet:
-        trig = pending.trigger
+        trig = self._frame_time(pending)
         state = self._state(trig)
         fs = self._assembler.assemble(
             pending.frames,

@@ -1,0 +1,91 @@
+"""EVT 3.0 encoding of event arrays (the byte stream a Prophesee sensor emits), vectorised.
+
+Words are 16-bit little-endian with the type in bits 15..12 (Prophesee's EVT 3.0 format):
+``0x8`` EVT_TIME_HIGH (time bits 23..12), ``0x6`` EVT_TIME_LOW (bits 11..0), ``0x0`` EVT_ADDR_Y
+(y, bits 10..0), ``0x2`` EVT_ADDR_X (x bits 10..0, polarity bit 11). Time is the sensor's
+microsecond counter modulo 2**24; a TIME_HIGH word is written whenever the high part changes
+(so at least every 4.096 ms of stream time with events), a TIME_LOW when the low part changes
+and an ADDR_Y when the row changes. Events are one ADDR_X word each (no vector words).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+ADDR_Y, ADDR_X, TIME_LOW, TIME_HIGH = 0x0, 0x2, 0x6, 0x8
+
+
+def metavision_header(width_px: int, height_px: int) -> bytes:
+    """The ``%`` text header of a Metavision EVT 3.0 stream."""
+    return (f"% evt 3.0\n% format EVT3;height={height_px};width={width_px}\n"
+            f"% geometry {width_px}x{height_px}\n% end\n").encode("ascii")
+
+
+class Evt3Encoder:
+    """Stateful encoder: ``encode(x, y, p, t_us)`` for successive time-ordered batches of one stream.
+
+    ``x``, ``y``: pixel arrays (< 2048), ``p``: 1 ON / 0 OFF, ``t_us``: int64 sensor microseconds,
+    non-decreasing within and across batches, consecutive events less than 2**24 us apart.
+    """
+
+    def __init__(self) -> None:
+        self._high: int | None = None
+        self._low: int | None = None
+        self._y: int | None = None
+        self._last_t: int | None = None
+
+    def encode(self, x: np.ndarray, y: np.ndarray, p: np.ndarray, t_us: np.ndarray) -> bytes:
+        t = np.asarray(t_us, np.int64)
+        n = int(t.shape[0])
+        if n == 0:
+            return b""
+        x = np.asarray(x, np.int64)
+        y = np.asarray(y, np.int64)
+        p = np.asarray(p, np.int64)
+        if np.any(np.diff(t) < 0) or (self._last_t is not None and t[0] < self._last_t):
+            raise ValueError("EVT 3.0 events must be time-ordered")
+        if np.any((x < 0) | (x >= 2048) | (y < 0) | (y >= 2048)):
+            raise ValueError("EVT 3.0 addresses must be in 0..2047")
+        t24 = t % (1 << 24)
+        high, low = t24 >> 12, t24 & 0xFFF
+        prev_high = np.concatenate([[-1 if self._high is None else self._high], high[:-1]])
+        prev_low = np.concatenate([[-1 if self._low is None else self._low], low[:-1]])
+        prev_y = np.concatenate([[-1 if self._y is None else self._y], y[:-1]])
+        new_high = high != prev_high
+        new_low = new_high | (low != prev_low)
+        new_y = y != prev_y
+        words = np.zeros((n, 4), np.uint16)
+        mask = np.zeros((n, 4), bool)
+        words[:, 0] = (TIME_HIGH << 12) | high
+        words[:, 1] = (TIME_LOW << 12) | low
+        words[:, 2] = (ADDR_Y << 12) | y
+        words[:, 3] = (ADDR_X << 12) | (x & 0x7FF) | ((p & 1) << 11)
+        mask[:, 0], mask[:, 1], mask[:, 2], mask[:, 3] = new_high, new_low, new_y, True
+        self._high, self._low, self._y, self._last_t = int(high[-1]), int(low[-1]), int(y[-1]), int(t[-1])
+        return words[mask].astype("<u2").tobytes()
+
+
+def events_from_polarity_frame(frame: np.ndarray, t_start_us: int, t_end_us: int, rng: np.random.Generator,
+                               *, events_per_level: float = 32.0) -> tuple[np.ndarray, ...]:
+    """Events that bin back to ``frame`` ((H, W) uint8, 128 neutral): per pixel
+    ``ceil(|v - 128| / events_per_level)`` events of the sign of ``v - 128``, at uniform random
+    times in ``[t_start_us, t_end_us)``. Returns time-sorted ``(x, y, p, t_us)``."""
+    dev = frame.astype(np.int32) - 128
+    ys, xs = np.nonzero(dev)
+    counts = np.ceil(np.abs(dev[ys, xs]) / events_per_level).astype(np.int64)
+    x = np.repeat(xs, counts)
+    y = np.repeat(ys, counts)
+    p = np.repeat((dev[ys, xs] > 0).astype(np.int64), counts)
+    t = rng.integers(t_start_us, max(t_start_us + 1, t_end_us), x.shape[0], dtype=np.int64)
+    order = np.argsort(t, kind="stable")
+    return x[order], y[order], p[order], t[order]
+
+
+def background_events(shape_hw: tuple[int, int], t_start_us: int, t_end_us: int, rate_hz: float,
+                      rng: np.random.Generator) -> tuple[np.ndarray, ...]:
+    """Background-activity noise: a Poisson number of events (``rate_hz`` over the whole sensor),
+    uniform in space and time in ``[t_start_us, t_end_us)``, random polarity; time-sorted."""
+    span_us = max(0, t_end_us - t_start_us)
+    n = int(rng.poisson(rate_hz * span_us / 1e6)) if span_us else 0
+    t = np.sort(rng.integers(t_start_us, t_start_us + max(1, span_us), n, dtype=np.int64))
+    return (rng.integers(0, shape_hw[1], n), rng.integers(0, shape_hw[0], n), rng.integers(0, 2, n), t)

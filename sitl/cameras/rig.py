@@ -1,0 +1,289 @@
+"""The simulated camera rig: RGB, thermal (Y16) and event cameras serving RFP/1 streams.
+
+Each camera listens on its own socket (``tcp:127.0.0.1:PORT``; port 0 picks a free one) and
+serves one client at a time, as a network camera does. Its clock is its own: a
+:class:`SimCameraClock` with an offset and a skew against the host's ``time.monotonic_ns()``.
+
+Trigger line: a ``TRIGGER`` message starts an exposure at its receipt. Triggers reaching the
+three cameras within ``group_ms`` are one shared exposure (one hardware line wired to all
+three): the scene is rendered once at the exposure mid-time ``receipt + latency`` and each camera
+stamps that instant in its own clock. The event camera streams EVT 3.0 (time base: its clock in
+microseconds): for each exposure the rendered polarity frame becomes events spread over the
+``event_window_ms`` window centred on it, with background-activity noise in between.
+
+Truth: :attr:`CameraRig.exposures` lists every shared exposure (host-clock exposure time, the
+host tags of the triggers that joined it) for the frame-to-pose error.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import socket
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from payload_app.sensors import rfp
+from sitl.cameras.evt3_encode import Evt3Encoder, background_events, events_from_polarity_frame, metavision_header
+
+log = logging.getLogger(__name__)
+
+Render = Callable[[int], tuple[np.ndarray, np.ndarray, np.ndarray]]
+"""``render(t_exposure_mono_ns) -> (rgb (H, W, 3) uint8, thermal (H, W) uint16, event (H, W) uint8)``."""
+
+_MODALITY_CODE = {"rgb": 1, "thermal": 2, "event": 4}
+
+
+@dataclass(frozen=True)
+class SimCameraClock:
+    """A free-running camera clock: ``cam_ns = offset_ns + mono + skew_ppm * 1e-6 * (mono - epoch)``."""
+
+    offset_ns: int
+    skew_ppm: float
+    epoch_mono_ns: int
+
+    def cam_ns(self, t_mono_ns: int) -> int:
+        return self.offset_ns + t_mono_ns + round(self.skew_ppm * 1e-6 * (t_mono_ns - self.epoch_mono_ns))
+
+    def now_ns(self) -> int:
+        return self.cam_ns(time.monotonic_ns())
+
+
+@dataclass
+class Exposure:
+    """One shared exposure: when (host clock) and which triggers (host tag per camera) joined it."""
+
+    t_receipt_mono_ns: int
+    t_exposure_mono_ns: int
+    tags: dict[str, int] = field(default_factory=dict)
+    frames: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    ready: threading.Event = field(default_factory=threading.Event)
+
+
+class CameraRig:
+    """The three simulated cameras (see the module doc). ``start()`` listens, ``stop()`` closes."""
+
+    def __init__(self, render: Render, *, shape_hw: tuple[int, int], latency_ms: float = 2.0,
+                 group_ms: float = 20.0, exposure_ms: float = 5.0, event_window_ms: float = 33.3,
+                 background_hz: float = 2000.0, seed: int = 0, host: str = "127.0.0.1",
+                 ports: dict[str, int] | None = None, clocks: dict[str, SimCameraClock] | None = None) -> None:
+        self._render = render
+        self.shape_hw = shape_hw
+        self.latency_ns = round(latency_ms * 1e6)
+        self.group_ns = round(group_ms * 1e6)
+        self.exposure_ns = round(exposure_ms * 1e6)
+        self.event_window_us = round(event_window_ms * 1000)
+        self.background_hz = background_hz
+        self._rng = np.random.default_rng([seed, 5150])
+        epoch = time.monotonic_ns()
+        rng = np.random.default_rng([seed, 5151])
+        self.clocks = clocks or {
+            name: SimCameraClock(int(rng.integers(10**11, 10**13)), float(rng.uniform(-80, 80)), epoch)
+            for name in ("rgb", "thermal", "event")
+        }
+        self._host = host
+        self._ports = ports or {}
+        self._servers: dict[str, _CameraServer] = {}
+        self._lock = threading.Lock()
+        self._render_lock = threading.Lock()
+        self.exposures: list[Exposure] = []
+        self.renders = 0
+
+    @property
+    def urls(self) -> dict[str, str]:
+        """``tcp:HOST:PORT`` of each camera (after ``start``)."""
+        return {name: f"tcp:{self._host}:{srv.port}" for name, srv in self._servers.items()}
+
+    def start(self) -> CameraRig:
+        for name in ("rgb", "thermal", "event"):
+            srv = _CameraServer(self, name, self._host, self._ports.get(name, 0))
+            srv.start()
+            self._servers[name] = srv
+        return self
+
+    def stop(self) -> None:
+        for srv in self._servers.values():
+            srv.stop()
+
+    def __enter__(self) -> CameraRig:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def join_exposure(self, camera: str, host_tag: int, t_receipt_mono_ns: int) -> Exposure:
+        """The shared exposure a trigger received now belongs to (a new one after ``group_ms``)."""
+        with self._lock:
+            last = self.exposures[-1] if self.exposures else None
+            if last is None or camera in last.tags or t_receipt_mono_ns - last.t_receipt_mono_ns > self.group_ns:
+                last = Exposure(t_receipt_mono_ns, t_receipt_mono_ns + self.latency_ns)
+                self.exposures.append(last)
+                if len(self.exposures) > 100_000:
+                    del self.exposures[:10_000]
+            last.tags[camera] = host_tag
+            return last
+
+    def frames_of(self, exposure: Exposure) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The rendered images of ``exposure`` (the first camera to ask renders; others wait)."""
+        with self._render_lock:
+            if exposure.frames is None:
+                wait_ns = exposure.t_exposure_mono_ns - time.monotonic_ns()
+                if wait_ns > 0:
+                    time.sleep(wait_ns / 1e9)  # the exposure has not happened yet
+                exposure.frames = self._render(exposure.t_exposure_mono_ns)
+                self.renders += 1
+                exposure.ready.set()
+            return exposure.frames
+
+    def event_batch(self, frame: np.ndarray, centre_cam_us: int, cursor_us: int) -> tuple[tuple[np.ndarray, ...], int]:
+        """Background noise from ``cursor_us`` to the window, the window's events, noise to its end
+        plus 2 ms; returns the time-sorted arrays and the new cursor."""
+        start = centre_cam_us - self.event_window_us // 2
+        end = start + self.event_window_us
+        with self._lock:
+            rng = self._rng
+            lead = background_events(self.shape_hw, cursor_us, max(cursor_us, start), self.background_hz, rng)
+            t0 = max(start, cursor_us)
+            win = events_from_polarity_frame(frame, t0, max(t0 + 1, end), rng)
+            tail = background_events(self.shape_hw, max(t0 + 1, end), end + 2000, self.background_hz, rng)
+        parts = [lead, win, tail]
+        arrays = tuple(np.concatenate([p[i] for p in parts]) for i in range(4))
+        order = np.argsort(arrays[3], kind="stable")
+        return tuple(a[order] for a in arrays), end + 2000
+
+
+class _CameraServer:
+    """One camera's listening socket and its client connection thread."""
+
+    def __init__(self, rig: CameraRig, name: str, host: str, port: int) -> None:
+        self.rig = rig
+        self.name = name
+        self.clock = rig.clocks[name]
+        self._listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self._listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self._listener.bind((host, port))
+        self._listener.listen(1)
+        self.port = int(self._listener.getsockname()[1])
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._serve, name=f"cam-{name}", daemon=True)
+        self._client: socket.socket | None = None
+        self.frames_sent = 0
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        with contextlib.suppress(OSError):
+            self._listener.close()
+        client = self._client
+        if client is not None:
+            with contextlib.suppress(OSError):
+                client.shutdown(socket.SHUT_RDWR)
+        self._thread.join(timeout=2.0)
+
+    def _serve(self) -> None:
+        while not self._stop.is_set():
+            try:
+                client, _ = self._listener.accept()
+            except OSError:
+                return
+            client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self._client = client
+            try:
+                _Connection(self, client).run()
+            except (OSError, ConnectionError, rfp.ProtocolError) as exc:
+                log.info("camera %s: client left (%s)", self.name, exc)
+            finally:
+                with contextlib.suppress(OSError):
+                    client.close()
+                self._client = None
+
+
+class _Connection:
+    """One client session: answers clock requests at once; renders and sends in a worker thread."""
+
+    def __init__(self, server: _CameraServer, sock: socket.socket) -> None:
+        self.server = server
+        self.sock = sock
+        self.rig = server.rig
+        self.clock = server.clock
+        self._send_lock = threading.Lock()
+        self._seq = 0
+        self._encoder = Evt3Encoder()
+        self._cursor_us: int | None = None
+        self._work: list[tuple[int, int, Exposure]] = []
+        self._cond = threading.Condition()
+        self._closed = False
+
+    def send(self, data: bytes) -> None:
+        with self._send_lock:
+            self.sock.sendall(data)
+
+    def run(self) -> None:
+        h, w = self.rig.shape_hw
+        name = f"SITL {self.server.name}".encode()
+        fmt = {"rgb": rfp.PixFmt.RGB8, "thermal": rfp.PixFmt.Y16, "event": rfp.PixFmt.GRAY8}[self.server.name]
+        self.send(rfp.pack(rfp.MsgType.HELLO, rfp.HELLO.pack(w, h, int(fmt), _MODALITY_CODE[self.server.name],
+                                                            len(name)) + name))
+        if self.server.name == "event":
+            self._cursor_us = self.clock.now_ns() // 1000
+            self.send(rfp.pack(rfp.MsgType.EVENTS, metavision_header(w, h)))
+        worker = threading.Thread(target=self._worker, name=f"cam-{self.server.name}-tx", daemon=True)
+        worker.start()
+        try:
+            while True:
+                kind, payload = rfp.recv_message(self.sock)
+                t_rx_mono = time.monotonic_ns()
+                if kind == rfp.MsgType.CLOCK_REQ:
+                    (t1,) = rfp.CLOCK_REQ.unpack(payload)
+                    t2 = self.clock.cam_ns(t_rx_mono)
+                    self.send(rfp.pack(rfp.MsgType.CLOCK_RESP, rfp.CLOCK_RESP.pack(t1, t2, self.clock.now_ns())))
+                elif kind == rfp.MsgType.TRIGGER:
+                    (tag,) = rfp.TRIGGER.unpack(payload)
+                    exposure = self.rig.join_exposure(self.server.name, tag, t_rx_mono)
+                    with self._cond:
+                        self._work.append((tag, self.clock.cam_ns(t_rx_mono), exposure))
+                        self._cond.notify()
+        finally:
+            with self._cond:
+                self._closed = True
+                self._cond.notify()
+            worker.join(timeout=5.0)
+
+    def _worker(self) -> None:
+        while True:
+            with self._cond:
+                while not self._work and not self._closed:
+                    self._cond.wait()
+                if self._closed:
+                    return
+                tag, t_trig_cam, exposure = self._work.pop(0)
+                if len(self._work) > 2:  # the client triggers faster than we render: newest wins
+                    self._work = self._work[-2:]
+            try:
+                self._deliver(tag, t_trig_cam, exposure)
+            except (OSError, ValueError) as exc:
+                log.info("camera %s: send failed: %s", self.server.name, exc)
+                return
+
+    def _deliver(self, tag: int, t_trig_cam: int, exposure: Exposure) -> None:
+        rgb, thermal, event = self.rig.frames_of(exposure)
+        t_exp_cam = self.clock.cam_ns(exposure.t_exposure_mono_ns)
+        if self.server.name == "event":
+            assert self._cursor_us is not None
+            (x, y, p, t), self._cursor_us = self.rig.event_batch(event, t_exp_cam // 1000, self._cursor_us)
+            self.send(rfp.pack(rfp.MsgType.EVENTS, self._encoder.encode(x, y, p, t)))
+            return
+        image = rgb if self.server.name == "rgb" else thermal
+        fmt = rfp.pixfmt_of(image)
+        h, w = image.shape[:2]
+        header = rfp.FrameHeader(self._seq, tag, t_trig_cam, t_exp_cam, self.rig.exposure_ns, w, h, fmt,
+                                 w * image.itemsize * (3 if image.ndim == 3 else 1))
+        self.send(rfp.pack_frame(header, image))
+        self._seq += 1
+        self.server.frames_sent += 1
