@@ -17,6 +17,7 @@ from pathlib import Path
 from sitl.autopilot.stub import AutopilotStub, StubStatus
 from sitl.hub import UdpHub
 from sitl.scenario import ScenarioError, load_scenario
+from sitl.up import add_up_parser
 
 DEFAULT_URL = "udpout:127.0.0.1:14550"
 
@@ -155,6 +156,7 @@ SUBCOMMANDS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (  # typ
     add_hub_parser,
     add_autopilot_parser,
     add_run_parser,
+    add_up_parser,
 )
 
 

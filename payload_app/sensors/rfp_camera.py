@@ -27,7 +27,7 @@ from typing import BinaryIO
 import numpy as np
 
 from payload_app.sensors import rfp
-from payload_app.sensors.camera import CameraError, RawFrame
+from payload_app.sensors.camera import CameraError, FrameUnavailable, RawFrame
 from payload_app.sensors.camera_clock import CameraClockFit
 from payload_app.sensors.event_camera import EventCamera
 from payload_app.sensors.settings import EventCameraSettings, NetworkCameraSettings
@@ -171,8 +171,8 @@ class RfpStream:
                 if self._error is not None:
                     raise CameraError(f"{self.name}: {self._error}")
                 left = deadline - time.monotonic()
-                if left <= 0:
-                    raise CameraError(f"{self.name}: no frame within {timeout_s * 1000:.0f} ms of the trigger")
+                if left <= 0:  # a busy camera ignores a trigger, as one in readout does: no reconnect
+                    raise FrameUnavailable(f"{self.name}: no frame within {timeout_s * 1000:.0f} ms of the trigger")
                 self._cond.wait(left)
             return self._frames.pop(host_tag)
 
@@ -261,8 +261,12 @@ class RfpEventCamera:
     def open(self) -> None:
         self._evt_base_us = None
         self.events.close()
-        self.stream.open()
-        self.events.open()
+        self.events.open()  # the pipe first: the stream's first bytes are the EVT 3.0 header
+        try:
+            self.stream.open()
+        except CameraError:
+            self.events.close()
+            raise
 
     def close(self) -> None:
         self.stream.close()

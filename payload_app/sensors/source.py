@@ -9,9 +9,10 @@ Usage::
 For each trigger every camera is asked for its frame; the frame set is assembled as soon as
 all have answered, or ``frame_timeout_ms`` after the trigger with what has arrived (the rest
 is marked missing: a degraded frame set). Frame sets come out in trigger order. At most
-``pending_sets`` are in collection; if the consumer falls behind, the oldest waiting one is
-dropped and counted. Disconnected cameras are retried by their capture threads and reported
-in :meth:`FrameSource.health`; the stream never stops because of a camera.
+``pending_sets`` are in collection (besides the one the consumer is already waiting for); if
+the consumer falls behind, the oldest waiting one is dropped and counted, so the newest wins.
+Disconnected cameras are retried by their capture threads and reported in
+:meth:`FrameSource.health`; the stream never stops because of a camera.
 
 With a :class:`~payload_app.sensors.record.Recorder` every frame set is also queued for
 recording (never blocking); the recorder is started and closed with the source.
@@ -101,6 +102,7 @@ class FrameSource:
         self._recent: collections.OrderedDict[int, Trigger] = collections.OrderedDict()
         self._threads: list[CaptureThread] = []
         self._pending: collections.deque[_Pending] = collections.deque()
+        self._awaited: _Pending | None = None
         self._by_seq: dict[int, _Pending] = {}
         self._ready = asyncio.Event()
         self._task: asyncio.Task[None] | None = None
@@ -150,9 +152,14 @@ class FrameSource:
             while len(self._recent) > _RECENT_TRIGGERS:
                 self._recent.popitem(last=False)
             while len(self._pending) > self._s.pending_sets:
-                old = self._pending.popleft()
-                self._by_seq.pop(old.trigger.seq, None)
-                old.dropped = True
+                # newest wins, but never the set the consumer is already waiting for: with cameras
+                # slower than the trigger period that would starve the consumer of every set
+                victim = next((p for p in self._pending if p is not self._awaited), None)
+                if victim is None or victim is pending:
+                    break
+                self._pending.remove(victim)
+                self._by_seq.pop(victim.trigger.seq, None)
+                victim.dropped = True
                 self._dropped += 1
             for t in self._threads:
                 t.request(trig.seq, trig.t_mono_ns)
@@ -194,8 +201,12 @@ class FrameSource:
             pending = self._pending[0]
             deadline_ns = pending.trigger.t_mono_ns + round(self._s.frame_timeout_ms * 1e6)
             timeout_s = max(0.0, (deadline_ns - self.trigger.now_ns()) / 1e9)
-            with contextlib.suppress(asyncio.TimeoutError):
-                await asyncio.wait_for(pending.done.wait(), timeout_s)
+            self._awaited = pending
+            try:
+                with contextlib.suppress(asyncio.TimeoutError):
+                    await asyncio.wait_for(pending.done.wait(), timeout_s)
+            finally:
+                self._awaited = None
             if pending.dropped:
                 continue  # the producer gave up on it while we waited: take the next one
             self._pending.popleft()

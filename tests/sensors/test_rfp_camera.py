@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import socket
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -67,9 +68,10 @@ def test_frames_carry_the_camera_exposure_time_mapped_to_local_time() -> None:
         thermal.open()
         try:
             errors_ms: list[float] = []
+            pool = ThreadPoolExecutor(2)  # both triggers at once, as the frame source fires them
             for _ in range(40):
                 t = time.monotonic_ns()
-                f_rgb, f_th = rgb.read(t), thermal.read(t)
+                f_rgb, f_th = pool.map(lambda cam, t=t: cam.read(t), (rgb, thermal))
                 truth = next(e for e in rig.exposures if e.tags.get("rgb") == t)
                 assert truth.tags.get("thermal") == t  # one shared exposure for both
                 errors_ms += [abs(f.t_mono_ns - truth.t_exposure_mono_ns) / 1e6 for f in (f_rgb, f_th)]
@@ -77,6 +79,7 @@ def test_frames_carry_the_camera_exposure_time_mapped_to_local_time() -> None:
                 assert f_rgb.image.shape == (H, W, 3)
                 time.sleep(0.05)
         finally:
+            pool.shutdown()
             rgb.close()
             thermal.close()
     assert float(np.percentile(errors_ms, 95)) < 1.0, errors_ms

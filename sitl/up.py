@@ -1,0 +1,137 @@
+"""``payload-app sitl up``: the simulated vehicle side as its own process.
+
+It runs the autopilot stub flying the scenario, the synthetic world and the simulated camera
+rig serving RFP/1 (:mod:`sitl.cameras.rig`) on ``127.0.0.1:--camera-port`` (RGB), ``+1``
+(thermal, Y16) and ``+2`` (event, EVT 3.0), and by default the UDP hub on 127.0.0.1:14550.
+``--autopilot-url`` connects the stub to an existing router endpoint instead (no hub). The
+payload is a separate process (``payload-app run --config config/sitl.toml``).
+
+At the end (``--duration``, SIGTERM or SIGINT) it writes into ``--out``: ``truth.geojson``
+(every visible vehicle at every exposure), ``autopilot_truth.jsonl`` (the stub's true state),
+``exposures.jsonl`` (each shared exposure: host-clock time, true ``t_boot_ms``, the trigger
+tags of the cameras that took it) and ``sitl_up.json`` (counts).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sitl.cameras.rig import CameraRig, Exposure
+
+DEFAULT_CAMERA_PORT = 5600
+READY_LINE = "sitl up: ready"
+
+
+def write_exposures(exposures: list[Exposure], boot_ms_of: Any, path: Path) -> int:
+    """One JSON line per exposure (see the module doc); returns the count."""
+    with path.open("w") as f:
+        for e in list(exposures):
+            f.write(json.dumps({"t_exposure_mono_ns": e.t_exposure_mono_ns,
+                                "t_boot_ms": boot_ms_of(e.t_exposure_mono_ns), "tags": e.tags}) + "\n")
+    return len(exposures)
+
+
+def run_up(args: argparse.Namespace) -> int:
+    from payload_app.config import ConfigError, load_config
+    from sitl.autopilot.stub import AutopilotStub
+    from sitl.hub import UdpHub
+    from sitl.mission import build_scene, write_truth_geojson
+    from sitl.scenario import ScenarioError, load_scenario
+
+    try:
+        scenario = load_scenario(args.scenario)
+        cfg = load_config(args.config)
+    except (ScenarioError, ConfigError) as exc:
+        print(f"sitl up: {exc}", file=sys.stderr)
+        return 2
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    hub = None
+    url = args.autopilot_url
+    try:
+        if url is None:
+            hub = UdpHub("127.0.0.1", args.port).start()
+            url = f"udpout:127.0.0.1:{hub.port}"
+        stub = AutopilotStub(scenario, url=url, seed=args.seed, truth_path=out / "autopilot_truth.jsonl")
+    except (OSError, ValueError) as exc:
+        print(f"sitl up: cannot start: {exc}", file=sys.stderr)
+        if hub is not None:
+            hub.stop()
+        return 1
+    duration = args.duration or scenario.duration_s or stub.trajectory.duration_s
+    stub.start()
+    scene = build_scene(scenario, cfg, stub, args.seed)
+    latency_ns = round(scene.settings.latency_ms * 1e6)
+
+    def render(t_exposure_mono_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        frame = scene.frame_for(t_exposure_mono_ns - latency_ns)  # the scene adds its latency back
+        return frame.rgb, frame.thermal_counts, frame.event
+
+    ports = {"rgb": args.camera_port, "thermal": args.camera_port + 1, "event": args.camera_port + 2}
+    rig = CameraRig(render, shape_hw=(cfg.geo.height_px, cfg.geo.width_px), latency_ms=scene.settings.latency_ms,
+                    seed=args.seed, event_window_ms=cfg.sensors.event.window_ms,
+                    ports=ports if args.camera_port else None)
+    try:
+        rig.start()
+    except OSError as exc:
+        print(f"sitl up: cannot listen for the cameras on {ports}: {exc}", file=sys.stderr)
+        stub.stop()
+        if hub is not None:
+            hub.stop()
+        return 1
+    print(f"sitl up: scenario {scenario.name!r}, autopilot on {url}"
+          + (f" (hub udp 127.0.0.1:{hub.port})" if hub else "")
+          + f", cameras {rig.urls}, {duration:.0f} s", flush=True)
+    print(READY_LINE, flush=True)
+    t0 = time.monotonic()
+    try:
+        next_status = t0 + args.status_every
+        while not stop.wait(timeout=max(0.0, min(next_status, t0 + duration) - time.monotonic())):
+            if time.monotonic() >= t0 + duration:
+                break
+            if time.monotonic() >= next_status:
+                print(f"sitl up: t={time.monotonic() - t0:5.0f} s exposures={len(rig.exposures)} "
+                      f"renders={rig.renders}", flush=True)
+                next_status += args.status_every
+    finally:
+        rig.stop()
+        n = write_exposures(rig.exposures, stub.boot_ms_from_mono_ns, out / "exposures.jsonl")
+        stub.stop()
+        if hub is not None:
+            hub.stop()
+        write_truth_geojson(scene.truth_frames, out / "truth.geojson")
+        (out / "sitl_up.json").write_text(json.dumps({"exposures": n, "renders": rig.renders,
+                                                      "duration_s": time.monotonic() - t0}) + "\n")
+        print(f"sitl up: stopped after {time.monotonic() - t0:.0f} s; {n} exposures; truth in {out}", flush=True)
+    return 0
+
+
+def add_up_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    from sitl.mission import DEFAULT_CONFIG, DEFAULT_SCENARIO
+
+    p = sub.add_parser("up", help="the simulated vehicle side alone: hub, autopilot stub, world, network cameras")
+    p.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO, help="scenario TOML (default: the demo's)")
+    p.add_argument("--config", type=Path, default=DEFAULT_CONFIG,
+                   help="payload profile whose [geo] camera the world renders through (default config/sitl.toml)")
+    p.add_argument("--duration", type=float, default=None, help="seconds (default: the scenario's)")
+    p.add_argument("--out", type=Path, required=True, help="directory for truth.geojson and the other truth files")
+    p.add_argument("--seed", type=int, default=0, help="world, noise and fault seed")
+    p.add_argument("--port", type=int, default=14550, help="hub UDP port on 127.0.0.1 (default 14550)")
+    p.add_argument("--autopilot-url", default=None,
+                   help="connect the stub to this router endpoint (e.g. udpout:127.0.0.1:14551) instead of a hub")
+    p.add_argument("--camera-port", type=int, default=DEFAULT_CAMERA_PORT,
+                   help="TCP port of the RGB camera; thermal +1, event +2 (0: any free ports)")
+    p.add_argument("--status-every", type=float, default=10.0, help="status line period (s)")
+    p.set_defaults(handler=run_up)
