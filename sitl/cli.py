@@ -125,6 +125,21 @@ def run_mission(args: argparse.Namespace) -> int:
 
     opts = MissionOptions(out_dir=args.out, duration_s=args.duration, scenario_path=args.scenario,
                           config_path=args.config, hub_port=args.port, seed=args.seed)
+    if not args.in_process:
+        from sitl.launcher import launch
+
+        try:
+            metrics = asyncio.run(launch(opts, camera_port=args.camera_port))
+        except (ConfigError, ValueError) as exc:
+            print(f"sitl run: {exc}", file=sys.stderr)
+            return 2
+        except (OSError, RuntimeError) as exc:
+            print(f"sitl run: cannot fly: {type(exc).__name__}: {exc}", file=sys.stderr)
+            return 1
+        print_summary(metrics, args.out)
+        for error in metrics["errors"]:
+            print(f"sitl run: {error}", file=sys.stderr)
+        return 1 if metrics["errors"] else 0
     try:
         result = asyncio.run(fly(opts))
     except (ConfigError, ValueError) as exc:
@@ -142,13 +157,18 @@ def run_mission(args: argparse.Namespace) -> int:
 def add_run_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     from sitl.mission import DEFAULT_CONFIG, DEFAULT_SCENARIO
 
-    p = sub.add_parser("run", help="the whole SITL mission: hub, stub, world cameras, payload, ground tool")
+    p = sub.add_parser("run", help="the whole SITL mission as separate processes: sitl up, payload-app run, "
+                                   "ground tool")
     p.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO, help="scenario TOML (default: the demo's)")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="payload profile (default config/sitl.toml)")
     p.add_argument("--duration", type=_positive, default=60.0, help="seconds of flight (default 60)")
     p.add_argument("--out", type=Path, required=True, help="output directory (truth, reports, record, metrics)")
     p.add_argument("--port", type=int, default=14550, help="hub UDP port on 127.0.0.1 (default 14550)")
     p.add_argument("--seed", type=int, default=0, help="world, noise and fault seed")
+    p.add_argument("--camera-port", type=int, default=5600,
+                   help="TCP port of the simulated RGB camera; thermal +1, event +2 (default 5600)")
+    p.add_argument("--in-process", action="store_true",
+                   help="fly everything in this one process (the older, faster-to-start form)")
     p.set_defaults(handler=run_mission)
 
 

@@ -305,6 +305,7 @@ SITL mission summary ({metrics['duration_s']:.0f} s, {Path(metrics['scenario']).
   tracking                 MOTA {num(mot.get('MOTA'), '.3f')}, IDF1 {num(mot.get('IDF1'), '.3f')}, \
 HOTA {num(mot.get('HOTA'), '.3f')}
   trigger-to-report        median {num(lat['median'], '.0f')} ms, p95 {num(lat['p95'], '.0f')} ms
+  frame-to-pose error      p95 {num(metrics.get('frame_to_pose_ms', {}).get('p95_abs_ms'))} ms
   frame sets               {metrics['frame_sets']} ({metrics['frames_dropped']} dropped)
   outputs                  {out_dir}/ (truth.geojson, reports.geojson, map.png, metrics.json, state/)
 """)

@@ -279,4 +279,10 @@ class RfpEventCamera:
     def read(self, t_trigger_mono_ns: int) -> RawFrame:
         self.stream.check()
         self.stream.trigger(t_trigger_mono_ns)
-        return self.events.read(t_trigger_mono_ns)
+        try:
+            return self.events.read(t_trigger_mono_ns)
+        except FrameUnavailable:
+            raise
+        except CameraError as exc:
+            self.stream.check()  # a broken stream: reconnect
+            raise FrameUnavailable(str(exc)) from exc  # only slow (a window not rendered yet)

@@ -117,6 +117,10 @@ class PayloadService:
         self._stack = contextlib.AsyncExitStack()
         self._t_start_s = time.monotonic()
 
+    def _frame_counts(self) -> dict[str, int]:
+        h = self.frames.health()
+        return {"sets": h.sets, "degraded": h.degraded_sets, "dropped": h.dropped_sets}
+
     def _link_bytes(self) -> tuple[int, int]:
         h = self.link.health()
         return h.tx_bytes, h.rx_bytes
@@ -182,7 +186,9 @@ class PayloadService:
         self.control.outbox.post("payload stopping")
         self.store.update_manifest(timesync=dataclasses.asdict(self.timesync.status()),
                                    utc_source=self.timesync.utc_source,
-                                   pipeline=dataclasses.asdict(self.pipeline.stats) | {"latencies_ms": None})
+                                   pipeline=dataclasses.asdict(self.pipeline.stats) | {"latencies_ms": None},
+                                   latency_ms=_latency_summary(self.pipeline.stats.latencies_ms or []),
+                                   frames=self._frame_counts())
         await self._stack.aclose()
         self.notifier.close()
 
@@ -272,6 +278,15 @@ class PayloadService:
             return
         applied, restart = apply_reload(self, new)
         log.info("SIGHUP: applied %s; needs a restart: %s", applied or "nothing", restart or "nothing")
+
+
+def _latency_summary(latencies_ms: list[float]) -> dict[str, float | int | None]:
+    """Median and p95 of the trigger-to-report latencies (ms) for the session manifest."""
+    if not latencies_ms:
+        return {"n": 0, "median": None, "p95": None}
+    ordered = sorted(latencies_ms)
+    return {"n": len(ordered), "median": ordered[len(ordered) // 2],
+            "p95": ordered[min(len(ordered) - 1, math.ceil(0.95 * len(ordered)) - 1)]}
 
 
 def build_pipeline(cfg: PayloadConfig, *, cameras: Sequence[Camera] | None = None,

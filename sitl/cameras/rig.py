@@ -4,9 +4,9 @@ Each camera listens on its own socket (``tcp:127.0.0.1:PORT``; port 0 picks a fr
 serves one client at a time, as a network camera does. Its clock is its own: a
 :class:`SimCameraClock` with an offset and a skew against the host's ``time.monotonic_ns()``.
 
-Trigger line: a ``TRIGGER`` message starts an exposure at its receipt. Triggers reaching the
-three cameras within ``group_ms`` are one shared exposure (one hardware line wired to all
-three): the scene is rendered once at the exposure mid-time ``receipt + latency`` and each camera
+Trigger line: a ``TRIGGER`` message starts an exposure at its receipt. The triggers of one edge
+(the same host tag on the three streams; untagged ones within ``group_ms``) are one shared
+exposure (one hardware line wired to all three), however late the slowest arrives: the scene is rendered once at the exposure mid-time ``receipt + latency`` and each camera
 stamps that instant in its own clock. The event camera streams EVT 3.0 (time base: its clock in
 microseconds): for each exposure the rendered polarity frame becomes events spread over the
 ``event_window_ms`` window centred on it, with background-activity noise in between.
@@ -68,7 +68,7 @@ class CameraRig:
     """The three simulated cameras (see the module doc). ``start()`` listens, ``stop()`` closes."""
 
     def __init__(self, render: Render, *, shape_hw: tuple[int, int], latency_ms: float = 2.0,
-                 group_ms: float = 20.0, exposure_ms: float = 5.0, event_window_ms: float = 33.3,
+                 group_ms: float = 500.0, exposure_ms: float = 5.0, event_window_ms: float = 33.3,
                  background_hz: float = 2000.0, seed: int = 0, host: str = "127.0.0.1",
                  ports: dict[str, int] | None = None, clocks: dict[str, SimCameraClock] | None = None) -> None:
         self._render = render
@@ -118,8 +118,14 @@ class CameraRig:
     def join_exposure(self, camera: str, host_tag: int, t_receipt_mono_ns: int) -> Exposure:
         """The shared exposure a trigger received now belongs to (a new one after ``group_ms``)."""
         with self._lock:
-            last = self.exposures[-1] if self.exposures else None
-            if last is None or camera in last.tags or t_receipt_mono_ns - last.t_receipt_mono_ns > self.group_ns:
+            # the same host tag on all three streams is one edge of the shared line; untagged
+            # triggers (tag 0) group by arrival time
+            last = next((e for e in reversed(self.exposures[-8:]) if host_tag and host_tag in e.tags.values()), None)
+            if last is None and host_tag == 0 and self.exposures:
+                last = self.exposures[-1]
+                if t_receipt_mono_ns - last.t_receipt_mono_ns > self.group_ns:
+                    last = None
+            if last is None or camera in last.tags:
                 last = Exposure(t_receipt_mono_ns, t_receipt_mono_ns + self.latency_ns)
                 self.exposures.append(last)
                 if len(self.exposures) > 100_000:

@@ -1,0 +1,212 @@
+"""``payload-app sitl run``: the mission as separate processes, as on the aircraft.
+
+1. the simulated vehicle side, ``payload-app sitl up`` (hub, stub, world, RFP/1 cameras);
+2. the payload, ``payload-app run --config PROFILE`` (the production command and profile, pointed
+   at this run's hub port, camera ports and output directory by ``PAYLOAD_*`` overrides);
+3. the ground tool, in this process: it receives the reports, and pilots run beside it
+   (:data:`Pilot`; by default :func:`switch_detection_on`, MAV_CMD_USER_1 as a pilot would send it;
+   a mission upload is another pilot).
+
+When the flight ends the payload and the sim get SIGTERM (both stop cleanly and write their
+files); then the outputs and the summary are those of the in-process mission (``sitl.mission``)
+plus the frame-to-pose time error (:mod:`sitl.cameras.timing`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Coroutine, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from payload_app.report.gcs import GroundTool
+from sitl.cameras.timing import frame_to_pose_errors_ms, summarize_errors
+from sitl.mission import REPO_ROOT, MissionOptions, summarize, write_detections_geojson
+from sitl.up import READY_LINE
+
+MAV_CMD_USER_1 = 31010
+SUPERVISOR_COMPONENT = 191
+Pilot = Callable[["LaunchedMission"], Coroutine[Any, Any, None]]
+"""Runs beside the flight with the ground tool (commands, mission upload); cancelled at the end."""
+
+
+@dataclass
+class LaunchedMission:
+    """The running processes and the ground tool, for pilots."""
+
+    opts: MissionOptions
+    gcs: GroundTool
+    sim: subprocess.Popen[str]
+    payload: subprocess.Popen[str]
+    camera_port: int
+    detection_on: asyncio.Event
+
+
+def payload_environ(opts: MissionOptions, camera_port: int) -> dict[str, str]:
+    """``PAYLOAD_*`` overrides pointing the shipped profile at this run (paths from the repository)."""
+    env = {
+        **os.environ,
+        "PAYLOAD_LINK__URL": f"udpout:127.0.0.1:{opts.hub_port}",
+        "PAYLOAD_SERVICE__STATE_DIR": f'"{opts.out_dir / "state"}"',
+        "PAYLOAD_SENSORS__NETWORK__RGB_URL": f'"tcp:127.0.0.1:{camera_port}"',
+        "PAYLOAD_SENSORS__NETWORK__THERMAL_URL": f'"tcp:127.0.0.1:{camera_port + 1}"',
+        "PAYLOAD_SENSORS__NETWORK__EVENT_URL": f'"tcp:127.0.0.1:{camera_port + 2}"',
+        **opts.config_overrides,
+    }
+    for key, rel in (("PAYLOAD_DETECTOR__CHECKPOINT", "config/models/sitl_detector.pt"),
+                     ("PAYLOAD_SENSORS__CALIBRATION_FILE", "config/calibration/sitl.toml")):
+        if key not in env and not Path(rel).exists():
+            env[key] = f'"{REPO_ROOT / rel}"'
+    return env
+
+
+def _command(*args: str) -> list[str]:
+    return [sys.executable, "-m", "payload_app", *args]
+
+
+async def _wait_line(proc: subprocess.Popen[str], line: str, timeout_s: float, log: Path) -> bool:
+    """Copy ``proc``'s stdout to ``log`` until ``line`` appears (True) or it exits / times out."""
+    deadline = time.monotonic() + timeout_s
+    assert proc.stdout is not None
+    with log.open("a") as f:
+        while time.monotonic() < deadline:
+            text = await asyncio.to_thread(proc.stdout.readline)
+            if not text:
+                return False
+            f.write(text)
+            if text.strip() == line:
+                return True
+    return False
+
+
+def _drain(proc: subprocess.Popen[str], log: Path) -> None:
+    assert proc.stdout is not None
+    with log.open("a") as f:
+        for text in proc.stdout:
+            f.write(text)
+
+
+def command_ack_accepted(port: int, timeout_s: float) -> bool:
+    """Send MAV_CMD_USER_1 (detection on) to 1/191 from a pymavlink ground station until ACCEPTED."""
+    from pymavlink import mavutil
+
+    conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255, source_component=195,
+                                      dialect="common")
+    try:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            conn.mav.heartbeat_send(6, 8, 0, 0, 4)  # GCS, invalid autopilot, active
+            conn.mav.command_long_send(1, SUPERVISOR_COMPONENT, MAV_CMD_USER_1, 0, 1, 0, 0, 0, 0, 0, 0)
+            until = time.monotonic() + 2.0
+            while time.monotonic() < until:
+                ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.5)
+                if ack is not None and ack.command == MAV_CMD_USER_1 and ack.get_srcComponent() == SUPERVISOR_COMPONENT:
+                    if ack.result == 0:
+                        return True
+                    break  # IN_PROGRESS / TEMPORARILY_REJECTED while warming: ask again
+        return False
+    finally:
+        conn.close()
+
+
+async def switch_detection_on(m: LaunchedMission) -> None:
+    if await asyncio.to_thread(command_ack_accepted, m.opts.hub_port, 180.0):
+        print("ground tool: detection switched on (MAV_CMD_USER_1 accepted)", flush=True)
+        m.detection_on.set()
+    else:
+        print("ground tool: MAV_CMD_USER_1 was never accepted", flush=True)
+
+
+def _terminate(proc: subprocess.Popen[str], timeout_s: float) -> int:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+    try:
+        return proc.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        return proc.wait()
+
+
+async def launch(opts: MissionOptions, *, camera_port: int = 5600, pilots: Sequence[Pilot] = (switch_detection_on,),
+                 start_timeout_s: float = 180.0) -> dict[str, Any]:
+    """Fly ``opts`` as separate processes (see the module doc); returns the metrics (also metrics.json)."""
+    out = opts.out_dir
+    out.mkdir(parents=True, exist_ok=True)
+    sim_log, payload_log = out / "sitl_up.log", out / "payload.log"
+    for log in (sim_log, payload_log):
+        log.write_text("")
+    margin_s = start_timeout_s + 30.0  # the sim outlives the flight; it is stopped with SIGTERM
+    sim = subprocess.Popen(
+        _command("sitl", "up", "--scenario", str(opts.scenario_path), "--config", str(opts.config_path),
+                 "--duration", str(opts.duration_s + margin_s), "--out", str(out), "--seed", str(opts.seed),
+                 "--port", str(opts.hub_port), "--camera-port", str(camera_port)),
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    payload: subprocess.Popen[str] | None = None
+    errors: list[str] = []
+    t0 = time.monotonic()
+    try:
+        if not await _wait_line(sim, READY_LINE, 60.0, sim_log):
+            raise RuntimeError(f"sitl up did not start (see {sim_log})")
+        sim_drain = asyncio.create_task(asyncio.to_thread(_drain, sim, sim_log))
+        payload = subprocess.Popen(_command("run", "--config", str(opts.config_path)),
+                                   env=payload_environ(opts, camera_port), stdout=payload_log.open("a"),
+                                   stderr=subprocess.STDOUT, text=True)
+        async with GroundTool(f"udpout:127.0.0.1:{opts.hub_port}") as gcs:
+            mission = LaunchedMission(opts, gcs, sim, payload, camera_port, asyncio.Event())
+            tasks = [asyncio.create_task(p(mission)) for p in pilots]
+            # the flight is timed from detection on (the payload loads its model first), or from now
+            # when no pilot switches it on
+            if switch_detection_on in pilots:
+                with contextlib.suppress(asyncio.TimeoutError):
+                    await asyncio.wait_for(mission.detection_on.wait(), start_timeout_s)
+                if not mission.detection_on.is_set():
+                    errors.append("detection was never switched on")
+            print(f"payload up after {time.monotonic() - t0:.1f} s; flying {opts.duration_s:.0f} s", flush=True)
+            t_end = time.monotonic() + opts.duration_s
+            while time.monotonic() < t_end and payload.poll() is None:
+                await asyncio.sleep(min(opts.progress_every_s, max(0.0, t_end - time.monotonic())))
+                tracks = len({r.track_id for r in gcs.reports if r.track_id is not None})
+                print(f"[{time.monotonic() - t0:5.0f} s] ground tool: {len(gcs.reports)} reports, {tracks} vehicles",
+                      flush=True)
+            if payload.poll() is not None:
+                errors.append(f"payload exited early with status {payload.returncode} (see {payload_log})")
+            for task in tasks:
+                task.cancel()
+            for task in tasks:
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await task
+            rc = await asyncio.to_thread(_terminate, payload, 30.0)
+            if rc not in (0, -signal.SIGTERM):
+                errors.append(f"payload stopped with status {rc} (see {payload_log})")
+            await asyncio.sleep(0.5)
+            gcs.write_geojson(out / "reports.geojson")
+            gcs.write_map(out / "map.png")
+    finally:
+        if payload is not None and payload.poll() is None:
+            await asyncio.to_thread(_terminate, payload, 10.0)
+        await asyncio.to_thread(_terminate, sim, 30.0)
+    with contextlib.suppress(Exception):
+        await sim_drain
+    sessions = sorted((out / "state" / "sessions").glob("*/record.sqlite"), key=lambda p: p.stat().st_mtime)
+    if not sessions:
+        raise RuntimeError(f"the payload wrote no flight record (see {payload_log})")
+    session_db = sessions[-1]
+    manifest = json.loads((session_db.parent / "manifest.json").read_text())
+    write_detections_geojson(session_db, out / "detections.geojson")
+    frames = manifest.get("frames", {})
+    latency = manifest.get("latency_ms", {})
+    metrics = summarize(opts, gcs, [], int(frames.get("sets", 0)), int(frames.get("dropped", 0)), session_db)
+    metrics["trigger_to_report_latency_ms"] = {"median": latency.get("median"), "p95": latency.get("p95")}
+    metrics["frame_to_pose_ms"] = summarize_errors(frame_to_pose_errors_ms(out / "exposures.jsonl", session_db))
+    metrics["processes"] = {"sim": "payload-app sitl up", "payload": f"payload-app run --config {opts.config_path}"}
+    metrics["errors"] = errors
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    return metrics
