@@ -1,0 +1,108 @@
+"""The payload as deployed: ``payload-app sitl up`` and ``payload-app run --config config/sitl.toml``
+as two real processes, a pymavlink ground station on the hub, real RFP/1 cameras on loopback TCP.
+
+Checks: the payload's frame sets come from the network cameras with exposure times from the
+cameras' own clocks (frame-to-pose error against the sim's true exposure times), the ground
+station sees component 191's ONBOARD_COMPUTER_STATUS and camera heartbeats, SIGTERM stops both
+cleanly and ``sitl up`` writes its truth files then.
+"""
+
+from __future__ import annotations
+
+import ast
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from sitl.cameras.timing import frame_to_pose_errors_ms, summarize_errors, timesync_error_ms
+
+REPO = Path(__file__).resolve().parents[2]
+pytestmark = pytest.mark.slow
+
+
+def _start(args: list[str], log: Path, env: dict[str, str] | None = None) -> subprocess.Popen[str]:
+    return subprocess.Popen([sys.executable, "-m", "payload_app", *args], cwd=REPO, env=env, text=True,
+                            stdout=log.open("w"), stderr=subprocess.STDOUT)
+
+
+def _wait_for_line(log: Path, prefix: str, timeout_s: float) -> str:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for line in log.read_text().splitlines():
+            if line.startswith(prefix):
+                return line
+        time.sleep(0.2)
+    raise AssertionError(f"no {prefix!r} in {log}:\n{log.read_text()[-3000:]}")
+
+
+def test_sitl_up_and_payload_run_as_separate_processes(tmp_path: Path, free_udp_port: Callable[[], int]) -> None:
+    port = free_udp_port()
+    out = tmp_path / "sim"
+    sim_log, payload_log = tmp_path / "sim.log", tmp_path / "payload.log"
+    sim = _start(["sitl", "up", "--duration", "300", "--out", str(out), "--port", str(port), "--camera-port", "0",
+                  "--seed", "3"], sim_log)
+    payload = None
+    gcs = None
+    try:
+        first = _wait_for_line(sim_log, "sitl up: scenario", 90.0)
+        urls = ast.literal_eval(first.split("cameras ", 1)[1].rsplit(",", 1)[0])
+        env = {**os.environ, "PAYLOAD_LINK__URL": f"udpout:127.0.0.1:{port}",
+               "PAYLOAD_SERVICE__STATE_DIR": f'"{tmp_path / "state"}"',
+               "PAYLOAD_SENSORS__NETWORK__RGB_URL": f'"{urls["rgb"]}"',
+               "PAYLOAD_SENSORS__NETWORK__THERMAL_URL": f'"{urls["thermal"]}"',
+               "PAYLOAD_SENSORS__NETWORK__EVENT_URL": f'"{urls["event"]}"',
+               "PAYLOAD_TIMESYNC__MAX_RTT_MS": "100.0"}  # the shared test machine is loaded
+        payload = _start(["run", "--config", "config/sitl.toml"], payload_log, env)
+        gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255, source_component=190,
+                                         dialect="common")
+        seen: dict[tuple[int, str], int] = {}
+        deadline = time.monotonic() + 150.0
+        while time.monotonic() < deadline:
+            gcs.mav.heartbeat_send(6, 8, 0, 0, 4)
+            msg = gcs.recv_match(blocking=True, timeout=0.5)
+            if msg is not None:
+                key = (msg.get_srcComponent(), msg.get_type())
+                seen[key] = seen.get(key, 0) + 1
+            if "payload ready" in payload_log.read_text() and seen.get((191, "ONBOARD_COMPUTER_STATUS"), 0) >= 3:
+                break
+        _wait_for_line(payload_log, "", 1.0)
+        time.sleep(20.0)  # fly
+        payload.send_signal(signal.SIGTERM)
+        assert payload.wait(60) == 0, payload_log.read_text()[-3000:]
+        sim.send_signal(signal.SIGTERM)
+        assert sim.wait(60) == 0, sim_log.read_text()[-3000:]
+    finally:
+        if gcs is not None:
+            gcs.close()
+        for proc in (payload, sim):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    assert seen.get((191, "ONBOARD_COMPUTER_STATUS"), 0) >= 3, seen
+    for camera in (100, 101, 102):
+        assert seen.get((camera, "HEARTBEAT"), 0) >= 1, seen
+    assert "payload stopped cleanly" in payload_log.read_text()
+    for name in ("truth.geojson", "autopilot_truth.jsonl", "exposures.jsonl", "sitl_up.json"):
+        assert (out / name).stat().st_size > 0, name
+    assert json.loads((out / "truth.geojson").read_text())["type"] == "FeatureCollection"
+    db = next((tmp_path / "state" / "sessions").glob("*/record.sqlite"))
+    manifest = json.loads((db.parent / "manifest.json").read_text())
+    assert manifest["frames"]["sets"] >= 5, manifest["frames"]
+    each = frame_to_pose_errors_ms(out / "exposures.jsonl", db)
+    errors = summarize_errors(each)
+    ts_error_ms = timesync_error_ms(out / "exposures.jsonl", manifest["timesync"]["offset_ns"])
+    print("frame-to-pose error:", errors, [round(e, 1) for e in each], "timesync error at the end:", ts_error_ms)
+    assert errors["n"] >= 3 and ts_error_ms is not None, errors
+    # The error is the camera clock mapping plus the autopilot TIMESYNC error; the latter is the
+    # stub's (it delays its answers, an asymmetric path) and it drifts slowly, so the newest frame
+    # sets minus the final TIMESYNC error leave the camera path's own error.
+    camera_part_ms = [e - ts_error_ms for e in each[-5:]]
+    assert max(abs(e) for e in camera_part_ms) < 3.0, (camera_part_ms, ts_error_ms)
