@@ -6,7 +6,8 @@ serves one client at a time, as a network camera does. Its clock is its own: a
 
 Trigger line: a ``TRIGGER`` message starts an exposure at its receipt. The triggers of one edge
 (the same host tag on the three streams; untagged ones within ``group_ms``) are one shared
-exposure (one hardware line wired to all three), however late the slowest arrives: the scene is rendered once at the exposure mid-time ``receipt + latency`` and each camera
+exposure (one hardware line wired to all three), however late the slowest arrives: the scene
+is rendered once at the exposure mid-time ``receipt + latency`` of the first and each camera
 stamps that instant in its own clock. The event camera streams EVT 3.0 (time base: its clock in
 microseconds): for each exposure the rendered polarity frame becomes events spread over the
 ``event_window_ms`` window centred on it, with background-activity noise in between.
