@@ -15,6 +15,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from sitl.autopilot.stub import AutopilotStub, StubStatus
+from sitl.bench_deployed import add_bench_parser
 from sitl.hub import UdpHub
 from sitl.scenario import ScenarioError, load_scenario
 from sitl.up import add_up_parser
@@ -177,6 +178,7 @@ SUBCOMMANDS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (  # typ
     add_autopilot_parser,
     add_run_parser,
     add_up_parser,
+    add_bench_parser,
 )
 
 

@@ -4,7 +4,9 @@ It behaves like a MAVLink router's UDP server endpoint: any program that sends t
 datagram becomes a peer (keyed by its source address) and from then on receives every datagram
 any other peer sends (never its own back). Peers silent for ``peer_timeout_s`` are forgotten.
 The autopilot stub, the payload and ground tools (MAVProxy, MAVSDK, QGC, ``payload-app gcs``)
-all connect with ``udpout:127.0.0.1:<port>``. The hub does not parse MAVLink.
+all connect with ``udpout:127.0.0.1:<port>``. The hub does not parse MAVLink, except in
+``routing="targeted"`` mode, where it delivers like mavlink-router (:mod:`sitl.routing`):
+targeted messages only to the peer that has shown the target, broadcasts to all.
 
 Use it from asyncio (``await hub.start_async()`` ... ``hub.close()``, or ``async with``) or from
 a thread (``hub.start()`` ... ``hub.stop()``, or ``with``).
@@ -66,14 +68,22 @@ class UdpHub:
     new peer as soon as it sends again).
     """
 
-    def __init__(self, host: str = "127.0.0.1", port: int = 14550, *, peer_timeout_s: float = 10.0) -> None:
+    def __init__(self, host: str = "127.0.0.1", port: int = 14550, *, peer_timeout_s: float = 10.0,
+                 routing: str = "copy") -> None:
         if not 0 <= port <= 65535:
             raise ValueError(f"port={port}: allowed 0..65535")
         if peer_timeout_s <= 0:
             raise ValueError(f"peer_timeout_s={peer_timeout_s}: must be > 0")
+        if routing not in ("copy", "targeted"):
+            raise ValueError(f"routing={routing!r}: allowed copy, targeted")
         self.host = host
         self.port = port
         self.peer_timeout_s = peer_timeout_s
+        self._routing: Any = None
+        if routing == "targeted":
+            from sitl.routing import TargetedRouting
+
+            self._routing = TargetedRouting()
         self._peers: dict[Address, _Peer] = {}
         self._lock = threading.Lock()
         self._transport: asyncio.DatagramTransport | None = None
@@ -93,7 +103,11 @@ class UdpHub:
             peer.rx_datagrams += 1
             peer.rx_bytes += len(data)
             peer.last_seen_mono_ns = now
-            targets = [(a, p) for a, p in self._peers.items() if a != source]
+            if self._routing is None:
+                targets = [(a, p) for a, p in self._peers.items() if a != source]
+            else:
+                chosen = set(self._routing.destinations(source, data, list(self._peers)))
+                targets = [(a, p) for a, p in self._peers.items() if a in chosen]
         assert self._transport is not None
         for addr, other in targets:
             try:
@@ -110,6 +124,8 @@ class UdpHub:
         for addr in [a for a, p in self._peers.items() if p.last_seen_mono_ns < expiry]:
             log.info("hub: forgetting silent peer %s:%d", *addr)
             del self._peers[addr]
+            if self._routing is not None:
+                self._routing.forget(addr)
 
     def peers(self) -> dict[Address, PeerCounters]:
         """A snapshot of the peers heard from within ``peer_timeout_s`` and their counters."""

@@ -62,7 +62,7 @@ def run_up(args: argparse.Namespace) -> int:
     url = args.autopilot_url
     try:
         if url is None:
-            hub = UdpHub("127.0.0.1", args.port).start()
+            hub = UdpHub("127.0.0.1", args.port, routing=args.routing).start()
             url = f"udpout:127.0.0.1:{hub.port}"
         stub = AutopilotStub(scenario, url=url, seed=args.seed, truth_path=out / "autopilot_truth.jsonl")
     except (OSError, ValueError) as exc:
@@ -131,6 +131,8 @@ def add_up_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     p.add_argument("--port", type=int, default=14550, help="hub UDP port on 127.0.0.1 (default 14550)")
     p.add_argument("--autopilot-url", default=None,
                    help="connect the stub to this router endpoint (e.g. udpout:127.0.0.1:14551) instead of a hub")
+    p.add_argument("--routing", choices=("copy", "targeted"), default="copy",
+                   help="hub delivery: copy every datagram to every peer, or targeted like mavlink-router")
     p.add_argument("--camera-port", type=int, default=DEFAULT_CAMERA_PORT,
                    help="TCP port of the RGB camera; thermal +1, event +2 (0: any free ports)")
     p.add_argument("--status-every", type=float, default=10.0, help="status line period (s)")

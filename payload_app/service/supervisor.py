@@ -117,6 +117,10 @@ class PayloadService:
         self._stack = contextlib.AsyncExitStack()
         self._t_start_s = time.monotonic()
 
+    def _detector_median_ms(self) -> float | None:
+        lat = self.detector.runtime.latency
+        return lat.median_ms if lat else None
+
     def _frame_counts(self) -> dict[str, int]:
         h = self.frames.health()
         return {"sets": h.sets, "degraded": h.degraded_sets, "dropped": h.dropped_sets}
@@ -188,6 +192,7 @@ class PayloadService:
                                    utc_source=self.timesync.utc_source,
                                    pipeline=dataclasses.asdict(self.pipeline.stats) | {"latencies_ms": None},
                                    latency_ms=_latency_summary(self.pipeline.stats.latencies_ms or []),
+                                   detector_median_ms=self._detector_median_ms(),
                                    frames=self._frame_counts())
         await self._stack.aclose()
         self.notifier.close()

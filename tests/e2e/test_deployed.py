@@ -1,5 +1,6 @@
 """The payload as deployed: ``payload-app sitl up`` and ``payload-app run --config config/sitl.toml``
-as two real processes, a pymavlink ground station on the hub, real RFP/1 cameras on loopback TCP.
+as two real processes, a pymavlink ground station on the hub (in mavlink-router's targeted delivery
+mode, so nothing may rely on copy-to-everyone), real RFP/1 cameras on loopback TCP.
 
 Checks: the payload's frame sets come from the network cameras with exposure times from the
 cameras' own clocks (frame-to-pose error against the sim's true exposure times), the ground
@@ -48,7 +49,7 @@ def test_sitl_up_and_payload_run_as_separate_processes(tmp_path: Path, free_udp_
     out = tmp_path / "sim"
     sim_log, payload_log = tmp_path / "sim.log", tmp_path / "payload.log"
     sim = _start(["sitl", "up", "--duration", "300", "--out", str(out), "--port", str(port), "--camera-port", "0",
-                  "--seed", "3"], sim_log)
+                  "--seed", "3", "--routing", "targeted"], sim_log)  # delivery as mavlink-router does it
     payload = None
     gcs = None
     try:
