@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: demo test test-fast lint system-deps bench install clean
+.PHONY: demo test test-fast lint system-deps mavproxy bench install clean
 
 $(STAMP): pyproject.toml requirements-nodeps.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -21,8 +21,16 @@ lint: $(STAMP)
 	$(BIN)/ruff check payload_app sitl tests
 	$(BIN)/mypy
 
+# MAVProxy (a second real ground station in tests) lives in its own venv: it depends on OpenCV
+# builds that clash with the main venv's opencv-python-headless. The test skips without it.
+MAVPROXY_VENV := .venv-mavproxy
+mavproxy: $(MAVPROXY_VENV)/bin/mavproxy.py
+$(MAVPROXY_VENV)/bin/mavproxy.py:
+	test -x $(MAVPROXY_VENV)/bin/python || $(PYTHON) -m venv $(MAVPROXY_VENV)
+	$(MAVPROXY_VENV)/bin/python -m pip install -q MAVProxy || echo "note: MAVProxy venv not built; its test will be skipped"
+
 # The whole suite (about 4-6 min on 2 cores); test-fast leaves out the slow end-to-end runs.
-test: lint system-deps
+test: lint system-deps mavproxy
 	$(BIN)/python -m pytest -n 2 $(PYTEST_ARGS)
 
 test-fast: lint

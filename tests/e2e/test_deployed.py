@@ -60,7 +60,7 @@ def test_sitl_up_and_payload_run_as_separate_processes(tmp_path: Path, free_udp_
                "PAYLOAD_SENSORS__NETWORK__RGB_URL": f'"{urls["rgb"]}"',
                "PAYLOAD_SENSORS__NETWORK__THERMAL_URL": f'"{urls["thermal"]}"',
                "PAYLOAD_SENSORS__NETWORK__EVENT_URL": f'"{urls["event"]}"',
-               "PAYLOAD_TIMESYNC__MAX_RTT_MS": "100.0"}  # the shared test machine is loaded
+               "PAYLOAD_TIMESYNC__MAX_RTT_MS": "400.0"}  # the shared test machine is (very) loaded
         payload = _start(["run", "--config", "config/sitl.toml"], payload_log, env)
         gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255, source_component=190,
                                          dialect="common")

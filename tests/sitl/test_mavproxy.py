@@ -1,0 +1,85 @@
+"""MAVProxy (its own venv, ``make mavproxy``) joins the hub as a second real ground station.
+
+Beside a pymavlink ground station, MAVProxy must see the payload's components (supervisor 191,
+cameras 100-102), read the supervisor's parameters (``param fetch`` to 1/191) and receive its
+camera messages and companion status. What MAVProxy received is read back from its own tlog.
+The hub runs in mavlink-router's targeted mode (:mod:`sitl.routing`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import subprocess
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from payload_app.companion.settings import CompanionSettings
+from payload_app.companion.status import CompanionReporter
+from payload_app.control.parameters import ParameterTable, payload_parameters
+from payload_app.control.server import ControlServer
+from payload_app.control.settings import ControlSettings
+from payload_app.control.timed_capture import TimedCapture
+from payload_app.mavlink.link import MavlinkLink
+from payload_app.mavlink.settings import LinkSettings
+from payload_app.report.settings import ReportSettings
+from payload_app.report.sink import ReportSink
+from sitl.hub import UdpHub
+from tests.control.harness import D, WarmingDetector, free_udp_port
+from tests.report.factories import make_frame_set
+
+REPO = Path(__file__).resolve().parents[2]
+MAVPROXY = REPO / ".venv-mavproxy" / "bin" / "mavproxy.py"
+pytestmark = pytest.mark.skipif(not MAVPROXY.exists(),
+                                reason="MAVProxy venv not built (make mavproxy; it needs PyPI access)")
+
+
+def test_mavproxy_sees_components_reads_parameters_and_receives_camera_messages(tmp_path: Path) -> None:
+    tlog = tmp_path / "mavproxy.tlog"
+
+    async def scenario() -> None:
+        port = free_udp_port()
+        async with UdpHub("127.0.0.1", port, routing="targeted"):
+            link = MavlinkLink(LinkSettings(url=f"udpout:127.0.0.1:{port}", message_rates_hz={}), dialect=D)
+            async with link:
+                sink = ReportSink(ReportSettings(), link, D)
+                capture = TimedCapture(lambda index, t_ns: sink.on_frame_set(make_frame_set(index)))
+                params = ParameterTable(payload_parameters(ControlSettings(), ReportSettings()), None)
+                server = ControlServer(ControlSettings(), link, D, capture=capture, detector=WarmingDetector(),
+                                       params=params, storage_dir=tmp_path,
+                                       images_captured=lambda: sink.images_captured)
+                companion = CompanionReporter(CompanionSettings(), link, D, component_id=191, storage_dir=tmp_path,
+                                              post_warning=server.outbox.post, link_bytes=lambda: (0, 0))
+                async with server, sink, companion:
+                    proc = subprocess.Popen(
+                        [str(MAVPROXY), f"--master=udpout:127.0.0.1:{port}", "--non-interactive",
+                         "--target-system=1", "--target-component=191", "--source-system=254",
+                         f"--logfile={tlog}", "--cmd=set heartbeat 1; param fetch"],
+                        cwd=tmp_path, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                        stderr=subprocess.STDOUT)
+                    try:
+                        for i in range(30):
+                            sink.on_frame_set(make_frame_set(i))  # CAMERA_IMAGE_CAPTURED, broadcast
+                            await asyncio.sleep(0.5)
+                    finally:
+                        proc.terminate()
+                        try:
+                            proc.wait(10)
+                        except subprocess.TimeoutExpired:
+                            proc.kill()
+
+    asyncio.run(scenario())
+    log = mavutil.mavlink_connection(str(tlog), dialect="common")
+    seen: dict[tuple[int, str], int] = {}
+    param_names: set[str] = set()
+    while (msg := log.recv_match()) is not None:
+        key = (msg.get_srcComponent(), msg.get_type())
+        seen[key] = seen.get(key, 0) + 1
+        if msg.get_type() == "PARAM_VALUE" and msg.get_srcComponent() == 191:
+            param_names.add(msg.param_id)
+    for comp in (191, 100, 101, 102):
+        assert seen.get((comp, "HEARTBEAT"), 0) >= 3, seen
+    assert {"DET_MIN_CONF", "RPT_RATE_HZ"} <= param_names, param_names
+    assert seen.get((100, "CAMERA_IMAGE_CAPTURED"), 0) + seen.get((191, "CAMERA_IMAGE_CAPTURED"), 0) >= 5, seen
+    assert seen.get((191, "ONBOARD_COMPUTER_STATUS"), 0) >= 5, seen
