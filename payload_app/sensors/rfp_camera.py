@@ -86,7 +86,8 @@ class RfpStream:
         for t in self._threads:
             t.start()
         deadline = time.monotonic() + self._s.connect_timeout_ms / 1000.0
-        while not self.clock.ready and time.monotonic() < deadline and self._error is None:
+        # the first exchanges of the burst: one sample alone could carry a long (loaded) round trip
+        while self.clock.samples_total < 8 and time.monotonic() < deadline and self._error is None:
             time.sleep(0.005)
         if not self.clock.ready:
             self.close()
