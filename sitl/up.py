@@ -21,11 +21,12 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
+if TYPE_CHECKING:
+    import numpy as np
 
-from sitl.cameras.rig import CameraRig, Exposure
+    from sitl.cameras.rig import Exposure
 
 DEFAULT_CAMERA_PORT = 5600
 READY_LINE = "sitl up: ready"
@@ -43,6 +44,7 @@ def write_exposures(exposures: list[Exposure], boot_ms_of: Any, path: Path) -> i
 def run_up(args: argparse.Namespace) -> int:
     from payload_app.config import ConfigError, load_config
     from sitl.autopilot.stub import AutopilotStub
+    from sitl.cameras.rig import CameraRig
     from sitl.hub import UdpHub
     from sitl.mission import build_scene, write_truth_geojson
     from sitl.scenario import ScenarioError, load_scenario
@@ -119,7 +121,7 @@ def run_up(args: argparse.Namespace) -> int:
 
 
 def add_up_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    from sitl.mission import DEFAULT_CONFIG, DEFAULT_SCENARIO
+    from sitl.paths import DEFAULT_CONFIG, DEFAULT_SCENARIO
 
     p = sub.add_parser("up", help="the simulated vehicle side alone: hub, autopilot stub, world, network cameras")
     p.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO, help="scenario TOML (default: the demo's)")

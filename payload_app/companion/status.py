@@ -21,7 +21,7 @@ from typing import Any
 
 from payload_app.companion.probe import CompanionProbe, CompanionSnapshot
 from payload_app.companion.settings import CompanionSettings
-from payload_app.control.protocols import MessageLink
+from payload_app.mavlink.protocols import MessageLink
 
 log = logging.getLogger(__name__)
 

@@ -1,6 +1,6 @@
 """The tri-modal fused vehicle detector (models, checkpoints, runtime, export).
 
-Public entry points: :func:`build_detector`, :class:`DetectorConfig`, :func:`save_checkpoint`,
+Public entry points: :func:`build_detector`, :class:`ModelConfig`, :func:`save_checkpoint`,
 :func:`load_checkpoint`, the fusion registry (:data:`FUSIONS`, :func:`register_fusion`); the
 payload's inference worker is :class:`payload_app.detect.runtime.DetectorRuntime`.
 
@@ -14,23 +14,54 @@ because its attention is quadratic in the number of tokens.
 
 from __future__ import annotations
 
-from payload_app.detect.checkpoint import (
-    CheckpointError,
-    LoadedCheckpoint,
-    Normalization,
-    load_checkpoint,
-    save_checkpoint,
-)
-from payload_app.detect.config import DetectorConfig, DetectorConfigError
-from payload_app.detect.fusion import FUSIONS, register_fusion
-from payload_app.detect.model import TriModalFasterRCNN, build_detector, build_from_config
+import importlib
+from typing import TYPE_CHECKING, Any
+
+# The names below are loaded on first use (PEP 562): importing ``payload_app.detect.settings``
+# (the ``[detector]`` section, read by every command that loads a profile) must not import torch.
+_EXPORTS: dict[str, str] = {
+    "CheckpointError": "payload_app.detect.checkpoint",
+    "LoadedCheckpoint": "payload_app.detect.checkpoint",
+    "Normalization": "payload_app.detect.checkpoint",
+    "load_checkpoint": "payload_app.detect.checkpoint",
+    "save_checkpoint": "payload_app.detect.checkpoint",
+    "ModelConfig": "payload_app.detect.model_config",
+    "ModelConfigError": "payload_app.detect.model_config",
+    "FUSIONS": "payload_app.detect.fusion",
+    "register_fusion": "payload_app.detect.fusion",
+    "TriModalFasterRCNN": "payload_app.detect.model",
+    "build_detector": "payload_app.detect.model",
+    "build_from_config": "payload_app.detect.model",
+}
+
+if TYPE_CHECKING:
+    from payload_app.detect.checkpoint import (
+        CheckpointError,
+        LoadedCheckpoint,
+        Normalization,
+        load_checkpoint,
+        save_checkpoint,
+    )
+    from payload_app.detect.fusion import FUSIONS, register_fusion
+    from payload_app.detect.model import TriModalFasterRCNN, build_detector, build_from_config
+    from payload_app.detect.model_config import ModelConfig, ModelConfigError
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
 
 __all__ = [
     "FUSIONS",
     "CheckpointError",
-    "DetectorConfig",
-    "DetectorConfigError",
     "LoadedCheckpoint",
+    "ModelConfig",
+    "ModelConfigError",
     "Normalization",
     "TriModalFasterRCNN",
     "build_detector",

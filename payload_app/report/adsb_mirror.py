@@ -15,7 +15,7 @@ from collections.abc import Callable, Sequence
 from types import ModuleType
 from typing import Any
 
-from payload_app.control.protocols import MessageLink
+from payload_app.mavlink.protocols import MessageLink
 from payload_app.mavlink.urls import LinkUrl, parse_url
 from payload_app.report.encoders import adsb_vehicle
 from payload_app.report.settings import ReportSettings
@@ -89,7 +89,7 @@ class AdsbMirror:
             except ValueError as exc:
                 log.warning("track %d not mirrored: %s", track.track_id, exc)
                 continue
-            if self._link.send(msg, component_id=self._settings.supervisor_component_id):
+            if self._link.send(msg, component_id=self._link.supervisor_component_id):
                 self._last_sent_s[track.track_id] = now
                 self.sent += 1
         live = {t.track_id for t in tracks}

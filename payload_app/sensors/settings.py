@@ -132,12 +132,13 @@ class RecordSettings(Settings):
 class SensorSettings(Settings):
     """The ``[sensors]`` section.
 
-    ``source``: ``synthetic`` (SITL world cameras, supplied by the caller), ``opencv`` (V4L2 RGB and
-    thermal plus the EVT 3.0 event device) or ``replay`` (``replay_dir``: a recorded session or
-    the paper's dataset directory with ``images/*.npy``) or ``network`` (RFP/1 cameras, ``[sensors.network]``).
+    ``source``: ``opencv`` (default: V4L2 RGB and thermal plus the EVT 3.0 event device),
+    ``replay`` (``replay_dir``: a recorded session or the paper's dataset directory with
+    ``images/*.npy``), ``network`` (RFP/1 cameras, ``[sensors.network]``; the SITL profile names
+    them) or ``synthetic`` (SITL world cameras, supplied by the in-process simulator).
     """
 
-    source: Literal["synthetic", "opencv", "replay", "network"] = "synthetic"
+    source: Literal["opencv", "replay", "synthetic", "network"] = "opencv"
     calibration_file: str = "config/calibration/sitl.toml"
     replay_dir: str = ""
     replay_loop: bool = False

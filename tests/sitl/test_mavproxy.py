@@ -13,6 +13,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
+from payload_app.control.timed_capture import TimedCapture
 from pymavlink import mavutil
 
 from payload_app.companion.settings import CompanionSettings
@@ -20,7 +21,6 @@ from payload_app.companion.status import CompanionReporter
 from payload_app.control.parameters import ParameterTable, payload_parameters
 from payload_app.control.server import ControlServer
 from payload_app.control.settings import ControlSettings
-from payload_app.control.timed_capture import TimedCapture
 from payload_app.mavlink.link import MavlinkLink
 from payload_app.mavlink.settings import LinkSettings
 from payload_app.report.settings import ReportSettings
