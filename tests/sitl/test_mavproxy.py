@@ -13,7 +13,6 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from payload_app.control.timed_capture import TimedCapture
 from pymavlink import mavutil
 
 from payload_app.companion.settings import CompanionSettings
@@ -27,6 +26,7 @@ from payload_app.report.settings import ReportSettings
 from payload_app.report.sink import ReportSink
 from sitl.hub import UdpHub
 from tests.control.harness import D, WarmingDetector, free_udp_port
+from tests.control.timed_capture import TimedCapture
 from tests.report.factories import make_frame_set
 
 REPO = Path(__file__).resolve().parents[2]
