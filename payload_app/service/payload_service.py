@@ -327,9 +327,10 @@ def build_service(cfg: PayloadConfig, *, cameras: Sequence[Camera] | None = None
 async def serve(cfg: PayloadConfig, *, config_path: Path | None = None, duration_s: float | None = None) -> int:
     if cfg.sensors.source == "synthetic":
         # The synthetic world renders on the autopilot stub's true clock and trajectory, which
-        # only `sitl run` (one process with the stub) has.
-        raise ValueError("sensors.source = 'synthetic' runs inside 'payload-app sitl run'; for a standalone "
-                         "service use source = 'opencv' (cameras) or 'replay' (a recorded session or dataset)")
+        # only `sitl run --in-process` (one process with the stub) has.
+        raise ValueError("sensors.source = 'synthetic' runs inside 'payload-app sitl run --in-process'; for a "
+                         "standalone service use source = 'network' (cameras of `payload-app sitl up`, "
+                         "config/sitl.toml), 'opencv' (cameras) or 'replay' (a recorded session or dataset)")
     service = build_service(cfg, config_path=config_path)
     loop = asyncio.get_running_loop()
     loop.add_signal_handler(signal.SIGTERM, service.request_stop)

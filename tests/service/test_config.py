@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -99,6 +100,8 @@ def test_service_refuses_to_start_on_invalid_config(tmp_path: Path) -> None:
 
 
 def test_standalone_service_explains_that_synthetic_cameras_need_sitl_run() -> None:
-    result = _cli("run", "--config", str(REPO / "config" / "sitl.toml"), "--duration", "1")
+    env = {**os.environ, "PAYLOAD_SENSORS__SOURCE": '"synthetic"'}  # config/sitl.toml itself names "network"
+    result = _cli("run", "--config", str(REPO / "config" / "sitl.toml"), "--duration", "1", env=env)
     assert result.returncode == 1
-    assert "sensors.source = 'synthetic' runs inside 'payload-app sitl run'" in result.stderr
+    assert "sensors.source = 'synthetic' runs inside 'payload-app sitl run --in-process'" in result.stderr
+    assert "'network'" in result.stderr
