@@ -108,7 +108,7 @@ class EventCamera:
             chunk_bytes=self._s.chunk_bytes,
         )
         self._buffer = EventBuffer()
-        mode = self._s.clock
+        mode: str = self._s.clock
         if self._sensor_offset_ns is not None:
             mode = "external"
         elif mode == "auto":

@@ -74,7 +74,8 @@ class PixFmt(IntEnum):
 
 
 _CHANNELS = {PixFmt.RGB8: 3, PixFmt.GRAY8: 1, PixFmt.Y16: 1}
-_DTYPE = {PixFmt.RGB8: np.uint8, PixFmt.GRAY8: np.uint8, PixFmt.Y16: np.dtype("<u2")}
+_DTYPE: dict[PixFmt, np.dtype] = {PixFmt.RGB8: np.dtype(np.uint8), PixFmt.GRAY8: np.dtype(np.uint8),
+                                   PixFmt.Y16: np.dtype("<u2")}
 
 
 class ProtocolError(ValueError):
@@ -128,7 +129,7 @@ def unpack_frame(payload: bytes) -> tuple[FrameHeader, np.ndarray]:
         pixfmt = PixFmt(fmt)
     except ValueError as exc:
         raise ProtocolError(f"FRAME pixel format {fmt} unknown; allowed: {[f.name for f in PixFmt]}") from exc
-    bpp = _CHANNELS[pixfmt] * np.dtype(_DTYPE[pixfmt]).itemsize
+    bpp = _CHANNELS[pixfmt] * _DTYPE[pixfmt].itemsize
     if w == 0 or h == 0 or stride < w * bpp or len(payload) - FRAME.size != h * stride:
         raise ProtocolError(f"FRAME {w}x{h} {pixfmt.name} stride {stride}: {len(payload) - FRAME.size} pixel bytes")
     rows = np.frombuffer(payload, np.uint8, offset=FRAME.size).reshape(h, stride)[:, : w * bpp]
