@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from payload_app.report.gcs import GroundTool
-from sitl.cameras.timing import frame_to_pose_errors_ms, summarize_errors, timesync_error_ms
+from sitl.cameras.timing import frame_time_errors, summarize_errors
 from sitl.mission import REPO_ROOT, MissionOptions, summarize, write_detections_geojson
 from sitl.up import READY_LINE
 
@@ -205,10 +205,10 @@ async def launch(opts: MissionOptions, *, camera_port: int = 5600, pilots: Seque
     latency = manifest.get("latency_ms", {})
     metrics = summarize(opts, gcs, [], int(frames.get("sets", 0)), int(frames.get("dropped", 0)), session_db)
     metrics["trigger_to_report_latency_ms"] = {"median": latency.get("median"), "p95": latency.get("p95")}
-    metrics["frame_to_pose_ms"] = summarize_errors(frame_to_pose_errors_ms(out / "exposures.jsonl", session_db))
-    offset_ns = manifest.get("timesync", {}).get("offset_ns")
-    metrics["frame_to_pose_ms"]["timesync_error_at_end_ms"] = (
-        timesync_error_ms(out / "exposures.jsonl", offset_ns) if offset_ns is not None else None)
+    parts = frame_time_errors(out / "exposures.jsonl", session_db)
+    metrics["frame_to_pose_ms"] = summarize_errors([p.total_ms for p in parts]) | {
+        "camera_clock_part": summarize_errors([p.camera_ms for p in parts]),
+        "timesync_part": summarize_errors([p.timesync_ms for p in parts])}
     metrics["processes"] = {"sim": "payload-app sitl up", "payload": f"payload-app run --config {opts.config_path}"}
     metrics["errors"] = errors
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")

@@ -57,6 +57,9 @@ def run_up(args: argparse.Namespace) -> int:
         return 2
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
+    # The renderer holds the GIL for long stretches; the cameras' clock answers must not wait for
+    # it (a real camera answers in firmware): hand the GIL over every 0.5 ms instead of 5 ms.
+    sys.setswitchinterval(0.0005)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())

@@ -30,7 +30,7 @@ class ClockSample:
 class CameraClockFit:
     """Offset and skew of a camera clock against local ``time.monotonic_ns()`` (see module doc)."""
 
-    def __init__(self, *, window: int = 128, rtt_quantile: float = 0.25, min_fit: int = 8) -> None:
+    def __init__(self, *, window: int = 128, rtt_quantile: float = 0.2, min_fit: int = 8) -> None:
         if window < 2 or not 0 < rtt_quantile <= 1:
             raise ValueError("window must be >= 2 and rtt_quantile in (0, 1]")
         self._samples: deque[ClockSample] = deque(maxlen=window)

@@ -110,8 +110,9 @@ class CaptureSettings(Settings):
     pending_sets: int = Field(4, ge=1, le=64)
     """Frame sets in collection at once; beyond this the oldest is dropped (counted)."""
     frame_time: Literal["trigger", "exposure"] = "trigger"
-    """The instant a frame set's pose, ``t_boot_ms`` and ``t_unix_s`` belong to: the trigger, or the
-    mean exposure mid-time the RGB and thermal cameras stamped (cameras with their own clock)."""
+    """The instant a frame set's pose and time stamps (``t_mono_ns``, ``t_boot_ms``, ``t_unix_s``)
+    belong to: the trigger, or the mean exposure mid-time the RGB and thermal cameras stamped
+    (cameras with their own clock; latencies are then counted from the exposure)."""
 
     @model_validator(mode="after")
     def _backoff_order(self) -> CaptureSettings:

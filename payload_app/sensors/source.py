@@ -214,7 +214,8 @@ class FrameSource:
             return await asyncio.to_thread(self._assemble, pending)
 
     def _frame_time(self, pending: _Pending) -> Trigger:
-        """The trigger, re-stamped at the cameras' mean exposure time when ``frame_time = "exposure"``."""
+        """The trigger, re-stamped at the cameras' mean exposure time when ``frame_time = "exposure"``
+        (all three time stamps: local, autopilot and UTC; ``seq`` still names the trigger)."""
         trig = pending.trigger
         if self._s.frame_time != "exposure":
             return trig
@@ -225,7 +226,7 @@ class FrameSource:
         mapper = self.trigger.stamper.mapper
         t_boot_ms = mapper.boot_ms_from_mono_ns(t_mono_ns) if mapper is not None else None
         t_unix_s = trig.t_unix_s + (t_mono_ns - trig.t_mono_ns) / 1e9
-        return dataclasses.replace(trig, t_boot_ms=t_boot_ms, t_unix_s=t_unix_s)
+        return dataclasses.replace(trig, t_mono_ns=t_mono_ns, t_boot_ms=t_boot_ms, t_unix_s=t_unix_s)
 
     def _state(self, trig: Trigger) -> VehicleState | None:
         if self._state_at is None or trig.t_boot_ms is None:

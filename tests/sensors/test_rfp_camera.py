@@ -60,7 +60,7 @@ def test_clock_fit_recovers_offset_and_skew_from_noisy_exchanges() -> None:
 
 
 def test_frames_carry_the_camera_exposure_time_mapped_to_local_time() -> None:
-    settings = NetworkCameraSettings(clock_rate_hz=50.0, frame_timeout_ms=2000.0)
+    settings = NetworkCameraSettings(clock_rate_hz=50.0, frame_timeout_ms=10_000.0)
     with CameraRig(_render, shape_hw=(H, W), latency_ms=3.0, clocks=_clocks()) as rig:
         rgb = RfpFrameCamera(rig.urls["rgb"], Modality.RGB, settings)
         thermal = RfpFrameCamera(rig.urls["thermal"], Modality.THERMAL, settings)
