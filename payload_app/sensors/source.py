@@ -9,8 +9,9 @@ Usage::
 For each trigger every camera is asked for its frame; the frame set is assembled as soon as
 all have answered, or ``frame_timeout_ms`` after the trigger with what has arrived (the rest
 is marked missing: a degraded frame set). Frame sets come out in trigger order. At most
-``pending_sets`` are in collection (besides the one the consumer is already waiting for); if
-the consumer falls behind, the oldest waiting one is dropped and counted, so the newest wins.
+``pending_sets`` are in collection (besides the one the consumer is already waiting for, unless
+a newer one is complete); if the consumer falls behind, the oldest waiting one is dropped and
+counted, so the newest wins.
 Disconnected cameras are retried by their capture threads and reported in
 :meth:`FrameSource.health`; the stream never stops because of a camera.
 
@@ -152,9 +153,10 @@ class FrameSource:
             while len(self._recent) > _RECENT_TRIGGERS:
                 self._recent.popitem(last=False)
             while len(self._pending) > self._s.pending_sets:
-                # newest wins, but never the set the consumer is already waiting for: with cameras
-                # slower than the trigger period that would starve the consumer of every set
-                victim = next((p for p in self._pending if p is not self._awaited), None)
+                # newest wins, but the set the consumer is already waiting for goes only when a newer
+                # one is complete: with cameras slower than the trigger period, dropping it would
+                # starve the consumer of every set
+                victim = next((p for p in self._pending if p is not self._awaited or self._newer_done(p)), None)
                 if victim is None or victim is pending:
                     break
                 self._pending.remove(victim)
@@ -164,6 +166,15 @@ class FrameSource:
             for t in self._threads:
                 t.request(trig.seq, trig.t_mono_ns)
             self._ready.set()
+
+    def _newer_done(self, pending: _Pending) -> bool:
+        """True when a set triggered after ``pending`` is already complete."""
+        later = False
+        for p in self._pending:
+            if later and p.done.is_set():
+                return True
+            later = later or p is pending
+        return False
 
     def _deliver_threadsafe(self, seq: int, modality: Modality, frame: RawFrame | None) -> None:
         loop = self._loop

@@ -70,13 +70,3 @@ def summarize_errors(errors_ms: list[float]) -> dict[str, float | int | None]:
     return {"n": len(errors_ms), "mean_ms": float(np.mean(errors_ms)), "p50_abs_ms": float(np.percentile(a, 50)),
             "p95_abs_ms": float(np.percentile(a, 95)), "max_abs_ms": float(a.max())}
 
-
-def timesync_error_ms(exposures_jsonl: Path, payload_offset_ns: float) -> float | None:
-    """The payload's autopilot-clock error at the end: its TIMESYNC offset (local - autopilot, ns,
-    from the session manifest) against the stub's true one (``t_mono - t_boot`` of the last
-    exposures, the same host clock). Positive: the payload's ``t_boot_ms`` runs ahead."""
-    rows = [json.loads(line) for line in Path(exposures_jsonl).read_text().splitlines()[-20:]]
-    if not rows:
-        return None
-    true_offsets = [r["t_exposure_mono_ns"] - r["t_boot_ms"] * 1e6 for r in rows]
-    return (float(np.median(true_offsets)) - payload_offset_ns) / 1e6

@@ -106,4 +106,4 @@ def test_sitl_up_and_payload_run_as_separate_processes(tmp_path: Path, free_udp_
     # The camera path (trigger line, camera clock exchange, exposure stamps) on its own; the
     # TIMESYNC part is the MAVLink time sync against the stub, which on this shared, loaded
     # machine sees round trips of ~100 ms (p95 under 5 ms in total needs a quiet machine).
-    assert camera["p50_abs_ms"] is not None and camera["p50_abs_ms"] < 2.0, camera
+    assert camera["p95_abs_ms"] is not None and camera["p95_abs_ms"] < 2.0, camera

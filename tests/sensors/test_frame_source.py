@@ -163,3 +163,40 @@ def test_a_broken_trigger_ends_iteration_with_a_clear_error() -> None:
                 await asyncio.wait_for(source.__anext__(), 5.0)
 
     asyncio.run(main())
+
+
+class LateExposureCamera(PatternCamera):
+    """Stamps its frames ``late_ms`` after the trigger, as a camera with its own exposure clock does."""
+
+    def __init__(self, modality: Modality, late_ms: float) -> None:
+        super().__init__(modality, PLANE)
+        self.late_ns = round(late_ms * 1e6)
+
+    def read(self, t_trigger_mono_ns: int) -> RawFrame:
+        frame = super().read(t_trigger_mono_ns)
+        return RawFrame(frame.modality, t_trigger_mono_ns + self.late_ns, frame.image, frame.seq)
+
+
+class OffsetClock:
+    """Autopilot boot ms = local ms + 1000 (a synchronised time sync)."""
+
+    def boot_ms_from_mono_ns(self, t_mono_ns: int) -> float | None:
+        return t_mono_ns / 1e6 + 1000.0
+
+
+def test_frame_time_exposure_stamps_sets_at_the_cameras_mean_exposure() -> None:
+    cams = [LateExposureCamera(Modality.RGB, 6.0), LateExposureCamera(Modality.THERMAL, 10.0),
+            LateExposureCamera(Modality.EVENT, 50.0)]  # the event window time does not count
+
+    async def main(frame_time: str) -> list[tuple[FrameSet, int]]:
+        trigger = TriggerScheduler(TriggerSettings(rate_hz=20), OffsetClock())
+        settings = FAST_RETRY.model_copy(update={"frame_time": frame_time})
+        async with FrameSource(cams, trigger, Assembler(identity_rig()), settings) as source:
+            sets = await _take(source, 4)
+            return [(fs, source.trigger_of(fs.seq).t_mono_ns) for fs in sets]  # type: ignore[union-attr]
+
+    for fs, t_trigger in asyncio.run(main("exposure")):
+        assert fs.t_mono_ns - t_trigger == 8_000_000  # mean of 6 and 10 ms
+        assert fs.t_boot_ms == pytest.approx(fs.t_mono_ns / 1e6 + 1000.0)
+    for fs, t_trigger in asyncio.run(main("trigger")):
+        assert fs.t_mono_ns == t_trigger
