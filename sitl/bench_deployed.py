@@ -76,9 +76,14 @@ def fly_case(duration_s: float, rate_hz: float, hog: bool) -> dict[str, Any]:
 
 
 def run_bench(args: argparse.Namespace) -> int:
-    cases = [fly_case(args.duration, args.rate, hog=False)]
-    if not args.quiet_only:
-        cases.append(fly_case(args.duration, args.rate, hog=True))
+    cases = []
+    for hog in (False,) if args.quiet_only else (False, True):
+        try:
+            case = fly_case(args.duration, args.rate, hog=hog)
+        except (OSError, RuntimeError) as exc:  # one case failing must not lose the other
+            case = {"hog": hog, "error": f"{type(exc).__name__}: {exc}"}
+        print(json.dumps(case), file=sys.stderr, flush=True)
+        cases.append(case)
     text = json.dumps({"cpu_count": os.cpu_count(), "load_avg_1m": os.getloadavg()[0], "cases": cases}, indent=2)
     print(text)
     if args.out is not None:

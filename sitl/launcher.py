@@ -153,7 +153,7 @@ async def launch(opts: MissionOptions, *, camera_port: int = 5600, pilots: Seque
     errors: list[str] = []
     t0 = time.monotonic()
     try:
-        if not await _wait_line(sim, READY_LINE, 60.0, sim_log):
+        if not await _wait_line(sim, READY_LINE, start_timeout_s, sim_log):
             raise RuntimeError(f"sitl up did not start (see {sim_log})")
         sim_drain = asyncio.create_task(asyncio.to_thread(_drain, sim, sim_log))
         payload = subprocess.Popen(_command("run", "--config", str(opts.config_path)),
