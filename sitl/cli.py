@@ -99,7 +99,8 @@ def run_autopilot(args: argparse.Namespace) -> int:
         print(f"sitl autopilot: {exc}", file=sys.stderr)
         return 2
     try:
-        stub = AutopilotStub(scenario, url=args.url, seed=args.seed, truth_path=args.truth)
+        stub = AutopilotStub(scenario, url=args.url, seed=args.seed, truth_path=args.truth,
+                             hold_until_mission=args.wait_for_mission)
     except ValueError as exc:
         print(f"sitl autopilot: {exc}", file=sys.stderr)
         return 2
@@ -124,6 +125,9 @@ def add_autopilot_parser(sub: argparse._SubParsersAction) -> None:  # type: igno
     p.add_argument("--duration", type=_positive, default=None, help="seconds (default: the scenario's)")
     p.add_argument("--seed", type=int, default=0, help="wobble, noise and link-fault seed")
     p.add_argument("--truth", type=Path, default=None, help="also write the true state to this .jsonl")
+    p.add_argument("--wait-for-mission", action="store_true",
+                   help="hold where the scenario starts until a ground station uploads and starts a mission "
+                        "(default: fly the scripted survey; an uploaded mission takes over when started)")
     p.add_argument("--status-every", type=_positive, default=5.0, help="status line period (s)")
     p.set_defaults(handler=run_autopilot)
 
@@ -135,8 +139,10 @@ def run_mission(args: argparse.Namespace) -> int:
     from sitl.mission import MissionOptions, fly, print_summary
 
     opts = MissionOptions(out_dir=args.out, duration_s=args.duration, scenario_path=args.scenario,
-                          config_path=args.config, hub_port=args.port, seed=args.seed)
-    if not args.in_process:
+                          config_path=args.config, hub_port=args.port, seed=args.seed,
+                          payload_terrain=args.payload_terrain, mission_path=args.mission,
+                          use_mission_file=not args.scripted)
+    if args.processes:
         from sitl.launcher import launch
 
         try:
@@ -166,18 +172,28 @@ def run_mission(args: argparse.Namespace) -> int:
 
 
 def add_run_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    p = sub.add_parser("run", help="the whole SITL mission as separate processes: sitl up, payload-app run, "
-                                   "ground tool")
-    p.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO, help="scenario TOML (default: the demo's)")
+    p = sub.add_parser("run", help="the whole SITL mission: hub, stub, world cameras, payload, ground tool "
+                                   "(--processes: as separate processes)")
+    p.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO,
+                   help="scenario TOML (default: config/scenarios/field.toml, the field-grade demo)")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="payload profile (default config/sitl.toml)")
-    p.add_argument("--duration", type=_positive, default=60.0, help="seconds of flight (default 60)")
+    p.add_argument("--duration", type=_positive, default=75.0, help="seconds of flight (default 75)")
+    p.add_argument("--mission", type=Path, default=None,
+                   help="QGroundControl .plan the ground tool uploads and starts "
+                        "(default: the scenario's mission_file; none: its scripted survey)")
+    p.add_argument("--scripted", action="store_true",
+                   help="fly the scenario's scripted survey even if it names a mission_file "
+                        "(the ground tool switches detection on at once)")
     p.add_argument("--out", type=Path, required=True, help="output directory (truth, reports, record, metrics)")
     p.add_argument("--port", type=int, default=14550, help="hub UDP port on 127.0.0.1 (default 14550)")
     p.add_argument("--seed", type=int, default=0, help="world, noise and fault seed")
     p.add_argument("--camera-port", type=int, default=5600,
                    help="TCP port of the simulated RGB camera; thermal +1, event +2 (default 5600)")
-    p.add_argument("--in-process", action="store_true",
-                   help="fly everything in this one process (the older, faster-to-start form)")
+    p.add_argument("--processes", action="store_true",
+                   help="fly as separate processes: sitl up, payload-app run --config, and the ground tool "
+                        "(switches detection on with MAV_CMD_USER_1; no mission upload yet)")
+    p.add_argument("--no-payload-terrain", dest="payload_terrain", action="store_false",
+                   help="do not point the payload at the world's DEM (DIR/terrain.tif): it assumes flat ground")
     p.set_defaults(handler=run_mission)
 
 

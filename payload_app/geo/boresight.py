@@ -17,7 +17,8 @@ a later pass under a new track id). Each stationary object contributes its sight
 from their mean, weighted by ``stationary_weight``; each moving track, cut into pieces of at
 most ``moving_window_s``, contributes the offsets from a constant-velocity fit. The parameters
 minimise the robust (``soft_l1``, scale ``f_scale_m``) sum of squares with
-:func:`scipy.optimize.least_squares`; their covariance is ``s^2 (J^T J)^-1`` from its Jacobian
+:func:`scipy.optimize.least_squares`, with a weak prior about the profile's values
+(``prior_sigma``); their covariance is ``s^2 (J^T J)^-1`` from its Jacobian
 at the solution, ``s^2`` the residual variance per degree of freedom.
 
 Output (JSON, :meth:`BoresightEstimate.to_json`): ``boresight_roll_deg``, ``boresight_pitch_deg``,
@@ -78,6 +79,11 @@ class CalibrationSettings:
     moving_window_s: float = 4.0
     min_sightings: int = 3
     f_scale_m: float = 1.0
+    prior_sigma: tuple[float, float, float, float] = (2.0, 2.0, 2.0, 50.0)
+    """A weak prior about the profile's values (deg, deg, deg, ms), weighed against the data's own
+    residual noise:
+    keeps directions the flight cannot tell apart (pitch and latency at one constant speed) near
+    the start instead of wandering; the Jacobian uncertainty then shows them as large."""
 
 
 @dataclass(frozen=True)
@@ -353,7 +359,12 @@ def calibrate_boresight(session_dir: Path, settings: GeoSettings,
     first = _fit(sightings, poses, _objects(sightings, ne0, cal, merge=False), cal, start)
     ne1 = locate(sightings, settings, first.x * _PARAM_UNIT, poses=poses)
     objects = _objects(sightings, ne1, cal)
-    estimate = _fit(sightings, poses, objects, cal, first.x * _PARAM_UNIT, before=start)
+    # The prior's residuals in units of the data's own noise (robust sigma of pass 1's offsets),
+    # so that it weighs as a prior of prior_sigma and no more.
+    data = first.result.fun[:-4]
+    scale_m = float(1.4826 * np.median(np.abs(data[data != 0]))) if np.any(data != 0) else 1.0
+    estimate = _fit(sightings, poses, objects, cal, first.x * _PARAM_UNIT, before=start,
+                    prior_scale_m=max(scale_m, 1e-3))
     return _estimate(estimate, objects, start, str(session_dir), len(sightings))
 
 
@@ -366,7 +377,7 @@ class _Fit:
 
 
 def _fit(sightings: Sightings, poses: _Poses, objects: list[_Object], cal: CalibrationSettings,
-         start: np.ndarray, before: np.ndarray | None = None) -> _Fit:
+         start: np.ndarray, before: np.ndarray | None = None, prior_scale_m: float = 1.0) -> _Fit:
     """Least squares from ``start``; the scatter ``r0`` is evaluated at ``before`` (default ``start``)."""
     from scipy.optimize import least_squares
 
@@ -377,11 +388,15 @@ def _fit(sightings: Sightings, poses: _Poses, objects: list[_Object], cal: Calib
     sub = Sightings(sightings.states, sightings.frame[rows], sightings.track_id[rows], sightings.uv_px[rows],
                     sightings.t_s[rows], sightings.point_height_m)
 
+    prior_x = (start if before is None else before) / _PARAM_UNIT
+    prior_sigma_x = np.asarray(cal.prior_sigma, dtype=float) / _PARAM_UNIT
+
     def fun(x: np.ndarray) -> np.ndarray:
-        return _residuals(sub, locate(sub, poses.settings, x * _PARAM_UNIT, poses=poses), local, cal, len(rows))
+        data = _residuals(sub, locate(sub, poses.settings, x * _PARAM_UNIT, poses=poses), local, cal, len(rows))
+        return np.concatenate([data, prior_scale_m * (x - prior_x) / prior_sigma_x])
 
     x0 = start / _PARAM_UNIT
-    r0 = fun((start if before is None else before) / _PARAM_UNIT)
+    r0 = fun(prior_x)[:-4]
     result = least_squares(fun, x0, loss="soft_l1", f_scale=cal.f_scale_m, diff_step=1e-2, x_scale=1.0,
                            max_nfev=200)
     return _Fit(result.x, result, r0, len(rows))
@@ -389,9 +404,8 @@ def _fit(sightings: Sightings, poses: _Poses, objects: list[_Object], cal: Calib
 
 def _estimate(fit: _Fit, objects: list[_Object], start: np.ndarray, record: str, n_all: int) -> BoresightEstimate:
     result, r0 = fit.result, fit.r0
-    x0 = start / _PARAM_UNIT
     n_stationary = sum(o.stationary for o in objects)
-    dof = len(result.fun) - len(x0) - sum(2 if o.stationary else 4 for o in objects)
+    dof = len(result.fun) - 4 - sum(2 if o.stationary else 4 for o in objects)  # the prior rows pay for x
     values = result.x * _PARAM_UNIT
     jac = np.asarray(result.jac)
     try:
@@ -410,5 +424,5 @@ def _estimate(fit: _Fit, objects: list[_Object], start: np.ndarray, record: str,
         return float(np.sqrt(np.mean(r**2))) if len(r) else float("nan")
 
     return BoresightEstimate(values, sigma, covariance, fit.n_rows, len(objects), n_stationary, rms(r0),
-                             rms(result.fun), start, bool(result.success), message, record,
+                             rms(result.fun[:-4]), start, bool(result.success), message, record,
                              extra={"n_sightings_in_record": n_all})
