@@ -49,8 +49,8 @@ def test_sitl_up_and_payload_run_as_separate_processes(tmp_path: Path, free_udp_
     out = tmp_path / "sim"
     sim_log, payload_log = tmp_path / "sim.log", tmp_path / "payload.log"
     sim = _start(["sitl", "up", "--duration", "300", "--out", str(out), "--port", str(port), "--camera-port", "0",
-                  "--seed", "3", "--routing", "targeted",
-                  "--scenario", str(REPO / "config" / "scenarios" / "ideal.toml")], sim_log)  # delivery as mavlink-router does it
+                  "--seed", "3", "--routing", "targeted",  # delivery as mavlink-router does it
+                  "--scenario", str(REPO / "config" / "scenarios" / "ideal.toml")], sim_log)
     payload = None
     gcs = None
     try:
