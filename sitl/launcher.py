@@ -33,7 +33,6 @@ from sitl.mission import REPO_ROOT, MissionOptions, summarize, write_detections_
 from sitl.up import READY_LINE
 
 MAV_CMD_USER_1 = 31010
-SUPERVISOR_COMPONENT = 191
 Pilot = Callable[["LaunchedMission"], Coroutine[Any, Any, None]]
 """Runs beside the flight with the ground tool (commands, mission upload); cancelled at the end."""
 
@@ -94,8 +93,9 @@ def _drain(proc: subprocess.Popen[str], log: Path) -> None:
             f.write(text)
 
 
-def command_ack_accepted(port: int, timeout_s: float) -> bool:
-    """Send MAV_CMD_USER_1 (detection on) to 1/191 from a pymavlink ground station until ACCEPTED."""
+def command_ack_accepted(port: int, supervisor_id: int, timeout_s: float) -> bool:
+    """Send MAV_CMD_USER_1 (detection on) to the payload's supervisor from a pymavlink ground
+    station until ACCEPTED."""
     from pymavlink import mavutil
 
     conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255, source_component=195,
@@ -104,11 +104,11 @@ def command_ack_accepted(port: int, timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             conn.mav.heartbeat_send(6, 8, 0, 0, 4)  # GCS, invalid autopilot, active
-            conn.mav.command_long_send(1, SUPERVISOR_COMPONENT, MAV_CMD_USER_1, 0, 1, 0, 0, 0, 0, 0, 0)
+            conn.mav.command_long_send(1, supervisor_id, MAV_CMD_USER_1, 0, 1, 0, 0, 0, 0, 0, 0)
             until = time.monotonic() + 2.0
             while time.monotonic() < until:
                 ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.5)
-                if ack is not None and ack.command == MAV_CMD_USER_1 and ack.get_srcComponent() == SUPERVISOR_COMPONENT:
+                if ack is not None and ack.command == MAV_CMD_USER_1 and ack.get_srcComponent() == supervisor_id:
                     if ack.result == 0:
                         return True
                     break  # IN_PROGRESS / TEMPORARILY_REJECTED while warming: ask again
@@ -118,7 +118,10 @@ def command_ack_accepted(port: int, timeout_s: float) -> bool:
 
 
 async def switch_detection_on(m: LaunchedMission) -> None:
-    if await asyncio.to_thread(command_ack_accepted, m.opts.hub_port, 180.0):
+    from payload_app.config import load_config
+
+    supervisor_id = load_config(m.opts.config_path).link.supervisor_component_id
+    if await asyncio.to_thread(command_ack_accepted, m.opts.hub_port, supervisor_id, 180.0):
         print("ground tool: detection switched on (MAV_CMD_USER_1 accepted)", flush=True)
         m.detection_on.set()
     else:
