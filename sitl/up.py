@@ -55,6 +55,10 @@ def run_up(args: argparse.Namespace) -> int:
     except (ScenarioError, ConfigError) as exc:
         print(f"sitl up: {exc}", file=sys.stderr)
         return 2
+    # An RFP/1 camera stamps its own exposure: the error budget's "exposure after the driver's
+    # trigger stamp" (a USB/CSI camera's) does not apply; the rig stamps the rendered instant.
+    scenario = scenario.model_copy(update={"errors": scenario.errors.model_copy(
+        update={"exposure_latency_ms": 0.0, "exposure_jitter_ms": 0.0})})
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     # The renderer holds the GIL for long stretches; the cameras' clock answers must not wait for
