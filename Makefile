@@ -22,7 +22,8 @@ lint: $(STAMP)
 	$(BIN)/mypy
 
 # MAVProxy (a second real ground station in tests) lives in its own venv: it depends on OpenCV
-# builds that clash with the main venv's opencv-python-headless. The test skips without it.
+# builds that clash with the main venv's opencv-python-headless. The test skips without it; `make mavproxy`
+# builds it (minutes: MAVProxy pulls large GUI dependencies), so `make test` does not.
 MAVPROXY_VENV := .venv-mavproxy
 mavproxy: $(MAVPROXY_VENV)/bin/mavproxy.py
 $(MAVPROXY_VENV)/bin/mavproxy.py:
@@ -30,7 +31,7 @@ $(MAVPROXY_VENV)/bin/mavproxy.py:
 	$(MAVPROXY_VENV)/bin/python -m pip install -q MAVProxy || echo "note: MAVProxy venv not built; its test will be skipped"
 
 # The whole suite (about 4-6 min on 2 cores); test-fast leaves out the slow end-to-end runs.
-test: lint system-deps mavproxy
+test: lint system-deps
 	$(BIN)/python -m pytest -n 2 $(PYTEST_ARGS)
 
 test-fast: lint
