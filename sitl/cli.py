@@ -15,7 +15,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from sitl.bench_deployed import add_bench_parser
 from sitl.paths import DEFAULT_CONFIG, DEFAULT_SCENARIO
+from sitl.up import add_up_parser
 
 if TYPE_CHECKING:
     from sitl.autopilot.stub import StubStatus
@@ -140,6 +142,21 @@ def run_mission(args: argparse.Namespace) -> int:
                           config_path=args.config, hub_port=args.port, seed=args.seed,
                           payload_terrain=args.payload_terrain, mission_path=args.mission,
                           use_mission_file=not args.scripted)
+    if args.processes:
+        from sitl.launcher import launch
+
+        try:
+            metrics = asyncio.run(launch(opts, camera_port=args.camera_port))
+        except (ConfigError, ValueError) as exc:
+            print(f"sitl run: {exc}", file=sys.stderr)
+            return 2
+        except (OSError, RuntimeError) as exc:
+            print(f"sitl run: cannot fly: {type(exc).__name__}: {exc}", file=sys.stderr)
+            return 1
+        print_summary(metrics, args.out)
+        for error in metrics["errors"]:
+            print(f"sitl run: {error}", file=sys.stderr)
+        return 1 if metrics["errors"] else 0
     try:
         result = asyncio.run(fly(opts))
     except (ConfigError, ValueError) as exc:
@@ -155,7 +172,8 @@ def run_mission(args: argparse.Namespace) -> int:
 
 
 def add_run_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    p = sub.add_parser("run", help="the whole SITL mission: hub, stub, world cameras, payload, ground tool")
+    p = sub.add_parser("run", help="the whole SITL mission: hub, stub, world cameras, payload, ground tool "
+                                   "(--processes: as separate processes)")
     p.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO,
                    help="scenario TOML (default: config/scenarios/field.toml, the field-grade demo)")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="payload profile (default config/sitl.toml)")
@@ -169,6 +187,11 @@ def add_run_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[typ
     p.add_argument("--out", type=Path, required=True, help="output directory (truth, reports, record, metrics)")
     p.add_argument("--port", type=int, default=14550, help="hub UDP port on 127.0.0.1 (default 14550)")
     p.add_argument("--seed", type=int, default=0, help="world, noise and fault seed")
+    p.add_argument("--camera-port", type=int, default=5600,
+                   help="TCP port of the simulated RGB camera; thermal +1, event +2 (default 5600)")
+    p.add_argument("--processes", action="store_true",
+                   help="fly as separate processes: sitl up, payload-app run --config, and the ground tool "
+                        "(switches detection on with MAV_CMD_USER_1; no mission upload yet)")
     p.add_argument("--no-payload-terrain", dest="payload_terrain", action="store_false",
                    help="do not point the payload at the world's DEM (DIR/terrain.tif): it assumes flat ground")
     p.set_defaults(handler=run_mission)
@@ -178,6 +201,8 @@ SUBCOMMANDS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (  # typ
     add_hub_parser,
     add_autopilot_parser,
     add_run_parser,
+    add_up_parser,
+    add_bench_parser,
 )
 
 

@@ -36,8 +36,10 @@ from pathlib import Path
 from typing import Any
 
 from payload_app import __version__
+from payload_app.companion.status import LINK_TYPE_UART, LINK_TYPE_WIRED, CompanionReporter
 from payload_app.config import ConfigError, PayloadConfig, load_config
 from payload_app.control.parameters import PARAM_CONFIRM_HITS, PARAM_MIN_CONFIDENCE, payload_parameters
+from payload_app.control.statustext import SEVERITY_WARNING
 from payload_app.detect.runtime import DetectorRuntime
 from payload_app.geo.geolocate import Geolocator
 from payload_app.mavlink.dialect import load_dialect
@@ -127,12 +129,30 @@ class PayloadService:
             frames=self.frames, detector=self.detector, locator=self.locator, tracker=self.tracker,
             record=self.store, reporter=self.reporter, health=self.health,
         )
+        self.companion = CompanionReporter(
+            cfg.companion, self.link, self.dialect, component_id=cfg.link.supervisor_component_id,
+            storage_dir=state_dir, post_warning=lambda text: self.control.outbox.post(text, SEVERITY_WARNING),
+            link_bytes=self._link_bytes,
+            link_type=LINK_TYPE_UART if self.link.url.kind == "serial" else LINK_TYPE_WIRED,
+        )
         self._stop = asyncio.Event()
         self._stack = contextlib.AsyncExitStack()
         self._t_start_s = time.monotonic()
         self._stage_tasks: set[asyncio.Task[Any]] = set()
         """Background tasks the stages started while entering (supervised by :meth:`run`)."""
         self._failure: str | None = None
+
+    def _detector_median_ms(self) -> float | None:
+        lat = self.detector.runtime.latency
+        return lat.median_ms if lat else None
+
+    def _frame_counts(self) -> dict[str, int]:
+        h = self.frames.health()
+        return {"sets": h.sets, "degraded": h.degraded_sets, "dropped": h.dropped_sets}
+
+    def _link_bytes(self) -> tuple[int, int]:
+        h = self.link.health()
+        return h.tx_bytes, h.rx_bytes
 
     @staticmethod
     def _mirror_link_settings(cfg: PayloadConfig) -> LinkSettings:
@@ -197,6 +217,7 @@ class PayloadService:
             if self.mirror_link is not None:
                 await stack.enter_async_context(self.mirror_link)
             await stack.enter_async_context(self.mission)
+            await stack.enter_async_context(self.companion)
             await self._load_model()
             stack.callback(self.detector.runtime.close)
             await stack.enter_async_context(self.frames)
@@ -211,7 +232,10 @@ class PayloadService:
         self.control.outbox.post("payload stopping")
         self.store.update_manifest(timesync=dataclasses.asdict(self.timesync.status()),
                                    utc_source=self.timesync.utc_source,
-                                   pipeline=dataclasses.asdict(self.pipeline.stats) | {"latencies_ms": None})
+                                   pipeline=dataclasses.asdict(self.pipeline.stats) | {"latencies_ms": None},
+                                   latency_ms=_latency_summary(self.pipeline.stats.latencies_ms or []),
+                                   detector_median_ms=self._detector_median_ms(),
+                                   frames=self._frame_counts())
         await self._stack.aclose()
         self.notifier.close()
 
@@ -352,6 +376,15 @@ class PayloadService:
             self.notifier.ready(self.status_line())
 
 
+def _latency_summary(latencies_ms: list[float]) -> dict[str, float | int | None]:
+    """Median and p95 of the trigger-to-report latencies (ms) for the session manifest."""
+    if not latencies_ms:
+        return {"n": 0, "median": None, "p95": None}
+    ordered = sorted(latencies_ms)
+    return {"n": len(ordered), "median": ordered[len(ordered) // 2],
+            "p95": ordered[min(len(ordered) - 1, math.ceil(0.95 * len(ordered)) - 1)]}
+
+
 def build_service(cfg: PayloadConfig, *, cameras: Sequence[Camera] | None = None,
                   config_path: Path | None = None, frames: FrameSource | None = None,
                   detector: DetectionSwitch | None = None, locator: Geolocator | None = None,
@@ -370,8 +403,9 @@ async def serve(cfg: PayloadConfig, *, config_path: Path | None = None, duration
     if cfg.sensors.source == "synthetic":
         # The synthetic world renders on the autopilot stub's true clock and trajectory, which
         # only `sitl run` (one process with the stub) has.
-        raise ValueError("sensors.source = 'synthetic' runs inside 'payload-app sitl run'; for a standalone "
-                         "service use source = 'opencv' (cameras) or 'replay' (a recorded session or dataset)")
+        raise ValueError("sensors.source = 'synthetic' runs inside 'payload-app sitl run'; for a "
+                         "standalone service use source = 'network' (cameras of `payload-app sitl up`, "
+                         "config/sitl.toml), 'opencv' (cameras) or 'replay' (a recorded session or dataset)")
     service = build_service(cfg, config_path=config_path)
     loop = asyncio.get_running_loop()
     loop.set_exception_handler(service.on_loop_exception)

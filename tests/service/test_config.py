@@ -101,9 +101,11 @@ def test_service_refuses_to_start_on_invalid_config(tmp_path: Path) -> None:
 
 
 def test_standalone_service_explains_that_synthetic_cameras_need_sitl_run() -> None:
-    result = _cli("run", "--config", str(REPO / "config" / "sitl.toml"), "--duration", "1")
+    env = {**os.environ, "PAYLOAD_SENSORS__SOURCE": '"synthetic"'}  # config/sitl.toml itself names "network"
+    result = _cli("run", "--config", str(REPO / "config" / "sitl.toml"), "--duration", "1", env=env)
     assert result.returncode == 1
     assert "sensors.source = 'synthetic' runs inside 'payload-app sitl run'" in result.stderr
+    assert "'network'" in result.stderr
 
 
 # ---- semantic errors: caught by the models, so check-config and run both exit 2 naming the key ----
