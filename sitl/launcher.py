@@ -60,6 +60,8 @@ def payload_environ(opts: MissionOptions, camera_port: int) -> dict[str, str]:
         "PAYLOAD_SENSORS__NETWORK__EVENT_URL": f'"tcp:127.0.0.1:{camera_port + 2}"',
         **opts.config_overrides,
     }
+    if opts.payload_terrain and "PAYLOAD_GEO__TERRAIN_FILE" not in env:  # written by sitl up before it is ready
+        env["PAYLOAD_GEO__TERRAIN_FILE"] = f'"{opts.out_dir / "terrain.tif"}"'
     for key, rel in (("PAYLOAD_DETECTOR__CHECKPOINT", "config/models/sitl_detector.pt"),
                      ("PAYLOAD_SENSORS__CALIBRATION_FILE", "config/calibration/sitl.toml")):
         if key not in env and not Path(rel).exists():

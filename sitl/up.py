@@ -48,6 +48,7 @@ def run_up(args: argparse.Namespace) -> int:
     from sitl.hub import UdpHub
     from sitl.mission import build_scene, write_truth_geojson
     from sitl.scenario import ScenarioError, load_scenario
+    from sitl.world.dem import write_dem
 
     try:
         scenario = load_scenario(args.scenario)
@@ -82,6 +83,7 @@ def run_up(args: argparse.Namespace) -> int:
     duration = args.duration or scenario.duration_s or stub.trajectory.duration_s
     stub.start()
     scene = build_scene(scenario, cfg, stub, args.seed)
+    write_dem(scene.world, out / "terrain.tif")  # the world's DEM, for the payload's geo.terrain_file
     latency_ns = round(scene.settings.latency_ms * 1e6)
 
     def render(t_exposure_mono_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
