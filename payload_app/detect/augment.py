@@ -169,16 +169,20 @@ class RgbPhotometric:
 
 @dataclass(frozen=True)
 class ModalityDropout:
-    """With probability ``p`` blank one modality (a failed sensor), chosen among ``modalities``.
+    """With probability ``p`` blank whole modalities (failed sensors), drawn among ``modalities``.
 
-    The blanked channels are set to ``fill5`` (per channel, [0, 1] units); pass the model's
-    normalization mean so they are exactly 0 after normalization, as the model's own
-    modality masking does. Default: 0. Needs at least two modalities (never blanks the last).
+    A dropout blanks one modality; with probability ``keep_one_p`` it instead blanks all but
+    one (a single surviving sensor, e.g. RGB only), so every input that ``eval --without``
+    can produce is one the model has trained on. Blanked channels are set to ``fill5`` (per
+    channel, [0, 1] units); pass the model's normalization mean so they are exactly 0 after
+    normalization, as the model's own modality masking (``modality_mask`` /
+    :func:`payload_app.detect.normalize.mask_absent`) does. Never blanks every modality.
     """
 
     p: float = 0.1
     modalities: tuple[str, ...] = ("rgb", "thermal", "event")
     fill5: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    keep_one_p: float = 0.0
 
     def __post_init__(self) -> None:
         unknown = [m for m in self.modalities if m not in MODALITY_CHANNELS]
@@ -186,16 +190,30 @@ class ModalityDropout:
             raise ValueError(f"modality dropout: unknown modalities {unknown}; allowed {sorted(MODALITY_CHANNELS)}")
         if len(self.fill5) != 5:
             raise ValueError(f"modality dropout: fill5 needs 5 values (R, G, B, T, E), got {len(self.fill5)}")
+        for name, value in (("p", self.p), ("keep_one_p", self.keep_one_p)):
+            if not 0.0 <= value <= 1.0:
+                raise ValueError(f"modality dropout: {name}={value}; must be in [0, 1]")
+
+    def blanked(self, rng: np.random.Generator) -> tuple[str, ...]:
+        """The modalities one draw blanks (empty: none); consumes ``rng`` identically per call."""
+        n = len(self.modalities)
+        if n < 2 or rng.random() >= self.p:
+            return ()
+        if n > 2 and rng.random() < self.keep_one_p:
+            keep = self.modalities[int(rng.integers(n))]
+            return tuple(m for m in self.modalities if m != keep)
+        return (self.modalities[int(rng.integers(n))],)
 
     def __call__(
         self, image: torch.Tensor, boxes: torch.Tensor, labels: torch.Tensor, rng: np.random.Generator
     ) -> Sample:
-        if len(self.modalities) < 2 or rng.random() >= self.p:
+        names = self.blanked(rng)
+        if not names:
             return image, boxes, labels
-        name = self.modalities[int(rng.integers(len(self.modalities)))]
         image = image.clone()
-        for c in MODALITY_CHANNELS[name]:
-            image[c] = float(self.fill5[c])
+        for name in names:
+            for c in MODALITY_CHANNELS[name]:
+                image[c] = float(self.fill5[c])
         return image, boxes, labels
 
 
@@ -222,7 +240,10 @@ class AugmentConfig:
     scale_low: float = 0.9
     scale_high: float = 1.1
     photometric_p: float = 0.8
-    modality_dropout_p: float = 0.1
+    modality_dropout_p: float = 0.3
+    """Chance a training sample loses sensors (:class:`ModalityDropout`; 0: off)."""
+    modality_dropout_keep_one_p: float = 0.4
+    """Of those, the chance only one modality survives (else exactly one is lost)."""
     crop_hw: tuple[int, int] | None = None
     """Train on random native-scale crops of this size (None: whole frames)."""
 
@@ -255,5 +276,7 @@ def build_transform(
             steps.append(RgbPhotometric(p=aug.photometric_p))
         if aug.modality_dropout_p > 0 and len(modalities) >= 2:
             fill = tuple(float(v) for v in fill5) if fill5 is not None else (0.0,) * 5
-            steps.append(ModalityDropout(aug.modality_dropout_p, tuple(modalities), fill))
+            steps.append(
+                ModalityDropout(aug.modality_dropout_p, tuple(modalities), fill, aug.modality_dropout_keep_one_p)
+            )
     return Compose(tuple(steps))

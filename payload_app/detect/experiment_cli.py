@@ -79,7 +79,10 @@ def _add_schedule_args(p: argparse.ArgumentParser, *, defaults: bool) -> None:
     g.add_argument("--input-size", type=parse_size, default=None, help="resize frames to HxW (default: native)")
     g.add_argument("--normalization", choices=["paper", "published_code"], default=d("paper"))
     g.add_argument("--no-augment", dest="augment", action="store_false", default=None)
-    g.add_argument("--modality-dropout", type=float, default=None, help="probability of blanking one stream")
+    g.add_argument("--modality-dropout", type=float, default=None,
+                   help="probability a training sample loses sensors (default 0.3)")
+    g.add_argument("--modality-dropout-keep-one", type=float, default=None,
+                   help="of those, probability only one modality survives (default 0.4)")
     g.add_argument("--train-crop", type=parse_size, default=None,
                    help="train on random native-scale HxW crops (cheaper steps, same object size)")
     g.add_argument("--train-condition", choices=["day", "night"], default=None, help="train on day or night frames")
@@ -145,6 +148,8 @@ def schedule_from_args(args: argparse.Namespace) -> dict[str, Any]:
         augment["enabled"] = False
     if args.modality_dropout is not None:
         augment["modality_dropout_p"] = args.modality_dropout
+    if args.modality_dropout_keep_one is not None:
+        augment["modality_dropout_keep_one_p"] = args.modality_dropout_keep_one
     if args.train_crop is not None:
         augment["crop_hw"] = tuple(args.train_crop)
     if augment:

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from payload_app.detect.augment import (
+    MODALITY_CHANNELS,
     AugmentConfig,
     HorizontalFlip,
     ModalityDropout,
@@ -15,6 +16,10 @@ from payload_app.detect.augment import (
     ScaleJitter,
     build_transform,
 )
+from payload_app.detect.model import build_detector
+from payload_app.detect.normalize import channel_keep, mask_absent
+from payload_app.detect.presets import preset
+from payload_app.types import Modality
 
 
 def _scene(h: int = 48, w: int = 64) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -103,3 +108,51 @@ def test_random_crop_keeps_native_scale_and_drops_mostly_cut_boxes() -> None:
         if len(out_boxes):
             w, h = out_boxes[0, 2] - out_boxes[0, 0], out_boxes[0, 3] - out_boxes[0, 1]
             assert w <= 20 and h <= 10 and w * h >= 0.5 * 200
+
+
+def test_modality_dropout_blanks_one_or_keeps_one_never_all() -> None:
+    image, boxes, labels = _scene()
+    image[4] = 0.7
+    drop = ModalityDropout(p=1.0, keep_one_p=0.5)
+    seen = set()
+    for seed in range(60):
+        out, _, _ = drop(image, boxes, labels, np.random.default_rng(seed))
+        blank = frozenset(name for name, ch in MODALITY_CHANNELS.items() if out[list(ch)].abs().sum() == 0)
+        assert len(blank) in (1, 2)  # never all three
+        seen.add(blank)
+    singles = {frozenset({m}) for m in MODALITY_CHANNELS}
+    pairs = {frozenset(MODALITY_CHANNELS) - {m} for m in MODALITY_CHANNELS}
+    assert seen == singles | pairs
+    assert not ModalityDropout(p=0.0, keep_one_p=1.0).blanked(np.random.default_rng(0))
+    with pytest.raises(ValueError, match="keep_one_p"):
+        ModalityDropout(keep_one_p=1.5)
+    assert AugmentConfig().modality_dropout_p > 0 and AugmentConfig().modality_dropout_keep_one_p > 0
+
+
+def test_training_dropout_is_exactly_the_input_eval_without_gives_the_model() -> None:
+    """A sensor blanked by training augmentation is the same tensor the model's own
+    ``modality_mask`` (``eval --without``) produces, so the detector output is identical."""
+    torch.manual_seed(0)
+    model = build_detector(**preset("test_tiny"))
+    mean5 = (0.41, 0.43, 0.40, 0.52, 0.50)
+    model.set_normalization(mean5, (0.2, 0.2, 0.2, 0.25, 0.1))
+    model.eval()
+    image = torch.rand(5, 64, 80)
+    rng = np.random.default_rng(3)
+    for without in (("thermal",), ("rgb", "event"), ("event",)):
+        drop = ModalityDropout(p=1.0, fill5=mean5, keep_one_p=0.5)
+        for _ in range(100):  # draw until this combination comes up
+            state = rng.bit_generator.state
+            if set(drop.blanked(rng)) == set(without):
+                break
+        else:
+            raise AssertionError(f"{without} never drawn")
+        rng.bit_generator.state = state
+        blanked, _, _ = drop(image, torch.zeros(0, 4), torch.zeros(0, dtype=torch.int64), rng)
+        mask = Modality.ALL & ~Modality.parse(list(without))
+        keep = channel_keep(mask)
+        assert torch.equal(mask_absent(image, keep, model.transform.channel_mean), blanked)
+        with torch.no_grad():
+            a = model([blanked])[0]
+            b = model([image], modality_mask=mask)[0]
+        assert all(torch.equal(a[k], b[k]) for k in ("boxes", "scores", "labels"))
