@@ -35,12 +35,14 @@ class Illumination:
     lamps: float
     sky_rgb: tuple[float, float, float]
     ambient_c: float
+    sun_elevation_deg: float = 90.0
+    shadow_strength: float = 0.0
 
 
 ILLUMINATION: dict[str, Illumination] = {
-    "day": Illumination("day", 1.0, 1.0, 0.002, 0.0, (0.60, 0.72, 0.90), 24.0),
-    "dusk": Illumination("dusk", 0.16, 2.2, 0.012, 0.6, (0.35, 0.25, 0.30), 18.0),
-    "night": Illumination("night", 0.0008, 3.0, 0.03, 1.0, (0.01, 0.01, 0.02), 11.0),
+    "day": Illumination("day", 1.0, 4.0, 0.002, 0.0, (0.60, 0.72, 0.90), 24.0, 52.0, 0.72),
+    "dusk": Illumination("dusk", 0.16, 10.0, 0.012, 0.6, (0.35, 0.25, 0.30), 18.0, 14.0, 0.45),
+    "night": Illumination("night", 0.0008, 10.0, 0.03, 1.0, (0.01, 0.01, 0.02), 11.0),
 }
 
 
@@ -66,6 +68,14 @@ BODY_TAU_S = 1800.0
 BODY_WARMTH_C = {"day": 2.0, "dusk": 5.0, "night": 9.0}
 """Heat of a driven vehicle's panels above their sky-cooled equilibrium (fades after parking)."""
 EXHAUST_TAU_S = 300.0
+TYRE_HEAT_C = 9.0
+"""Tyres and brakes of a driving vehicle above its body (seen on its sides in oblique views)."""
+TYRE_TAU_S = 600.0
+
+
+def tyre_heat_c(engine_off_s: float) -> float:
+    """Warmth of tyres and wheel arches: full while driving, fading after parking."""
+    return TYRE_HEAT_C if engine_off_s <= 0.0 else TYRE_HEAT_C * float(np.exp(-engine_off_s / TYRE_TAU_S))
 
 
 def building_temp_c(time_of_day: str, roof_dark: bool) -> tuple[float, float]:

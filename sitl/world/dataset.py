@@ -11,9 +11,11 @@
                                  camera pose, vehicle ids and full truth boxes
 
 Frames come in sequences (``seq_len`` frames ``frame_interval_s`` apart, one camera pass and one
-time of day each). Everything is derived from ``seed`` and the frame index (each frame has its
-own random generator), so the output is byte-identical for the same arguments, with any number
-of worker processes.
+time of day each). A sequence is one continuous recording: its frames are rendered in order by
+one process, and the event sensor keeps its per-pixel state from frame to frame (reset at each
+sequence start). Everything is derived from ``seed``, the sequence and the frame index (each
+frame has its own random generator), so the output is byte-identical for the same arguments,
+with any number of worker processes.
 """
 
 from __future__ import annotations
@@ -128,6 +130,16 @@ def split_of_sequences(n_sequences: int) -> list[str]:
 _JOB: dict[str, Any] = {}
 
 
+def _render_sequence(sequence: int) -> list[tuple[int, dict[str, Any], int]]:
+    """Render the frames of one sequence in time order (one continuous event recording)."""
+    frames: int = _JOB["frames"]
+    seq_len: int = _JOB["seq_len"]
+    renderer: Renderer = _JOB["renderer"]
+    renderer.events.reset()
+    first = sequence * seq_len
+    return [_render_one(index) for index in range(first, min(first + seq_len, frames))]
+
+
 def _render_one(index: int) -> tuple[int, dict[str, Any], int]:
     renderer: Renderer = _JOB["renderer"]
     plans: list[SequencePlan] = _JOB["plans"]
@@ -186,25 +198,26 @@ def write_dataset(
     else:
         plans = trajectory_passes(trajectory, renderer.camera, frames, seq_len, tods)
     splits = split_of_sequences(n_seq)
-    _JOB.update(renderer=renderer, plans=plans, splits=splits, out=out, seq_len=seq_len, seed=seed)
+    _JOB.update(renderer=renderer, plans=plans, splits=splits, out=out, seq_len=seq_len, seed=seed, frames=frames)
     entries: list[dict[str, Any] | None] = [None] * frames
     n_boxes = 0
     t_wall, t_cpu, t_children = time.perf_counter(), time.process_time(), os.times()
     bar = tqdm(total=frames, desc="dataset synth", unit="frame", disable=not progress)
     try:
-        results: Iterator[tuple[int, dict[str, Any], int]]
+        results: Iterator[list[tuple[int, dict[str, Any], int]]]
         if workers == 1:
-            results = map(_render_one, range(frames))
+            results = map(_render_sequence, range(n_seq))
             pool = None
         else:
             pool = multiprocessing.get_context("fork").Pool(workers)
-            results = pool.imap(_render_one, range(frames), chunksize=4)
-        for index, entry, n in results:
-            entries[index] = entry
-            n_boxes += n
-            bar.update(1)
-            if on_frame is not None:
-                on_frame(index)
+            results = pool.imap(_render_sequence, range(n_seq), chunksize=1)
+        for batch in results:
+            for index, entry, n in batch:
+                entries[index] = entry
+                n_boxes += n
+                bar.update(1)
+                if on_frame is not None:
+                    on_frame(index)
         if pool is not None:
             pool.close()
             pool.join()

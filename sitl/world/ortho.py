@@ -30,7 +30,7 @@ MAX_RASTER_PX = 6000
 SHIFT = 3
 LUMA_WEIGHTS = np.array([0.2126, 0.7152, 0.0722], np.float32)
 """Rec. 709 luminance of linear RGB."""
-SUN_ELEVATION_DEG = 52.0
+SUN_ELEVATION_DEG = ap.ILLUMINATION["day"].sun_elevation_deg
 
 GRASS_RGB = (0.085, 0.15, 0.055)
 ASPHALT_RGB = (0.095, 0.095, 0.105)
@@ -58,7 +58,8 @@ class OrthoRasters:
         self.albedo_half = cv2.resize(self.albedo, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
         self.luma = cv2.transform(self.albedo, LUMA_WEIGHTS[None, :])
         self.luma_half = cv2.transform(self.albedo_half, LUMA_WEIGHTS[None, :])
-        self.shadow = self._draw_shadows()
+        self.shadow = self._draw_shadows(SUN_ELEVATION_DEG)
+        self._shadows: dict[str, np.ndarray] = {"day": self.shadow}
         self.lamps = self._draw_lamps()
         self._temperature: dict[str, np.ndarray] = {}
 
@@ -156,12 +157,25 @@ class OrthoRasters:
             b = offset_line(s_end, s_end + 0.01, sign * carriage_m / 2)[0]
             draw(np.array([a, b]), 0.4, PAINT_RGB, ap.PAINT)
 
-    def _draw_shadows(self) -> np.ndarray:
+    def shadow_for(self, time_of_day: str) -> np.ndarray:
+        """0..1 shadow of buildings and trees at ``2 res`` for the sun of ``time_of_day`` (cached;
+        long at dusk, none at night: use with the illumination's ``shadow_strength``)."""
+        if time_of_day not in self._shadows:
+            self._shadows[time_of_day] = self._draw_shadows(ap.illumination(time_of_day).sun_elevation_deg)
+        return self._shadows[time_of_day]
+
+    def sun_away_ne(self) -> np.ndarray:
+        """Unit north/east direction in which shadows fall (away from the sun's azimuth)."""
+        return -np.array([np.cos(self.sun_azimuth_rad), np.sin(self.sun_azimuth_rad)])
+
+    def _draw_shadows(self, elevation_deg: float) -> np.ndarray:
         res2 = 2 * self.res_m
         n2 = self.material.shape[0]
         shadow = np.zeros((n2, n2), np.float32)
-        tan_el = np.tan(np.radians(SUN_ELEVATION_DEG))
-        away = -np.array([np.cos(self.sun_azimuth_rad), np.sin(self.sun_azimuth_rad)])
+        if elevation_deg >= 89.0:
+            return shadow
+        tan_el = np.tan(np.radians(elevation_deg))
+        away = self.sun_away_ne()
         for box in self.world.clutter.boxes:
             if box.z0_m > 0.0:
                 continue

@@ -191,9 +191,14 @@ class Rasterizer:
         map2_x = (east + half) * np.float32(0.5 / res) - np.float32(0.5)
         map2_y = (half - north) * np.float32(0.5 / res) - np.float32(0.5)
         light = np.full((h, w), illum.scene_light, np.float32)
-        if time_of_day == "day":
-            shadow = cv2.remap(ras.shadow, map2_x, map2_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
-            light *= 1.0 - 0.72 * shadow
+        vehicle_shadow = None
+        if illum.shadow_strength > 0:
+            shadow = cv2.remap(ras.shadow_for(time_of_day), map2_x, map2_y, cv2.INTER_LINEAR,
+                               borderMode=cv2.BORDER_REFLECT)
+            if dynamic:
+                vehicle_shadow = self._vehicle_shadows(dynamic, pose, r_ned_optical, (h, w), illum)
+                shadow = np.maximum(shadow, vehicle_shadow)
+            light *= 1.0 - np.float32(illum.shadow_strength) * shadow
         if illum.lamps > 0:
             lamps = cv2.remap(ras.lamps, map2_x, map2_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
             light += illum.lamps * lamps
@@ -211,6 +216,8 @@ class Rasterizer:
             temp_src = ras.temperature(time_of_day)
             temperature = cv2.remap(temp_src, map2_x, map2_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
             temperature[sky] = SKY_TEMP_C
+            if vehicle_shadow is not None:  # ground shaded by a vehicle is cooler
+                temperature -= np.float32(0.5 * ap.SHADOW_COOLING_C[time_of_day]) * vehicle_shadow
             ids = np.zeros((h, w), np.int32)
             if valid[cy, cx]:
                 n_c, e_c = float(north[cy, cx]), float(east[cy, cx])
@@ -220,6 +227,41 @@ class Rasterizer:
         drawn = self._visible_static(time_of_day, pose, r_ned_optical, lo, hi, gsd) + dynamic
         self._draw_objects(drawn, pose, r_ned_optical, time_of_day, result)
         return result
+
+    def _vehicle_shadows(self, dynamic: list[SceneObject], pose: CameraPose, r_ned_optical: np.ndarray,
+                         shape_hw: tuple[int, int], illum: ap.Illumination) -> np.ndarray:
+        """0..1 (H, W) sun shadow the vehicles cast on the ground around them (soft edge).
+
+        Each vertex at height z drops ``z / tan(elevation)`` away from the sun onto the ground
+        plane under the vehicle; the shadow is the convex hull of the dropped vertices and the
+        footprint. Drawn under the vehicles (they are painted over it).
+        """
+        buf = np.zeros(shape_hw, np.float32)
+        vehicles = [o for o in dynamic if o.label >= 0 and len(o.verts_ned_m)]
+        if not vehicles:
+            return buf
+        away = self.rasters.sun_away_ne()
+        inv_tan = 1.0 / np.tan(np.radians(illum.sun_elevation_deg))
+        v = np.concatenate([o.verts_ned_m for o in vehicles])
+        sizes = np.array([len(o.verts_ned_m) for o in vehicles])
+        ground = np.repeat(np.maximum.reduceat(v[:, 2], np.cumsum(sizes) - sizes), sizes)
+        dropped = np.empty((2, len(v), 3))
+        dropped[0, :, :2] = v[:, :2]
+        dropped[1, :, :2] = v[:, :2] + away[None, :] * ((ground - v[:, 2]) * inv_tan)[:, None]
+        dropped[:, :, 2] = ground
+        uv, _ = self.project(dropped.reshape(-1, 3), pose, r_ned_optical)
+        uv = uv.reshape(2, len(v), 2)
+        good = np.isfinite(uv).all(axis=(0, 2))
+        good[good] = np.abs(uv[:, good]).max(axis=(0, 2)) < 1e5
+        fixed = _fixed(np.nan_to_num(uv))
+        start = 0
+        for n in sizes:
+            sl = slice(start, start + n)
+            start += n
+            if good[sl].all():
+                hull = cv2.convexHull(np.concatenate([fixed[0, sl], fixed[1, sl]]))
+                cv2.fillConvexPoly(buf, hull, 1.0, cv2.LINE_AA, SHIFT)
+        return buf
 
     def _pools(self, pools: list[LightPool], pose: CameraPose, r_ned_optical: np.ndarray, shape_hw: tuple[int, int]
                ) -> np.ndarray:
@@ -252,10 +294,15 @@ class Rasterizer:
         fixed_all = np.round(np.nan_to_num(uv) * SCALE).astype(np.int32)
         # light on each object: scene light, daytime shadow and street lamps at its position
         light = np.full(len(drawn), illum.scene_light, np.float32)
-        if time_of_day == "day":
-            light *= 1.0 - 0.72 * self._sample(ras.shadow, 2 * ras.res_m, centres[:, :2])
+        if illum.shadow_strength > 0:
+            light *= 1.0 - illum.shadow_strength * self._sample(ras.shadow_for(time_of_day), 2 * ras.res_m,
+                                                                centres[:, :2])
         if illum.lamps > 0:
             light += illum.lamps * self._sample(ras.lamps, 2 * ras.res_m, centres[:, :2])
+        sun = None
+        if illum.shadow_strength > 0:  # direction to the sun (NED)
+            el, az = np.radians(illum.sun_elevation_deg), ras.sun_azimuth_rad
+            sun = np.array([np.cos(az) * np.cos(el), np.sin(az) * np.cos(el), -np.sin(el)])
         for i in order:
             obj = drawn[i]
             label_value = obj.label + 1 if obj.label >= 0 else 0
@@ -275,6 +322,10 @@ class Rasterizer:
                 else:
                     top_rgb = tuple(c * gain for c in solid.top_rgb)
                     side_rgb = tuple(c * side_gain for c in solid.side_rgb)
+                if sun is not None and solid.mirror_normal_ned is not None:
+                    glint = _glint(np.asarray(solid.mirror_normal_ned), sun, pos - centres[i]) * gain
+                    if glint > 0.0:
+                        top_rgb = tuple(c + glint for c in top_rgb)
                 cv2.fillConvexPoly(out.radiance, hull, side_rgb, cv2.LINE_8, SHIFT)
                 cv2.fillConvexPoly(out.radiance, top, top_rgb, cv2.LINE_8, SHIFT)
                 if out.temperature_c is not None:
@@ -286,6 +337,22 @@ class Rasterizer:
                     hull_pts.append(uv[a:b])
             if obj.label >= 0 and hull_pts:
                 out.silhouettes[obj.label] = np.concatenate(hull_pts)
+
+
+GLINT_WIDTH_DEG = 7.0
+GLINT_PEAK = 3.0
+"""Specular sun glint off glass: peak radiance (daylight white = 1) and angular width."""
+
+
+def _glint(normal_ned: np.ndarray, sun_ned: np.ndarray, to_camera_ned: np.ndarray) -> float:
+    """Radiance added by the sun mirrored in a glass face of ``normal_ned`` towards the camera."""
+    mirrored = 2.0 * float(normal_ned @ sun_ned) * normal_ned - sun_ned
+    view = to_camera_ned / max(float(np.linalg.norm(to_camera_ned)), 1e-9)
+    cos_a = float(np.clip(mirrored @ view, -1.0, 1.0))
+    angle_deg = float(np.degrees(np.arccos(cos_a)))
+    if angle_deg > 3 * GLINT_WIDTH_DEG:
+        return 0.0
+    return GLINT_PEAK * float(np.exp(-((angle_deg / GLINT_WIDTH_DEG) ** 2)))
 
 
 def _fixed(uv: np.ndarray) -> np.ndarray:

@@ -4,13 +4,20 @@ For a frame at sim time ``t_s`` the scene is rendered at ``events.substeps`` sub
 the event window centred at ``t_s`` (the middle one, at ``t_s``, is a full pass with
 temperatures and vehicle ids). Then, as the three sensors would:
 
-* RGB: radiance x camera gain, motion blur along the image motion during the exposure,
-  a square-root tone curve (close to sRGB gamma, cheaper), noise growing with gain; uint8 (H, W, 3).
-* Thermal: apparent temperature + fixed-pattern and temporal noise (NETD), optics blur and
-  bolometer lag blur; Y16 counts in centi-kelvin (``(T + 273.15) * 100``, as radiometric
-  FLIR cores report) and 8 bits through the payload's percentile AGC.
-* Event: log-luminance change over the sub-steps (:mod:`sitl.world.event_sim`), binned with
-  the payload's encoding (128 neutral, ON brighter, OFF darker).
+* RGB: radiance through the optics (motion blur along the image motion during the exposure,
+  a slight defocus), auto exposure (the analogue gain that brings the mean level to a target,
+  capped per time of day, so night frames stay dark), shot noise (sqrt of the photo-electrons)
+  and read noise scaled by that gain, a square-root tone curve (close to sRGB gamma, cheaper)
+  and a little readout noise; uint8 (H, W, 3).
+* Thermal: apparent temperature through the LWIR optics (blur, bolometer lag), then the core's
+  own non-uniformities: fixed-pattern noise (columns and pixels), vignetting (warm housing:
+  offset growing to the corners), the residual non-uniformity that drifts after each shutter
+  NUC, and temporal noise (NETD); Y16 counts in centi-kelvin (``(T + 273.15) * 100``, as
+  radiometric FLIR cores report) and 8 bits through the payload's percentile AGC.
+* Event: log-luminance change over the sub-steps (:mod:`sitl.world.event_sim`), continuing the
+  sensor's per-pixel state from the previous render (a mission or a dataset sequence is one
+  continuous recording), binned with the payload's encoding (128 neutral, ON brighter, OFF
+  darker).
 
 All images are in the common plane of the camera model (301 x 391 by default).
 """
@@ -98,10 +105,32 @@ class Renderer:
                              + 0.05 * fpn_rng.standard_normal(shape)).astype(np.float32)
         # temporal noise is cut at a random offset out of a bank twice the image size (cheap)
         self._noise_bank = fpn_rng.standard_normal((2 * shape[0], 2 * shape[1], 3), dtype=np.float32)
+        v, u = np.mgrid[0:shape[0], 0:shape[1]].astype(np.float32)
+        r2 = ((u - shape[1] / 2) ** 2 + (v - shape[0] / 2) ** 2) / ((shape[1] / 2) ** 2 + (shape[0] / 2) ** 2)
+        self._vignette = r2.astype(np.float32)
 
     def with_camera(self, camera: CameraModel) -> Renderer:
         """A renderer sharing this one's world rasters, for another camera model."""
         return Renderer(self.world, camera, self.settings, self.rasters)
+
+    def nuc_residual_c(self, t_s: float) -> np.ndarray:
+        """(H, W) degrees C: the low-frequency non-uniformity ``t_s`` after the last shutter NUC.
+
+        Zero right after a NUC, growing linearly until the next; each NUC cycle has its own
+        smooth pattern (from the world seed and the cycle number).
+        """
+        s = self.settings
+        h, w = self.shape_hw
+        cycle = int(np.floor(t_s / s.thermal_nuc_period_s))
+        phase = t_s / s.thermal_nuc_period_s - cycle
+        coarse = np.random.default_rng([self.world.settings.seed, 13, cycle & 0x7FFFFFFF]).standard_normal((4, 5))
+        field = cv2.resize(coarse.astype(np.float32), (w, h), interpolation=cv2.INTER_CUBIC)
+        return field * np.float32(s.thermal_nuc_drift_c * phase)
+
+    def auto_exposure_gain(self, radiance: np.ndarray, illum: ap.Illumination) -> float:
+        """Analogue gain bringing the mean linear level of ``radiance`` to the target, in [1, max]."""
+        mean = float(radiance[::4, ::4].mean())
+        return float(np.clip(self.settings.rgb_exposure_target / max(mean, 1e-9), 1.0, illum.gain))
 
     def sub_times_s(self, t_s: float) -> np.ndarray:
         es = self.settings.events
@@ -181,14 +210,22 @@ class Renderer:
 
     def _rgb(self, full: PassResult, pose_at: PoseAt, t_s: float, illum: ap.Illumination,
              rng: np.random.Generator) -> np.ndarray:
-        lin: np.ndarray = full.radiance * np.float32(illum.gain)
-        if self.settings.motion_blur:
+        s = self.settings
+        lin: np.ndarray = full.radiance
+        if s.motion_blur:
             kernel = _line_kernel(self.image_motion_px(pose_at, t_s, illum.exposure_s, full.centre_ground_ned_m))
             if kernel is not None:
                 lin = cv2.filter2D(lin, -1, kernel, borderType=cv2.BORDER_REFLECT)
+        if s.rgb_defocus_px > 0:
+            lin = cv2.GaussianBlur(lin, (0, 0), s.rgb_defocus_px)
+        gain = self.auto_exposure_gain(lin, illum)
+        # photo-electrons: radiance x full well; shot noise sqrt(e), read noise; both through the gain
+        fw = np.float32(s.rgb_full_well_e)
+        sigma = np.sqrt(np.maximum(lin, 0.0) * (1.0 / fw) + np.float32((s.rgb_read_noise_e / fw) ** 2))
+        lin = (lin + sigma * self._noise(rng, 3)) * np.float32(gain)
         img = np.sqrt(np.clip(lin, 0.0, 1.0)) * np.float32(255.0)
-        sigma = self.settings.rgb_noise_sigma * float(illum.gain) ** 0.75
-        img += self._noise(rng, 3) * np.float32(sigma)
+        if s.rgb_noise_sigma > 0:
+            img += self._noise(rng, 3) * np.float32(s.rgb_noise_sigma)
         return np.clip(img + 0.5, 0, 255).astype(np.uint8)
 
     def _thermal_counts(self, full: PassResult, pose_at: PoseAt, t_s: float, rng: np.random.Generator) -> np.ndarray:
@@ -200,5 +237,6 @@ class Renderer:
             kernel = _line_kernel(self.image_motion_px(pose_at, t_s, BOLOMETER_LAG_S, full.centre_ground_ned_m))
             if kernel is not None:
                 temp = cv2.filter2D(temp, -1, kernel, borderType=cv2.BORDER_REFLECT)
+        temp += self._vignette * np.float32(self.settings.thermal_vignetting_c) + self.nuc_residual_c(t_s)
         temp += self._noise(rng, 1)[..., 0] * np.float32(self.settings.thermal_netd_c)
         return np.clip((temp + 273.15) * 100.0 + 0.5, 0, 65535).astype(np.uint16)

@@ -30,6 +30,9 @@ class Solid:
     side_temp_c: float
     emissive: bool = False
     """Lamps: radiance independent of the scene light."""
+    mirror_normal_ned: tuple[float, float, float] | None = None
+    """Glass: unit normal (NED, pointing up) of the specular top face; the sun glints off it
+    where the mirrored sun direction meets the camera."""
 
     @property
     def top_luma(self) -> float:
@@ -154,6 +157,7 @@ def static_objects(world: World, time_of_day: str) -> list[SceneObject]:
 
 
 HEADLIGHT_RGB = (1.0, 0.95, 0.85)
+WINDSCREEN_RAKE_DEG = 30.0
 TAILLIGHT_RGB = (0.9, 0.04, 0.02)
 
 
@@ -199,7 +203,10 @@ def part_temps_c(spec: VehicleSpec, time_of_day: str, engine_off_s: float) -> li
         top = ap.vehicle_part_temp_c(part.role, time_of_day, spec.paint_rgb, engine_off_s)
         side_role = part.role if part.role == "exhaust" or (spec.kind == "truck" and part.role == "engine") else (
             "body" if part.role == "engine" else part.role)
-        out.append((top, ap.vehicle_part_temp_c(side_role, time_of_day, spec.paint_rgb, engine_off_s)))
+        side = ap.vehicle_part_temp_c(side_role, time_of_day, spec.paint_rgb, engine_off_s)
+        if side_role == "body":  # the lower sides carry the wheels: warm tyres and brakes
+            side += ap.tyre_heat_c(engine_off_s)
+        out.append((top, side))
     return out
 
 
@@ -212,7 +219,13 @@ def vehicle_object(spec: VehicleSpec, pose: VehiclePose, ground_down_m: float, t
     footprints = np.split(to_world(tpl.stacked, pose), tpl.splits)
     for part, footprint, top, side, (t_top, t_side) in zip(spec.parts, footprints, tpl.top_rgb, tpl.side_rgb, temps,
                                                            strict=True):
-        solids.append(Solid(prism(footprint, ground_down_m, part.z0, part.z1), top, side, t_top, t_side))
+        normal = None
+        if part.role == "glass":  # windscreen and rear window raked ~30 deg: normal tilted forward
+            tilt = np.radians(WINDSCREEN_RAKE_DEG)
+            normal = (float(np.cos(pose.heading_rad) * np.sin(tilt)), float(np.sin(pose.heading_rad) * np.sin(tilt)),
+                      float(-np.cos(tilt)))
+        solids.append(Solid(prism(footprint, ground_down_m, part.z0, part.z1), top, side, t_top, t_side,
+                            mirror_normal_ned=normal))
     pools: list[LightPool] = []
     if lamps > 0 and pose.engine_off_s <= 0:
         hl, hw = spec.length_m / 2, spec.width_m / 2

@@ -101,15 +101,32 @@ class EventSettings(Settings):
     noise_rate_hz: float = Field(0.2, ge=0, le=100)
     """Background-activity events per pixel per second at daylight; grows in the dark."""
     hot_pixel_fraction: float = Field(0.0005, ge=0, le=0.05)
-    log_eps: float = Field(0.02, gt=0, le=1)
-    """Offset in ``log(I + eps)`` (I in 0..1): the dark-current floor."""
+    log_eps: float = Field(0.004, gt=0, le=1)
+    """Offset in ``log(I + eps)`` (I in 0..1, daylight white = 1): the dark-current floor; low
+    enough that street-lit and headlight-lit scenes still fire at night (a DVS's ~120 dB range)."""
 
 
 class RenderSettings(Settings):
     raster_m_px: float = Field(0.25, ge=0.05, le=2)
     """Resolution of the precomputed orthographic rasters of the static ground."""
     rgb_noise_sigma: float = Field(2.0, ge=0, le=50)
-    """RGB read noise at daylight, 8-bit levels (night gain multiplies it)."""
+    """Extra noise (8-bit levels at unit gain) of the RGB readout chain (ADC, compression), on top
+    of the physical shot and read noise; the analogue gain multiplies it."""
+    rgb_full_well_e: float = Field(5000.0, ge=100, le=1e6)
+    """Photo-electrons of a white surface in daylight at unit gain (shot noise: sqrt of the signal)."""
+    rgb_read_noise_e: float = Field(3.0, ge=0, le=100)
+    """Read noise in electrons (dominates the dark, high-gain night frames)."""
+    rgb_exposure_target: float = Field(0.16, gt=0, le=1)
+    """Auto exposure: the analogue gain brings the frame's mean linear level here, within
+    [1, the time of day's maximum gain]."""
+    rgb_defocus_px: float = Field(0.5, ge=0, le=5)
+    """Gaussian sigma of the RGB optics' slight defocus, pixels."""
+    thermal_vignetting_c: float = Field(0.8, ge=0, le=10)
+    """LWIR shading: apparent offset at the image corners from the warm housing (centre 0)."""
+    thermal_nuc_period_s: float = Field(90.0, gt=1, le=3600)
+    """Shutter NUC interval: the residual non-uniformity grows from 0 after each NUC."""
+    thermal_nuc_drift_c: float = Field(0.35, ge=0, le=10)
+    """Amplitude (degrees C) of the low-frequency non-uniformity just before a NUC."""
     thermal_netd_c: float = Field(0.06, ge=0, le=2)
     """Thermal temporal noise (NETD), degrees C."""
     thermal_blur_px: float = Field(0.8, ge=0, le=5)

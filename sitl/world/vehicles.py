@@ -132,4 +132,17 @@ def random_vehicle(vehicle_id: int, kind: str, rng: np.random.Generator) -> Vehi
         paint = PAINTS_RGB[int(rng.choice([0, 4, 5, 9]))]
         parts = _bus(length, width)
     height = max(p.z1 for p in parts)
+    paint = vary_paint(paint, vehicle_id)
     return VehicleSpec(vehicle_id, kind, float(length), float(width), float(height), paint, parts)
+
+
+def vary_paint(paint_rgb: tuple[float, float, float], vehicle_id: int) -> tuple[float, float, float]:
+    """The catalogue paint with this vehicle's own shade: brightness +-20 %, slight tint, fading.
+
+    Drawn from the vehicle id (not the world's generator), so the world layout is unchanged.
+    """
+    rng = np.random.default_rng([vehicle_id, 97])
+    bright = rng.uniform(0.8, 1.2)
+    tint = 1.0 + rng.normal(0.0, 0.06, 3)
+    rgb = np.clip(np.asarray(paint_rgb) * bright * tint, 0.02, 0.95)
+    return (float(rgb[0]), float(rgb[1]), float(rgb[2]))

@@ -42,7 +42,8 @@ def test_moving_vehicle_gives_events_along_its_edges(nadir_camera: CameraModel) 
     x0, y0, x1, y1 = (int(v) for v in box.box_xyxy_px)
     active = frame.event != NEUTRAL
     near = np.zeros_like(active)
-    near[max(y0 - 4, 0): y1 + 4, max(x0 - 4, 0): x1 + 4] = True
+    pad = 10  # its sun shadow (1.5 m high at 52 deg: ~7 px here) moves with it and fires too
+    near[max(y0 - pad, 0): y1 + pad, max(x0 - pad, 0): x1 + pad] = True
     assert active.sum() > 30
     assert active[near].sum() / active.sum() > 0.95  # all events are at the vehicle
     assert (frame.event[near] > NEUTRAL).any() and (frame.event[near] < NEUTRAL).any()  # ON and OFF edges

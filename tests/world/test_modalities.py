@@ -47,7 +47,9 @@ def test_night_rgb_contrast_falls_thermal_stays(frames: dict[str, tuple[Rendered
     rgb_day, thermal_day = contrast["day"]
     rgb_night, thermal_night = contrast["night"]
     assert rgb_day > 60.0
-    assert rgb_night < 0.25 * rgb_day
+    # the van stands at the edge of a street-light pool: the auto exposure's full night gain
+    # still shows it, with half the contrast or less (and far more noise)
+    assert rgb_night < 0.5 * rgb_day
     assert thermal_night > 20.0
     assert thermal_night > 0.5 * thermal_day
 
