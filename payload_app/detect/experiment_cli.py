@@ -70,6 +70,8 @@ def _add_schedule_args(p: argparse.ArgumentParser, *, defaults: bool) -> None:
     g.add_argument("--workers", type=int, default=d(2), help="data loader processes")
     g.add_argument("--device", default=d("auto"), help="auto, cpu, cuda or cuda:N")
     g.add_argument("--seed", type=int, default=d(0))
+    g.add_argument("--init-from", type=Path, default=None,
+                   help="fine-tune from this checkpoint (its model config and normalization; fresh schedule)")
     g.add_argument("--optimizer", choices=["sgd", "adamw"], default=d("sgd"))
     g.add_argument("--lr", type=float, default=None, help="default: 0.02 x batch/16 (sgd), 1e-3 (adamw)")
     g.add_argument("--weight-decay", type=float, default=d(1e-4))
@@ -116,6 +118,7 @@ def schedule_from_args(args: argparse.Namespace) -> dict[str, Any]:
         "workers": args.workers,
         "device": args.device,
         "seed": args.seed,
+        "init_from": args.init_from,
         "optimizer": args.optimizer,
         "lr": args.lr,
         "weight_decay": args.weight_decay,

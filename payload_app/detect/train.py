@@ -99,6 +99,9 @@ class TrainConfig:
     progress: bool = True
     tensorboard: bool = True
     resume: Path | None = None
+    init_from: Path | None = None
+    """Fine-tune: start from this checkpoint's weights, model config and normalization (a fresh
+    schedule, unlike ``resume``); the model config given to :func:`train` is then ignored."""
     ddp_find_unused_parameters: bool = False
 
     def __post_init__(self) -> None:
@@ -131,7 +134,7 @@ class TrainConfig:
     def to_dict(self) -> dict[str, Any]:
         """Primitives only (stored in checkpoints and ``train_config.json``)."""
         data = asdict(self)
-        for key in ("data_dir", "out_dir", "resume"):
+        for key in ("data_dir", "out_dir", "resume", "init_from"):
             data[key] = None if data[key] is None else str(data[key])
         data["input_size_hw"] = None if self.input_size_hw is None else list(self.input_size_hw)
         data["split"]["fractions"] = list(self.split.fractions)
@@ -159,7 +162,7 @@ class TrainConfig:
                 if "fractions" in sub:
                     sub["fractions"] = tuple(sub["fractions"])
                 values[key] = kind(**sub)
-        for key in ("data_dir", "out_dir", "resume"):
+        for key in ("data_dir", "out_dir", "resume", "init_from"):
             if values.get(key) is not None:
                 values[key] = Path(values[key])
         if values.get("input_size_hw") is not None:
@@ -289,6 +292,20 @@ def select_splits(index: DatasetIndex, cfg: TrainConfig) -> dict[str, list[str]]
     return splits
 
 
+def _initial_weights(path: Path) -> tuple[TriModalFasterRCNN, DetectorConfig, ChannelStats]:
+    """Model (float32, its weights), config and normalization of a checkpoint to fine-tune from."""
+    from payload_app.detect.checkpoint import CheckpointError
+
+    try:
+        loaded = load_checkpoint(path)
+    except (CheckpointError, OSError) as exc:
+        raise TrainingError(f"init_from {path}: {exc}") from None
+    model = loaded.model.float()
+    mean, std = model.normalization
+    stats = ChannelStats(tuple(mean), tuple(std), mode="checkpoint")  # type: ignore[arg-type]
+    return model, loaded.config, stats
+
+
 class Trainer:
     """One training run: data, model, optimizer and logs, built once; :meth:`run` loops.
 
@@ -315,6 +332,9 @@ class Trainer:
                 list(resume_state.get("history", [])),
             )
             log.info("resuming from %s at epoch %d, step %d", cfg.resume, self.progress.epoch, self.progress.step)
+        elif cfg.init_from is not None:
+            self.model, model_config, self.stats = _initial_weights(Path(cfg.init_from))
+            log.info("fine-tuning from %s (its config and normalization)", cfg.init_from)
         else:
             self.stats = compute_channel_stats(self.index, self.splits["train"], mode=cfg.normalization, seed=cfg.seed)
             self.model = build_from_config(model_config)

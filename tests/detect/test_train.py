@@ -104,3 +104,20 @@ def test_max_iters_caps_the_run_and_bad_inputs_fail_clearly(tmp_path: Path) -> N
         train(tiny_cpu_config(), _cfg(data, tmp_path / "empty", split=SplitSpec("files")))
     with pytest.raises(TrainingError, match="no training state"):
         train(tiny_cpu_config(), _cfg(data, tmp_path / "r", split=SplitSpec("random"), resume=capped.best_checkpoint))
+
+
+def test_fine_tune_starts_from_the_checkpoint_weights_and_normalization(tmp_path: Path) -> None:
+    data = make_toy_dataset(tmp_path / "ds", n_frames=8)
+    torch.manual_seed(0)
+    first = train(tiny_cpu_config(), _cfg(data, tmp_path / "a", epochs=1, batch_size=6))
+    start = load_checkpoint(first.last_checkpoint)
+    # lr ~ 0: the fine-tuned weights stay those of the checkpoint (a fresh init would not)
+    tuned = train(tiny_cpu_config(fpn_channels=16), _cfg(data, tmp_path / "b", epochs=1, batch_size=6, lr=1e-12,
+                                                         init_from=first.last_checkpoint))
+    after = load_checkpoint(tuned.last_checkpoint)
+    assert after.config == start.config  # the checkpoint's config, not the one passed
+    assert after.normalization.mean == pytest.approx(start.normalization.mean)
+    a, b = dict(start.model.named_parameters()), dict(after.model.named_parameters())
+    assert all(torch.allclose(a[k].float(), b[k].float(), atol=1e-5) for k in a)
+    with pytest.raises(TrainingError, match="init_from"):
+        train(tiny_cpu_config(), _cfg(data, tmp_path / "c", init_from=tmp_path / "missing.pt"))
