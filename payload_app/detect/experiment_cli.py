@@ -273,6 +273,9 @@ def _ablate(args: argparse.Namespace) -> int:
     try:
         grid = load_grid(args.grid)
         schedule = schedule_from_args(args)
+        if "init_from" in schedule:
+            return _fail("--init-from is not for ablate: a fine-tuned run takes its checkpoint's model, "
+                         "which would override each run's own configuration")
         models = model_overrides_from_args(args)
         defaults = preset_from_args(args)
         if args.dry_run:

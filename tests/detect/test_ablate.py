@@ -128,6 +128,10 @@ paper = { map = 82.08 }
     assert (out / "CSSA_s1_tau_0.5" / "best.pt").stat().st_mtime_ns == mtime
     assert "Two tiny configurations" in capsys.readouterr().out
     assert main(["ablate", "--grid", str(grid), "--data", str(data), "--out", str(out), "--only", "nope"]) == 2
+    # fine-tuning would replace every run's model with the checkpoint's: refused
+    assert main(["ablate", "--grid", str(grid), "--data", str(data), "--out", str(out),
+                 "--init-from", str(out / "CSSA_s1_tau_0.5" / "best.pt")]) == 2
+    assert "--init-from is not for ablate" in capsys.readouterr().err
 
 
 def test_failed_run_is_tabulated() -> None:
