@@ -108,6 +108,7 @@ class Renderer:
         v, u = np.mgrid[0:shape[0], 0:shape[1]].astype(np.float32)
         r2 = ((u - shape[1] / 2) ** 2 + (v - shape[0] / 2) ** 2) / ((shape[1] / 2) ** 2 + (shape[0] / 2) ** 2)
         self._vignette = r2.astype(np.float32)
+        self._nuc_fields: dict[int, np.ndarray] = {}
 
     def with_camera(self, camera: CameraModel) -> Renderer:
         """A renderer sharing this one's world rasters, for another camera model."""
@@ -123,8 +124,13 @@ class Renderer:
         h, w = self.shape_hw
         cycle = int(np.floor(t_s / s.thermal_nuc_period_s))
         phase = t_s / s.thermal_nuc_period_s - cycle
-        coarse = np.random.default_rng([self.world.settings.seed, 13, cycle & 0x7FFFFFFF]).standard_normal((4, 5))
-        field = cv2.resize(coarse.astype(np.float32), (w, h), interpolation=cv2.INTER_CUBIC)
+        field = self._nuc_fields.get(cycle)
+        if field is None:
+            coarse = np.random.default_rng([self.world.settings.seed, 13, cycle & 0x7FFFFFFF]).standard_normal((4, 5))
+            field = cv2.resize(coarse.astype(np.float32), (w, h), interpolation=cv2.INTER_CUBIC)
+            if len(self._nuc_fields) >= 4:
+                self._nuc_fields.clear()
+            self._nuc_fields[cycle] = field
         return field * np.float32(s.thermal_nuc_drift_c * phase)
 
     def auto_exposure_gain(self, radiance: np.ndarray, illum: ap.Illumination) -> float:
