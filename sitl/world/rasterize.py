@@ -214,7 +214,8 @@ class Rasterizer:
         centre = np.full(3, np.nan)
         if full:
             temp_src = ras.temperature(time_of_day)
-            temperature = cv2.remap(temp_src, map2_x, map2_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+            temperature = np.asarray(cv2.remap(temp_src, map2_x, map2_y, cv2.INTER_LINEAR,
+                                               borderMode=cv2.BORDER_REFLECT), np.float32)
             temperature[sky] = SKY_TEMP_C
             if vehicle_shadow is not None:  # ground shaded by a vehicle is cooler
                 temperature -= np.float32(0.5 * ap.SHADOW_COOLING_C[time_of_day]) * vehicle_shadow

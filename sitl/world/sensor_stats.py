@@ -63,13 +63,13 @@ def contrast_summary(frames: Iterable[tuple[np.ndarray, Sequence[Sequence[float]
     if not per_frame:
         return ContrastSummary(0, float("nan"), float("nan"), float("nan"), float("nan"), min_sigma)
     vals = np.array([v for v, _ in per_frame])
-    night = np.array([n for _, n in per_frame])
+    is_night = np.array([n for _, n in per_frame], dtype=bool)
 
     def frac(sel: np.ndarray) -> float:
         return float((vals[sel] >= min_sigma).mean()) if sel.any() else float("nan")
 
-    return ContrastSummary(len(vals), frac(np.ones_like(night)), float(np.median(vals)), frac(~night), frac(night),
-                           min_sigma)
+    return ContrastSummary(len(vals), frac(np.ones(len(vals), dtype=bool)), float(np.median(vals)), frac(~is_night),
+                           frac(is_night), min_sigma)
 
 
 def dataset_frames(data_dir: str | Path, channel: int = THERMAL_CHANNEL
