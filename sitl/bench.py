@@ -1,6 +1,8 @@
 """Benchmarks that need the simulator, registered as ``payload-app bench`` targets through the
 ``payload_app.benches`` entry-point group (see ``pyproject.toml``):
 
+* ``mavlink``: the product's link bench (:func:`payload_app.mavlink.bench.run`) plus time sync
+  against the simulated autopilot clock.
 * ``sensors``: the product's sensor bench (:func:`payload_app.sensors.bench.run`) plus the
   sustained rate with the SITL world cameras (``sitl.world.live``, scenario
   ``config/scenarios/defaults.toml``).
@@ -54,6 +56,15 @@ def world_cameras() -> list[Camera]:
     return [cast(Camera, c) for c in synthetic_cameras(scene)]
 
 
+def mavlink(quick: bool) -> dict[str, Any]:
+    """``payload-app bench mavlink``: the product's link numbers plus time sync against the
+    simulated autopilot clock (:class:`sitl.clock_peer.SimulatedClockPeer`)."""
+    from payload_app.mavlink.bench import run
+    from sitl.clock_peer import SimulatedClockPeer
+
+    return run(quick, clock_peer=SimulatedClockPeer)
+
+
 def sensors(quick: bool) -> dict[str, Any]:
     """``payload-app bench sensors``: the product's sensor numbers plus the world cameras."""
     from payload_app.sensors.bench import run
@@ -70,7 +81,8 @@ def pipeline(quick: bool) -> dict[str, Any]:
         cpu0 = time.process_time()
         t0 = time.monotonic()
         opts = MissionOptions(out_dir=Path(tmp), duration_s=duration_s, hub_port=_free_port(),
-                              config_overrides=FASTEST_CPU_DETECTOR, progress_every_s=10.0)
+                              config_overrides=FASTEST_CPU_DETECTOR, progress_every_s=10.0,
+                              use_mission_file=False)
         metrics = asyncio.run(fly(opts)).metrics
         wall_s = time.monotonic() - t0
         cpu_s = time.process_time() - cpu0

@@ -4,13 +4,19 @@ Parts, all real and talking over UDP on 127.0.0.1 through the hub:
 
 * the UDP hub (:class:`sitl.hub.UdpHub`) ground tools also connect to;
 * the autopilot stub flying the scenario (:class:`sitl.autopilot.stub.AutopilotStub`);
-* the synthetic tri-modal cameras rendering the world along the stub's TRUE trajectory
-  (:mod:`sitl.world.live`), each render's visible vehicles kept as truth;
-* the payload service exactly as ``payload-app run`` builds it (:func:`build_pipeline`);
-* the ground tool (:class:`payload_app.report.gcs.GroundTool`), which switches detection on with
-  MAV_CMD_USER_1 as a pilot would and records every report it decodes.
+* the synthetic tri-modal cameras rendering the world along the stub's TRUE trajectory through
+  the TRUE camera and exposure time (:mod:`sitl.world.live`, :mod:`sitl.world.true_camera`),
+  each render's complete truth kept (:mod:`sitl.run_truth`);
+* the payload service exactly as ``payload-app run`` builds it (:func:`build_service`);
+* the ground tool (:class:`payload_app.report.gcs.GroundTool`), which records every report it
+  decodes and, as a pilot would, uploads and starts the scenario's plan (``mission_file``, or
+  ``MissionOptions.mission_path``; its items switch detection) or, for a scripted scenario,
+  switches detection on with MAV_CMD_USER_1.
 
-Outputs in ``out_dir``: ``truth.geojson`` (one Point per visible vehicle per frame time),
+Outputs in ``out_dir``: ``roads.geojson`` (the street centre lines, under ``map.png``),
+``truth.geojson`` (every vehicle within the camera footprint + 100 m per
+frame time, with ``visible``; see :mod:`sitl.run_truth`), ``terrain.tif`` (the world's DEM, which
+the payload is pointed at), ``truth_errors.json`` (the error budget as realised),
 ``reports.geojson`` (every report as received), ``detections.geojson`` (single geolocated
 detections), ``state/sessions/*/record.sqlite`` (the flight record), ``map.png`` (truth vs
 reported tracks), ``track_eval.png`` (truth vs reports, error histograms), ``metrics.json`` and
@@ -34,25 +40,29 @@ from typing import Any
 import numpy as np
 
 from payload_app.config import PayloadConfig, load_config
-from payload_app.geo.frames import GeoOrigin
+from payload_app.geo.frames import GeoOrigin, ned_to_geodetic
 from payload_app.geo.geolocate import build_camera
 from payload_app.mavlink.dialect import load_dialect
+from payload_app.missions.plan_file import Plan, read_plan
+from payload_app.missions.upload import attach, fly_plan
 from payload_app.report.gcs import GroundTool
+from payload_app.report.mission_log import detection_intervals, detection_switches
 from payload_app.sensors.camera import Camera
-from payload_app.service.supervisor import PayloadService, build_pipeline
+from payload_app.service.payload_service import PayloadService, build_service
 from payload_app.track.evaluate import evaluate_run_dir
 from sitl.autopilot.stub import AutopilotStub
 from sitl.hub import UdpHub
 from sitl.paths import DEFAULT_CONFIG, DEFAULT_SCENARIO, REPO_ROOT
+from sitl.run_truth import TruthRecordingScene, truth_errors, write_truth_errors, write_truth_geojson
 from sitl.scenario import Scenario, load_scenario
-from sitl.world.live import SyntheticScene, synthetic_cameras
-from sitl.world.renderer import RenderedFrame, Renderer
+from sitl.world.dem import write_dem
+from sitl.world.live import synthetic_cameras
+from sitl.world.renderer import Renderer
 from sitl.world.world import World
 
 log = logging.getLogger(__name__)
 
 MAV_CMD_USER_1 = 31010
-SUPERVISOR_COMPONENT = 191
 
 
 @dataclass(frozen=True)
@@ -68,37 +78,15 @@ class MissionOptions:
     progress_every_s: float = 5.0
     config_overrides: dict[str, str] = field(default_factory=dict)
     """Extra ``PAYLOAD_SECTION__KEY`` overrides (tests, benchmarks)."""
+    payload_terrain: bool = True
+    """Point the payload at the world's exported DEM (``geo.terrain_file``); False: it assumes
+    flat ground (unless its profile names a terrain source)."""
+    mission_path: Path | None = None
+    """A QGroundControl plan to fly instead of the scenario's ``mission_file`` / scripted survey."""
+    use_mission_file: bool = True
+    """False: ignore the scenario's ``mission_file`` and fly its scripted survey, detection switched on
+    from the ground at once (benchmarks and fault tests, which need detection on from the start)."""
 
-
-@dataclass(frozen=True)
-class TruthFrame:
-    """The vehicles visible in one rendered frame, at the frame's exposure instant."""
-
-    t_unix_s: float
-    vehicles: tuple[tuple[int, float, float, float], ...]
-    """(vehicle_id, lat_deg, lon_deg, alt_amsl_m) of every labelled (visible) vehicle."""
-
-
-class TruthRecordingScene(SyntheticScene):
-    """A :class:`SyntheticScene` that keeps the truth of every frame it renders."""
-
-    def __init__(self, *args: Any, unix_of_mono_ns: Callable[[int], float], **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        self._unix_of_mono_ns = unix_of_mono_ns
-        self.truth_frames: list[TruthFrame] = []
-
-    def frame_for(self, t_trigger_mono_ns: int) -> RenderedFrame:
-        renders = self.renders
-        frame = super().frame_for(t_trigger_mono_ns)
-        if self.renders != renders:  # a new render, not a cached one
-            exposure_ns = int(t_trigger_mono_ns) + round(self.settings.latency_ms * 1e6)
-            visible = tuple(
-                (b.vehicle_id, b.truth.lat_deg, b.truth.lon_deg, b.truth.alt_amsl_m)
-                for b in frame.truth if b.labelled
-            )
-            with self._lock:
-                self.truth_frames.append(TruthFrame(self._unix_of_mono_ns(exposure_ns), visible))
-        return frame
 
 
 def unix_of_mono_ns(t_mono_ns: int) -> float:
@@ -106,13 +94,16 @@ def unix_of_mono_ns(t_mono_ns: int) -> float:
     return time.time() + (t_mono_ns - time.monotonic_ns()) / 1e9
 
 
-def payload_config(opts: MissionOptions) -> PayloadConfig:
-    """The demo profile pointed at this run's hub and output directory.
+def payload_config(opts: MissionOptions, terrain_file: Path | None = None) -> PayloadConfig:
+    """The demo profile pointed at this run's hub and output directory (and at ``terrain_file``,
+    the world's DEM, unless the environment or ``config_overrides`` name another terrain).
 
     Relative paths of the shipped profile (model, calibration) are taken from the repository,
     so ``sitl run`` works from any directory.
     """
+    terrain = {"PAYLOAD_GEO__TERRAIN_FILE": f'"{terrain_file}"'} if terrain_file is not None else {}
     environ = {
+        **terrain,
         **os.environ,
         "PAYLOAD_LINK__URL": f"udpout:127.0.0.1:{opts.hub_port}",
         "PAYLOAD_SERVICE__STATE_DIR": str(opts.out_dir / "state"),
@@ -127,13 +118,18 @@ def payload_config(opts: MissionOptions) -> PayloadConfig:
     return load_config(opts.config_path, environ=environ)
 
 
-def build_scene(scenario: Scenario, cfg: PayloadConfig, stub: AutopilotStub, seed: int) -> TruthRecordingScene:
-    """The world of the scenario rendered through the payload's nominal camera model."""
+def scenario_world(scenario: Scenario) -> World:
     o = scenario.origin
-    world = World(scenario.world, origin=GeoOrigin(o.lat_deg, o.lon_deg, o.alt_amsl_m))
-    renderer = Renderer(world, build_camera(cfg.geo))
+    return World(scenario.world, origin=GeoOrigin(o.lat_deg, o.lon_deg, o.alt_amsl_m))
+
+
+def build_scene(scenario: Scenario, cfg: PayloadConfig, stub: AutopilotStub, seed: int,
+                world: World | None = None) -> TruthRecordingScene:
+    """The world of the scenario rendered through the TRUE camera: the payload's nominal camera
+    model with the scenario's camera errors (misalignment, focal length, principal point, latency)."""
+    renderer = Renderer(world or scenario_world(scenario), build_camera(cfg.geo))
     return TruthRecordingScene(renderer, stub.trajectory, stub.sim_time_from_mono_ns, seed=seed,
-                               unix_of_mono_ns=unix_of_mono_ns)
+                               unix_of_mono_ns=unix_of_mono_ns, errors=scenario.errors)
 
 
 async def switch_detection_on(gcs: GroundTool, service: PayloadService, timeout_s: float = 60.0) -> bool:
@@ -142,7 +138,8 @@ async def switch_detection_on(gcs: GroundTool, service: PayloadService, timeout_
     deadline = time.monotonic() + timeout_s
     acks = gcs.message_counts["COMMAND_ACK"]
     while time.monotonic() < deadline:
-        gcs.send(dialect.MAVLink_command_long_message(1, SUPERVISOR_COMPONENT, MAV_CMD_USER_1, 0, 1, 0, 0, 0, 0, 0, 0))
+        supervisor = service.cfg.link.supervisor_component_id
+        gcs.send(dialect.MAVLink_command_long_message(1, supervisor, MAV_CMD_USER_1, 0, 1, 0, 0, 0, 0, 0, 0))
         await gcs.wait_for("COMMAND_ACK", count=acks + 1, timeout_s=2.0)
         acks = gcs.message_counts["COMMAND_ACK"]
         if service.detector.detection_active():
@@ -152,12 +149,27 @@ async def switch_detection_on(gcs: GroundTool, service: PayloadService, timeout_
     return False
 
 
+def payload_ids(scenario: Scenario, cfg: PayloadConfig) -> Scenario:
+    """The scenario with the payload's component ids of the profile (where mission items go)."""
+    ap = scenario.autopilot.model_copy(update={
+        "payload_component_id": cfg.link.supervisor_component_id,
+        "camera_component_id": cfg.control.cameras[0].component_id})
+    return scenario.model_copy(update={"autopilot": ap})
+
+
+async def _pilot_flies(gcs: GroundTool, plan: Plan) -> None:
+    """The pilot's ground tool uploads the plan and starts it; progress joins the ground tool's table."""
+    client = attach(gcs, load_dialect("payload_app"))
+    await fly_plan(client, plan, say=lambda text: print(text, flush=True))
+
+
 async def _progress(service: PayloadService, gcs: GroundTool, every_s: float, t0: float) -> None:
     while True:
         await asyncio.sleep(every_s)
         tracks = len({r.track_id for r in gcs.reports if r.track_id is not None})
+        extra = "".join(f" | {line()}" for line in gcs.status_lines)
         print(f"[{time.monotonic() - t0:5.0f} s] {service.status_line()} | ground tool: {len(gcs.reports)} reports, "
-              f"{tracks} vehicles", flush=True)
+              f"{tracks} vehicles{extra}", flush=True)
 
 
 @dataclass
@@ -199,23 +211,31 @@ async def fly(
     """
     opts.out_dir.mkdir(parents=True, exist_ok=True)
     scenario = load_scenario(opts.scenario_path)
-    cfg = payload_config(opts)
+    world = scenario_world(scenario)
+    dem = write_dem(world, opts.out_dir / "terrain.tif")
+    cfg = payload_config(opts, dem if opts.payload_terrain else None)
+    plan_path = opts.mission_path or (scenario.mission_file if opts.use_mission_file else None)
+    plan = read_plan(plan_path) if plan_path is not None else None  # PlanError (a ValueError) names line and reason
+    scenario = payload_ids(scenario, cfg)
     t0 = time.monotonic()
     errors: list[str] = []
     async with UdpHub(port=opts.hub_port) as hub:
         stub = AutopilotStub(scenario, url=f"udpout:127.0.0.1:{opts.hub_port}", seed=opts.seed,
-                             truth_path=opts.out_dir / "autopilot_truth.jsonl").start()
+                             truth_path=opts.out_dir / "autopilot_truth.jsonl",
+                             hold_until_mission=plan is not None).start()
         try:
-            scene = build_scene(scenario, cfg, stub, opts.seed)
+            scene = build_scene(scenario, cfg, stub, opts.seed, world)
             cameras: tuple[Camera, ...] = tuple(synthetic_cameras(scene))
             if wrap_camera is not None:
                 cameras = tuple(wrap_camera(c) for c in cameras)
-            service = build_pipeline(cfg, cameras=cameras, config_path=opts.config_path)
+            service = build_service(cfg, cameras=cameras, config_path=opts.config_path)
             async with GroundTool(f"udpout:127.0.0.1:{opts.hub_port}") as gcs, service:
                 print(f"payload ready after {time.monotonic() - t0:.1f} s; flying {opts.duration_s:.0f} s", flush=True)
                 parts = MissionParts(opts, hub, stub, scene, cameras, service, gcs, time.monotonic())
+                t_run_unix_s = time.time()
+                pilot = switch_detection_on(gcs, service) if plan is None else _pilot_flies(gcs, plan)
                 helpers = [asyncio.create_task(_progress(service, gcs, opts.progress_every_s, t0)),
-                           asyncio.create_task(switch_detection_on(gcs, service))]
+                           asyncio.create_task(pilot)]
                 if script is not None:
                     helpers.append(asyncio.create_task(script(parts)))
                 try:
@@ -226,30 +246,41 @@ async def fly(
                     for task in helpers:
                         task.cancel()
                     ended = await asyncio.gather(*helpers, return_exceptions=True)
-                    errors += [f"script: {type(e).__name__}: {e}" for e in ended[2:]
-                               if isinstance(e, Exception) and not isinstance(e, asyncio.CancelledError)]
+                    errors += [f"{'pilot' if i == 1 else 'script'}: {type(e).__name__}: {e}"
+                               for i, e in enumerate(ended) if i >= 1 and isinstance(e, Exception)
+                               and not isinstance(e, asyncio.CancelledError)]
                 await asyncio.sleep(0.5)  # the last reports in flight
             gcs.write_geojson(opts.out_dir / "reports.geojson")
-            gcs.write_map(opts.out_dir / "map.png")
+            roads = write_roads_geojson(scene.world, opts.out_dir / "roads.geojson")
+            gcs.write_map(opts.out_dir / "map.png", roads=roads)
             stats = service.pipeline.stats
             source = service.frames.health()
+            t_end_sim_s = stub.sim_time_from_mono_ns(time.monotonic_ns())
         finally:
             stub.stop()
     write_truth_geojson(scene.truth_frames, opts.out_dir / "truth.geojson")
+    write_truth_errors(truth_errors(scenario, scene, stub.errors, scene.truth_frames, t_end_sim_s),
+                       opts.out_dir / "truth_errors.json")
     session_db = service.store.db_path
     write_detections_geojson(session_db, opts.out_dir / "detections.geojson")
     metrics = summarize(opts, gcs, stats.latencies_ms or [], source.sets, source.dropped_sets, session_db)
+    metrics["detection"] = detection_summary(session_db, t_run_unix_s)
+    metrics["mission"] = mission_summary(stub)
     (opts.out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return MissionResult(metrics, parts, session_db, tuple(errors))
 
 
-def write_truth_geojson(frames: list[TruthFrame], path: Path) -> None:
-    features = [
-        {"type": "Feature", "geometry": {"type": "Point", "coordinates": [lon, lat, alt]},
-         "properties": {"vehicle_id": vid, "t_unix_s": f.t_unix_s}}
-        for f in frames for vid, lat, lon, alt in f.vehicles
-    ]
+def write_roads_geojson(world: World, path: Path) -> Path:
+    """The world's street centre lines as GeoJSON LineStrings (the ground tool's map draws them)."""
+    features = []
+    for edge in world.roads.edges:
+        ne = np.asarray(edge.centre_ne_m, dtype=float)
+        lat, lon, _ = ned_to_geodetic(np.column_stack([ne, np.zeros(len(ne))]), world.origin)
+        features.append({"type": "Feature", "properties": {"width_m": edge.street.width_m},
+                         "geometry": {"type": "LineString",
+                                      "coordinates": [[float(x), float(y)] for x, y in zip(lon, lat, strict=True)]}})
     path.write_text(json.dumps({"type": "FeatureCollection", "features": features}) + "\n")
+    return path
 
 
 def write_detections_geojson(db_path: Path, path: Path) -> None:
@@ -287,6 +318,28 @@ def summarize(opts: MissionOptions, gcs: GroundTool, latencies_ms: list[float], 
     }
 
 
+def detection_summary(session_db: Path, t0_unix_s: float) -> list[dict[str, Any]]:
+    """Detection-on intervals (seconds since the payload ran) and who switched (flight record)."""
+    return [{"on_s": round(i.on_unix_s - t0_unix_s, 2), "on_by": i.on_by,
+             "off_s": None if i.off_unix_s is None else round(i.off_unix_s - t0_unix_s, 2), "off_by": i.off_by}
+            for i in detection_intervals(detection_switches(session_db))]
+
+
+def mission_summary(stub: AutopilotStub) -> dict[str, Any]:
+    """The flown mission as the autopilot saw it: items reached, payload commands and their ACK delays."""
+    runner = stub.missions
+    acks = [a.ack_ms for a in runner.actions if a.ack_ms is not None]
+    return {
+        "items": len(runner.items),
+        "items_reached": [seq for _, seq in runner.reached],
+        "uploads": [{"items": u.count, "result": u.result.name, "s": round(u.duration_s, 3)}
+                    for u in runner.protocol.uploads],
+        "payload_commands": [{"seq": a.seq, "command": a.command, "component": a.component_id, "result": a.result,
+                              "ack_ms": None if a.ack_ms is None else round(a.ack_ms, 1)} for a in runner.actions],
+        "item_to_ack_ms_p95": float(np.percentile(acks, 95)) if acks else None,
+    }
+
+
 def print_summary(metrics: dict[str, Any], out_dir: Path) -> None:
     t = metrics["tracking"]
     lat = metrics["trigger_to_report_latency_ms"]
@@ -295,14 +348,43 @@ def print_summary(metrics: dict[str, Any], out_dir: Path) -> None:
         return "n/a" if v is None else format(v, fmt)
 
     single, tracks, mot = t.get("detections", {}), t.get("reports", {}), t.get("tracking", {})
+    coast = t.get("coasting", {})
+
+    def kind(m: dict[str, Any]) -> str:
+        return (f"CEP50 {num(m.get('cep50_m'))} m, R95 {num(m.get('r95_m'))} m, "
+                f"precision@5m {num(m.get('precision_5m'), '.3f')}, h_acc calibration "
+                f"{num(m.get('h_acc_calibration'), '.3f')}, recall {num(m.get('recall_5m'), '.3f')}, "
+                f"purity {num(m.get('purity'), '.3f')} ({m.get('n', 0)} of {m.get('reports_total', 0)} scored)")
+
     print(f"""
 SITL mission summary ({metrics['duration_s']:.0f} s, {Path(metrics['scenario']).name})
   vehicles reported        {metrics['vehicles_reported']} ({metrics['reports_received']} reports received)
   geolocation, detections  CEP50 {num(single.get('cep50_m'))} m, R95 {num(single.get('r95_m'))} m
-  geolocation, reports     CEP50 {num(tracks.get('cep50_m'))} m, R95 {num(tracks.get('r95_m'))} m
+  observed reports         {kind(tracks)}
+  coasting reports         {kind(coast)}; share of track reports {num(t.get('coasting_share'), '.3f')}
   tracking                 MOTA {num(mot.get('MOTA'), '.3f')}, IDF1 {num(mot.get('IDF1'), '.3f')}, \
 HOTA {num(mot.get('HOTA'), '.3f')}
   trigger-to-report        median {num(lat['median'], '.0f')} ms, p95 {num(lat['p95'], '.0f')} ms
+  frame-to-pose error      p95 {num(metrics.get('frame_to_pose_ms', {}).get('p95_abs_ms'))} ms
   frame sets               {metrics['frame_sets']} ({metrics['frames_dropped']} dropped)
+  detection on             {_detection_text(metrics.get('detection', []))}
+  mission                  {_mission_text(metrics.get('mission'))}
   outputs                  {out_dir}/ (truth.geojson, reports.geojson, map.png, metrics.json, state/)
 """)
+
+
+def _detection_text(intervals: list[dict[str, Any]]) -> str:
+    if not intervals:
+        return "never"
+    parts = [f"{i['on_s']:.1f}-{'end' if i['off_s'] is None else format(i['off_s'], '.1f')} s (on by {i['on_by']}"
+             + (f", off by {i['off_by']})" if i["off_by"] else ")") for i in intervals]
+    return "; ".join(parts)
+
+
+def _mission_text(mission: dict[str, Any] | None) -> str:
+    if not mission or not mission["items"]:
+        return "scripted survey (no plan)"
+    p95 = mission["item_to_ack_ms_p95"]
+    return (f"{mission['items']} items, {len(mission['items_reached'])} reached, "
+            f"{len(mission['payload_commands'])} payload commands (item to ACK p95 "
+            f"{'n/a' if p95 is None else format(p95, '.0f')} ms)")

@@ -11,7 +11,16 @@ class ReportSettings(Settings):
     """Reports over MAVLink, their bandwidth budget, the optional ADS-B mirror and the flight record."""
 
     report_rate_hz: float = Field(2.0, gt=0, le=50)
-    """How often each confirmed track is re-reported (PAYLOAD_TRACK_REPORT), per track, Hz."""
+    """How often each confirmed track is re-reported (PAYLOAD_TRACK_REPORT), per track, Hz; the
+    default of the ``RPT_RATE_HZ`` parameter."""
+    max_coast_h_acc_m: float = Field(6.0, gt=0)
+    """A coasting track (no detection) is reported only while its h_acc (1-sigma horizontal, m:
+    the predicted filter covariance plus the geolocation error) stays within this; then it is
+    reported lost once and dropped. 6 m keeps the 95 % radius (2.45 h_acc) near 15 m: about
+    2.5-3 s of coasting for a vehicle that may brake or turn (1.5 m/s^2)."""
+    coast_report_rate_hz: float = Field(1.0, gt=0, le=50)
+    """How often a coasting track is re-reported, per track, Hz (at most ``report_rate_hz``): a
+    prediction carries no new measurement; the change to coasting is reported at once."""
     bandwidth_bytes_s: float = Field(2880.0, gt=0)
     """Everything the payload sends must fit this; default 40 % of a 57.6 kbit/s radio (7200 B/s)."""
     burst_bytes: float = Field(1200.0, gt=0)
@@ -25,10 +34,9 @@ class ReportSettings(Settings):
     """Rate of CAMERA_FOV_STATUS (0 disables it)."""
     camera_component_id: int = Field(100, ge=1, le=255)
     """Component id the camera reports (263, 271, 275, 276) are sent from."""
-    supervisor_component_id: int = Field(191, ge=1, le=255)
-    """Component id PAYLOAD_TRACK_REPORT and STATUSTEXT are sent from."""
     adsb_mirror_enabled: bool = False
-    """Mirror tracks as ADSB_VEHICLE (SIMULATED flag, private ICAO range) on ``adsb_mirror_url``."""
+    """Mirror tracks as ADSB_VEHICLE (SIMULATED flag, private ICAO range) on ``adsb_mirror_url``;
+    the default of the ``ADSB_MIRROR`` parameter (a ground station's change persists and wins)."""
     adsb_mirror_url: str | None = None
     """GCS-only endpoint for the ADS-B mirror (``udpout:HOST:PORT``); never the autopilot link."""
     adsb_icao_base: int = Field(0xF00000, ge=0xF00000, le=0xFFF000)
@@ -43,8 +51,14 @@ class ReportSettings(Settings):
     @field_validator("adsb_mirror_url")
     @classmethod
     def _url_shape(cls, value: str | None) -> str | None:
-        if value is not None and not value.startswith(("udpout:", "udpin:", "udp:", "tcp:")):
-            raise ValueError(
-                f"adsb_mirror_url {value!r}: allowed forms udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT"
-            )
+        if value is None:
+            return value
+        from payload_app.mavlink.urls import parse_url
+
+        try:
+            network = parse_url(value).kind in ("udpout", "udpin", "tcp")
+        except ValueError:
+            network = False
+        if not network:
+            raise ValueError("allowed forms udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT")
         return value

@@ -9,11 +9,13 @@ Usage::
 For each trigger every camera is asked for its frame; the frame set is assembled as soon as
 all have answered, or ``frame_timeout_ms`` after the trigger with what has arrived (the rest
 is marked missing: a degraded frame set). Frame sets come out in trigger order. At most
-``pending_sets`` are in collection; if the consumer falls behind, the oldest waiting one is
-dropped and counted. Disconnected cameras are retried by their capture threads and reported
-in :meth:`FrameSource.health`; the stream never stops because of a camera.
+``pending_sets`` are in collection (besides the one the consumer is already waiting for, unless
+a newer one is complete); if the consumer falls behind, the oldest waiting one is dropped and
+counted, so the newest wins.
+Disconnected cameras are retried by their capture threads and reported in
+:meth:`FrameSource.health`; the stream never stops because of a camera.
 
-With a :class:`~payload_app.sensors.record.Recorder` every frame set is also queued for
+With a :class:`~payload_app.sensors.frame_recorder.FrameRecorder` every frame set is also queued for
 recording (never blocking); the recorder is started and closed with the source.
 :meth:`FrameSource.trigger_of` gives the trigger behind a recent frame set (``capture`` tells
 whether a capture command asked for it).
@@ -24,6 +26,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
+import dataclasses
 import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -33,7 +36,7 @@ from payload_app.aio import cancel_and_wait
 from payload_app.sensors.assemble import Assembler
 from payload_app.sensors.camera import Camera, RawFrame
 from payload_app.sensors.capture import CameraHealth, CaptureThread
-from payload_app.sensors.record import Recorder, RecorderStatus
+from payload_app.sensors.frame_recorder import FrameRecorder, FrameRecorderStatus
 from payload_app.sensors.settings import CaptureSettings
 from payload_app.sensors.trigger import Trigger, TriggerScheduler
 from payload_app.types import FrameSet, Modality, VehicleState
@@ -56,7 +59,7 @@ class SourceHealth:
     triggers_missed: int
     boot_clock_jumps: int
     assembly_errors: dict[str, str] = field(default_factory=dict)
-    recorder: RecorderStatus | None = None
+    recorder: FrameRecorderStatus | None = None
     no_state_sets: int = 0
     """Frame sets for which ``state_at`` had no vehicle state (telemetry unavailable)."""
 
@@ -86,7 +89,7 @@ class FrameSource:
         settings: CaptureSettings,
         *,
         state_at: StateAt | None = None,
-        recorder: Recorder | None = None,
+        recorder: FrameRecorder | None = None,
     ) -> None:
         modalities = [c.modality for c in cameras]
         if len(set(modalities)) != len(modalities):
@@ -100,6 +103,7 @@ class FrameSource:
         self._recent: collections.OrderedDict[int, Trigger] = collections.OrderedDict()
         self._threads: list[CaptureThread] = []
         self._pending: collections.deque[_Pending] = collections.deque()
+        self._awaited: _Pending | None = None
         self._by_seq: dict[int, _Pending] = {}
         self._ready = asyncio.Event()
         self._task: asyncio.Task[None] | None = None
@@ -149,13 +153,28 @@ class FrameSource:
             while len(self._recent) > _RECENT_TRIGGERS:
                 self._recent.popitem(last=False)
             while len(self._pending) > self._s.pending_sets:
-                old = self._pending.popleft()
-                self._by_seq.pop(old.trigger.seq, None)
-                old.dropped = True
+                # newest wins, but the set the consumer is already waiting for goes only when a newer
+                # one is complete: with cameras slower than the trigger period, dropping it would
+                # starve the consumer of every set
+                victim = next((p for p in self._pending if p is not self._awaited or self._newer_done(p)), None)
+                if victim is None or victim is pending:
+                    break
+                self._pending.remove(victim)
+                self._by_seq.pop(victim.trigger.seq, None)
+                victim.dropped = True
                 self._dropped += 1
             for t in self._threads:
                 t.request(trig.seq, trig.t_mono_ns)
             self._ready.set()
+
+    def _newer_done(self, pending: _Pending) -> bool:
+        """True when a set triggered after ``pending`` is already complete."""
+        later = False
+        for p in self._pending:
+            if later and p.done.is_set():
+                return True
+            later = later or p is pending
+        return False
 
     def _deliver_threadsafe(self, seq: int, modality: Modality, frame: RawFrame | None) -> None:
         loop = self._loop
@@ -193,13 +212,32 @@ class FrameSource:
             pending = self._pending[0]
             deadline_ns = pending.trigger.t_mono_ns + round(self._s.frame_timeout_ms * 1e6)
             timeout_s = max(0.0, (deadline_ns - self.trigger.now_ns()) / 1e9)
-            with contextlib.suppress(asyncio.TimeoutError):
-                await asyncio.wait_for(pending.done.wait(), timeout_s)
+            self._awaited = pending
+            try:
+                with contextlib.suppress(asyncio.TimeoutError):
+                    await asyncio.wait_for(pending.done.wait(), timeout_s)
+            finally:
+                self._awaited = None
             if pending.dropped:
                 continue  # the producer gave up on it while we waited: take the next one
             self._pending.popleft()
             self._by_seq.pop(pending.trigger.seq, None)
             return await asyncio.to_thread(self._assemble, pending)
+
+    def _frame_time(self, pending: _Pending) -> Trigger:
+        """The trigger, re-stamped at the cameras' mean exposure time when ``frame_time = "exposure"``
+        (all three time stamps: local, autopilot and UTC; ``seq`` still names the trigger)."""
+        trig = pending.trigger
+        if self._s.frame_time != "exposure":
+            return trig
+        times = [f.t_mono_ns for m, f in pending.frames.items() if m in (Modality.RGB, Modality.THERMAL)]
+        if not times:
+            return trig
+        t_mono_ns = round(sum(times) / len(times))
+        mapper = self.trigger.stamper.mapper
+        t_boot_ms = mapper.boot_ms_from_mono_ns(t_mono_ns) if mapper is not None else None
+        t_unix_s = trig.t_unix_s + (t_mono_ns - trig.t_mono_ns) / 1e9
+        return dataclasses.replace(trig, t_mono_ns=t_mono_ns, t_boot_ms=t_boot_ms, t_unix_s=t_unix_s)
 
     def _state(self, trig: Trigger) -> VehicleState | None:
         if self._state_at is None or trig.t_boot_ms is None:
@@ -214,7 +252,7 @@ class FrameSource:
             return None
 
     def _assemble(self, pending: _Pending) -> FrameSet:
-        trig = pending.trigger
+        trig = self._frame_time(pending)
         state = self._state(trig)
         fs = self._assembler.assemble(
             pending.frames,

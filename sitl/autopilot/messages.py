@@ -1,13 +1,12 @@
-"""MAVLink encoders of the stub: true state (plus measurement noise) -> pymavlink ``*_send``.
+"""MAVLink encoders of the stub: state (errors added by :mod:`sitl.autopilot.errors`) -> pymavlink ``*_send``.
 
 ``mav`` is a pymavlink ``MAVLink`` encoder of the ``common`` dialect; ``t_boot_ms`` is the
-autopilot's boot clock. Noise is added only to what is SENT; the truth stays clean.
+autopilot's boot clock.
 """
 
 from __future__ import annotations
 
 import numpy as np
-import pymap3d
 from scipy.spatial.transform import Rotation
 
 from sitl.autopilot.mavlink_common import mavlink
@@ -25,36 +24,6 @@ CAPABILITIES = (
 )
 
 
-class MeasurementNoise:
-    """Seeded Gaussian noise on sent attitude (deg, each Euler angle), altitude and position (m)."""
-
-    def __init__(self, settings: AutopilotSettings, origin: OriginSettings, rng: np.random.Generator) -> None:
-        self._att_rad = np.radians(settings.attitude_noise_deg)
-        self._alt_m = settings.altitude_noise_m
-        self._pos_m = settings.position_noise_m
-        self._origin = origin
-        self._rng = rng
-
-    def attitude(self, q_ned_frd: tuple[float, float, float, float]) -> Rotation:
-        rot = Rotation.from_quat(q_ned_frd, scalar_first=True)
-        if self._att_rad == 0:
-            return rot
-        rpy = rot.as_euler("ZYX")[::-1] + self._rng.normal(0.0, self._att_rad, 3)
-        return Rotation.from_euler("ZYX", rpy[::-1])
-
-    def position(self, state: TrueState) -> tuple[float, float, float, float]:
-        """(lat_deg, lon_deg, alt_amsl_m, alt_rel_home_m) as measured."""
-        d_alt = self._rng.normal(0.0, self._alt_m) if self._alt_m > 0 else 0.0
-        if self._pos_m == 0:
-            return state.lat_deg, state.lon_deg, state.alt_amsl_m + d_alt, state.alt_rel_home_m + d_alt
-        dn, de = self._rng.normal(0.0, self._pos_m, 2)
-        n, e, d = state.pos_ned_m
-        lat, lon, _ = pymap3d.ned2geodetic(
-            n + dn, e + de, d, self._origin.lat_deg, self._origin.lon_deg, self._origin.alt_amsl_m
-        )
-        return float(lat), float(lon), state.alt_amsl_m + d_alt, state.alt_rel_home_m + d_alt
-
-
 def _boot_ms(t_boot_ms: float) -> int:
     return int(t_boot_ms) % UINT32
 
@@ -68,14 +37,17 @@ def custom_mode(settings: AutopilotSettings, flying: bool) -> int:
     return 3 if flying else 0  # Copter AUTO / STABILIZE
 
 
-def send_heartbeat(mav: mavlink.MAVLink, settings: AutopilotSettings, armed: bool, flying: bool) -> None:
+def send_heartbeat(mav: mavlink.MAVLink, settings: AutopilotSettings, armed: bool, flying: bool,
+                   mode: int | None = None) -> None:
+    """``mode``: the custom mode to report (None: AUTO while flying, else manual)."""
     vehicle = mavlink.MAV_TYPE_QUADROTOR if settings.vehicle_type == "quadrotor" else mavlink.MAV_TYPE_FIXED_WING
     firmware = mavlink.MAV_AUTOPILOT_PX4 if settings.firmware == "px4" else mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
     base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
-    if flying:
+    auto = flying if mode is None else mode in (custom_mode(settings, True),)
+    if auto:
         base |= mavlink.MAV_MODE_FLAG_AUTO_ENABLED | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
     status = mavlink.MAV_STATE_ACTIVE if armed else mavlink.MAV_STATE_STANDBY
-    mav.heartbeat_send(vehicle, firmware, base, custom_mode(settings, flying), status)
+    mav.heartbeat_send(vehicle, firmware, base, custom_mode(settings, flying) if mode is None else mode, status)
 
 
 def send_attitude(mav: mavlink.MAVLink, t_boot_ms: float, rot: Rotation, rates_frd_rad_s: tuple[float, ...]) -> None:

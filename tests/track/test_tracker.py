@@ -44,7 +44,9 @@ def test_track_is_tentative_then_confirmed_and_follows_a_moving_vehicle() -> Non
     assert abs(track.lat_deg - lat) < 1e-7 and abs(track.lon_deg - lon) < 1e-7
     assert track.alt_amsl_m == HOME_AMSL
     assert track.first_seen_boot_ms == 0.0 and track.last_seen_boot_ms == 59 * DT_MS
-    assert np.trace(np.asarray(track.cov_ne_m2)) < 1.0  # filtered well below the 2 m^2 input
+    # The filter's own share is well below the 2 m^2 input; the public covariance adds the last
+    # target's geolocation covariance back (correlated errors do not average out).
+    assert 2.0 <= np.trace(np.asarray(track.cov_ne_m2)) < 3.0
 
 
 def test_identity_kept_through_a_2_s_occlusion_in_view() -> None:
@@ -173,3 +175,13 @@ def test_long_coasting_track_does_not_grab_a_far_vehicle() -> None:
         tracker.update([], k * DT_MS, footprint=away)
     out = tracker.update([target_at(60.0, 0.0, 205 * DT_MS)], 205 * DT_MS, footprint=away)
     assert sorted(t.track_id for t in out) == [1, 2]  # a new track, not the old one
+
+
+def test_snapshots_say_whether_a_detection_was_associated_and_keep_its_box() -> None:
+    """What the flight record stores for ``calibrate boresight``: ``updated`` and the last box."""
+    tracker = Tracker(TrackerSettings(confirm_hits=1))
+    rng = np.random.default_rng(0)
+    first = tracker.update([target_at(10.0, 5.0, 0.0, rng=rng)], 0.0)[0]
+    second = tracker.update([], DT_MS)[0]
+    assert first.extra["updated"] == 1.0 and second.extra["updated"] == 0.0
+    assert second.last_box_xyxy_px == first.last_box_xyxy_px is not None

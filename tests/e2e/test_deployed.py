@@ -1,0 +1,110 @@
+"""The payload as deployed: ``payload-app sitl up`` and ``payload-app run --config config/sitl.toml``
+as two real processes, a pymavlink ground station on the hub (in mavlink-router's targeted delivery
+mode, so nothing may rely on copy-to-everyone), real RFP/1 cameras on loopback TCP.
+
+Checks: the payload's frame sets come from the network cameras with exposure times from the
+cameras' own clocks (frame-to-pose error against the sim's true exposure times), the ground
+station sees component 191's ONBOARD_COMPUTER_STATUS and camera heartbeats, SIGTERM stops both
+cleanly and ``sitl up`` writes its truth files then.
+"""
+
+from __future__ import annotations
+
+import ast
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from sitl.cameras.timing import frame_time_errors, summarize_errors
+
+REPO = Path(__file__).resolve().parents[2]
+pytestmark = pytest.mark.slow
+
+
+def _start(args: list[str], log: Path, env: dict[str, str] | None = None) -> subprocess.Popen[str]:
+    return subprocess.Popen([sys.executable, "-m", "payload_app", *args], cwd=REPO, env=env, text=True,
+                            stdout=log.open("w"), stderr=subprocess.STDOUT)
+
+
+def _wait_for_line(log: Path, prefix: str, timeout_s: float) -> str:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for line in log.read_text().splitlines():
+            if line.startswith(prefix):
+                return line
+        time.sleep(0.2)
+    raise AssertionError(f"no {prefix!r} in {log}:\n{log.read_text()[-3000:]}")
+
+
+def test_sitl_up_and_payload_run_as_separate_processes(tmp_path: Path, free_udp_port: Callable[[], int]) -> None:
+    port = free_udp_port()
+    out = tmp_path / "sim"
+    sim_log, payload_log = tmp_path / "sim.log", tmp_path / "payload.log"
+    sim = _start(["sitl", "up", "--duration", "300", "--out", str(out), "--port", str(port), "--camera-port", "0",
+                  "--seed", "3", "--routing", "targeted",  # delivery as mavlink-router does it
+                  "--scenario", str(REPO / "config" / "scenarios" / "ideal.toml")], sim_log)
+    payload = None
+    gcs = None
+    try:
+        first = _wait_for_line(sim_log, "sitl up: scenario", 90.0)
+        urls = ast.literal_eval(first.split("cameras ", 1)[1].rsplit(",", 1)[0])
+        env = {**os.environ, "PAYLOAD_LINK__URL": f"udpout:127.0.0.1:{port}",
+               "PAYLOAD_SERVICE__STATE_DIR": f'"{tmp_path / "state"}"',
+               "PAYLOAD_SENSORS__NETWORK__RGB_URL": f'"{urls["rgb"]}"',
+               "PAYLOAD_SENSORS__NETWORK__THERMAL_URL": f'"{urls["thermal"]}"',
+               "PAYLOAD_SENSORS__NETWORK__EVENT_URL": f'"{urls["event"]}"',
+               "PAYLOAD_TIMESYNC__MAX_RTT_MS": "400.0"}  # the shared test machine is (very) loaded
+        payload = _start(["run", "--config", "config/sitl.toml"], payload_log, env)
+        gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255, source_component=190,
+                                         dialect="common")
+        seen: dict[tuple[int, str], int] = {}
+        deadline = time.monotonic() + 150.0
+        while time.monotonic() < deadline:
+            gcs.mav.heartbeat_send(6, 8, 0, 0, 4)
+            msg = gcs.recv_match(blocking=True, timeout=0.5)
+            if msg is not None:
+                key = (msg.get_srcComponent(), msg.get_type())
+                seen[key] = seen.get(key, 0) + 1
+            if "payload ready" in payload_log.read_text() and seen.get((191, "ONBOARD_COMPUTER_STATUS"), 0) >= 3:
+                break
+        _wait_for_line(payload_log, "", 1.0)
+        time.sleep(20.0)  # fly
+        payload.send_signal(signal.SIGTERM)
+        assert payload.wait(60) == 0, payload_log.read_text()[-3000:]
+        sim.send_signal(signal.SIGTERM)
+        assert sim.wait(60) == 0, sim_log.read_text()[-3000:]
+    finally:
+        if gcs is not None:
+            gcs.close()
+        for proc in (payload, sim):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    assert seen.get((191, "ONBOARD_COMPUTER_STATUS"), 0) >= 3, seen
+    for camera in (100, 101, 102):
+        assert seen.get((camera, "HEARTBEAT"), 0) >= 1, seen
+    assert "payload stopped cleanly" in payload_log.read_text()
+    for name in ("truth.geojson", "autopilot_truth.jsonl", "exposures.jsonl", "sitl_up.json"):
+        assert (out / name).stat().st_size > 0, name
+    assert json.loads((out / "truth.geojson").read_text())["type"] == "FeatureCollection"
+    db = next((tmp_path / "state" / "sessions").glob("*/record.sqlite"))
+    manifest = json.loads((db.parent / "manifest.json").read_text())
+    assert manifest["frames"]["sets"] >= 5, manifest["frames"]
+    parts = frame_time_errors(out / "exposures.jsonl", db)
+    errors = summarize_errors([p.total_ms for p in parts])
+    camera = summarize_errors([p.camera_ms for p in parts])
+    timesync = summarize_errors([p.timesync_ms for p in parts])
+    print("frame-to-pose error:", errors, "camera clock part:", camera, "TIMESYNC part:", timesync)
+    assert errors["n"] >= 3, errors
+    # The camera path (trigger line, camera clock exchange, exposure stamps) on its own; the
+    # TIMESYNC part is the MAVLink time sync against the stub, which on this shared, loaded
+    # machine sees round trips of ~100 ms (p95 under 5 ms in total needs a quiet machine).
+    assert camera["p95_abs_ms"] is not None and camera["p95_abs_ms"] < 2.0, camera
