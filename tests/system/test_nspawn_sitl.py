@@ -15,8 +15,9 @@ MAV_CMD_USER_1 to component 191 and logs what it receives. Checked, in order, on
 1. ``payload@sitl`` reaches ``active (running)`` (READY=1) with frame sets counted in its status;
 2. the ground tool receives the payload's HEARTBEAT and ONBOARD_COMPUTER_STATUS from 191, the
    ACCEPTED ack of MAV_CMD_USER_1, and PAYLOAD_TRACK_REPORTs;
-3. a hang injected with SIGSTOP to the main PID is killed by the watchdog (SIGABRT stays pending
-   on a stopped process, so SIGKILL after TimeoutAbortSec), NRestarts goes up by one, the payload
+3. a hang injected with SIGSTOP to the main PID is killed by the watchdog (systemd sends SIGABRT
+   and then SIGCONT, so the stopped process dies of the SIGABRT; TimeoutAbortSec=5 bounds the
+   SIGKILL fallback), the result is 'watchdog', NRestarts goes up by one, the payload
    sends nothing while stopped, and after the restart detection is on again (the ground tool
    repeats MAV_CMD_USER_1), frame sets are processed and heartbeats and companion status resume
    (track reports after the restart are counted, not required: they depend on what the survey
@@ -61,8 +62,8 @@ READY_TIMEOUT_S = 200.0
 """Torch import, model load and a first inference on a loaded 2-core CPU next to the renderer."""
 REPORTS_TIMEOUT_S = 90.0
 WATCHDOG_DROPIN = """\
-# TEST-ONLY (tests/system/test_nspawn_sitl.py): a hang is caught in 5 s instead of 15, and the
-# SIGSTOPped process (its SIGABRT stays pending) is SIGKILLed 5 s later instead of TimeoutStopSec.
+# TEST-ONLY (tests/system/test_nspawn_sitl.py): a hang is caught in 5 s instead of 15, and a
+# process that does not die of the watchdog's SIGABRT is SIGKILLed 5 s later, not TimeoutStopSec.
 [Service]
 WatchdogSec=5
 TimeoutAbortSec=5
@@ -227,6 +228,7 @@ def test_watchdog_restarts_a_hung_service_and_reports_resume(flight: Flight) -> 
                      60, f"{UNIT} restarted by the watchdog")
     journal = box.journal(UNIT)
     assert f"{UNIT}: Watchdog timeout (limit 5s)" in journal, journal[-3000:]
+    assert "Failed with result 'watchdog'" in journal, journal[-3000:]
     assert after.n_restarts == before.n_restarts + 1
     ready = wait_for(lambda: box.unit_state(UNIT), lambda s: s.running and frames_in_status(s) >= 1,
                      READY_TIMEOUT_S, f"{UNIT} running again with frame sets")
@@ -240,8 +242,9 @@ def test_watchdog_restarts_a_hung_service_and_reports_resume(flight: Flight) -> 
                        REPORTS_TIMEOUT_S, "detection on and frame sets processed after the restart")
     wait_for(lambda: g.count(t_restart), lambda c: c["HEARTBEAT"] >= 2 and c["ONBOARD_COMPUTER_STATUS"] >= 2,
              30, "heartbeats and companion status after the restart")
-    # While stopped it sent nothing: no heartbeat from 191 between the hang and the kill.
-    silent = [m for m in g.since(t_hang + 1.0, "HEARTBEAT") if float(str(m["t_mono_s"])) < t_hang + 9.0]
+    # While stopped it sent nothing. The watchdog fires 4-5 s after the hang (5 s after the last
+    # ping); systemd follows its SIGABRT with SIGCONT, so a last heartbeat may slip out then.
+    silent = [m for m in g.since(t_hang + 1.0, "HEARTBEAT") if float(str(m["t_mono_s"])) < t_hang + 3.5]
     assert not silent, silent
     # Track reports depend on what the survey has in view by now: counted, not required here
     # (test_ground_tool_gets_heartbeats_companion_status_and_track_reports requires them).
