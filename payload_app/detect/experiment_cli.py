@@ -70,6 +70,8 @@ def _add_schedule_args(p: argparse.ArgumentParser, *, defaults: bool) -> None:
     g.add_argument("--workers", type=int, default=d(2), help="data loader processes")
     g.add_argument("--device", default=d("auto"), help="auto, cpu, cuda or cuda:N")
     g.add_argument("--seed", type=int, default=d(0))
+    g.add_argument("--init-from", type=Path, default=None,
+                   help="fine-tune from this checkpoint (its model config and normalization; fresh schedule)")
     g.add_argument("--optimizer", choices=["sgd", "adamw"], default=d("sgd"))
     g.add_argument("--lr", type=float, default=None, help="default: 0.02 x batch/16 (sgd), 1e-3 (adamw)")
     g.add_argument("--weight-decay", type=float, default=d(1e-4))
@@ -79,7 +81,10 @@ def _add_schedule_args(p: argparse.ArgumentParser, *, defaults: bool) -> None:
     g.add_argument("--input-size", type=parse_size, default=None, help="resize frames to HxW (default: native)")
     g.add_argument("--normalization", choices=["paper", "published_code"], default=d("paper"))
     g.add_argument("--no-augment", dest="augment", action="store_false", default=None)
-    g.add_argument("--modality-dropout", type=float, default=None, help="probability of blanking one stream")
+    g.add_argument("--modality-dropout", type=float, default=None,
+                   help="probability a training sample loses sensors (default 0.3)")
+    g.add_argument("--modality-dropout-keep-one", type=float, default=None,
+                   help="of those, probability only one modality survives (default 0.4)")
     g.add_argument("--train-crop", type=parse_size, default=None,
                    help="train on random native-scale HxW crops (cheaper steps, same object size)")
     g.add_argument("--train-condition", choices=["day", "night"], default=None, help="train on day or night frames")
@@ -113,6 +118,7 @@ def schedule_from_args(args: argparse.Namespace) -> dict[str, Any]:
         "workers": args.workers,
         "device": args.device,
         "seed": args.seed,
+        "init_from": args.init_from,
         "optimizer": args.optimizer,
         "lr": args.lr,
         "weight_decay": args.weight_decay,
@@ -145,6 +151,8 @@ def schedule_from_args(args: argparse.Namespace) -> dict[str, Any]:
         augment["enabled"] = False
     if args.modality_dropout is not None:
         augment["modality_dropout_p"] = args.modality_dropout
+    if args.modality_dropout_keep_one is not None:
+        augment["modality_dropout_keep_one_p"] = args.modality_dropout_keep_one
     if args.train_crop is not None:
         augment["crop_hw"] = tuple(args.train_crop)
     if augment:
@@ -265,6 +273,9 @@ def _ablate(args: argparse.Namespace) -> int:
     try:
         grid = load_grid(args.grid)
         schedule = schedule_from_args(args)
+        if "init_from" in schedule:
+            return _fail("--init-from is not for ablate: a fine-tuned run takes its checkpoint's model, "
+                         "which would override each run's own configuration")
         models = model_overrides_from_args(args)
         defaults = preset_from_args(args)
         if args.dry_run:

@@ -108,6 +108,9 @@ class TrainConfig(Settings):
     progress: bool = True
     tensorboard: bool = True
     resume: Path | None = None
+    init_from: Path | None = None
+    """Fine-tune: start from this checkpoint's weights, model config and normalization (a fresh
+    schedule, unlike ``resume``); the model config given to :func:`train` is then ignored."""
     ddp_find_unused_parameters: bool = False
 
     def base_lr(self, world_size: int = 1) -> float:
@@ -265,6 +268,20 @@ def select_splits(index: DatasetIndex, cfg: TrainConfig) -> dict[str, list[str]]
     return splits
 
 
+def _initial_weights(path: Path) -> tuple[TriModalFasterRCNN, ModelConfig, ChannelStats]:
+    """Model (float32, its weights), config and normalization of a checkpoint to fine-tune from."""
+    from payload_app.detect.checkpoint import CheckpointError
+
+    try:
+        loaded = load_checkpoint(path)
+    except (CheckpointError, OSError) as exc:
+        raise TrainingError(f"init_from {path}: {exc}") from None
+    model = loaded.model.float()
+    mean, std = model.normalization
+    stats = ChannelStats(tuple(mean), tuple(std), mode="checkpoint")  # type: ignore[arg-type]
+    return model, loaded.config, stats
+
+
 class Trainer:
     """One training run: data, model, optimizer and logs, built once; :meth:`run` loops.
 
@@ -291,6 +308,9 @@ class Trainer:
                 list(resume_state.get("history", [])),
             )
             log.info("resuming from %s at epoch %d, step %d", cfg.resume, self.progress.epoch, self.progress.step)
+        elif cfg.init_from is not None:
+            self.model, model_config, self.stats = _initial_weights(Path(cfg.init_from))
+            log.info("fine-tuning from %s (its config and normalization)", cfg.init_from)
         else:
             self.stats = compute_channel_stats(self.index, self.splits["train"], mode=cfg.normalization, seed=cfg.seed)
             self.model = build_from_config(model_config)
