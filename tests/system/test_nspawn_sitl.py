@@ -5,8 +5,9 @@ checkout and venv bound in). It has ``--private-network`` (only its own ``lo``),
 vehicle runs **inside** it too: ``sitl up`` (hub on 127.0.0.1:14550, stub, world, RFP/1 cameras on
 127.0.0.1:5600-5602) as a transient unit ``sitl-up.service`` (``systemd-run``), then the shipped
 ``payload@sitl.service`` with ``/etc/payload/sitl.toml``: ``config/sitl.toml`` unchanged except for
-its two checkout-relative paths made absolute. A test-only drop-in shortens the watchdog
-(WatchdogSec=5) and the abort grace after it (TimeoutAbortSec=5).
+its two checkout-relative paths made absolute. Test-only drop-ins shorten the watchdog
+(WatchdogSec=5) and the abort grace after it (TimeoutAbortSec=5), and point ``geo.terrain_file``
+at the DEM ``sitl up`` writes into ``--out /srv/sitl-up`` before it is ready (as ``sitl run`` does).
 
 The ground tool (:mod:`tests.system.ground_station`, a pymavlink listener) runs on the host in the
 container's network namespace (``nsenter --net``): it joins the hub, switches detection on with
@@ -69,6 +70,13 @@ WatchdogSec=5
 TimeoutAbortSec=5
 """
 RELATIVE_PATHS = ("config/calibration/sitl.toml", "config/models/sitl_detector.pt")
+SITL_OUT = Path("/srv/sitl-up")
+"""``sitl up --out`` in the container: not under /tmp or /var/tmp, which the unit's PrivateTmp hides."""
+TERRAIN_DROPIN = f"""\
+# TEST-ONLY: the DEM that `sitl up` writes before it is ready, as `payload-app sitl run` passes it.
+[Service]
+Environment=PAYLOAD_GEO__TERRAIN_FILE={SITL_OUT / "terrain.tif"}
+"""
 
 
 def sitl_profile() -> str:
@@ -93,6 +101,7 @@ def stage_binds(stage: Path) -> list[Bind]:
                 CODE_PATHS_PLACEHOLDER, " ".join(str(p) for p in code_paths())).replace("@REPO@", str(REPO)),
         Path(f"/etc/systemd/system/{UNIT}.d/profile.conf"): render_profile_dropin(load_config(profile_path)),
         Path(f"/etc/systemd/system/{UNIT}.d/fast-watchdog.conf"): WATCHDOG_DROPIN,
+        Path(f"/etc/systemd/system/{UNIT}.d/sitl-terrain.conf"): TERRAIN_DROPIN,
         Path("/etc/payload/sitl.toml"): profile,
     })
     binds = []
@@ -159,7 +168,7 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Flight]:
         box.wait_booted(BOOT_TIMEOUT_S)
         box.exec(["systemd-run", f"--unit={SITL_UNIT}", f"--working-directory={REPO}",
                   f"--setenv=PYTHONPATH={REPO}", "--setenv=PYTHONUNBUFFERED=1",
-                  f"{sys.prefix}/bin/payload-app", "sitl", "up", "--out", "/var/tmp/sitl-up",
+                  f"{sys.prefix}/bin/payload-app", "sitl", "up", "--out", str(SITL_OUT),
                   "--duration", "500", "--seed", "0"])
         wait_for(lambda: box.journal(SITL_UNIT), lambda j: "sitl up: ready" in j, 60, "sitl up ready")
         t_start = time.monotonic()
@@ -287,3 +296,5 @@ def test_staged_units_carry_the_fast_watchdog_and_loopback_profile(tmp_path: Pat
     assert Path("/etc/systemd/system/payload.target") not in binds
     unit = binds[Path("/etc/systemd/system/payload@.service")].read_text()
     assert "payload-app run --config /etc/payload/%i.toml" in unit
+    terrain = binds[Path(f"/etc/systemd/system/{UNIT}.d/sitl-terrain.conf")].read_text()
+    assert f"Environment=PAYLOAD_GEO__TERRAIN_FILE={SITL_OUT}/terrain.tif" in terrain
