@@ -67,6 +67,26 @@ class WarmingDetector:
         self.profile = index
 
 
+@asynccontextmanager
+async def loop_lag_probe(period_s: float = 0.005) -> AsyncIterator[list[float]]:
+    """A ticker on the running loop: yields the list of its lags (s beyond ``period_s``), filled until exit."""
+    lags: list[float] = []
+
+    async def ticker() -> None:
+        while True:
+            t0 = time.perf_counter()
+            await asyncio.sleep(period_s)
+            lags.append(time.perf_counter() - t0 - period_s)
+
+    task = asyncio.create_task(ticker())
+    try:
+        yield lags
+    finally:
+        task.cancel()
+        with suppress(asyncio.CancelledError):
+            await task
+
+
 class _Proto(asyncio.DatagramProtocol):
     def __init__(self, client: GcsClient) -> None:
         self.client = client

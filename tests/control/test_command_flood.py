@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from payload_app.control.server import RETRY_CACHE_SIZE, RETRY_WINDOW_S
-from tests.control.harness import PAYLOAD_SYSID, D, Rig, control_rig
+from tests.control.harness import PAYLOAD_SYSID, D, Rig, control_rig, loop_lag_probe
 
 N_COMMANDS = 6000
 PER_DATAGRAM = 1000
@@ -44,28 +44,19 @@ def burst(spoofed: bool) -> list[bytes]:
 def test_spoofed_command_burst_does_not_stall_the_loop(tmp_path: Path) -> None:
     async def send(rig: Rig, datagrams: list[bytes]) -> tuple[float, float, int]:
         """Send a burst; return (seconds until all handled, max loop lag, commands handled)."""
-        lags: list[float] = []
-
-        async def ticker() -> None:
-            while True:
-                t0 = time.perf_counter()
-                await asyncio.sleep(0.005)
-                lags.append(time.perf_counter() - t0 - 0.005)
-
-        tick = asyncio.create_task(ticker())
-        await asyncio.sleep(0.05)
-        start = rig.server.counters.commands
-        t_start = time.perf_counter()
-        assert rig.client.transport is not None
-        for datagram in datagrams:  # paced only so the kernel's receive buffer drops none
-            rig.client.transport.sendto(datagram)
-            await asyncio.sleep(0.002)
-        deadline = time.monotonic() + 60
-        while rig.server.counters.commands - start < N_COMMANDS and time.monotonic() < deadline:
-            await asyncio.sleep(0.01)
-        elapsed_s = time.perf_counter() - t_start
-        await asyncio.sleep(0.02)
-        tick.cancel()
+        async with loop_lag_probe() as lags:
+            await asyncio.sleep(0.05)
+            start = rig.server.counters.commands
+            t_start = time.perf_counter()
+            assert rig.client.transport is not None
+            for datagram in datagrams:  # paced only so the kernel's receive buffer drops none
+                rig.client.transport.sendto(datagram)
+                await asyncio.sleep(0.002)
+            deadline = time.monotonic() + 60
+            while rig.server.counters.commands - start < N_COMMANDS and time.monotonic() < deadline:
+                await asyncio.sleep(0.01)
+            elapsed_s = time.perf_counter() - t_start
+            await asyncio.sleep(0.02)
         return elapsed_s, max(lags, default=0.0), rig.server.counters.commands - start
 
     async def scenario() -> tuple[tuple[float, float, int], tuple[float, float, int], int]:

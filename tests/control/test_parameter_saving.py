@@ -18,7 +18,7 @@ import pytest
 
 from payload_app.control import parameters
 from payload_app.control.parameters import CoalescingSaver
-from tests.control.harness import D, control_rig
+from tests.control.harness import D, control_rig, loop_lag_probe
 
 SLOW_WRITE_S = 0.3
 
@@ -45,26 +45,17 @@ def test_param_set_burst_is_answered_at_once_and_saved_coalesced_off_the_loop(
 
     async def scenario() -> tuple[list[float], float]:
         async with control_rig(tmp_path) as rig:
-            lags: list[float] = []
-
-            async def ticker() -> None:
-                while True:
+            async with loop_lag_probe() as lags:
+                await asyncio.sleep(0.02)
+                echo_s = []
+                for value in values:
+                    start = len(rig.client.received)
                     t0 = time.perf_counter()
-                    await asyncio.sleep(0.005)
-                    lags.append(time.perf_counter() - t0 - 0.005)
-
-            tick = asyncio.create_task(ticker())
-            await asyncio.sleep(0.02)
-            echo_s = []
-            for value in values:
-                start = len(rig.client.received)
-                t0 = time.perf_counter()
-                rig.client.send(D.MAVLink_param_set_message(1, 191, b"DET_MIN_CONF", value, 9))
-                echo = await rig.client.expect("PARAM_VALUE", lambda m: m.param_id == "DET_MIN_CONF", start=start)
-                echo_s.append(time.perf_counter() - t0)
-                assert echo.param_value == pytest.approx(value)
-            await asyncio.sleep(0.02)
-            tick.cancel()
+                    rig.client.send(D.MAVLink_param_set_message(1, 191, b"DET_MIN_CONF", value, 9))
+                    echo = await rig.client.expect("PARAM_VALUE", lambda m: m.param_id == "DET_MIN_CONF", start=start)
+                    echo_s.append(time.perf_counter() - t0)
+                    assert echo.param_value == pytest.approx(value)
+                await asyncio.sleep(0.02)
             assert rig.params.saver is not None
             assert rig.params.saver.writes <= 2  # the first set at once, the rest coalesced into one
             return echo_s, max(lags)
