@@ -49,7 +49,7 @@ def fly_case(duration_s: float, rate_hz: float, hog: bool) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="bench-deployed-") as tmp:
         opts = MissionOptions(out_dir=Path(tmp), duration_s=duration_s, hub_port=_free_udp_port(),
                               config_overrides={"PAYLOAD_SENSORS__TRIGGER__RATE_HZ": str(rate_hz)},
-                              progress_every_s=10.0)
+                              progress_every_s=10.0, use_mission_file=False)  # detection on from the start
         hog_proc = start_hog() if hog else None
         try:
             metrics = asyncio.run(launch(opts, camera_port=_free_tcp_base()))

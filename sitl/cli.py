@@ -1,7 +1,8 @@
 """``payload-app sitl ...``: run the SITL pieces on their own.
 
 ``sitl hub`` serves the UDP hub; ``sitl autopilot`` flies a scenario with the autopilot stub;
-``sitl run`` flies the whole mission (:mod:`sitl.mission`).
+``sitl run`` flies the whole mission as separate processes (:mod:`sitl.launcher`; ``--in-process``:
+in one process, :mod:`sitl.mission`).
 Each sub-subcommand is one ``add_*_parser`` function listed in :data:`SUBCOMMANDS`; adding one
 (e.g. ``sitl run``) is a new function and a new entry.
 """
@@ -142,7 +143,7 @@ def run_mission(args: argparse.Namespace) -> int:
                           config_path=args.config, hub_port=args.port, seed=args.seed,
                           payload_terrain=args.payload_terrain, mission_path=args.mission,
                           use_mission_file=not args.scripted)
-    if args.processes:
+    if not args.in_process:
         from sitl.launcher import launch
 
         try:
@@ -172,8 +173,8 @@ def run_mission(args: argparse.Namespace) -> int:
 
 
 def add_run_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    p = sub.add_parser("run", help="the whole SITL mission: hub, stub, world cameras, payload, ground tool "
-                                   "(--processes: as separate processes)")
+    p = sub.add_parser("run", help="the whole SITL mission as separate processes: sitl up (hub, stub, world, "
+                                   "cameras), payload-app run, and the ground tool (--in-process: one process)")
     p.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO,
                    help="scenario TOML (default: config/scenarios/field.toml, the field-grade demo)")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="payload profile (default config/sitl.toml)")
@@ -189,9 +190,10 @@ def add_run_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[typ
     p.add_argument("--seed", type=int, default=0, help="world, noise and fault seed")
     p.add_argument("--camera-port", type=int, default=5600,
                    help="TCP port of the simulated RGB camera; thermal +1, event +2 (default 5600)")
-    p.add_argument("--processes", action="store_true",
-                   help="fly as separate processes: sitl up, payload-app run --config, and the ground tool "
-                        "(switches detection on with MAV_CMD_USER_1; no mission upload yet)")
+    p.add_argument("--in-process", action="store_true",
+                   help="fly hub, stub, world cameras, payload service and ground tool in this one process "
+                        "(default: separate processes, sitl up and payload-app run --config)")
+    p.add_argument("--processes", action="store_true", help=argparse.SUPPRESS)  # the default now; kept for scripts
     p.add_argument("--no-payload-terrain", dest="payload_terrain", action="store_false",
                    help="do not point the payload at the world's DEM (DIR/terrain.tif): it assumes flat ground")
     p.set_defaults(handler=run_mission)

@@ -4,12 +4,17 @@
 2. the payload, ``payload-app run --config PROFILE`` (the production command and profile, pointed
    at this run's hub port, camera ports and output directory by ``PAYLOAD_*`` overrides);
 3. the ground tool, in this process: it receives the reports, and pilots run beside it
-   (:data:`Pilot`; by default :func:`switch_detection_on`, MAV_CMD_USER_1 as a pilot would send it;
-   a mission upload is another pilot).
+   (:data:`Pilot`). As in the in-process run, the pilot flies the scenario's plan
+   (``mission_file``, or ``MissionOptions.mission_path``; :class:`PlanPilot` uploads and starts it
+   with :mod:`payload_app.missions.upload`, and ``sitl up`` holds the vehicle until then) or, for
+   a scripted scenario, :func:`switch_detection_on` sends MAV_CMD_USER_1.
 
-When the flight ends the payload and the sim get SIGTERM (both stop cleanly and write their
-files); then the outputs and the summary are those of the in-process mission (``sitl.mission``)
-plus the frame-to-pose time error (:mod:`sitl.cameras.timing`).
+The payload is pointed at the world's DEM that ``sitl up`` writes (``DIR/terrain.tif``) unless
+``MissionOptions.payload_terrain`` is False. When the flight ends the payload and the sim get
+SIGTERM (both stop cleanly and write their files); then the outputs and the summary are those of
+the in-process mission (:mod:`sitl.mission`: ``metrics.json`` with ``detection`` and ``mission``,
+``map.png`` over ``roads.geojson``, ``track_eval.png``, the GeoJSONs) plus the frame-to-pose time
+error (:mod:`sitl.cameras.timing`) and the processes' logs (``sitl_up.log``, ``payload.log``).
 """
 
 from __future__ import annotations
@@ -27,9 +32,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from payload_app.mavlink.dialect import load_dialect
+from payload_app.missions.plan_file import Plan, read_plan
+from payload_app.missions.upload import attach, fly_plan
 from payload_app.report.gcs import GroundTool
 from sitl.cameras.timing import frame_time_errors, summarize_errors
-from sitl.mission import REPO_ROOT, MissionOptions, summarize, write_detections_geojson
+from sitl.mission import REPO_ROOT, MissionOptions, detection_summary, summarize, write_detections_geojson
+from sitl.scenario import load_scenario
 from sitl.up import READY_LINE
 
 MAV_CMD_USER_1 = 31010
@@ -47,11 +56,39 @@ class LaunchedMission:
     payload: subprocess.Popen[str]
     camera_port: int
     detection_on: asyncio.Event
+    """Set by :func:`switch_detection_on` once the payload accepted MAV_CMD_USER_1."""
+    started: asyncio.Event
+    """Set by the default pilots when the flight proper begins (detection on, or the plan started):
+    the flight's ``duration_s`` is timed from then."""
+    payload_log: Path | None = None
+    t_ready_unix_s: float | None = None
+    """When the payload was first seen ready (UNIX s; the detection summary's zero, as in-process)."""
+
+
+PAYLOAD_READY = "payload ready"
+"""What ``payload-app run`` logs once its model is loaded and it serves."""
+
+
+async def wait_payload_ready(m: LaunchedMission, timeout_s: float) -> bool:
+    """Wait until the payload process logged :data:`PAYLOAD_READY` (False: it exited or timed out)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and m.payload.poll() is None:
+        if m.t_ready_unix_s is not None or (
+                m.payload_log is not None and PAYLOAD_READY in m.payload_log.read_text(errors="replace")):
+            if m.t_ready_unix_s is None:
+                m.t_ready_unix_s = time.time()
+            return True
+        await asyncio.sleep(0.5)
+    return False
 
 
 def payload_environ(opts: MissionOptions, camera_port: int) -> dict[str, str]:
-    """``PAYLOAD_*`` overrides pointing the shipped profile at this run (paths from the repository)."""
+    """``PAYLOAD_*`` overrides pointing the shipped profile at this run (paths from the repository),
+    and at the world's DEM ``DIR/terrain.tif`` (written by ``sitl up``) when ``opts.payload_terrain``
+    unless the environment or ``config_overrides`` name another terrain (as :func:`sitl.mission.payload_config`)."""
+    terrain = {"PAYLOAD_GEO__TERRAIN_FILE": f'"{opts.out_dir / "terrain.tif"}"'} if opts.payload_terrain else {}
     env = {
+        **terrain,
         **os.environ,
         "PAYLOAD_LINK__URL": f"udpout:127.0.0.1:{opts.hub_port}",
         "PAYLOAD_SERVICE__STATE_DIR": f'"{opts.out_dir / "state"}"',
@@ -122,10 +159,36 @@ async def switch_detection_on(m: LaunchedMission) -> None:
 
     supervisor_id = load_config(m.opts.config_path).link.supervisor_component_id
     if await asyncio.to_thread(command_ack_accepted, m.opts.hub_port, supervisor_id, 180.0):
-        print("ground tool: detection switched on (MAV_CMD_USER_1 accepted)", flush=True)
+        print("ground tool: detection switched on (MAV_CMD_USER_1)", flush=True)
         m.detection_on.set()
+        m.started.set()
     else:
         print("ground tool: MAV_CMD_USER_1 was never accepted", flush=True)
+
+
+@dataclass(frozen=True)
+class PlanPilot:
+    """The pilot with a plan: once the payload serves, upload ``plan``, arm and start it
+    (:func:`payload_app.missions.upload.fly_plan`); mission progress joins the ground tool's lines."""
+
+    plan: Plan
+    ready_timeout_s: float = 180.0
+
+    async def __call__(self, m: LaunchedMission) -> None:
+        client = attach(m.gcs, load_dialect("payload_app"))
+        if not await wait_payload_ready(m, self.ready_timeout_s):
+            print("ground tool: the payload never came up; mission not uploaded", flush=True)
+            return
+        await fly_plan(client, self.plan, say=lambda text: print(text, flush=True))
+        m.started.set()
+
+
+def default_pilots(opts: MissionOptions) -> tuple[Pilot, ...]:
+    """What the in-process run's pilot does: fly the plan (``opts.mission_path`` or the scenario's
+    ``mission_file``), else switch detection on. Raises PlanError (line and reason) for a bad plan."""
+    scenario = load_scenario(opts.scenario_path)
+    plan_path = opts.mission_path or (scenario.mission_file if opts.use_mission_file else None)
+    return (switch_detection_on,) if plan_path is None else (PlanPilot(read_plan(plan_path)),)
 
 
 def _terminate(proc: subprocess.Popen[str], timeout_s: float) -> int:
@@ -138,9 +201,15 @@ def _terminate(proc: subprocess.Popen[str], timeout_s: float) -> int:
         return proc.wait()
 
 
-async def launch(opts: MissionOptions, *, camera_port: int = 5600, pilots: Sequence[Pilot] = (switch_detection_on,),
+async def launch(opts: MissionOptions, *, camera_port: int = 5600, pilots: Sequence[Pilot] | None = None,
                  start_timeout_s: float = 180.0) -> dict[str, Any]:
-    """Fly ``opts`` as separate processes (see the module doc); returns the metrics (also metrics.json)."""
+    """Fly ``opts`` as separate processes (see the module doc); returns the metrics (also metrics.json).
+
+    ``pilots`` None: :func:`default_pilots`, and the flight is timed from when they started it."""
+    timed_from_start = pilots is None
+    if pilots is None:
+        pilots = default_pilots(opts)
+    flies_plan = any(isinstance(p, PlanPilot) for p in pilots)
     out = opts.out_dir
     out.mkdir(parents=True, exist_ok=True)
     sim_log, payload_log = out / "sitl_up.log", out / "payload.log"
@@ -150,7 +219,8 @@ async def launch(opts: MissionOptions, *, camera_port: int = 5600, pilots: Seque
     sim = subprocess.Popen(
         _command("sitl", "up", "--scenario", str(opts.scenario_path), "--config", str(opts.config_path),
                  "--duration", str(opts.duration_s + margin_s), "--out", str(out), "--seed", str(opts.seed),
-                 "--port", str(opts.hub_port), "--camera-port", str(camera_port)),
+                 "--port", str(opts.hub_port), "--camera-port", str(camera_port),
+                 *(["--wait-for-mission"] if flies_plan else [])),
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     payload: subprocess.Popen[str] | None = None
     errors: list[str] = []
@@ -163,35 +233,46 @@ async def launch(opts: MissionOptions, *, camera_port: int = 5600, pilots: Seque
                                    env=payload_environ(opts, camera_port), stdout=payload_log.open("a"),
                                    stderr=subprocess.STDOUT, text=True)
         async with GroundTool(f"udpout:127.0.0.1:{opts.hub_port}") as gcs:
-            mission = LaunchedMission(opts, gcs, sim, payload, camera_port, asyncio.Event())
+            mission = LaunchedMission(opts, gcs, sim, payload, camera_port, asyncio.Event(), asyncio.Event(),
+                                      payload_log)
+            ready = asyncio.create_task(wait_payload_ready(mission, start_timeout_s))
             tasks = [asyncio.create_task(p(mission)) for p in pilots]
-            # the flight is timed from detection on (the payload loads its model first), or from now
-            # when no pilot switches it on
-            if switch_detection_on in pilots:
-                with contextlib.suppress(asyncio.TimeoutError):
-                    await asyncio.wait_for(mission.detection_on.wait(), start_timeout_s)
-                if not mission.detection_on.is_set():
-                    errors.append("detection was never switched on")
+            # the flight is timed from detection on / the plan's start (the payload loads its model
+            # first), or from now for pilots of the caller's
+            if timed_from_start:
+                started = asyncio.create_task(mission.started.wait())
+                await asyncio.wait([started, *tasks], timeout=start_timeout_s, return_when=asyncio.FIRST_COMPLETED)
+                started.cancel()
+                if not mission.started.is_set():
+                    errors.append("the plan was never started" if flies_plan else "detection was never switched on")
+            ready.cancel()
+            t_run_unix_s = mission.t_ready_unix_s or time.time()
             print(f"payload up after {time.monotonic() - t0:.1f} s; flying {opts.duration_s:.0f} s", flush=True)
             t_end = time.monotonic() + opts.duration_s
             while time.monotonic() < t_end and payload.poll() is None:
                 await asyncio.sleep(min(opts.progress_every_s, max(0.0, t_end - time.monotonic())))
                 tracks = len({r.track_id for r in gcs.reports if r.track_id is not None})
-                print(f"[{time.monotonic() - t0:5.0f} s] ground tool: {len(gcs.reports)} reports, {tracks} vehicles",
-                      flush=True)
+                extra = "".join(f" | {line()}" for line in gcs.status_lines)
+                print(f"[{time.monotonic() - t0:5.0f} s] ground tool: {len(gcs.reports)} reports, "
+                      f"{tracks} vehicles{extra}", flush=True)
             if payload.poll() is not None:
                 errors.append(f"payload exited early with status {payload.returncode} (see {payload_log})")
             for task in tasks:
                 task.cancel()
-            for task in tasks:
-                with contextlib.suppress(asyncio.CancelledError, Exception):
+            for i, task in enumerate(tasks):
+                try:
                     await task
+                except asyncio.CancelledError:
+                    pass
+                except Exception as exc:  # reported with the metrics, as the in-process run does
+                    errors.append(f"pilot {i}: {type(exc).__name__}: {exc}")
             rc = await asyncio.to_thread(_terminate, payload, 30.0)
             if rc not in (0, -signal.SIGTERM):
                 errors.append(f"payload stopped with status {rc} (see {payload_log})")
             await asyncio.sleep(0.5)
             gcs.write_geojson(out / "reports.geojson")
-            gcs.write_map(out / "map.png")
+            roads = out / "roads.geojson"
+            gcs.write_map(out / "map.png", roads=roads if roads.exists() else None)
     finally:
         if payload is not None and payload.poll() is None:
             await asyncio.to_thread(_terminate, payload, 10.0)
@@ -208,6 +289,9 @@ async def launch(opts: MissionOptions, *, camera_port: int = 5600, pilots: Seque
     latency = manifest.get("latency_ms", {})
     metrics = summarize(opts, gcs, [], int(frames.get("sets", 0)), int(frames.get("dropped", 0)), session_db)
     metrics["trigger_to_report_latency_ms"] = {"median": latency.get("median"), "p95": latency.get("p95")}
+    metrics["detection"] = detection_summary(session_db, t_run_unix_s)
+    sim_doc = json.loads((out / "sitl_up.json").read_text()) if (out / "sitl_up.json").exists() else {}
+    metrics["mission"] = sim_doc.get("mission")
     parts = frame_time_errors(out / "exposures.jsonl", session_db)
     metrics["frame_to_pose_ms"] = summarize_errors([p.total_ms for p in parts]) | {
         "camera_clock_part": summarize_errors([p.camera_ms for p in parts]),

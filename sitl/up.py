@@ -6,10 +6,24 @@ rig serving RFP/1 (:mod:`sitl.cameras.rig`) on ``127.0.0.1:--camera-port`` (RGB)
 ``--autopilot-url`` connects the stub to an existing router endpoint instead (no hub). The
 payload is a separate process (``payload-app run --config config/sitl.toml``).
 
-At the end (``--duration``, SIGTERM or SIGINT) it writes into ``--out``: ``truth.geojson``
-(every visible vehicle at every exposure), ``autopilot_truth.jsonl`` (the stub's true state),
-``exposures.jsonl`` (each shared exposure: host-clock time, true ``t_boot_ms``, the trigger
-tags of the cameras that took it) and ``sitl_up.json`` (counts).
+The truth files are those of the in-process ``sitl run`` (:mod:`sitl.mission`, written by the
+same functions of :mod:`sitl.run_truth`, :mod:`sitl.world.dem` and :mod:`sitl.mission`). Before
+the ready line it writes into ``--out`` ``terrain.tif`` (the world's DEM, for the payload's
+``geo.terrain_file``) and ``roads.geojson`` (the street centre lines). At the end (``--duration``,
+SIGTERM or SIGINT): ``truth.geojson`` (every vehicle near each exposure's footprint, with
+``visible``), ``truth_errors.json`` (the error budget as realised), ``autopilot_truth.jsonl`` (the
+stub's true state), ``exposures.jsonl`` (each shared exposure: host-clock time, true
+``t_boot_ms``, the trigger tags of the cameras that took it) and ``sitl_up.json`` (counts, and
+``mission``: the flown mission as the stub saw it, :func:`sitl.mission.mission_summary`).
+
+One difference from the in-process run: the scenario's exposure latency and jitter
+(``errors.exposure_latency_ms`` / ``exposure_jitter_ms``, the delay of a USB/CSI camera's exposure
+after the driver's trigger stamp) are switched off, because an RFP/1 camera stamps its own exposure;
+``truth_errors.json`` records them as configured and the realised latencies as zero.
+
+``--wait-for-mission`` holds the vehicle where it starts until a ground station uploads and starts
+a mission (``sitl run`` passes it when it flies a plan); without it the stub flies the scripted
+survey, and a mission any ground station uploads and starts takes over.
 """
 
 from __future__ import annotations
@@ -46,7 +60,9 @@ def run_up(args: argparse.Namespace) -> int:
     from sitl.autopilot.stub import AutopilotStub
     from sitl.cameras.rig import CameraRig
     from sitl.hub import UdpHub
-    from sitl.mission import build_scene, write_truth_geojson
+    from sitl.mission import build_scene, mission_summary, payload_ids, scenario_world, write_roads_geojson
+    from sitl.run_truth import truth_errors, write_truth_errors, write_truth_geojson
+    from sitl.world.dem import write_dem
     from sitl.scenario import ScenarioError, load_scenario
 
     try:
@@ -57,10 +73,15 @@ def run_up(args: argparse.Namespace) -> int:
         return 2
     # An RFP/1 camera stamps its own exposure: the error budget's "exposure after the driver's
     # trigger stamp" (a USB/CSI camera's) does not apply; the rig stamps the rendered instant.
-    scenario = scenario.model_copy(update={"errors": scenario.errors.model_copy(
+    configured = scenario
+    scenario = payload_ids(scenario, cfg).model_copy(update={"errors": scenario.errors.model_copy(
         update={"exposure_latency_ms": 0.0, "exposure_jitter_ms": 0.0})})
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
+    world = scenario_world(scenario)
+    write_dem(world, out / "terrain.tif")
+    write_roads_geojson(world, out / "roads.geojson")
+    hold = bool(args.wait_for_mission)
     # The renderer holds the GIL for long stretches; the cameras' clock answers must not wait for
     # it (a real camera answers in firmware): hand the GIL over every 0.5 ms instead of 5 ms.
     sys.setswitchinterval(0.0005)
@@ -73,7 +94,8 @@ def run_up(args: argparse.Namespace) -> int:
         if url is None:
             hub = UdpHub("127.0.0.1", args.port, routing=args.routing).start()
             url = f"udpout:127.0.0.1:{hub.port}"
-        stub = AutopilotStub(scenario, url=url, seed=args.seed, truth_path=out / "autopilot_truth.jsonl")
+        stub = AutopilotStub(scenario, url=url, seed=args.seed, truth_path=out / "autopilot_truth.jsonl",
+                             hold_until_mission=hold)
     except (OSError, ValueError) as exc:
         print(f"sitl up: cannot start: {exc}", file=sys.stderr)
         if hub is not None:
@@ -81,7 +103,7 @@ def run_up(args: argparse.Namespace) -> int:
         return 1
     duration = args.duration or scenario.duration_s or stub.trajectory.duration_s
     stub.start()
-    scene = build_scene(scenario, cfg, stub, args.seed)
+    scene = build_scene(scenario, cfg, stub, args.seed, world)
     latency_ns = round(scene.settings.latency_ms * 1e6)
 
     def render(t_exposure_mono_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -102,7 +124,8 @@ def run_up(args: argparse.Namespace) -> int:
         return 1
     print(f"sitl up: scenario {scenario.name!r}, autopilot on {url}"
           + (f" (hub udp 127.0.0.1:{hub.port})" if hub else "")
-          + f", cameras {rig.urls}, {duration:.0f} s", flush=True)
+          + f", cameras {rig.urls}, {duration:.0f} s"
+          + (" (holding for a mission upload)" if hold else ""), flush=True)
     print(READY_LINE, flush=True)
     t0 = time.monotonic()
     try:
@@ -117,12 +140,17 @@ def run_up(args: argparse.Namespace) -> int:
     finally:
         rig.stop()
         n = write_exposures(rig.exposures, stub.boot_ms_from_mono_ns, out / "exposures.jsonl")
+        t_end_sim_s = stub.sim_time_from_mono_ns(time.monotonic_ns())
         stub.stop()
         if hub is not None:
             hub.stop()
         write_truth_geojson(scene.truth_frames, out / "truth.geojson")
+        doc = truth_errors(scenario, scene, stub.errors, scene.truth_frames, t_end_sim_s)
+        doc["configured"] = configured.errors.model_dump(mode="json")  # as the scenario file says
+        write_truth_errors(doc, out / "truth_errors.json")
         (out / "sitl_up.json").write_text(json.dumps({"exposures": n, "renders": rig.renders,
-                                                      "duration_s": time.monotonic() - t0}) + "\n")
+                                                      "duration_s": time.monotonic() - t0,
+                                                      "mission": mission_summary(stub)}) + "\n")
         print(f"sitl up: stopped after {time.monotonic() - t0:.0f} s; {n} exposures; truth in {out}", flush=True)
     return 0
 
@@ -144,5 +172,8 @@ def add_up_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
                    help="hub delivery: copy every datagram to every peer, or targeted like mavlink-router")
     p.add_argument("--camera-port", type=int, default=DEFAULT_CAMERA_PORT,
                    help="TCP port of the RGB camera; thermal +1, event +2 (0: any free ports)")
+    p.add_argument("--wait-for-mission", action="store_true",
+                   help="hold where the scenario starts until a ground station uploads and starts a mission "
+                        "(default: fly the scripted survey; an uploaded mission takes over when started)")
     p.add_argument("--status-every", type=float, default=10.0, help="status line period (s)")
     p.set_defaults(handler=run_up)
