@@ -62,8 +62,8 @@ def run_up(args: argparse.Namespace) -> int:
     from sitl.hub import UdpHub
     from sitl.mission import build_scene, mission_summary, payload_ids, scenario_world, write_roads_geojson
     from sitl.run_truth import truth_errors, write_truth_errors, write_truth_geojson
-    from sitl.world.dem import write_dem
     from sitl.scenario import ScenarioError, load_scenario
+    from sitl.world.dem import write_dem
 
     try:
         scenario = load_scenario(args.scenario)

@@ -108,3 +108,43 @@ def test_sitl_up_and_payload_run_as_separate_processes(tmp_path: Path, free_udp_
     # TIMESYNC part is the MAVLink time sync against the stub, which on this shared, loaded
     # machine sees round trips of ~100 ms (p95 under 5 ms in total needs a quiet machine).
     assert camera["p95_abs_ms"] is not None and camera["p95_abs_ms"] < 2.0, camera
+
+
+def test_sitl_run_flies_a_plan_as_separate_processes(tmp_path: Path, free_udp_port: Callable[[], int],
+                                                     free_tcp_port: Callable[[], int]) -> None:
+    """``payload-app sitl run`` (the launcher, the default form) with a short plan: the pilot
+    uploads and starts it, ``sitl up`` holds until then, the plan's items switch detection, and
+    the outputs and summary are those of the in-process run."""
+    from tests.e2e.test_mission_plan_e2e import _plan
+
+    plan, first_seq, last_seq = _plan(tmp_path)
+    out = tmp_path / "out"
+    env = {**os.environ, "PYTHONPATH": str(REPO),
+           "PAYLOAD_DETECTOR__MAX_DETECTIONS": "5", "PAYLOAD_TRACKER__CONFIRM_HITS": "1",  # as short_mission_options
+           "PAYLOAD_TIMESYNC__MAX_RTT_MS": "400.0"}  # the shared test machine is (very) loaded
+    t0 = time.monotonic()
+    run = subprocess.run([sys.executable, "-m", "payload_app", "sitl", "run", "--mission", str(plan),
+                          "--duration", "35", "--out", str(out), "--port", str(free_udp_port()),
+                          "--camera-port", str(free_tcp_port()), "--seed", "1"],
+                         cwd=REPO, env=env, text=True, capture_output=True, timeout=240)
+    print(f"wall {time.monotonic() - t0:.0f} s\n{run.stdout[-4000:]}")
+    assert run.returncode == 0, (run.stdout[-3000:], run.stderr[-3000:], (out / "payload.log").read_text()[-3000:])
+    for name in ("truth.geojson", "terrain.tif", "truth_errors.json", "roads.geojson", "reports.geojson",
+                 "detections.geojson", "map.png", "track_eval.png", "metrics.json", "exposures.jsonl"):
+        assert (out / name).stat().st_size > 0, name
+    assert "ground tool: armed and started the mission (MAV_CMD_MISSION_START)" in run.stdout
+    assert "holding for a mission upload" in (out / "sitl_up.log").read_text()
+    truth = json.loads((out / "truth.geojson").read_text())["features"]
+    assert truth and all("visible" in f["properties"] for f in truth)
+    assert json.loads((out / "truth_errors.json").read_text())["exposure_latency_ms"]["mean"] == 0.0
+    metrics = json.loads((out / "metrics.json").read_text())
+    manifest = json.loads((Path(metrics["session_db"]).parent / "manifest.json").read_text())
+    assert str(manifest["config"]["geo"]["terrain_file"]) == str(out / "terrain.tif"), manifest["config"]["geo"]
+    assert metrics["errors"] == [], metrics["errors"]
+    assert metrics["reports_received"] > 0, metrics
+    assert metrics["frame_sets"] > 0
+    assert {first_seq, last_seq} <= set(metrics["mission"]["items_reached"]), metrics["mission"]
+    assert [(d["on_by"], d["off_by"]) for d in metrics["detection"]][:1] == [("mission", "mission")], metrics
+    summary = run.stdout
+    for line in ("vehicles reported", "detection on             ", "mission                  10 items"):
+        assert line in summary, line
