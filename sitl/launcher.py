@@ -148,7 +148,8 @@ def command_ack_accepted(port: int, supervisor_id: int, timeout_s: float) -> boo
                 if ack is not None and ack.command == MAV_CMD_USER_1 and ack.get_srcComponent() == supervisor_id:
                     if ack.result == 0:
                         return True
-                    break  # IN_PROGRESS / TEMPORARILY_REJECTED while warming: ask again
+                    time.sleep(1.0)  # IN_PROGRESS / TEMPORARILY_REJECTED while warming: ask again in a second
+                    break
         return False
     finally:
         conn.close()
@@ -158,6 +159,9 @@ async def switch_detection_on(m: LaunchedMission) -> None:
     from payload_app.config import load_config
 
     supervisor_id = load_config(m.opts.config_path).link.supervisor_component_id
+    # as the in-process run's pilot: once the payload serves (it would answer IN_PROGRESS while its
+    # model loads), so the detection summary's intervals start at the same zero
+    await wait_payload_ready(m, 180.0)
     if await asyncio.to_thread(command_ack_accepted, m.opts.hub_port, supervisor_id, 180.0):
         print("ground tool: detection switched on (MAV_CMD_USER_1)", flush=True)
         m.detection_on.set()
