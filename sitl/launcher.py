@@ -86,9 +86,7 @@ def payload_environ(opts: MissionOptions, camera_port: int) -> dict[str, str]:
     """``PAYLOAD_*`` overrides pointing the shipped profile at this run (paths from the repository),
     and at the world's DEM ``DIR/terrain.tif`` (written by ``sitl up``) when ``opts.payload_terrain``
     unless the environment or ``config_overrides`` name another terrain (as :func:`sitl.mission.payload_config`)."""
-    terrain = {"PAYLOAD_GEO__TERRAIN_FILE": f'"{opts.out_dir / "terrain.tif"}"'} if opts.payload_terrain else {}
     env = {
-        **terrain,
         **os.environ,
         "PAYLOAD_LINK__URL": f"udpout:127.0.0.1:{opts.hub_port}",
         "PAYLOAD_SERVICE__STATE_DIR": f'"{opts.out_dir / "state"}"',
@@ -97,6 +95,8 @@ def payload_environ(opts: MissionOptions, camera_port: int) -> dict[str, str]:
         "PAYLOAD_SENSORS__NETWORK__EVENT_URL": f'"tcp:127.0.0.1:{camera_port + 2}"',
         **opts.config_overrides,
     }
+    if opts.payload_terrain and "PAYLOAD_GEO__TERRAIN_FILE" not in env:  # written by sitl up before it is ready
+        env["PAYLOAD_GEO__TERRAIN_FILE"] = f'"{opts.out_dir / "terrain.tif"}"'
     for key, rel in (("PAYLOAD_DETECTOR__CHECKPOINT", "config/models/sitl_detector.pt"),
                      ("PAYLOAD_SENSORS__CALIBRATION_FILE", "config/calibration/sitl.toml")):
         if key not in env and not Path(rel).exists():
