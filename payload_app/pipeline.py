@@ -18,6 +18,7 @@ the oldest waiting frame sets (counted there), so latency stays bounded.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from collections.abc import AsyncIterator, Sequence
@@ -51,6 +52,11 @@ class GroundTracker(Protocol):
     def update(
         self, targets: Sequence[GeoTarget], t_boot_ms: float, footprint: Footprint | None = None
     ) -> list[Track]: ...
+
+    @property
+    def tracks(self) -> list[Track]: ...
+
+    def reset(self) -> None: ...
 
 
 class FlightRecord(Protocol):
@@ -127,6 +133,8 @@ class Pipeline:
         self.reporter = reporter
         self.health = health
         self.stats = PipelineStats()
+        self._tracking = False
+        """True while the tracker holds tracks from detection that is still switched on."""
 
     async def run(self) -> None:
         """Process frame sets until the source ends or the task is cancelled."""
@@ -137,9 +145,25 @@ class Pipeline:
             self.health.beat("frames")
             if self.detector.detection_active():
                 await self.process(frame_set)
+            elif self._tracking:
+                self.end_tracking()
+
+    def end_tracking(self) -> None:
+        """Detection went off: every live track is reported (and recorded) lost once, then forgotten.
+
+        Without this the reporter would keep re-sending the last states as if still observed, and
+        a later switch-on would coast tracks across the whole gap.
+        """
+        ended = [dataclasses.replace(t, state="lost") for t in self.tracker.tracks
+                 if t.state in ("confirmed", "coasting")]
+        self.tracker.reset()
+        self._tracking = False
+        self.record.record_tracks(ended)
+        self.reporter.on_tracks(ended)
 
     async def process(self, frame_set: FrameSet) -> list[Track]:
         """One frame set through detection, geolocation and tracking; returns the tracks."""
+        self._tracking = True
         detections = await self.detector.detect(frame_set)
         self.health.beat("detector")
         self.stats.detected += 1

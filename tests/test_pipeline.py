@@ -75,12 +75,19 @@ class FakeLocator:
 @dataclass
 class FakeTracker:
     updates: list[tuple[int, float]] = field(default_factory=list)
+    resets: int = 0
+    tracks: list[Track] = field(default_factory=list)
 
     def update(self, targets: Sequence[GeoTarget], t_boot_ms: float, footprint: Footprint | None = None
                ) -> list[Track]:
         assert footprint is not None
         self.updates.append((len(targets), t_boot_ms))
-        return [make_track(1, t_boot_ms=t_boot_ms), make_track(2, state="tentative", t_boot_ms=t_boot_ms)]
+        self.tracks = [make_track(1, t_boot_ms=t_boot_ms), make_track(2, state="tentative", t_boot_ms=t_boot_ms)]
+        return self.tracks
+
+    def reset(self) -> None:
+        self.resets += 1
+        self.tracks = []
 
 
 @dataclass
@@ -104,6 +111,7 @@ class FakeRecord:
 class FakeReporter:
     frame_sets: int = 0
     reported: list[list[int]] = field(default_factory=list)
+    states: list[list[tuple[int, str]]] = field(default_factory=list)
 
     def on_frame_set(self, frame_set: FrameSet, *, file_url: str = "") -> int:
         self.frame_sets += 1
@@ -111,6 +119,7 @@ class FakeReporter:
 
     def on_tracks(self, tracks: Sequence[Track], *, t_unix_s: float | None = None) -> None:
         self.reported.append([t.track_id for t in tracks])
+        self.states.append([(t.track_id, t.state) for t in tracks if t.state != "tentative"])
 
 
 @dataclass
@@ -180,6 +189,26 @@ def test_with_detection_switched_off_frame_sets_are_recorded_and_counted_only() 
     assert stats.frame_sets == 3 and stats.detected == 0 and rig.detector.seen == []
     assert rig.record.frame_sets == [0, 1, 2] and rig.record.detections == [] and rig.reporter.reported == []
     assert "detector" not in rig.health.names
+
+
+@dataclass
+class SwitchedDetector(FakeDetector):
+    """Active for the first ``on_for`` frame sets asked about, then switched off."""
+
+    on_for: int = 0
+
+    def detection_active(self) -> bool:
+        self.on_for -= 1
+        return self.on_for >= 0
+
+
+def test_switching_detection_off_reports_live_tracks_lost_once_and_forgets_them() -> None:
+    rig = Rig(detector=SwitchedDetector(on_for=2))
+    rig.run([make_frame_set(k) for k in range(5)])
+    assert len(rig.tracker.updates) == 2 and rig.tracker.resets == 1
+    assert len(rig.reporter.states) == 3  # two frames tracked, one end of tracking, nothing after
+    assert rig.reporter.states[-1] == [(1, "lost")]  # the confirmed track, not the tentative one
+    assert rig.record.tracks[-1] == 1
 
 
 def test_latencies_are_bounded_in_memory() -> None:
