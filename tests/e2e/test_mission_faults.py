@@ -165,7 +165,7 @@ def test_autopilot_link_lost_for_5_s(tmp_path: Path, free_udp_port) -> None:
     assert h.service.link.health().autopilot_losses >= 1
 
     # the pilot is told, then told again when it is back
-    texts = h.gcs.statustexts
+    texts = list(h.gcs.statustexts)  # a bounded deque: copy to slice
     assert "Detection degraded: no telemetry" in texts, texts
     assert "Detection active" in texts[texts.index("Detection degraded: no telemetry"):], texts
     assert samples[-1].detection_state == "active"
@@ -239,7 +239,7 @@ def test_thermal_camera_dead_for_10_s(tmp_path: Path, free_udp_port) -> None:
     assert during[-1].degraded_sets > during[0].degraded_sets
 
     # the pilot is told; detection continues on RGB + event meanwhile and recovers
-    texts = h.gcs.statustexts
+    texts = list(h.gcs.statustexts)  # a bounded deque: copy to slice
     assert "Detection degraded: no thermal" in texts, texts
     assert "Detection active" in texts[texts.index("Detection degraded: no thermal"):], texts
     assert during[-1].detected > during[0].detected, "the detector stopped while the thermal camera was dead"
