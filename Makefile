@@ -30,7 +30,7 @@ $(MAVPROXY_VENV)/bin/mavproxy.py:
 	test -x $(MAVPROXY_VENV)/bin/python || $(PYTHON) -m venv $(MAVPROXY_VENV)
 	$(MAVPROXY_VENV)/bin/python -m pip install -q MAVProxy || echo "note: MAVProxy venv not built; its test will be skipped"
 
-# The whole suite (about 4-6 min on 2 cores); test-fast leaves out the slow end-to-end runs.
+# The whole suite (about 7 min on 2 quiet cores); test-fast leaves out the slow end-to-end runs.
 test: lint system-deps
 	$(BIN)/python -m pytest -n 2 $(PYTEST_ARGS)
 
