@@ -71,7 +71,12 @@ def send_item(gcs: GroundPeer, it: MissionItem) -> None:
 
 
 def upload(gcs: GroundPeer, items: list[MissionItem]) -> Any:
-    """A well-behaved upload; returns the final MISSION_ACK."""
+    """A well-behaved upload; returns the final MISSION_ACK.
+
+    Like a real ground station it first hears the autopilot's heartbeat: until the hub has seen
+    both peers it has nowhere to forward the MISSION_COUNT to (a fresh hub drops it).
+    """
+    assert gcs.wait_for("HEARTBEAT", 5.0, where=lambda m: m.get_srcSystem() == 1) is not None, "no autopilot heartbeat"
     gcs.drain()
     gcs.mav.mission_count_send(1, 1, len(items), 0)
     while True:
