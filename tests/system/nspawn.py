@@ -222,3 +222,12 @@ class Container:
         with contextlib.suppress(ProcessLookupError):
             os.killpg(proc.pid, signal.SIGKILL)
         proc.wait(10)
+
+
+def boot_unavailable(machine: str) -> str | None:
+    """Why no container named ``machine`` can boot here (nspawn missing, or a tiny boot fails), else None."""
+    reason = unavailable_reason()
+    if reason is not None:
+        return reason
+    error = tiny_boot_error(f"{machine}-tiny")
+    return None if error is None else f"a systemd-nspawn container cannot boot here: {error}"

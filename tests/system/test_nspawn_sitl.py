@@ -44,7 +44,7 @@ import pytest
 
 from payload_app.config import load_config
 from payload_app.service.install import SYSTEMD_DIR, InstallPlan, render_profile_dropin
-from tests.system.nspawn import Bind, Container, tiny_boot_error, unavailable_reason
+from tests.system.nspawn import Bind, Container, boot_unavailable
 from tests.system.test_nspawn_unit import (
     CODE_PATHS_PLACEHOLDER,
     INIT_ARGS,
@@ -155,13 +155,10 @@ def _read(proc: subprocess.Popen[str], log: GroundLog) -> None:
 @pytest.fixture(scope="module")
 def flight(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Flight]:
     """A booted container running ``sitl up`` and ``payload@sitl`` (not waited for), and the ground tool."""
-    reason = unavailable_reason()
+    machine = f"payload-sitl-{os.getpid()}"
+    reason = boot_unavailable(machine)
     if reason is not None:
         pytest.skip(reason)
-    machine = f"payload-sitl-{os.getpid()}"
-    error = tiny_boot_error(f"{machine}-tiny")
-    if error is not None:
-        pytest.skip(f"a systemd-nspawn container cannot boot here: {error}")
     stage = tmp_path_factory.mktemp("nspawn-sitl")
     binds = stage_binds(stage)
     with Container(machine, binds, stage / "console.log", init_args=INIT_ARGS, lifetime_s=540) as box:

@@ -44,6 +44,7 @@ from tests.system.nspawn import (
     Bind,
     Container,
     UnitState,
+    boot_unavailable,
     container_init_pid,
     nspawn_command,
     tiny_boot_error,
@@ -175,13 +176,10 @@ def stage(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="module")
 def container(stage: Path) -> Iterator[Container]:
     """A booted container with both payload units started (not waited for)."""
-    reason = unavailable_reason()
+    machine = f"payload-systest-{os.getpid()}"
+    reason = boot_unavailable(machine)
     if reason is not None:
         pytest.skip(reason)
-    machine = f"payload-systest-{os.getpid()}"
-    error = tiny_boot_error(f"{machine}-tiny")
-    if error is not None:
-        pytest.skip(f"a systemd-nspawn container cannot boot here: {error}")
     binds = stage_binds(stage)
     with Container(machine, binds, stage / "console.log", init_args=INIT_ARGS, lifetime_s=480) as box:
         box.wait_booted(BOOT_TIMEOUT_S)
