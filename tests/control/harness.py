@@ -26,6 +26,7 @@ from payload_app.mavlink.signing import enable_signing
 from payload_app.report.settings import ReportSettings
 from payload_app.report.sink import ReportSink
 from tests.control.timed_capture import TimedCapture
+from tests.report.factories import make_frame_set
 
 D = load_dialect("payload_app")
 PAYLOAD_SYSID = 1
@@ -65,6 +66,19 @@ class WarmingDetector:
         if not 0 <= index < len(self._profiles):
             raise ValueError(f"profile {index} out of range")
         self.profile = index
+
+
+def camera_payload(link: MavlinkLink, storage_dir: Path) -> tuple[ControlServer, ReportSink, TimedCapture]:
+    """The payload's camera side on ``link``: control server (warm detector), report sink and a capture.
+
+    Enter the server and the sink; ``capture.shots`` counts the frame sets the camera protocol took.
+    """
+    sink = ReportSink(ReportSettings(), link, D)
+    capture = TimedCapture(lambda index, t_ns: sink.on_frame_set(make_frame_set(index)))
+    params = ParameterTable(payload_parameters(ControlSettings(), ReportSettings()), None)
+    server = ControlServer(ControlSettings(), link, D, capture=capture, detector=WarmingDetector(),
+                           params=params, storage_dir=storage_dir, images_captured=lambda: sink.images_captured)
+    return server, sink, capture
 
 
 @asynccontextmanager

@@ -14,11 +14,9 @@ from payload_app.control.settings import ControlSettings
 from payload_app.mavlink.link import MavlinkLink
 from payload_app.mavlink.settings import LinkSettings
 from payload_app.report.settings import ReportSettings
-from payload_app.report.sink import ReportSink
 from sitl.hub import UdpHub
-from tests.control.harness import D, WarmingDetector, free_udp_port
+from tests.control.harness import D, WarmingDetector, camera_payload, free_udp_port
 from tests.control.timed_capture import TimedCapture
-from tests.report.factories import make_frame_set
 
 mavsdk_asyncio = pytest.importorskip("mavsdk.asyncio")
 camera_plugin = pytest.importorskip("mavsdk.asyncio.plugins.camera")
@@ -40,12 +38,7 @@ def test_mavsdk_discovers_cameras_reads_information_and_drives_capture(tmp_path:
         async with UdpHub("127.0.0.1", port):
             link = MavlinkLink(LinkSettings(url=f"udpout:127.0.0.1:{port}", message_rates_hz={}), dialect=D)
             async with link:
-                sink = ReportSink(ReportSettings(), link, D)
-                capture = TimedCapture(lambda index, t_ns: sink.on_frame_set(make_frame_set(index)))
-                params = ParameterTable(payload_parameters(ControlSettings(), ReportSettings()), None)
-                server = ControlServer(ControlSettings(), link, D, capture=capture, detector=WarmingDetector(),
-                                       params=params, storage_dir=tmp_path,
-                                       images_captured=lambda: sink.images_captured)
+                server, sink, capture = camera_payload(link, tmp_path)
                 config = mavsdk_asyncio.Configuration.create_with_component_type(
                     mavsdk_asyncio.ComponentType.GROUND_STATION)
                 async with server, sink, mavsdk_asyncio.Mavsdk(config) as sdk:

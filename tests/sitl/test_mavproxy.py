@@ -17,16 +17,10 @@ from pymavlink import mavutil
 
 from payload_app.companion.settings import CompanionSettings
 from payload_app.companion.status import CompanionReporter
-from payload_app.control.parameters import ParameterTable, payload_parameters
-from payload_app.control.server import ControlServer
-from payload_app.control.settings import ControlSettings
 from payload_app.mavlink.link import MavlinkLink
 from payload_app.mavlink.settings import LinkSettings
-from payload_app.report.settings import ReportSettings
-from payload_app.report.sink import ReportSink
 from sitl.hub import UdpHub
-from tests.control.harness import D, WarmingDetector, free_udp_port
-from tests.control.timed_capture import TimedCapture
+from tests.control.harness import D, camera_payload, free_udp_port
 from tests.report.factories import make_frame_set
 
 REPO = Path(__file__).resolve().parents[2]
@@ -43,12 +37,7 @@ def test_mavproxy_sees_components_reads_parameters_and_receives_camera_messages(
         async with UdpHub("127.0.0.1", port, routing="targeted"):
             link = MavlinkLink(LinkSettings(url=f"udpout:127.0.0.1:{port}", message_rates_hz={}), dialect=D)
             async with link:
-                sink = ReportSink(ReportSettings(), link, D)
-                capture = TimedCapture(lambda index, t_ns: sink.on_frame_set(make_frame_set(index)))
-                params = ParameterTable(payload_parameters(ControlSettings(), ReportSettings()), None)
-                server = ControlServer(ControlSettings(), link, D, capture=capture, detector=WarmingDetector(),
-                                       params=params, storage_dir=tmp_path,
-                                       images_captured=lambda: sink.images_captured)
+                server, sink, _capture = camera_payload(link, tmp_path)
                 companion = CompanionReporter(CompanionSettings(), link, D, component_id=191, storage_dir=tmp_path,
                                               post_warning=server.outbox.post, link_bytes=lambda: (0, 0))
                 async with server, sink, companion:
