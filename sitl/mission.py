@@ -49,7 +49,7 @@ from payload_app.report.gcs import GroundTool
 from payload_app.report.mission_log import detection_intervals, detection_switches
 from payload_app.sensors.camera import Camera
 from payload_app.service.payload_service import PayloadService, build_service
-from payload_app.track.evaluate import evaluate_run_dir
+from payload_app.track.evaluate import INTERVALS_FILE, evaluate_run_dir, write_intervals
 from sitl.autopilot.stub import AutopilotStub
 from sitl.hub import UdpHub
 from sitl.paths import DEFAULT_CONFIG, DEFAULT_SCENARIO, REPO_ROOT
@@ -300,6 +300,11 @@ def write_detections_geojson(db_path: Path, path: Path) -> None:
 
 def summarize(opts: MissionOptions, gcs: GroundTool, latencies_ms: list[float], frame_sets: int,
               dropped: int, session_db: Path) -> dict[str, Any]:
+    intervals = detection_intervals(detection_switches(session_db))
+    if intervals:  # truth counts while detection was on (payload_app.track.evaluate, INTERVALS_FILE)
+        write_intervals(opts.out_dir / INTERVALS_FILE, [(i.on_unix_s, i.off_unix_s) for i in intervals])
+    else:  # never switched on: every visible vehicle counts (and none was reported)
+        (opts.out_dir / INTERVALS_FILE).unlink(missing_ok=True)
     track_metrics = evaluate_run_dir(opts.out_dir)
     lat = np.asarray(latencies_ms, dtype=float)
     return {

@@ -12,7 +12,13 @@ Inputs in the run directory (GeoJSON FeatureCollections of Point features, coord
   ``PAYLOAD_TRACK_REPORT`` is scored; features without a track id and final ``lost`` reports are
   skipped. ``coasting`` reports (predictions without a detection) are scored apart from the
   *observed* ones (every other state: ``new``, ``updated``, ``confirmed``...);
-* ``detections.geojson`` (optional): single geolocated detections, property ``t_unix_s``.
+* ``detections.geojson`` (optional): single geolocated detections, property ``t_unix_s``;
+* ``detection_intervals.json`` (optional): ``{"intervals_unix_s": [[on, off], ...]}``, when the
+  payload's detection was switched on (``off`` null: still on at the end), from the flight record
+  (:mod:`payload_app.report.mission_log`). When present, truth counts only inside these intervals:
+  a vehicle seen while the pilot or the mission had detection switched off (climb-out, transit,
+  the way home) is not something the payload was asked to report. Frame sets the payload dropped
+  while detection was on still count.
 
 Positions are compared in a local north/east frame (pymap3d) about the first truth point.
 
@@ -56,7 +62,9 @@ id: the ceiling that the same positions reach with perfect association.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
+import math
 import sys
 from collections import Counter, defaultdict
 from collections.abc import Sequence
@@ -71,6 +79,7 @@ from scipy.optimize import linear_sum_assignment
 TRUTH_FILE = "truth.geojson"
 REPORTS_FILE = "reports.geojson"
 DETECTIONS_FILE = "detections.geojson"
+INTERVALS_FILE = "detection_intervals.json"
 
 REPORT_MSG_TYPE = "PAYLOAD_TRACK_REPORT"
 SKIPPED_STATES = ("lost",)
@@ -115,6 +124,8 @@ class RunData:
     """Observed and coasting track reports (``reports.coasting`` tells them apart)."""
     detections: PointSeries | None
     origin_lat_lon: tuple[float, float]
+    intervals_unix_s: tuple[tuple[float, float], ...] | None = None
+    """Detection-on intervals the truth was restricted to (None: all of it; see the module doc)."""
 
     @property
     def observed(self) -> PointSeries:
@@ -182,8 +193,56 @@ def _series(raw: _Raw, lat0: float, lon0: float) -> PointSeries:
                        raw["h_acc"][order], raw["visible"][order], raw["coasting"][order])
 
 
+def make_series(*, t_unix_s: np.ndarray, ids: np.ndarray, lat_deg: np.ndarray, lon_deg: np.ndarray,
+                origin_lat_lon: tuple[float, float], h_acc_m: np.ndarray | None = None,
+                visible: np.ndarray | None = None, coasting: np.ndarray | None = None) -> PointSeries:
+    """A :class:`PointSeries` from arrays (N,) (e.g. reports decoded in memory instead of a GeoJSON
+    file), in the local frame about ``origin_lat_lon``; missing columns get the file defaults."""
+    n = len(t_unix_s)
+    raw = {"t": np.asarray(t_unix_s, dtype=float), "ids": np.asarray(ids, dtype=int),
+           "lat": np.asarray(lat_deg, dtype=float), "lon": np.asarray(lon_deg, dtype=float),
+           "h_acc": np.full(n, np.nan) if h_acc_m is None else np.asarray(h_acc_m, dtype=float),
+           "visible": np.ones(n, dtype=bool) if visible is None else np.asarray(visible, dtype=bool),
+           "coasting": np.zeros(n, dtype=bool) if coasting is None else np.asarray(coasting, dtype=bool)}
+    return _series(raw, *origin_lat_lon)
+
+
+def write_intervals(path: str | Path, intervals_unix_s: Sequence[tuple[float, float | None]]) -> None:
+    """``detection_intervals.json`` (module doc): ``(on, off)`` UNIX seconds, ``off`` None while still on."""
+    doc = {"intervals_unix_s": [[float(on), None if off is None else float(off)] for on, off in intervals_unix_s]}
+    Path(path).write_text(json.dumps(doc) + "\n", encoding="utf-8")
+
+
+def read_intervals(path: Path) -> tuple[tuple[float, float], ...]:
+    """The intervals of a ``detection_intervals.json`` (an open end as +inf); EvalInputError if malformed."""
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        out = tuple((float(on), math.inf if off is None else float(off)) for on, off in doc["intervals_unix_s"])
+    except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+        raise EvalInputError(f"{path}: expected {{\"intervals_unix_s\": [[on, off|null], ...]}}: {exc}") from None
+    if any(not on <= off for on, off in out):
+        raise EvalInputError(f"{path}: an interval ends before it starts")
+    return out
+
+
+def within_intervals(t_unix_s: np.ndarray, intervals_unix_s: Sequence[tuple[float, float]]) -> np.ndarray:
+    """(N,) True where a time lies in one of the closed intervals."""
+    t = np.asarray(t_unix_s, dtype=float)
+    inside = np.zeros(t.shape, dtype=bool)
+    for on, off in intervals_unix_s:
+        inside |= (t >= on) & (t <= off)
+    return inside
+
+
+def restrict_truth(run: RunData, intervals_unix_s: Sequence[tuple[float, float]]) -> RunData:
+    """The run with truth only inside the detection-on intervals (see the module doc)."""
+    keep = within_intervals(run.truth.t_unix_s, intervals_unix_s)
+    return dataclasses.replace(run, truth=run.truth.subset(keep), intervals_unix_s=tuple(intervals_unix_s))
+
+
 def load_run(run_dir: str | Path, report_msg_type: str = REPORT_MSG_TYPE) -> RunData:
-    """Read ``truth.geojson``, ``reports.geojson`` and the optional ``detections.geojson``."""
+    """Read ``truth.geojson``, ``reports.geojson`` and the optional ``detections.geojson`` and
+    ``detection_intervals.json`` (truth then restricted to those intervals)."""
     run = Path(run_dir)
     truth_raw = _read_features(run / TRUTH_FILE, "vehicle_id")
     if len(truth_raw["t"]) == 0:
@@ -192,7 +251,13 @@ def load_run(run_dir: str | Path, report_msg_type: str = REPORT_MSG_TYPE) -> Run
     reports = _series(_read_features(run / REPORTS_FILE, "track_id", report_msg_type), lat0, lon0)
     det_path = run / DETECTIONS_FILE
     detections = _series(_read_features(det_path, None), lat0, lon0) if det_path.exists() else None
-    return RunData(_series(truth_raw, lat0, lon0), reports, detections, (lat0, lon0))
+    data = RunData(_series(truth_raw, lat0, lon0), reports, detections, (lat0, lon0))
+    intervals_path = run / INTERVALS_FILE
+    if intervals_path.exists():
+        data = restrict_truth(data, read_intervals(intervals_path))
+        if not len(data.truth):
+            raise EvalInputError(f"{run / TRUTH_FILE}: no truth points inside {intervals_path.name}")
+    return data
 
 
 def _frame_times(truth: PointSeries) -> np.ndarray:
@@ -382,6 +447,112 @@ def recall(reports: PointSeries, index: TruthIndex, hold_s: float, radius_m: flo
     return covered / total if total else float("nan")
 
 
+TRACK_STATE_CODES = {"tentative": 0, "confirmed": 1, "coasting": 2, "lost": 3}
+"""Tracker states as small integers (:class:`TrackStates`)."""
+
+
+@dataclass(frozen=True)
+class TrackStates:
+    """The tracker's own output at each frame (every state, reported or not): ``series`` one point
+    per track per frame (``ids`` = track id), ``state`` (N,) :data:`TRACK_STATE_CODES`, aligned."""
+
+    series: PointSeries
+    state: np.ndarray
+
+
+RECALL_CAUSES = ("covered", "no_detection", "unconfirmed", "not_tracked", "not_reported", "report_off")
+"""Why a visible truth point is (not) covered by an observed report, in the order they are tested:
+
+* ``covered``: an observed report in the window within 5 m (what :func:`recall` counts);
+* ``report_off``: an observed report in the window whose nearest vehicle is this one, but > 5 m off;
+* ``no_detection``: no geolocated detection of that frame within 5 m (detector or geolocation);
+* ``unconfirmed``: a detection, and only a tentative track within 5 m (confirmation latency);
+* ``not_tracked``: a detection, but no track within 5 m (association, or a filtered position off);
+* ``not_reported``: a confirmed or coasting track within 5 m, but no report of it in the window
+  (report scheduling, budget, coasting rules).
+
+Without the tracker's states (a ``sitl run``'s files) the last three are one: ``not_reported``."""
+
+
+@dataclass(frozen=True)
+class RecallBreakdown:
+    """Per visible truth point (vehicle, frame time): ``vehicle`` (P,), ``t_unix_s`` (P,), ``cause`` (P,)
+    one of :data:`RECALL_CAUSES`."""
+
+    vehicle: np.ndarray
+    t_unix_s: np.ndarray
+    cause: np.ndarray
+
+    def counts(self) -> dict[str, int]:
+        """Points per cause (every cause listed) and ``total``."""
+        out = {c: int((self.cause == c).sum()) for c in RECALL_CAUSES}
+        out["total"] = len(self.cause)
+        return out
+
+    def truth_index_of(self, truth: PointSeries) -> np.ndarray:
+        """(P,) row of each point in ``truth`` (the nearest-time point of that vehicle)."""
+        rows = np.empty(len(self.cause), dtype=int)
+        for k, (vid, t) in enumerate(zip(self.vehicle.tolist(), self.t_unix_s.tolist(), strict=True)):
+            cand = np.flatnonzero(truth.ids == vid)
+            rows[k] = cand[int(np.argmin(np.abs(truth.t_unix_s[cand] - t)))]
+        return rows
+
+
+def _near_at(points: PointSeries, t: float, tol_s: float, centre: np.ndarray, radius_m: float,
+             mask: np.ndarray | None = None) -> bool:
+    lo, hi = np.searchsorted(points.t_unix_s, [t - tol_s, t + tol_s], side="left")
+    hi = int(np.searchsorted(points.t_unix_s, t + tol_s, side="right"))
+    sel = np.arange(int(lo), hi)
+    if mask is not None:
+        sel = sel[mask[sel]]
+    return bool(len(sel)) and bool((np.hypot(*(points.ne_m[sel] - centre).T) <= radius_m).any())
+
+
+def recall_breakdown(run: RunData, index: TruthIndex, hold_s: float, tracks: TrackStates | None = None,
+                     radius_m: float = PRECISION_RADIUS_M, gate_m: float = 10.0) -> RecallBreakdown:
+    """Classify every visible truth point by :data:`RECALL_CAUSES` (observed reports, the window of
+    :func:`recall`). Detections come from ``run.detections`` (none: every uncovered point without a
+    near report counts as ``no_detection``); ``tracks`` splits the tracking causes."""
+    rep = run.observed
+    near_vid = match_reports(rep, index, gate_m).nearest
+    dets = run.detections
+    tol = index.tol_s
+    vehicles, times, causes = [], [], []
+    for t in index.frame_times:
+        vids, pos = index.at(float(t), visible_only=True)
+        if not len(vids):
+            continue
+        window = np.flatnonzero((rep.t_unix_s > t - hold_s) & (rep.t_unix_s <= t + tol))
+        hit: set[int] = set()
+        near: set[int] = set()
+        for k in window:
+            ids_k, pos_k = index.at(float(rep.t_unix_s[k]), visible_only=False)
+            if len(ids_k):
+                hit.update(int(v) for v in ids_k[np.hypot(*(pos_k - rep.ne_m[k]).T) <= radius_m])
+            near.add(int(near_vid[k]))
+        for vid, p in zip(vids.tolist(), pos, strict=True):
+            if vid in hit:
+                cause = "covered"
+            elif vid in near:
+                cause = "report_off"
+            elif dets is None or not _near_at(dets, float(t), tol, p, radius_m):
+                cause = "no_detection"
+            elif tracks is None:
+                cause = "not_reported"
+            else:
+                s, code = tracks.series, tracks.state
+                if _near_at(s, float(t), tol, p, radius_m, (code == 1) | (code == 2)):
+                    cause = "not_reported"
+                elif _near_at(s, float(t), tol, p, radius_m, code == 0):
+                    cause = "unconfirmed"
+                else:
+                    cause = "not_tracked"
+            vehicles.append(vid)
+            times.append(float(t))
+            causes.append(cause)
+    return RecallBreakdown(np.array(vehicles, dtype=int), np.array(times, dtype=float), np.array(causes, dtype=str))
+
+
 def report_metrics(reports: PointSeries, match: ReportMatch, index: TruthIndex, hold_s: float,
                    gate_m: float) -> dict[str, float | int]:
     """Accuracy, precision@5 m, h_acc calibration, recall and purity of one kind of report."""
@@ -493,8 +664,11 @@ def mot_metrics(data: dict[str, Any]) -> dict[str, float]:
     }
 
 
-def score_run(run: RunData, hold_s: float = 1.0, sim_zero_m: float = 5.0, gate_m: float = 10.0) -> dict[str, Any]:
-    """Every metric of a run (module doc): observed and coasting reports, coverage, MOT, the ceiling."""
+def score_run(run: RunData, hold_s: float = 1.0, sim_zero_m: float = 5.0, gate_m: float = 10.0,
+              mot: bool = True) -> dict[str, Any]:
+    """Every metric of a run (module doc): observed and coasting reports, coverage, MOT and its ceiling
+    (``mot=False`` leaves the TrackEval metrics out, for fast parameter sweeps), and the recall
+    breakdown (:func:`recall_breakdown`)."""
     index = TruthIndex(run.truth)
     match = match_reports(run.reports, index, gate_m)
     obs, coast = ~run.reports.coasting, run.reports.coasting
@@ -509,17 +683,22 @@ def score_run(run: RunData, hold_s: float = 1.0, sim_zero_m: float = 5.0, gate_m
         "all_reports": {"recall_5m": recall(run.reports, index, hold_s),
                         "purity": purity(run.reports.ids, match.nearest)},
         "coasting_share": n_coast / (n_obs + n_coast) if n_obs + n_coast else float("nan"),
-        "tracking": mot_metrics(trackeval_data(run, hold_s, sim_zero_m, index=index)),
-        "tracking_perfect_ids": mot_metrics(trackeval_data(run, hold_s, sim_zero_m, perfect_ids=True, index=index)),
         "params": {"hold_s": hold_s, "sim_zero_m": sim_zero_m, "gate_m": gate_m,
                    "precision_radius_m": PRECISION_RADIUS_M, "h_acc_95_factor": H_ACC_95_FACTOR},
+        "scored_intervals_unix_s": None if run.intervals_unix_s is None
+        else [[on, None if math.isinf(off) else off] for on, off in run.intervals_unix_s],
         "counts": {"truth_points": len(run.truth), "visible_truth_points": int(run.truth.visible.sum()),
                    "reports": len(run.reports), "observed_reports": n_obs, "coasting_reports": n_coast,
                    "vehicles": len(np.unique(run.truth.ids)), "tracks": len(np.unique(run.reports.ids))},
     }
+    if mot:
+        out["tracking"] = mot_metrics(trackeval_data(run, hold_s, sim_zero_m, index=index))
+        out["tracking_perfect_ids"] = mot_metrics(trackeval_data(run, hold_s, sim_zero_m, perfect_ids=True,
+                                                                 index=index))
     if run.detections is not None:
         det_err, det_far = nearest_errors(run.detections, index, gate_m)
         out["detections"] = {**accuracy(det_err), "beyond_gate": det_far}
+    out["recall_breakdown"] = recall_breakdown(run, index, hold_s, gate_m=gate_m).counts()
     return out
 
 
@@ -556,9 +735,14 @@ def format_table(metrics: dict[str, Any]) -> str:
         other.append(["detections CEP50 / R95 (m)", f"{num(d['cep50_m'])} / {num(d['r95_m'])}", f"n={d['n']}"])
     other.append(["coasting share of track reports", num(metrics["coasting_share"], ".3f"), ""])
     other.append(["recall, all reports", num(metrics["all_reports"]["recall_5m"], ".3f"), ""])
-    trk, ceil = metrics["tracking"], metrics["tracking_perfect_ids"]
-    for key in ("MOTA", "IDF1", "HOTA", "IDSW"):
-        other.append([key, f"{trk[key]:.3f}", f"ceiling {ceil[key]:.3f}"])
+    if "recall_breakdown" in metrics:
+        bd = metrics["recall_breakdown"]
+        other.append(["visible truth points: " + ", ".join(c for c in RECALL_CAUSES),
+                      " / ".join(str(bd[c]) for c in RECALL_CAUSES), f"of {bd['total']}"])
+    if "tracking" in metrics:
+        trk, ceil = metrics["tracking"], metrics["tracking_perfect_ids"]
+        for key in ("MOTA", "IDF1", "HOTA", "IDSW"):
+            other.append([key, f"{trk[key]:.3f}", f"ceiling {ceil[key]:.3f}"])
     return table + "\n\n" + str(tabulate(other, headers=["metric", "value", "note"]))
 
 

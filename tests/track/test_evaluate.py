@@ -233,3 +233,81 @@ def test_purity_counts_reports_of_a_track_on_another_vehicle(tmp_path: Path) -> 
     (tmp_path / "reports.geojson").write_text(json.dumps(doc))
     m = score_run(load_run(tmp_path))["reports"]
     assert m["purity"] == pytest.approx(35 / 40)
+
+
+def _series(rows: list[tuple[float, int, float, float]], **cols: object):  # type: ignore[no-untyped-def]
+    """PointSeries of (t, id, north_m, east_m) rows, about the geojson_run origin."""
+    from payload_app.track.evaluate import make_series
+    from tests.track.geojson_run import LAT0, LON0
+
+    lat, lon = [], []
+    for _, _, n, e in rows:
+        p = point(n, e)["geometry"]["coordinates"]
+        lon.append(p[0])
+        lat.append(p[1])
+    return make_series(t_unix_s=np.array([r[0] for r in rows]), ids=np.array([r[1] for r in rows]),
+                       lat_deg=np.array(lat), lon_deg=np.array(lon), origin_lat_lon=(LAT0, LON0), **cols)
+
+
+def test_recall_breakdown_names_the_stage_that_lost_each_truth_point() -> None:
+    """Vehicle 7 (east along north 0): frames 0-4 undetected, 5-9 only a tentative track, 10-14 a
+    confirmed but unreported track, 15-19 reported. Vehicle 9 (north 100): frames 0-4 reported 7 m
+    off, 5-9 detected but untracked."""
+    from payload_app.track.evaluate import RunData, TrackStates, TruthIndex, recall_breakdown
+
+    truth, reports, dets, tracks, codes = [], [], [], [], []
+    for k in range(20):
+        t = T0 + 0.25 * k
+        truth += [(t, 7, 0.0, 1.0 * k), (t, 9, 100.0, 1.0 * k)]
+        if k >= 5:
+            dets.append((t, -1, 0.0, 1.0 * k))
+            tracks.append((t, 1, 0.3, 1.0 * k))
+            codes.append(0 if k < 10 else 1)
+        if k >= 15:
+            reports.append((t, 1, 0.3, 1.0 * k))
+        if k < 5:
+            reports.append((t, 2, 107.0, 1.0 * k))
+        if 5 <= k < 10:
+            dets.append((t, -1, 100.0, 1.0 * k))
+    run = RunData(_series(truth), _series(reports, h_acc_m=np.ones(len(reports))), _series(dets),
+                  (0.0, 0.0))
+    index = TruthIndex(run.truth)
+    bd = recall_breakdown(run, index, hold_s=1.0, tracks=TrackStates(_series(tracks), np.array(codes)))
+    by = {(int(v), round(float(t) - T0, 2)): str(c) for v, t, c in zip(bd.vehicle, bd.t_unix_s, bd.cause, strict=True)}
+    assert [by[(7, 0.25 * k)] for k in range(20)] == (["no_detection"] * 5 + ["unconfirmed"] * 5
+                                                      + ["not_reported"] * 5 + ["covered"] * 5)
+    # vehicle 9: a report 7 m off makes frames 0-4 report_off, and 5-7 while it is in the window
+    # (t - hold_s, t]: at frame 8 (t = 2.0 s) the last one (t = 1.0 s) has left it
+    assert [by[(9, 0.25 * k)] for k in range(10)] == ["report_off"] * 8 + ["not_tracked"] * 2
+    counts = bd.counts()
+    assert counts["total"] == 40 and counts["covered"] == 5
+    assert counts["covered"] / counts["total"] == pytest.approx(score_run(run, mot=False)["reports"]["recall_5m"])
+    # without the tracker's states the tracking causes are one
+    plain = recall_breakdown(run, index, hold_s=1.0)
+    assert plain.counts()["not_reported"] == 5 + 5 + 2 and plain.counts()["unconfirmed"] == 0
+
+
+def test_truth_counts_only_while_detection_was_on(tmp_path: Path) -> None:
+    """Reports cover vehicle 7 only while detection was on (frames 5-14 of 20): recall 1.0 with the
+    detection intervals, 0.65 without; a malformed intervals file names itself."""
+    from payload_app.track.evaluate import INTERVALS_FILE, write_intervals
+
+    truth, reports = [], []
+    for k in range(20):
+        t = T0 + 0.25 * k
+        truth.append(point(0.0, 1.0 * k, vehicle_id=7, t_unix_s=t))
+        if 5 <= k < 15:
+            reports.append(point(0.0, 1.0 * k, track_id=1, t_unix_s=t, h_acc_m=1.0))
+    write(tmp_path / "truth.geojson", truth)
+    write(tmp_path / "reports.geojson", reports)
+    # without intervals: 10 frames reported + 3 more while the last report is held (hold_s 1 s)
+    assert score_run(load_run(tmp_path), mot=False)["reports"]["recall_5m"] == pytest.approx(13 / 20)
+    write_intervals(tmp_path / INTERVALS_FILE, [(T0 + 1.2, T0 + 3.6)])
+    m = score_run(load_run(tmp_path), mot=False)
+    assert m["reports"]["recall_5m"] == pytest.approx(1.0) and m["counts"]["visible_truth_points"] == 10
+    assert m["scored_intervals_unix_s"] == [[T0 + 1.2, T0 + 3.6]]
+    write_intervals(tmp_path / INTERVALS_FILE, [(T0 + 1.2, None)])  # still on at the end
+    assert load_run(tmp_path).truth.t_unix_s.size == 15
+    (tmp_path / INTERVALS_FILE).write_text('{"intervals": []}')
+    with pytest.raises(EvalInputError, match=INTERVALS_FILE):
+        load_run(tmp_path)
