@@ -256,9 +256,9 @@ class _RecordingLink:
     """A :class:`~payload_app.mavlink.protocols.MessageLink` that keeps every message it is given."""
 
     system_id = 1
-    supervisor_component_id = 191
 
-    def __init__(self) -> None:
+    def __init__(self, supervisor_component_id: int) -> None:
+        self.supervisor_component_id = supervisor_component_id
         self.sent: list[Any] = []
 
     def subscribe(self, msg_type: str, callback: Any, *, component: int | None = None) -> Any:
@@ -291,7 +291,7 @@ def replay(detected: DetectedRun, cfg: PayloadConfig, report: ReportSettings | N
     nominal = build_camera(cfg.geo)
     tracker = Tracker(cfg.tracker)
     clock = [0.0]
-    link = _RecordingLink()
+    link = _RecordingLink(cfg.link.supervisor_component_id)
     sink = ReportSink(report or cfg.report, link, load_dialect("payload_app"), clock=lambda: clock[0],
                       tick_hz=SINK_TICK_HZ)
     trk_rows: list[tuple[float, int, float, float, int]] = []

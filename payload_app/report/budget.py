@@ -4,10 +4,13 @@ The radio budget (``ReportSettings.bandwidth_bytes_s``) covers everything the pa
 link's own traffic (heartbeats of four components, ACKs, parameters, STATUSTEXT) is paid from a
 fixed reserve (``reserved_bytes_s``); reports spend the rest through :class:`TokenBucket`.
 :class:`TrackScheduler` decides which tracks go first: new and changed tracks (state change,
-first report, loss), then the others round-robin (least recently sent first), each at most at
-``report_rate_hz`` unless it changed (coasting tracks at ``coast_report_rate_hz``). A coasting
+first report, loss, re-acquisition), then the others round-robin (least recently sent first), each
+at most at ``report_rate_hz`` unless it changed (coasting tracks at ``coast_report_rate_hz``; the
+change to coasting waits for the track's next periodic report, see :meth:`TrackScheduler._urgent`). A coasting
 track is reported only while its h_acc stays within ``max_coast_h_acc_m``: then it is reported
-lost once and dropped (a later re-acquisition as a confirmed track is reported as new).
+lost once and dropped (a later re-acquisition as a confirmed track is reported as new). With
+``coast_in_view`` off, a coasting track inside the camera view is held: not reported until it is
+seen again, leaves the view or is lost (:meth:`TrackScheduler.held`).
 """
 
 from __future__ import annotations
@@ -88,10 +91,12 @@ class TrackScheduler:
     """
 
     def __init__(self, report_rate_hz: float, max_coast_h_acc_m: float = math.inf,
-                 coast_report_rate_hz: float | None = None) -> None:
+                 coast_report_rate_hz: float | None = None, coast_in_view: bool = True) -> None:
         if coast_report_rate_hz is not None and not coast_report_rate_hz > 0:
             raise ValueError(f"coast_report_rate_hz {coast_report_rate_hz!r}: must be > 0")
         self.coast_report_rate_hz = coast_report_rate_hz
+        self.coast_in_view = coast_in_view
+        """False: a coasting track predicted inside the camera view is held (see :meth:`held`)."""
         self.set_rate_hz(report_rate_hz)
         self.max_coast_h_acc_m = max_coast_h_acc_m
         self._entries: dict[int, _Entry] = {}
@@ -107,10 +112,22 @@ class TrackScheduler:
         h_acc = h_acc_m(track.cov_ne_m2)
         return not (math.isfinite(h_acc) and h_acc <= self.max_coast_h_acc_m)
 
+    def held(self, track: Track) -> bool:
+        """A coasting track the camera is looking at (the tracker's ``extra["in_view"]``), with
+        ``coast_in_view`` off: it is not reported (nor lost) while it stays so; its last report
+        stands until it is detected again (reported at once), leaves the view (then reported
+        coasting) or is deleted (reported lost). In view, a missing detection more often means
+        the track is already off the vehicle than that the vehicle hid, so such predictions are
+        the least trustworthy reports there are."""
+        return (not self.coast_in_view and track.state == "coasting"
+                and float(track.extra.get("in_view", 0.0)) >= 1.0)
+
     def reportable(self, tracks: Iterable[Track]) -> list[Track]:
-        """Confirmed tracks and the coasting ones still within ``max_coast_h_acc_m`` (and not dropped)."""
+        """Confirmed tracks and the coasting ones still within ``max_coast_h_acc_m`` (and not dropped
+        or held)."""
         return [t for t in tracks if t.state == "confirmed"
-                or (t.state == "coasting" and t.track_id not in self._retired and not self.too_uncertain(t))]
+                or (t.state == "coasting" and t.track_id not in self._retired and not self.too_uncertain(t)
+                    and not self.held(t))]
 
     def set_rate_hz(self, report_rate_hz: float) -> None:
         if not report_rate_hz > 0:
@@ -144,8 +161,8 @@ class TrackScheduler:
             seen.add(track.track_id)
             entry = self._entries.get(track.track_id)
             if entry is None:
-                if track.state == "lost":
-                    continue  # never reported: nothing to retract
+                if track.state == "lost" or self.held(track):
+                    continue  # never reported: nothing to retract, nothing to hold
                 self._entries[track.track_id] = _Entry(track, changed_s=now_s)
                 continue
             if track.state != entry.track.state:
@@ -159,13 +176,25 @@ class TrackScheduler:
         entry = self._entries.get(track_id)
         return entry is None or entry.sent_state is None
 
+    def _period_s(self, entry: _Entry) -> float:
+        """Re-report period of an entry: ``period_s``, or ``coast_period_s`` once its coasting is out."""
+        return self.coast_period_s if entry.track.state == entry.sent_state == "coasting" else self.period_s
+
+    @staticmethod
+    def _urgent(entry: _Entry) -> bool:
+        """A change reported at once: a new track, a loss, a re-acquisition. A reported track that
+        starts coasting is not urgent: it goes out when its next report is due anyway (within
+        ``period_s``), so a detection missed for a frame or two, re-acquired before that, makes no
+        coasting report at all (the ground station keeps the last observed one meanwhile)."""
+        return entry.changed and not (entry.track.state == "coasting" and entry.sent_state is not None)
+
     def due(self, now_s: float) -> Iterator[Track]:
-        """Tracks to report now: changed ones (oldest change first), then round-robin by age."""
-        changed = sorted((e for e in self._entries.values() if e.changed), key=lambda e: e.changed_s)
+        """Tracks to report now: urgent changes (oldest first), then round-robin by age; held ones never."""
+        entries = [e for e in self._entries.values() if not self.held(e.track)]
+        changed = sorted((e for e in entries if self._urgent(e)), key=lambda e: e.changed_s)
         periodic = sorted(
-            (e for e in self._entries.values()
-             if not e.changed and e.last_sent_s is not None
-             and now_s - e.last_sent_s >= (self.coast_period_s if e.track.state == "coasting" else self.period_s)),
+            (e for e in entries
+             if not self._urgent(e) and e.last_sent_s is not None and now_s - e.last_sent_s >= self._period_s(e)),
             key=lambda e: e.last_sent_s or 0.0,
         )
         for entry in (*changed, *periodic):

@@ -21,6 +21,13 @@ class ReportSettings(Settings):
     coast_report_rate_hz: float = Field(1.0, gt=0, le=50)
     """How often a coasting track is re-reported, per track, Hz (at most ``report_rate_hz``): a
     prediction carries no new measurement; the change to coasting is reported at once."""
+    coast_in_view: bool = False
+    """Report coasting tracks that are predicted inside the camera view (not detected although
+    looked at). Off: they are held, their last report standing, until detected again, out of view
+    (then reported coasting) or lost. Lockstep field scenario (4 Hz, two seeds): such reports
+    were two thirds of the coasting ones and missed 2.45 h_acc about a third of the time, mostly
+    by 10-20 m (a track already off its vehicle); holding them takes the coasting 2.45 h_acc
+    calibration from about 0.75 to 0.9 and leaves recall as it is."""
     bandwidth_bytes_s: float = Field(2880.0, gt=0)
     """Everything the payload sends must fit this; default 40 % of a 57.6 kbit/s radio (7200 B/s)."""
     burst_bytes: float = Field(1200.0, gt=0)

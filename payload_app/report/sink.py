@@ -102,7 +102,7 @@ class ReportSink:
         self.bucket = TokenBucket(settings.bandwidth_bytes_s - settings.reserved_bytes_s, settings.burst_bytes,
                                   clock=clock)
         self.scheduler = TrackScheduler(settings.report_rate_hz, settings.max_coast_h_acc_m,
-                                        settings.coast_report_rate_hz)
+                                        settings.coast_report_rate_hz, settings.coast_in_view)
         self._primary = PrimaryTrackSelector()
         self._primary_stream = _Periodic(settings.primary_track_rate_hz)
         self._fov_stream = _Periodic(settings.fov_status_rate_hz)

@@ -100,6 +100,17 @@ class KalmanBank:
             self.x[rows] = self.x_u[rows] @ f.T
             self.p[rows] = f[None] @ self.p_u[rows] @ f.T[None] + cv_process_noise(float(t_s), accel_sigma_m_s2)[None]
 
+    def predicted_cov(self, rows: np.ndarray, accel_sigma_m_s2: float) -> np.ndarray:
+        """(K, 4, 4) covariance of filters ``rows`` predicted from their last update over
+        ``since_u_s`` with another process noise (the filters are not changed)."""
+        out = np.empty((len(rows), 4, 4))
+        for k, i in enumerate(rows.tolist()):
+            t_s = float(self.since_u_s[i])
+            f = cv_transition(t_s)
+            q = cv_process_noise(t_s, accel_sigma_m_s2) if t_s > 0 else np.zeros((4, 4))
+            out[k] = f @ self.p_u[i] @ f.T + q
+        return out
+
     def update(self, rows: np.ndarray, z_ne_m: np.ndarray, r_ne_m2: np.ndarray) -> None:
         """Position update of filters ``rows`` (K,) with measurements (K, 2) of covariance (K, 2, 2).
 

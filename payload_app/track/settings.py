@@ -13,6 +13,13 @@ class TrackerSettings(Settings):
     # Motion model.
     accel_sigma_m_s2: float = Field(1.5, gt=0)
     """White-noise acceleration (1-sigma) of the constant-velocity model."""
+    coast_accel_sigma_m_s2: float | None = Field(None, gt=0)
+    """White-noise acceleration of the PUBLIC covariance of a coasting track (None: ``accel_sigma_m_s2``).
+    The filter keeps ``accel_sigma_m_s2`` for its gates; a coasting track's reported h_acc is its
+    position covariance predicted from the last update with this one: a vehicle that stops at a
+    queue or turns at a crossing while it is not seen leaves the constant-velocity prediction
+    faster than the gating noise says, and a track that lost its detection is more often one
+    that was already off."""
     init_speed_sigma_m_s: float = Field(10.0, gt=0)
     """Velocity uncertainty (1-sigma) of a new track."""
     min_meas_sigma_m: float = Field(0.3, ge=0)

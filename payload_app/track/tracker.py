@@ -204,4 +204,10 @@ class Tracker:
                                            anchors[:, 4])
         lat, lon = np.atleast_1d(lat).tolist(), np.atleast_1d(lon).tolist()
         x, p = self._bank.x, self._bank.p
+        coast_sigma = self.settings.coast_accel_sigma_m_s2
+        if coast_sigma is not None:
+            coasting = np.array([i for i, r in enumerate(records) if r.state is TrackState.COASTING], dtype=int)
+            if len(coasting):
+                p = p.copy()
+                p[coasting] = self._bank.predicted_cov(coasting, coast_sigma)
         return [r.snapshot(x[i], p[i], lat[i], lon[i]) for i, r in enumerate(records)]

@@ -45,7 +45,8 @@ def test_scheduler_new_and_changed_first_then_round_robin() -> None:
         sched.mark_sent(t, 0.1 * i)
     assert list(sched.due(0.5)) == []  # all reported within the period
     sched.update([make_track(0), make_track(1), make_track(2, state="coasting"), make_track(3)], now_s=1.35)
-    assert [t.track_id for t in sched.due(1.35)] == [2, 0, 1, 3]  # changed first, then oldest first
+    # a track turned coasting is not urgent: it goes out with its periodic report (oldest first)
+    assert [t.track_id for t in sched.due(1.35)] == [0, 1, 2, 3]
     sched.update([make_track(0), make_track(1, state="lost")], now_s=1.4)  # 2, 3 vanished
     due = list(sched.due(1.4))
     assert [t.track_id for t in due] == [1, 0]
@@ -114,6 +115,50 @@ def test_coasting_tracks_are_re_reported_at_their_own_slower_rate() -> None:
             sent.append((round(t, 1), tr.state))
     confirmed = [t for t, s in sent if s == "confirmed"]
     coasting = [t for t, s in sent if s == "coasting"]
-    assert len(confirmed) == 8 and coasting == [1.0, 2.0, 3.0]  # the change at once, then 1 Hz
+    assert len(confirmed) == 8 and coasting == [1.0, 2.0, 3.0]  # the change with the next report, then 1 Hz
     with pytest.raises(ValueError, match="coast_report_rate_hz"):
         TrackScheduler(report_rate_hz=1.0, coast_report_rate_hz=0.0)
+
+
+def _sent(sched: TrackScheduler, t_s: float, tracks: list) -> list[tuple[int, str]]:  # type: ignore[type-arg]
+    sched.update(tracks, t_s)
+    out = list(sched.due(t_s))
+    for tr in out:
+        sched.mark_sent(tr, t_s)
+    return [(tr.track_id, tr.state) for tr in out]
+
+
+def test_a_detection_missed_for_one_frame_makes_no_coasting_report() -> None:
+    """4 Hz frames, 2 Hz reports: a one-frame miss between two reports is never reported as coasting;
+    a track that keeps coasting (out of view) is, with its next periodic report."""
+    sched = TrackScheduler(report_rate_hz=2.0, coast_report_rate_hz=1.0)
+    states = ["confirmed", "coasting", "confirmed", "confirmed", "coasting", "coasting", "coasting"]
+    log = [(k * 0.25, _sent(sched, k * 0.25, [make_track(5, state=s)])) for k, s in enumerate(states)]
+    assert log == [(0.0, [(5, "confirmed")]), (0.25, []), (0.5, [(5, "confirmed")]), (0.75, []),
+                   (1.0, [(5, "coasting")]), (1.25, []), (1.5, [])]
+    assert _sent(sched, 2.0, [make_track(5, state="coasting")]) == [(5, "coasting")]  # then at 1 Hz
+    assert _sent(sched, 2.25, [make_track(5, state="confirmed")]) == [(5, "confirmed")]  # re-acquired: at once
+
+
+def test_coasting_in_view_is_held_until_seen_again_out_of_view_or_lost() -> None:
+    """``coast_in_view`` off: a coasting track the camera looks at is not reported (neither coasting
+    nor lost); seen again it is reported at once, out of view it is reported coasting; a track
+    deleted while held is reported lost once. On: the in-view coasting reports go out."""
+
+    def track(state: str, in_view: bool, tid: int = 4):  # type: ignore[no-untyped-def]
+        return dataclasses.replace(make_track(tid, state=state), extra={"in_view": float(in_view)})
+
+    held = TrackScheduler(report_rate_hz=2.0, coast_in_view=False)
+    assert _sent(held, 0.0, [track("confirmed", True)]) == [(4, "confirmed")]
+    assert [_sent(held, 0.5 * k, [track("coasting", True)]) for k in range(1, 5)] == [[], [], [], []]
+    assert held.reportable([track("coasting", True)]) == []  # nor primary, nor mirror
+    assert _sent(held, 2.5, [track("confirmed", True)]) == [(4, "confirmed")]
+    assert _sent(held, 3.0, [track("coasting", True)]) == []
+    assert _sent(held, 3.5, [track("coasting", False)]) == [(4, "coasting")]  # left the view
+    assert _sent(held, 4.0, [track("coasting", True)]) == []
+    assert _sent(held, 4.5, [track("lost", True)]) == [(4, "lost")] and len(held) == 0
+    assert _sent(held, 5.0, [track("coasting", True, tid=6)]) == []  # never reported: nothing held
+    shown = TrackScheduler(report_rate_hz=2.0, coast_in_view=True)
+    assert _sent(shown, 0.0, [track("confirmed", True)]) == [(4, "confirmed")]
+    assert _sent(shown, 0.5, [track("coasting", True)]) == [(4, "coasting")]
+    assert ReportSettings().coast_in_view is False  # the shipped default

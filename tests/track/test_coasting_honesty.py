@@ -41,7 +41,7 @@ def fly(duration_s: float = 180.0, seed: int = 0) -> dict[str, np.ndarray]:
                                                                                         o.alt_amsl_m))
     tracker = Tracker(TrackerSettings())
     rs = ReportSettings()
-    sched = TrackScheduler(rs.report_rate_hz, rs.max_coast_h_acc_m, rs.coast_report_rate_hz)
+    sched = TrackScheduler(rs.report_rate_hz, rs.max_coast_h_acc_m, rs.coast_report_rate_hz, rs.coast_in_view)
     bias, dt = np.zeros(2), 0.5
     var = BIAS_M**2 + NOISE_M**2
     out: dict[str, list[tuple[float, float]]] = {"observed": [], "coasting": []}

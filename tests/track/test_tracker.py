@@ -185,3 +185,34 @@ def test_snapshots_say_whether_a_detection_was_associated_and_keep_its_box() -> 
     second = tracker.update([], DT_MS)[0]
     assert first.extra["updated"] == 1.0 and second.extra["updated"] == 0.0
     assert second.last_box_xyxy_px == first.last_box_xyxy_px is not None
+
+
+def test_coasting_noise_widens_only_the_public_covariance_of_coasting_tracks() -> None:
+    """``coast_accel_sigma_m_s2``: a coasting track's reported covariance is predicted from its last
+    update with the coasting noise (exactly: F P_u F^T + Q(T, sigma_c) + the target's covariance);
+    confirmed tracks and the filter's own covariance (gates) stay as with the default."""
+    from payload_app.track.kalman import cv_process_noise, cv_transition
+
+    def run(coast_sigma: float | None) -> tuple[Tracker, list[Track], list[Track]]:
+        tracker = Tracker(TrackerSettings(coast_accel_sigma_m_s2=coast_sigma))
+        rng = np.random.default_rng(5)
+        for k in range(10):
+            seen = tracker.update([target_at(0.5 * k, 0.0, k * DT_MS, rng=rng, sigma_m=0.5)], k * DT_MS)
+        coast = []
+        for k in range(10, 14):
+            coast = tracker.update([], k * DT_MS, footprint=HalfPlane(max_north_m=-100.0))
+        return tracker, seen, coast
+
+    base_tracker, seen0, coast0 = run(None)
+    wide_tracker, seen1, coast1 = run(6.0)
+    assert seen0 == seen1  # confirmed tracks: identical
+    assert coast0[0].state == coast1[0].state == "coasting"
+    np.testing.assert_allclose(wide_tracker._bank.p, base_tracker._bank.p)  # the gates do not change
+    bank = wide_tracker._bank
+    t_s = float(bank.since_u_s[0])
+    f = cv_transition(t_s)
+    expected = (f @ bank.p_u[0] @ f.T + cv_process_noise(t_s, 6.0))[:2, :2] + 0.25 * np.eye(2)
+    np.testing.assert_allclose(np.array(coast1[0].cov_ne_m2), expected, rtol=1e-9)
+    extra_var = (6.0**2 - TrackerSettings().accel_sigma_m_s2**2) * t_s**4 / 4.0  # position part of Q, per axis
+    assert np.trace(np.array(coast1[0].cov_ne_m2)) == pytest.approx(np.trace(np.array(coast0[0].cov_ne_m2))
+                                                                    + 2 * extra_var)
