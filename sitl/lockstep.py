@@ -226,8 +226,8 @@ def detect_frames(scenario_path: Path, cfg: PayloadConfig, seed: int, rate_hz: f
     finally:
         if detector is not None:
             detector.close()
-    det = list(zip(*det_rows, strict=True)) if det_rows else [[] for _ in range(5)]
-    tr = list(zip(*truth_rows, strict=True)) if truth_rows else [[] for _ in range(9)]
+    det: list[Sequence[Any]] = list(zip(*det_rows, strict=True)) if det_rows else [() for _ in range(5)]
+    tr: list[Sequence[Any]] = list(zip(*truth_rows, strict=True)) if truth_rows else [() for _ in range(9)]
     return DetectedRun(
         str(scenario_path), seed, rate_hz, duration_s, np.asarray(times, dtype=float),
         np.asarray(states, dtype=float).reshape(-1, 16), np.asarray(det[0], dtype=int),
