@@ -21,20 +21,28 @@ lint: $(STAMP)
 	$(BIN)/ruff check payload_app sitl tests
 	$(BIN)/mypy
 
-# MAVProxy (a second real ground station in tests) lives in its own venv: it depends on OpenCV
-# builds that clash with the main venv's opencv-python-headless. The test skips without it; `make mavproxy`
-# builds it (minutes: MAVProxy pulls large GUI dependencies), so `make test` does not.
-MAVPROXY_VENV := .venv-mavproxy
-mavproxy: $(MAVPROXY_VENV)/bin/mavproxy.py
-$(MAVPROXY_VENV)/bin/mavproxy.py:
-	test -x $(MAVPROXY_VENV)/bin/python || $(PYTHON) -m venv $(MAVPROXY_VENV)
-	$(MAVPROXY_VENV)/bin/python -m pip install -q MAVProxy || echo "note: MAVProxy venv not built; its test will be skipped"
+# MAVProxy (a second real ground station in tests/sitl/test_mavproxy.py) lives in its own venv: its
+# metadata asks for opencv-python, which clashes with the main venv's opencv-python-headless. `make test`
+# builds it when missing (about 20 s: the pinned, console-less set in requirements-mavproxy.txt, --no-deps)
+# and stamps it. Without the package index the build leaves .build-failed with pip's error, the test
+# skips with that reason and `make test` goes on.
+MAVPROXY_VENV  := .venv-mavproxy
+MAVPROXY_STAMP := $(MAVPROXY_VENV)/.installed
+mavproxy: $(MAVPROXY_STAMP)
+$(MAVPROXY_STAMP): requirements-mavproxy.txt
+	@mkdir -p $(MAVPROXY_VENV) && rm -f $(MAVPROXY_VENV)/.build-failed
+	@if { test -x $(MAVPROXY_VENV)/bin/python || $(PYTHON) -m venv $(MAVPROXY_VENV); } > $(MAVPROXY_VENV)/build.log 2>&1 \
+	  && $(MAVPROXY_VENV)/bin/python -m pip install -q --no-deps --retries 1 --timeout 20 \
+	       -r requirements-mavproxy.txt >> $(MAVPROXY_VENV)/build.log 2>&1; then touch $@; \
+	else { echo "building $(MAVPROXY_VENV) failed (no access to the package index?):"; \
+	       grep -v 'is ignored' $(MAVPROXY_VENV)/build.log | tail -n 3; } > $(MAVPROXY_VENV)/.build-failed; \
+	     echo "note: $(MAVPROXY_VENV) not built, its test will be skipped (see $(MAVPROXY_VENV)/.build-failed)"; fi
 
 # The whole suite (about 7 min on 2 quiet cores); test-fast leaves out the slow end-to-end runs.
-test: lint system-deps
+test: lint system-deps mavproxy
 	$(BIN)/python -m pytest -n 2 $(PYTEST_ARGS)
 
-test-fast: lint
+test-fast: lint mavproxy
 	$(BIN)/python -m pytest -n 2 -m "not slow" $(PYTEST_ARGS)
 
 # The systemd system test boots the unit under systemd-nspawn (Debian: systemd-container).
@@ -52,4 +60,4 @@ install: $(STAMP)
 	$(BIN)/payload-app install-units
 
 clean:
-	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) $(MAVPROXY_VENV) out .pytest_cache .mypy_cache .ruff_cache

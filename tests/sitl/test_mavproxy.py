@@ -1,4 +1,4 @@
-"""MAVProxy (its own venv, ``make mavproxy``) joins the hub as a second real ground station.
+"""MAVProxy (its own venv, built by ``make test`` or ``make mavproxy``) joins the hub as a second real ground station.
 
 Beside a pymavlink ground station, MAVProxy must see the payload's components (supervisor 191,
 cameras 100-102), read the supervisor's parameters (``param fetch`` to 1/191) and receive its
@@ -9,6 +9,8 @@ The hub runs in mavlink-router's targeted mode (:mod:`sitl.routing`).
 from __future__ import annotations
 
 import asyncio
+import os
+import shutil
 import subprocess
 from pathlib import Path
 
@@ -24,9 +26,45 @@ from tests.control.harness import D, camera_payload, free_udp_port
 from tests.report.factories import make_frame_set
 
 REPO = Path(__file__).resolve().parents[2]
-MAVPROXY = REPO / ".venv-mavproxy" / "bin" / "mavproxy.py"
-pytestmark = pytest.mark.skipif(not MAVPROXY.exists(),
-                                reason="MAVProxy venv not built (make mavproxy; it needs PyPI access)")
+MAVPROXY_VENV = REPO / ".venv-mavproxy"
+MAVPROXY = MAVPROXY_VENV / "bin" / "mavproxy.py"
+
+
+def mavproxy_unavailable(venv: Path) -> str | None:
+    """Why the MAVProxy venv at ``venv`` cannot be used (the Makefile's build failed or never ran), else None."""
+    if (venv / ".installed").exists() and (venv / "bin" / "mavproxy.py").exists():
+        return None
+    failed = venv / ".build-failed"
+    if failed.exists():
+        return " ".join(failed.read_text(errors="replace").split())
+    return f"{venv.name} not built (make test or make mavproxy builds it from the package index)"
+
+
+@pytest.mark.skipif(shutil.which("make") is None, reason="make not installed")
+def test_mavproxy_venv_build_without_the_package_index_leaves_the_reason_and_does_not_fail(tmp_path: Path) -> None:
+    """The Makefile's build, run for real with pip cut off from every index: exit 0, no stamp, a reason."""
+    venv = tmp_path / ".venv-mavproxy"
+    assert "not built" in (mavproxy_unavailable(venv) or "")
+    no_index = {"PIP_CONFIG_FILE": os.devnull, "PIP_NO_INDEX": "1", "PIP_FIND_LINKS": str(tmp_path)}
+    make = ["make", "--no-print-directory", "-C", str(REPO), f"MAVPROXY_VENV={venv}"]
+    done = subprocess.run([*make, "mavproxy"], env={**os.environ, **no_index},
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "its test will be skipped" in done.stdout
+    assert not (venv / ".installed").exists()
+    reason = mavproxy_unavailable(venv) or ""
+    assert "failed (no access to the package index?)" in reason and "MAVProxy==1.8.75" in reason, reason
+    # Once stamped (newer than requirements-mavproxy.txt), the target is up to date: no rebuild.
+    (venv / "bin" / "mavproxy.py").touch()
+    (venv / ".installed").touch()
+    assert mavproxy_unavailable(venv) is None
+    assert subprocess.run([*make, "-q", "mavproxy"], timeout=30).returncode == 0
+
+
+_REASON = mavproxy_unavailable(MAVPROXY_VENV)
+
+
+@pytest.mark.skipif(_REASON is not None, reason=_REASON or "")
 
 
 def test_mavproxy_sees_components_reads_parameters_and_receives_camera_messages(tmp_path: Path) -> None:
