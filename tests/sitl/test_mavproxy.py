@@ -45,10 +45,10 @@ def test_mavproxy_venv_build_without_the_package_index_leaves_the_reason_and_doe
     """The Makefile's build, run for real with pip cut off from every index: exit 0, no stamp, a reason."""
     venv = tmp_path / ".venv-mavproxy"
     assert "not built" in (mavproxy_unavailable(venv) or "")
+    env = {k: v for k, v in os.environ.items() if k not in ("MAKEFLAGS", "MFLAGS", "MAKELEVEL")}  # under `make test`
     no_index = {"PIP_CONFIG_FILE": os.devnull, "PIP_NO_INDEX": "1", "PIP_FIND_LINKS": str(tmp_path)}
     make = ["make", "--no-print-directory", "-C", str(REPO), f"MAVPROXY_VENV={venv}"]
-    done = subprocess.run([*make, "mavproxy"], env={**os.environ, **no_index},
-                          capture_output=True, text=True, timeout=120)
+    done = subprocess.run([*make, "mavproxy"], env={**env, **no_index}, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stdout + done.stderr
     assert "its test will be skipped" in done.stdout
     assert not (venv / ".installed").exists()
@@ -58,7 +58,7 @@ def test_mavproxy_venv_build_without_the_package_index_leaves_the_reason_and_doe
     (venv / "bin" / "mavproxy.py").touch()
     (venv / ".installed").touch()
     assert mavproxy_unavailable(venv) is None
-    assert subprocess.run([*make, "-q", "mavproxy"], timeout=30).returncode == 0
+    assert subprocess.run([*make, "-q", "mavproxy"], env=env, timeout=30).returncode == 0
 
 
 _REASON = mavproxy_unavailable(MAVPROXY_VENV)
