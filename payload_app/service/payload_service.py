@@ -1,7 +1,10 @@
 """The composition root: build every stage from the config and own their lifecycle.
 
-:func:`build_service` constructs: it reads the profile's input files (calibration, dialect,
-persisted parameters) but opens nothing. Entering the returned :class:`PayloadService` opens
+:func:`build_service` only records the config and the stages given to it: building reads no
+file and opens nothing. :meth:`PayloadService.prepare` (entering calls it first) reads the
+profile's input files (MAVLink dialect, signing key, camera calibration, persisted parameters,
+terrain) and builds every stage; a missing or corrupt file raises :class:`ServiceInputError`
+naming it, before anything is opened. Entering the returned :class:`PayloadService` then opens
 the resources in data-flow order on one :class:`contextlib.AsyncExitStack` (flight record,
 MAVLink link, time sync, mission control, reports, frame source) and closes them in reverse.
 The model loads in a worker thread after the link is up, so the payload's components
@@ -33,29 +36,37 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 from payload_app import __version__
 from payload_app.companion.status import LINK_TYPE_UART, LINK_TYPE_WIRED, CompanionReporter
 from payload_app.config import ConfigError, PayloadConfig, load_config
-from payload_app.control.parameters import PARAM_CONFIRM_HITS, PARAM_MIN_CONFIDENCE, payload_parameters
+from payload_app.control.parameters import (
+    PARAM_CONFIRM_HITS,
+    PARAM_MIN_CONFIDENCE,
+    ParameterTable,
+    payload_parameters,
+)
+from payload_app.control.server import ControlServer
 from payload_app.control.statustext import SEVERITY_WARNING
 from payload_app.detect.runtime import DetectorRuntime
 from payload_app.geo.geolocate import Geolocator
-from payload_app.mavlink.dialect import load_dialect
+from payload_app.mavlink.dialect import DialectError, load_dialect
 from payload_app.mavlink.link import MavlinkLink
 from payload_app.mavlink.settings import LinkSettings
 from payload_app.mavlink.signing_clock import TIMESTAMP_FILE_NAME
 from payload_app.mavlink.telemetry import TelemetryHistory, TelemetryUnavailable
 from payload_app.mavlink.timesync import TimeSync
 from payload_app.pipeline import Pipeline
+from payload_app.report.sink import ReportSink
 from payload_app.report.store import SessionStore
 from payload_app.sensors.build import build_frame_source
 from payload_app.sensors.camera import Camera
 from payload_app.sensors.source import FrameSource
 from payload_app.service.detection_switch import DetectionSwitch
 from payload_app.service.health import HealthMonitor
-from payload_app.service.mission_control import build_mission_control
+from payload_app.service.mission_control import MissionControl, build_mission_control
 from payload_app.service.reload import apply_reload, reloaded_config
 from payload_app.service.sdnotify import SystemdNotifier, await_extending_start, watchdog_interval_s
 from payload_app.track.tracker import Tracker
@@ -75,8 +86,46 @@ class ServiceFailure(RuntimeError):
     """A supervised task or the event loop failed; the service stopped (message: what and why)."""
 
 
+class ServiceInputError(ValueError):
+    """An input file of the profile (dialect, signing key, calibration, parameters, terrain) is
+    missing or corrupt: the service cannot be built. The message names the file and the problem."""
+
+
+@dataclasses.dataclass(frozen=True)
+class _GivenStages:
+    """Stages passed to :func:`build_service` instead of being built from the config."""
+
+    cameras: Sequence[Camera] | None = None
+    frames: FrameSource | None = None
+    detector: DetectionSwitch | None = None
+    locator: Geolocator | None = None
+    tracker: Tracker | None = None
+    store: SessionStore | None = None
+
+
 class PayloadService:
-    """Every stage of the payload, built from one config (see the module doc)."""
+    """Every stage of the payload, built from one config (see the module doc).
+
+    The stage attributes (``link``, ``frames``, ``detector``, ``pipeline``, ``params``, ...) exist
+    once :meth:`prepare` has run (entering the service runs it).
+    """
+
+    dialect: ModuleType
+    link: MavlinkLink
+    timesync: TimeSync
+    telemetry: TelemetryHistory
+    frames: FrameSource
+    detector: DetectionSwitch
+    locator: Geolocator
+    tracker: Tracker
+    store: SessionStore
+    mirror_link: MavlinkLink | None
+    mission: MissionControl
+    control: ControlServer
+    reporter: ReportSink
+    params: ParameterTable
+    pipeline: Pipeline
+    companion: CompanionReporter
 
     def __init__(self, cfg: PayloadConfig, *, cameras: Sequence[Camera] | None = None,
                  config_path: Path | None = None, frames: FrameSource | None = None,
@@ -84,31 +133,55 @@ class PayloadService:
                  tracker: Tracker | None = None, store: SessionStore | None = None) -> None:
         self.cfg = cfg
         self.config_path = config_path
-        self.dialect = load_dialect("payload_app")
+        self._given = _GivenStages(cameras, frames, detector, locator, tracker, store)
+        self._prepared = False
         self.health = HealthMonitor()
         for name, max_silence_s in STAGE_MAX_SILENCE_S.items():
             self.health.register(name, max_silence_s)
         self.notifier = SystemdNotifier()
+        self._stop = asyncio.Event()
+        self._stack = contextlib.AsyncExitStack()
+        self._t_start_s = time.monotonic()
+        self._stage_tasks: set[asyncio.Task[Any]] = set()
+        """Background tasks the stages started while entering (supervised by :meth:`run`)."""
+        self._failure: str | None = None
 
+    def prepare(self) -> PayloadService:
+        """Read the input files and build every stage (once; opens nothing).
+
+        Raises :class:`ServiceInputError` naming the file when the dialect module, the signing
+        key, the camera calibration or a terrain file is missing or corrupt.
+        """
+        if not self._prepared:
+            try:
+                self._build_stages()
+            except (OSError, ValueError, DialectError) as exc:
+                raise ServiceInputError(f"cannot build the payload from its profile's input files: {exc}") from exc
+            self._prepared = True
+        return self
+
+    def _build_stages(self) -> None:
+        cfg, given = self.cfg, self._given
+        self.dialect = load_dialect("payload_app")
         state_dir = Path(cfg.service.state_dir)
         self.link = MavlinkLink(cfg.link, dialect=self.dialect,
                                 signing_timestamp_file=state_dir / TIMESTAMP_FILE_NAME)
         self.timesync = TimeSync(cfg.timesync).attach(self.link)
         self.telemetry = TelemetryHistory(cfg.telemetry).attach(self.link)
-        self.frames: FrameSource = frames if frames is not None else build_frame_source(
-            cfg.sensors, clock=self.timesync, cameras=cameras, state_at=self._state_at
+        self.frames = given.frames if given.frames is not None else build_frame_source(
+            cfg.sensors, clock=self.timesync, cameras=given.cameras, state_at=self._state_at
         )
-        self.detector = detector if detector is not None else DetectionSwitch(
+        self.detector = given.detector if given.detector is not None else DetectionSwitch(
             DetectorRuntime(cfg.detector),
             missing_inputs=self._missing_inputs,
             enabled=cfg.control.detection_enabled_at_start,
         )
-        self.locator = locator if locator is not None else Geolocator(cfg.geo)
+        self.locator = given.locator if given.locator is not None else Geolocator(cfg.geo)
         self.link.subscribe("TERRAIN_REPORT", self._on_terrain_report, from_autopilot=True)
         self.link.subscribe("GLOBAL_POSITION_INT", self._on_position, from_autopilot=True)
-        self.tracker = tracker if tracker is not None else Tracker(cfg.tracker)
-        self.store = store if store is not None else SessionStore.create(cfg.report, state_dir,
-                                                                         manifest=self._manifest())
+        self.tracker = given.tracker if given.tracker is not None else Tracker(cfg.tracker)
+        self.store = given.store if given.store is not None else SessionStore.create(
+            cfg.report, state_dir, manifest=self._manifest())
         self.mirror_link = (
             MavlinkLink(self._mirror_link_settings(cfg), dialect=self.dialect,
                         signing_timestamp_file=state_dir / f"{TIMESTAMP_FILE_NAME}.mirror")
@@ -135,12 +208,6 @@ class PayloadService:
             link_bytes=self._link_bytes,
             link_type=LINK_TYPE_UART if self.link.url.kind == "serial" else LINK_TYPE_WIRED,
         )
-        self._stop = asyncio.Event()
-        self._stack = contextlib.AsyncExitStack()
-        self._t_start_s = time.monotonic()
-        self._stage_tasks: set[asyncio.Task[Any]] = set()
-        """Background tasks the stages started while entering (supervised by :meth:`run`)."""
-        self._failure: str | None = None
 
     def _detector_median_ms(self) -> float | None:
         lat = self.detector.runtime.latency
@@ -207,6 +274,7 @@ class PayloadService:
 
     # ---- lifecycle ----------------------------------------------------------------------------
     async def __aenter__(self) -> PayloadService:
+        self.prepare()
         stack = self._stack
         before = asyncio.all_tasks()
         await stack.__aenter__()
@@ -389,7 +457,7 @@ def build_service(cfg: PayloadConfig, *, cameras: Sequence[Camera] | None = None
                   config_path: Path | None = None, frames: FrameSource | None = None,
                   detector: DetectionSwitch | None = None, locator: Geolocator | None = None,
                   tracker: Tracker | None = None, store: SessionStore | None = None) -> PayloadService:
-    """The payload service with every stage built from ``cfg`` (no I/O until it is entered).
+    """The payload service whose stages are built from ``cfg`` (no I/O until :meth:`~PayloadService.prepare`).
 
     ``cameras`` replaces the configured sensors (SITL, tests). As torchvision's model builders
     do, each pipeline stage can be replaced by passing it (``frames``, ``detector``,

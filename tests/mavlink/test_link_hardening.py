@@ -511,7 +511,7 @@ def test_the_service_persists_signing_timestamps_in_its_state_directory(tmp_path
     }
     cfg = load_config(Path(__file__).resolve().parents[2] / "config" / "sitl.toml", environ=env)
     cams = [PatternCamera(m, (391, 301)) for m in (Modality.RGB, Modality.THERMAL, Modality.EVENT)]
-    service = build_service(cfg, cameras=cams)
+    service = build_service(cfg, cameras=cams).prepare()
     assert service.link.signing_timestamp_file == tmp_path / "state" / TIMESTAMP_FILE_NAME
 
 
