@@ -4,32 +4,28 @@ from __future__ import annotations
 
 import os
 import random
-import socket
 from collections.abc import Callable
 
 import numpy as np
 import pytest
+
+from tests import ports
 
 os.environ.setdefault("MAVLINK20", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 
-def _free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @pytest.fixture
 def free_udp_port() -> Callable[[], int]:
-    """Call it to get a UDP port on 127.0.0.1 that was free a moment ago."""
-    return lambda: _free_port(socket.SOCK_DGRAM)
+    """Call it to get a UDP port on 127.0.0.1 that was free a moment ago (:mod:`tests.ports`)."""
+    return ports.free_udp_port
 
 
 @pytest.fixture
 def free_tcp_port() -> Callable[[], int]:
-    return lambda: _free_port(socket.SOCK_STREAM)
+    """Call it to get a TCP port on 127.0.0.1 that was free a moment ago (:mod:`tests.ports`)."""
+    return ports.free_tcp_port
 
 
 @pytest.fixture(autouse=True)

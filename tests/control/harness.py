@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import socket
 import time
 from collections.abc import AsyncIterator, Callable, Sequence
 from contextlib import asynccontextmanager, suppress
@@ -26,16 +25,11 @@ from payload_app.mavlink.signing import enable_signing
 from payload_app.report.settings import ReportSettings
 from payload_app.report.sink import ReportSink
 from tests.control.timed_capture import TimedCapture
+from tests.ports import free_udp_port
 from tests.report.factories import make_frame_set
 
 D = load_dialect("payload_app")
 PAYLOAD_SYSID = 1
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class WarmingDetector:

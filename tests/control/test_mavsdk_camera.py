@@ -15,8 +15,9 @@ from payload_app.mavlink.link import MavlinkLink
 from payload_app.mavlink.settings import LinkSettings
 from payload_app.report.settings import ReportSettings
 from sitl.hub import UdpHub
-from tests.control.harness import D, WarmingDetector, camera_payload, free_udp_port
+from tests.control.harness import D, WarmingDetector, camera_payload
 from tests.control.timed_capture import TimedCapture
+from tests.ports import free_udp_port
 
 mavsdk_asyncio = pytest.importorskip("mavsdk.asyncio")
 camera_plugin = pytest.importorskip("mavsdk.asyncio.plugins.camera")

@@ -12,7 +12,7 @@ from payload_app.mavlink.settings import LinkSettings
 from payload_app.report.gcs import GroundTool
 from payload_app.report.settings import ReportSettings
 from payload_app.report.sink import ReportSink, SentReportLog, TrackMirror
-from tests.control.harness import free_udp_port
+from tests.ports import free_udp_port
 
 D = load_dialect("payload_app")
 

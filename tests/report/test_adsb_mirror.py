@@ -10,7 +10,7 @@ from payload_app.mavlink.link import MavlinkLink
 from payload_app.mavlink.settings import LinkSettings
 from payload_app.report.adsb_mirror import AdsbMirror, check_mirror_endpoint
 from payload_app.report.settings import ReportSettings
-from tests.control.harness import free_udp_port
+from tests.ports import free_udp_port
 from tests.report.factories import make_track
 from tests.report.rig import D
 

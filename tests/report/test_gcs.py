@@ -21,7 +21,7 @@ from payload_app.report.received import ReceivedReport
 from payload_app.report.settings import ReportSettings
 from payload_app.report.sink import ReportSink
 from payload_app.report.store import SessionStore, read_rows
-from tests.control.harness import free_udp_port
+from tests.ports import free_udp_port
 from tests.report.factories import LAT0_DEG, make_frame_set, make_track
 from tests.report.rig import D, report_rig
 

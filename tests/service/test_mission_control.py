@@ -11,8 +11,9 @@ from payload_app.mavlink.settings import LinkSettings
 from payload_app.report.settings import ReportSettings
 from payload_app.report.store import SessionStore, read_rows
 from payload_app.service.mission_control import build_mission_control
-from tests.control.harness import D, GcsClient, WarmingDetector, free_udp_port
+from tests.control.harness import D, GcsClient, WarmingDetector
 from tests.control.timed_capture import TimedCapture
+from tests.ports import free_udp_port
 from tests.report.factories import make_frame_set, make_track
 
 

@@ -22,7 +22,8 @@ from payload_app.companion.status import CompanionReporter
 from payload_app.mavlink.link import MavlinkLink
 from payload_app.mavlink.settings import LinkSettings
 from sitl.hub import UdpHub
-from tests.control.harness import D, camera_payload, free_udp_port
+from tests.control.harness import D, camera_payload
+from tests.ports import free_udp_port
 from tests.report.factories import make_frame_set
 
 REPO = Path(__file__).resolve().parents[2]
