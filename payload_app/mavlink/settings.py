@@ -34,7 +34,8 @@ class LinkSettings(Settings):
     tx_overflow: Literal["drop_oldest", "reject_new"] = "drop_oldest"
     tx_buffer_max_bytes: int = Field(256 * 1024, ge=1024, le=64 * 1024 * 1024)
     """Most bytes left waiting in the OS-side send buffer (a TCP peer that stops reading, a full UDP
-    socket); packets beyond it are dropped and counted in ``tx_dropped``."""
+    socket) or, on a serial link, for its writer thread (capped at one second of line time,
+    ``baud / 10`` bytes); packets beyond it are dropped and counted in ``tx_dropped``."""
     allowed_peers: tuple[str, ...] = ()
     """``udpin`` only: networks (CIDR, e.g. ``127.0.0.0/8``, ``192.168.1.10``) whose datagrams are
     read; others are dropped unparsed. Empty: any sender (the reply address still moves only on a

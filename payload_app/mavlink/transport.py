@@ -17,6 +17,7 @@ allow-list (:mod:`.peer_filter`) senders outside it are dropped before parsing
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import ipaddress
 import logging
@@ -233,15 +234,27 @@ class TcpTransport:
 
 
 class SerialTransport:
-    """Serial device (pyserial) read by a daemon thread that hands bytes to the event loop;
-    reopens the device every second after an error (e.g. a USB adapter unplugged)."""
+    """Serial device (pyserial): a daemon thread reads and hands bytes to the event loop, another
+    writes, so the loop never waits on the device; reopens the device every second after a read
+    error (e.g. a USB adapter unplugged).
 
-    WRITE_TIMEOUT_S = 0.05
+    :meth:`write` only queues: at most ``tx_buffer_max_bytes`` wait for the writer thread (a
+    device that stalls, flow control, a slow baud rate); above it new packets are dropped whole
+    and counted in ``tx_dropped``, as the UDP and TCP transports do. The queue holds at most one
+    second of line time (``baud / 10`` bytes), so what waits is never older than that. A write the
+    device does not take within ``WRITE_STALL_S`` (or that fails) is counted in ``write_errors``.
+    """
 
-    def __init__(self, url: LinkUrl) -> None:
+    WRITE_STALL_S = 2.0
+    """The writer thread's pyserial write timeout: a device stalled this long is an error."""
+    WRITE_CHUNK_BYTES = 4096
+    """Queued packets are joined into device writes of up to this many bytes."""
+
+    def __init__(self, url: LinkUrl, *, tx_buffer_max_bytes: int = DEFAULT_TX_BUFFER_MAX_BYTES) -> None:
         if url.kind != "serial":
             raise ValueError(f"SerialTransport cannot serve {url}")
         self.url = url
+        self.tx_buffer_max_bytes = min(tx_buffer_max_bytes, max(1024, url.baud // 10))
         self.write_errors = 0
         self.tx_dropped = 0
         self.rx_rejected = 0
@@ -249,11 +262,22 @@ class SerialTransport:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
+        self._tx: collections.deque[bytes] = collections.deque()
+        self._tx_bytes = 0
+        """Bytes queued or being written (guarded by ``_tx_ready``)."""
+        self._tx_ready = threading.Condition()
+        self._writer: threading.Thread | None = None
+
+    @property
+    def tx_buffered_bytes(self) -> int:
+        """Bytes accepted by :meth:`write` that the device has not taken yet."""
+        with self._tx_ready:
+            return self._tx_bytes
 
     def _open_port(self) -> Any:
         import serial  # pyserial
 
-        return serial.Serial(self.url.device, self.url.baud, timeout=0.1, write_timeout=self.WRITE_TIMEOUT_S)
+        return serial.Serial(self.url.device, self.url.baud, timeout=0.1, write_timeout=self.WRITE_STALL_S)
 
     async def open(self, on_bytes: OnBytes) -> None:
         loop = asyncio.get_running_loop()
@@ -268,6 +292,10 @@ class SerialTransport:
             target=self._read_loop, args=(loop, on_bytes), name=f"mavlink-serial-{self.url.device}", daemon=True
         )
         self._thread.start()
+        self._writer = threading.Thread(
+            target=self._write_loop, name=f"mavlink-serial-tx-{self.url.device}", daemon=True
+        )
+        self._writer.start()
 
     def _read_loop(self, loop: asyncio.AbstractEventLoop, on_bytes: OnBytes) -> None:
         while not self._stop.is_set():
@@ -296,20 +324,56 @@ class SerialTransport:
                     loop.call_soon_threadsafe(on_bytes, bytes(data), False)
 
     def write(self, data: bytes) -> bool:
+        """Queue ``data`` for the writer thread (never blocks); False: no device, or the queue is full."""
         with self._lock:
-            port = self._port
-        if port is None:
-            return False
-        try:
-            port.write(data)
-        except Exception as exc:
-            self.write_errors += 1
-            _log.debug("serial %s write failed: %s", self.url.device, exc)
-            return False
+            if self._port is None:
+                return False
+        with self._tx_ready:
+            if self._tx_bytes + len(data) > self.tx_buffer_max_bytes:
+                self.tx_dropped += 1
+                return False
+            self._tx.append(bytes(data))
+            self._tx_bytes += len(data)
+            self._tx_ready.notify()
         return True
 
+    def _next_chunk(self) -> bytes | None:
+        """Queued packets joined up to ``WRITE_CHUNK_BYTES`` (whole packets); None once stopped and drained."""
+        with self._tx_ready:
+            while not self._tx and not self._stop.is_set():
+                self._tx_ready.wait()
+            if not self._tx:
+                return None
+            parts = [self._tx.popleft()]
+            size = len(parts[0])
+            while self._tx and size + len(self._tx[0]) <= self.WRITE_CHUNK_BYTES:
+                parts.append(self._tx.popleft())
+                size += len(parts[-1])
+            return b"".join(parts)
+
+    def _write_loop(self) -> None:
+        while (chunk := self._next_chunk()) is not None:
+            with self._lock:
+                port = self._port
+            try:
+                if port is None:
+                    raise OSError("device not open")
+                port.write(chunk)
+            except Exception as exc:
+                self.write_errors += 1
+                _log.debug("serial %s write of %d bytes failed: %s", self.url.device, len(chunk), exc)
+            finally:
+                with self._tx_ready:
+                    self._tx_bytes -= len(chunk)
+
     async def close(self) -> None:
+        """Stop both threads (the writer first drains what is queued, for up to ``WRITE_STALL_S``)."""
         self._stop.set()
+        with self._tx_ready:
+            self._tx_ready.notify_all()
+        if self._writer is not None:
+            await asyncio.to_thread(self._writer.join, self.WRITE_STALL_S + 0.5)
+            self._writer = None
         if self._thread is not None:
             await asyncio.to_thread(self._thread.join, 1.0)
             self._thread = None
@@ -328,4 +392,4 @@ def make_transport(
         return UdpTransport(url, allowed_peers=allowed_peers, tx_buffer_max_bytes=tx_buffer_max_bytes)
     if url.kind == "tcp":
         return TcpTransport(url, tx_buffer_max_bytes=tx_buffer_max_bytes)
-    return SerialTransport(url)
+    return SerialTransport(url, tx_buffer_max_bytes=tx_buffer_max_bytes)
