@@ -5,8 +5,9 @@ event loop thread (``is_datagram`` tells the parser a packet cannot continue pas
 ``accepted`` is True when the bytes held at least one packet that parsed and, with signing
 on, verified) and offers a non-blocking ``write(data) -> bool`` that returns False when the
 bytes could not be handed to the OS (no peer yet, disconnected, device error) or were dropped
-because the OS-side send buffer already holds ``tx_buffer_max_bytes`` (counted in
-``tx_dropped``). None of them raises on network trouble: they log, count and retry.
+because the OS-side send buffer (serial: the writer thread's queue) already holds
+``tx_buffer_max_bytes`` (counted in ``tx_dropped``). None of them raises on network trouble:
+they log, count and retry.
 
 ``udpin`` answers the latest sender whose datagram was *accepted*: a datagram that does not
 parse (or, with signing on, does not verify) never moves the reply address, and with an
