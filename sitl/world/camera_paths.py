@@ -13,8 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from payload_app.geo.camera import CameraModel
-from sitl.world.poses import random_pass
-from sitl.world.rasterize import CameraPose, PoseAt
+from sitl.world.poses import TrajectoryPoses, random_pass
+from sitl.world.rasterize import PoseAt
 from sitl.world.world import World
 
 
@@ -81,10 +81,6 @@ def trajectory_passes(trajectory: object, camera: CameraModel, n_frames: int, se
         start, end = float(airborne[0]), float(airborne[-1])
     times = np.linspace(start, end, n_frames)
 
-    def pose_at(t_s: float) -> CameraPose:
-        st = trajectory.state_at(t_s)  # type: ignore[attr-defined]
-        pos = camera.camera_position_ned(st.pos_ned_m, st.q_ned_frd)
-        return CameraPose(tuple(float(x) for x in pos), tuple(st.q_ned_frd))  # type: ignore[arg-type]
-
+    pose_at = TrajectoryPoses(trajectory, camera)
     return [SequencePlan(s, pose_at, tuple(float(t) for t in times[s * seq_len:(s + 1) * seq_len]), tods[s])
             for s in range(len(tods))]

@@ -29,6 +29,7 @@ from payload_app.sensors.camera import CameraError, RawFrame
 from payload_app.types import Modality
 from sitl.autopilot.trajectory import Trajectory, TrueState
 from sitl.scenario import ErrorSettings, Scenario
+from sitl.world.poses import TrajectoryPoses
 from sitl.world.rasterize import CameraPose
 from sitl.world.renderer import RenderedFrame, Renderer
 from sitl.world.settings import LiveSettings
@@ -60,6 +61,8 @@ class SyntheticScene:
         self.latency = ExposureLatency(self.errors, self.settings, seed)
         self.renderer = renderer.with_camera(self.true_camera)
         self.trajectory = trajectory
+        self.poses = TrajectoryPoses(trajectory, self.true_camera)
+        """The true camera pose source (one batched trajectory call per rendered frame)."""
         self.sim_time_of = sim_time_of
         self.time_of_day = time_of_day or renderer.world.settings.time_of_day
         self.seed = seed
@@ -73,10 +76,7 @@ class SyntheticScene:
 
     def pose_at(self, t_s: float) -> CameraPose:
         """True camera pose at sim time ``t_s`` (lever arm included)."""
-        state = self.trajectory.state_at(t_s)
-        pos = self.true_camera.camera_position_ned(state.pos_ned_m, state.q_ned_frd)
-        return CameraPose((float(pos[0]), float(pos[1]), float(pos[2])),
-                          tuple(float(x) for x in state.q_ned_frd))  # type: ignore[arg-type]
+        return self.poses(t_s)
 
     def exposure_time_s(self, t_trigger_mono_ns: int) -> float:
         """Sim time of the exposure belonging to a trigger (trigger + true latency)."""
@@ -100,7 +100,7 @@ class SyntheticScene:
             if frame is None:
                 t_s = self.exposure_time_s(key)
                 rng = np.random.default_rng([self.seed, 4001, key & 0x7FFFFFFFFFFFFFFF])
-                frame = self.renderer.render(self.pose_at, t_s, self.time_of_day, rng)
+                frame = self.renderer.render(self.poses, t_s, self.time_of_day, rng)
                 self.renders += 1
                 self._cache[key] = frame
                 while len(self._cache) > self.settings.cache_frames:

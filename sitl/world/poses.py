@@ -80,3 +80,38 @@ def random_pass(rng: np.random.Generator, size_m: float, t0_s: float, duration_s
         wobble_hz=tuple(float(x) for x in rng.uniform(0.7, 3.0, 3)),  # type: ignore[arg-type]
         wobble_phase=tuple(float(x) for x in rng.uniform(0, 2 * np.pi, 3)),  # type: ignore[arg-type]
     )
+
+
+class TrajectoryPoses:
+    """Camera poses along a true flight: ``trajectory`` (``states_at(times_s)`` with ``pos_ned_m``
+    (N, 3) and ``q_ned_frd`` (N, 4), as :class:`sitl.autopilot.trajectory.Trajectory`; or only
+    ``state_at(t_s)``) plus the lever arm of ``camera`` (a :class:`~payload_app.geo.camera.CameraModel`).
+
+    Call it with one sim time, or :meth:`many` with all the times of a frame: one batched
+    trajectory evaluation instead of one per time (the renderer needs ~11 a frame).
+    """
+
+    def __init__(self, trajectory: object, camera: object) -> None:
+        self.trajectory = trajectory
+        self.camera = camera
+
+    def __call__(self, t_s: float) -> CameraPose:
+        return self.many(np.array([t_s], dtype=float))[0]
+
+    def many(self, times_s: np.ndarray) -> list[CameraPose]:
+        """Poses at ``times_s`` (seconds, (N,)), in order."""
+        lever = self.camera.camera_position_ned  # type: ignore[attr-defined]
+        batched = getattr(self.trajectory, "states_at", None)
+        if batched is not None:
+            states = batched(np.asarray(times_s, dtype=float))
+            pos_all, q_all = np.asarray(states.pos_ned_m, dtype=float), np.asarray(states.q_ned_frd, dtype=float)
+            pairs = [(pos_all[i], q_all[i]) for i in range(len(times_s))]
+        else:
+            one = [self.trajectory.state_at(float(t)) for t in times_s]  # type: ignore[attr-defined]
+            pairs = [(np.asarray(s.pos_ned_m, dtype=float), np.asarray(s.q_ned_frd, dtype=float)) for s in one]
+        out = []
+        for pos_v, q in pairs:
+            q_t = (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+            pos = lever(pos_v, q_t)
+            out.append(CameraPose((float(pos[0]), float(pos[1]), float(pos[2])), q_t))
+        return out

@@ -11,7 +11,7 @@ temperature (H, W) float32 in degrees C and an id buffer (H, W) int32 (vehicle i
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import cv2
@@ -44,7 +44,21 @@ class CameraPose:
 
 
 PoseAt = Callable[[float], CameraPose]
-"""Camera pose as a function of sim time ``t_s`` (needed inside the exposure / event window)."""
+"""Camera pose as a function of sim time ``t_s`` (needed inside the exposure / event window).
+
+A pose source may also offer ``many(times_s) -> list[CameraPose]`` (all times in one batched
+call, e.g. one trajectory evaluation); :func:`poses_at` uses it when it is there."""
+
+
+def poses_at(pose_at: PoseAt, times_s: Sequence[float]) -> list[CameraPose]:
+    """The poses at every time of ``times_s`` (seconds): ``pose_at.many`` if offered, else one call each."""
+    many = getattr(pose_at, "many", None)
+    if callable(many):
+        poses = list(many(np.asarray(times_s, dtype=float)))
+        if len(poses) != len(times_s):
+            raise ValueError(f"pose source gave {len(poses)} poses for {len(times_s)} times")
+        return poses
+    return [pose_at(float(t)) for t in times_s]
 
 
 @dataclass(eq=False)

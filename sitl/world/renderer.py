@@ -36,7 +36,7 @@ from payload_app.types import FRAME_CHANNELS
 from sitl.world import appearance as ap
 from sitl.world.event_sim import EventSimulator
 from sitl.world.ortho import OrthoRasters
-from sitl.world.rasterize import CameraPose, PassResult, PoseAt, Rasterizer
+from sitl.world.rasterize import CameraPose, PassResult, PoseAt, Rasterizer, poses_at
 from sitl.world.scene import LightPool, SceneObject
 from sitl.world.settings import RenderSettings
 from sitl.world.traffic import VehiclePose
@@ -147,13 +147,18 @@ class Renderer:
         illum = ap.illumination(time_of_day)
         times = self.sub_times_s(t_s)
         mid = len(times) // 2 if len(times) % 2 else -1
-        pose = pose_at(t_s)
+        # every pose this frame needs, in one call (one batched trajectory evaluation in SITL):
+        # the frame time, the event sub-times, and the ends of the RGB exposure and bolometer lag
+        blur_times = [t_s - illum.exposure_s / 2, t_s + illum.exposure_s / 2,
+                      t_s - BOLOMETER_LAG_S / 2, t_s + BOLOMETER_LAG_S / 2]
+        all_poses = poses_at(pose_at, [t_s, *(float(t) for t in times), *blur_times])
+        pose, sub_poses, blur_poses = all_poses[0], all_poses[1:1 + len(times)], all_poses[1 + len(times):]
         lo, hi = self.rasterizer.view_bounds(pose, margin_m=30.0)
         built = self.rasterizer.vehicle_objects(self.world.vehicles_in(t_s, lo, hi), time_of_day, lo, hi)
         passes: list[PassResult] = []
         for k, t in enumerate(times):
             objects, pools = self._vehicles_moved(built, float(t) - t_s)
-            passes.append(self.rasterizer.render_pass(pose_at(float(t)), objects, pools, time_of_day, k == mid))
+            passes.append(self.rasterizer.render_pass(sub_poses[k], objects, pools, time_of_day, k == mid))
         if mid >= 0:
             full = passes[mid]
         else:
@@ -167,8 +172,8 @@ class Renderer:
         events = self.events.simulate(log_frames, times_us, rng, darkness=1.0 - min(illum.scene_light * 4, 1.0))
         event = bin_polarity(events, self.shape_hw)
 
-        rgb = self._rgb(full, pose_at, t_s, illum, rng)
-        counts = self._thermal_counts(full, pose_at, t_s, rng)
+        rgb = self._rgb(full, blur_poses[0], blur_poses[1], illum, rng)
+        counts = self._thermal_counts(full, blur_poses[2], blur_poses[3], t_s, rng)
         agc = self.settings.agc
         low, high = percentile_limits(counts, agc.low_percentile, agc.high_percentile)
         thermal = agc_linear(counts, low, high, agc.min_span_counts)
@@ -198,9 +203,14 @@ class Renderer:
         """Image displacement (du, dv) of the ground ``point`` (3,) NED over ``span_s`` around ``t_s``."""
         if not np.isfinite(point).all() or span_s <= 0:
             return np.zeros(2)
+        return self._motion_between(pose_at(t_s - span_s / 2), pose_at(t_s + span_s / 2), point)
+
+    def _motion_between(self, start: CameraPose, end: CameraPose, point: np.ndarray) -> np.ndarray:
+        """Image displacement (du, dv) of the ground ``point`` (3,) NED from pose ``start`` to ``end``."""
+        if not np.isfinite(point).all():
+            return np.zeros(2)
         uv = []
-        for t in (t_s - span_s / 2, t_s + span_s / 2):
-            p = pose_at(t)
+        for p in (start, end):
             q, _ = self.camera.project_ned(point[None], p.pos_ned_m, p.q_ned_frd, p.gimbal_q_ned_cam)
             uv.append(q[0])
         d = uv[1] - uv[0]
@@ -214,12 +224,12 @@ class Renderer:
         window = self._noise_bank[r0:r0 + h, c0:c0 + w, ch:ch + channels]
         return window[::-1] if rng.random() < 0.5 else window
 
-    def _rgb(self, full: PassResult, pose_at: PoseAt, t_s: float, illum: ap.Illumination,
+    def _rgb(self, full: PassResult, exposure_start: CameraPose, exposure_end: CameraPose, illum: ap.Illumination,
              rng: np.random.Generator) -> np.ndarray:
         s = self.settings
         lin: np.ndarray = full.radiance
-        if s.motion_blur:
-            kernel = _line_kernel(self.image_motion_px(pose_at, t_s, illum.exposure_s, full.centre_ground_ned_m))
+        if s.motion_blur and illum.exposure_s > 0:
+            kernel = _line_kernel(self._motion_between(exposure_start, exposure_end, full.centre_ground_ned_m))
             if kernel is not None:
                 lin = cv2.filter2D(lin, -1, kernel, borderType=cv2.BORDER_REFLECT)
         if s.rgb_defocus_px > 0:
@@ -234,13 +244,14 @@ class Renderer:
             img += self._noise(rng, 3) * np.float32(s.rgb_noise_sigma)
         return np.clip(img + 0.5, 0, 255).astype(np.uint8)
 
-    def _thermal_counts(self, full: PassResult, pose_at: PoseAt, t_s: float, rng: np.random.Generator) -> np.ndarray:
+    def _thermal_counts(self, full: PassResult, lag_start: CameraPose, lag_end: CameraPose, t_s: float,
+                        rng: np.random.Generator) -> np.ndarray:
         assert full.temperature_c is not None
         temp: np.ndarray = full.temperature_c + self._thermal_fpn
         if self.settings.thermal_blur_px > 0:
             temp = cv2.GaussianBlur(temp, (0, 0), self.settings.thermal_blur_px)
         if self.settings.motion_blur:
-            kernel = _line_kernel(self.image_motion_px(pose_at, t_s, BOLOMETER_LAG_S, full.centre_ground_ned_m))
+            kernel = _line_kernel(self._motion_between(lag_start, lag_end, full.centre_ground_ned_m))
             if kernel is not None:
                 temp = cv2.filter2D(temp, -1, kernel, borderType=cv2.BORDER_REFLECT)
         temp += self._vignette * np.float32(self.settings.thermal_vignetting_c) + self.nuc_residual_c(t_s)
