@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from payload_app.geo.camera import CameraModel
+from payload_app.geo.frames import R_FRD_FROM_OPTICAL, rotation_from_quat
 from sitl.world import appearance as ap
 from sitl.world.ortho import LUMA_WEIGHTS, OrthoRasters
 from sitl.world.scene import LightPool, SceneObject, static_objects, vehicle_object
@@ -85,6 +86,22 @@ class Rasterizer:
         u, v = np.meshgrid(np.arange(k.width_px, dtype=float), np.arange(k.height_px, dtype=float))
         self._grid_optical = camera.optical_rays(np.column_stack([u.ravel(), v.ravel()])).astype(np.float32).reshape(
             k.height_px, k.width_px, 3)
+        # the mount half of CameraModel.r_ned_optical is constant: computed once, not per pass
+        self._r_frd_optical = camera.mount.r_frd_cam @ R_FRD_FROM_OPTICAL
+        self._r_cam_optical = camera.mount.r_boresight @ R_FRD_FROM_OPTICAL
+        # coarse grid of the ray/terrain solution and its bilinear upsampling maps (per image size)
+        h, w = k.height_px, k.width_px
+        self._hit_rows = np.unique(np.r_[np.arange(0, h, HIT_STRIDE_PX), h - 1])
+        self._hit_cols = np.unique(np.r_[np.arange(0, w, HIT_STRIDE_PX), w - 1])
+        map_r = np.interp(np.arange(h), self._hit_rows, np.arange(len(self._hit_rows))).astype(np.float32)
+        map_c = np.interp(np.arange(w), self._hit_cols, np.arange(len(self._hit_cols))).astype(np.float32)
+        self._hit_map_x, self._hit_map_y = np.meshgrid(map_c, map_r)
+
+    def r_ned_optical(self, pose: CameraPose) -> np.ndarray:
+        """``CameraModel.r_ned_optical`` of ``pose`` (3x3, optical -> NED), the mount part cached."""
+        if pose.gimbal_q_ned_cam is not None:
+            return rotation_from_quat(pose.gimbal_q_ned_cam, "gimbal_q_ned_cam").as_matrix() @ self._r_cam_optical
+        return rotation_from_quat(pose.q_ned_frd, "q_ned_frd").as_matrix() @ self._r_frd_optical
 
     def project(self, points_ned_m: np.ndarray, pose: CameraPose, r_ned_optical: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray]:
@@ -134,8 +151,7 @@ class Rasterizer:
         h, w = rays.shape[:2]
         # The hit distance along the ray is smooth over the image: solve on every
         # HIT_STRIDE_PX-th pixel (plus the last row and column) and interpolate it bilinearly.
-        rows = np.unique(np.r_[np.arange(0, h, HIT_STRIDE_PX), h - 1])
-        cols = np.unique(np.r_[np.arange(0, w, HIT_STRIDE_PX), w - 1])
+        rows, cols = self._hit_rows, self._hit_cols
         coarse_rays = rays[np.ix_(rows, cols)].reshape(-1, 3).astype(np.float64)
         pts = self.world.terrain.intersect(pos, coarse_rays)
         if not np.isfinite(pts[:, 0]).all():  # horizon in view: solve every pixel
@@ -145,11 +161,8 @@ class Rasterizer:
             hits = full.astype(np.float32)
             return hits[:, 0].reshape(h, w), hits[:, 1].reshape(h, w), valid.reshape(h, w)
         dist = np.linalg.norm(pts - pos[None, :], axis=1) / np.linalg.norm(coarse_rays, axis=1)
-        map_r = np.interp(np.arange(h), rows, np.arange(len(rows))).astype(np.float32)
-        map_c = np.interp(np.arange(w), cols, np.arange(len(cols))).astype(np.float32)
-        map_x, map_y = np.meshgrid(map_c, map_r)
-        along = cv2.remap(dist.reshape(len(rows), len(cols)).astype(np.float32), map_x, map_y, cv2.INTER_LINEAR,
-                          borderMode=cv2.BORDER_REPLICATE)
+        along = cv2.remap(dist.reshape(len(rows), len(cols)).astype(np.float32), self._hit_map_x, self._hit_map_y,
+                          cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         north = np.float32(pos[0]) + along * rays[..., 0]
         east = np.float32(pos[1]) + along * rays[..., 1]
         return north.astype(np.float32), east.astype(np.float32), np.ones((h, w), bool)
@@ -203,8 +216,8 @@ class Rasterizer:
         illum = ap.illumination(time_of_day)
         h, w = cam.intrinsics.height_px, cam.intrinsics.width_px
         pos = np.asarray(pose.pos_ned_m, dtype=np.float64)
-        r_ned_optical = cam.r_ned_optical(pose.q_ned_frd, pose.gimbal_q_ned_cam)
-        rays = self._grid_optical @ r_ned_optical.T.astype(np.float32)
+        r_ned_optical = self.r_ned_optical(pose)
+        rays = cv2.transform(self._grid_optical, r_ned_optical.astype(np.float32))  # (H, W, 3) NED rays
         north, east, valid = self._ground_hits(pos, rays)
         # level of detail from the ground sampling distance at the image centre
         cy, cx = h // 2, w // 2
