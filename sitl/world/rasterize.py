@@ -349,6 +349,14 @@ class Rasterizer:
         if illum.shadow_strength > 0:  # direction to the sun (NED)
             el, az = np.radians(illum.sun_elevation_deg), ras.sun_azimuth_rad
             sun = np.array([np.cos(az) * np.cos(el), np.sin(az) * np.cos(el), -np.sin(el)])
+        glints: dict[tuple[int, int], float] = {}
+        if sun is not None:  # every glass face's glint in one array operation
+            keys = [(i, j) for i, o in enumerate(drawn) for j, sd in enumerate(o.solids)
+                    if sd.mirror_normal_ned is not None]
+            if keys:
+                normals = np.array([drawn[i].solids[j].mirror_normal_ned for i, j in keys], dtype=np.float64)
+                to_camera = pos[None, :] - centres[[i for i, _ in keys]]
+                glints = dict(zip(keys, _glints(normals, sun, to_camera).tolist(), strict=True))
         for i in order:
             obj = drawn[i]
             label_value = obj.label + 1 if obj.label >= 0 else 0
@@ -368,8 +376,8 @@ class Rasterizer:
                 else:
                     top_rgb = tuple(c * gain for c in solid.top_rgb)
                     side_rgb = tuple(c * side_gain for c in solid.side_rgb)
-                if sun is not None and solid.mirror_normal_ned is not None:
-                    glint = _glint(np.asarray(solid.mirror_normal_ned), sun, pos - centres[i]) * gain
+                if glints and solid.mirror_normal_ned is not None:
+                    glint = glints[(int(i), j)] * gain
                     if glint > 0.0:
                         top_rgb = tuple(c + glint for c in top_rgb)
                 cv2.fillConvexPoly(out.radiance, hull, side_rgb, cv2.LINE_8, SHIFT)
@@ -390,15 +398,14 @@ GLINT_PEAK = 3.0
 """Specular sun glint off glass: peak radiance (daylight white = 1) and angular width."""
 
 
-def _glint(normal_ned: np.ndarray, sun_ned: np.ndarray, to_camera_ned: np.ndarray) -> float:
-    """Radiance added by the sun mirrored in a glass face of ``normal_ned`` towards the camera."""
-    mirrored = 2.0 * float(normal_ned @ sun_ned) * normal_ned - sun_ned
-    view = to_camera_ned / max(float(np.linalg.norm(to_camera_ned)), 1e-9)
-    cos_a = float(np.clip(mirrored @ view, -1.0, 1.0))
-    angle_deg = float(np.degrees(np.arccos(cos_a)))
-    if angle_deg > 3 * GLINT_WIDTH_DEG:
-        return 0.0
-    return GLINT_PEAK * float(np.exp(-((angle_deg / GLINT_WIDTH_DEG) ** 2)))
+def _glints(normals_ned: np.ndarray, sun_ned: np.ndarray, to_camera_ned: np.ndarray) -> np.ndarray:
+    """(N,) radiance added by the sun (3,) mirrored in glass faces of unit ``normals_ned`` (N, 3)
+    towards the camera (``to_camera_ned`` (N, 3), from each face's object to the camera)."""
+    mirrored = 2.0 * (normals_ned @ sun_ned)[:, None] * normals_ned - sun_ned[None, :]
+    dist = np.maximum(np.linalg.norm(to_camera_ned, axis=1), 1e-9)
+    cos_a = np.clip(np.einsum("ij,ij->i", mirrored, to_camera_ned) / dist, -1.0, 1.0)
+    angle_deg = np.degrees(np.arccos(cos_a))
+    return np.where(angle_deg > 3 * GLINT_WIDTH_DEG, 0.0, GLINT_PEAK * np.exp(-((angle_deg / GLINT_WIDTH_DEG) ** 2)))
 
 
 def _fixed(uv: np.ndarray) -> np.ndarray:
