@@ -66,15 +66,20 @@ class EventSimulator:
         return np.log(np.maximum(luminance, 0.0) + self.settings.log_eps).astype(np.float32)
 
     def _crossings(self, diff: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(thresholds crossed (int32), signed threshold per pixel) of a log change ``diff``."""
+        """(thresholds crossed (float32, whole numbers), signed threshold per pixel) of a log change
+        ``diff`` (H, W) float32. Where ``diff`` is 0 nothing is crossed (the step's sign is then moot)."""
         thr = np.where(diff > 0, self.threshold_on, self.threshold_off)
-        return np.floor(np.abs(diff) / thr).astype(np.int32), np.sign(diff) * thr
+        n = np.abs(diff)
+        np.divide(n, thr, out=n)
+        np.floor(n, out=n)
+        return n, np.copysign(thr, diff, out=thr)
 
     def _carry(self, log_frame: np.ndarray) -> None:
         """Move the references to ``log_frame`` across an unrendered gap (events not returned)."""
         assert self._ref is not None
         n, step = self._crossings(log_frame - self._ref)
-        self._ref += n * step
+        n *= step
+        self._ref += n
 
     def simulate(self, log_frames: list[np.ndarray], times_us: np.ndarray, rng: np.random.Generator,
                  darkness: float = 0.0) -> EventArrays:
@@ -103,11 +108,12 @@ class EventSimulator:
             t0, t1 = int(times_us[k - 1]), int(times_us[k])
             diff = log_frames[k] - ref
             n, step = self._crossings(diff)
-            ref += n * step  # crossings in the refractory period are consumed too
             idx = np.flatnonzero(n)
+            counts = n.ravel()[idx].astype(np.int64)
+            n *= step
+            ref += n  # crossings in the refractory period are consumed too
             if idx.size == 0:
                 continue
-            counts = n.ravel()[idx]
             flat = np.repeat(idx, counts)
             j = np.arange(flat.size) - np.repeat(np.cumsum(counts) - counts, counts)  # 0.. n-1 per pixel
             # crossings are evenly spaced in time (linear log change over the step): spacing per pixel
@@ -149,11 +155,13 @@ class EventSimulator:
             ts.append(rng.integers(t_first, max(t_last, t_first + 1), size=flat.size))
         if not xs:
             return EventArrays.empty()
-        t_rel = (np.concatenate(ts) - t_first).astype(np.int32)
-        order = np.argsort(t_rel)  # ties (same microsecond) have no order on a real sensor either
+        t_rel = np.concatenate(ts) - t_first
+        # time order; ties (same microsecond) have no order on a real sensor either. A window
+        # under 65.5 ms fits 16 bits, where numpy's stable sort is a radix sort (linear time).
+        order = np.argsort(t_rel.astype(np.uint16 if t_last - t_first < 1 << 16 else np.int32), kind="stable")
         return EventArrays(
             np.concatenate(xs)[order].astype(np.uint16),
             np.concatenate(ys)[order].astype(np.uint16),
             np.concatenate(ps)[order].astype(np.uint8),
-            t_rel[order].astype(np.int64) + t_first,
+            t_rel[order] + t_first,
         )
