@@ -30,6 +30,10 @@ HIT_STRIDE_PX = 8
 """Pixel stride of the exact ray/terrain solution on non-flat ground (interpolated between)."""
 SCALE = float(1 << SHIFT)
 SIDE_SHADE = 0.62
+POOL_BLUR_SIGMA_PX = 2.5
+"""Soft edge of the headlight beams on the ground (Gaussian sigma, pixels)."""
+POOL_BLUR_MARGIN_PX = 14
+"""Beyond the reach of OpenCV's kernel for that sigma (radius 10 px for float32)."""
 SKY_TEMP_C = -30.0
 
 
@@ -315,11 +319,23 @@ class Rasterizer:
         buf = np.zeros(shape_hw, np.float32)
         verts = np.concatenate([pl.polygon_ned_m for pl in pools])
         uv, _ = self.project(verts, pose, r_ned_optical)
+        lo = np.array([np.inf, np.inf])
+        hi = -lo
         for k, pl in enumerate(pools):
             q = uv[4 * k: 4 * k + 4]
             if np.isfinite(q).all() and np.abs(q).max() < 1e5:
                 cv2.fillConvexPoly(buf, _fixed(q), float(pl.irradiance), cv2.LINE_AA, SHIFT)
-        return np.asarray(cv2.GaussianBlur(buf, (0, 0), 2.5), np.float32)
+                lo, hi = np.minimum(lo, q.min(axis=0)), np.maximum(hi, q.max(axis=0))
+        # blur only the box around the beams drawn, with a margin beyond the kernel's reach over
+        # zeros: the same values as blurring the whole buffer (outside it all stays 0)
+        h, w = shape_hw
+        m = POOL_BLUR_MARGIN_PX
+        if not np.isfinite(lo).all() or hi[0] < -m or hi[1] < -m or lo[0] > w + m or lo[1] > h + m:
+            return buf
+        c0, r0 = max(int(lo[0]) - m, 0), max(int(lo[1]) - m, 0)
+        c1, r1 = min(int(hi[0]) + m + 2, w), min(int(hi[1]) + m + 2, h)
+        buf[r0:r1, c0:c1] = cv2.GaussianBlur(buf[r0:r1, c0:c1], (0, 0), POOL_BLUR_SIGMA_PX)
+        return buf
 
     def _draw_objects(self, drawn: list[SceneObject], pose: CameraPose, r_ned_optical: np.ndarray, time_of_day: str,
                       out: PassResult) -> None:
