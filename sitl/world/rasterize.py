@@ -373,19 +373,27 @@ class Rasterizer:
                 normals = np.array([drawn[i].solids[j].mirror_normal_ned for i, j in keys], dtype=np.float64)
                 to_camera = pos[None, :] - centres[[i for i, _ in keys]]
                 glints = dict(zip(keys, _glints(normals, sun, to_camera).tolist(), strict=True))
-        for i in order:
+        # plain Python numbers in the loop (numpy scalar indexing costs more than the drawing)
+        base_l, bad_l, light_l = base.tolist(), bad_cum.tolist(), light.tolist()
+        radiance, temperature, ids = out.radiance, out.temperature_c, out.ids
+        line8 = cv2.LINE_8
+        for i in order.tolist():
             obj = drawn[i]
-            label_value = obj.label + 1 if obj.label >= 0 else 0
-            hull_pts = []
+            label = obj.label
+            label_value = label + 1 if label >= 0 else 0
+            hull_ranges = []
+            b0 = base_l[i]
+            offs = obj.offsets.tolist()
             for j, solid in enumerate(obj.solids):
-                a, b = base[i] + obj.offsets[j], base[i] + obj.offsets[j + 1]
-                if bad_cum[b] != bad_cum[a]:
+                a, b = b0 + offs[j], b0 + offs[j + 1]
+                if bad_l[b] != bad_l[a]:
                     continue
                 fixed = fixed_all[a:b]
                 hull = cv2.convexHull(fixed)
-                top = fixed[len(fixed) // 2:]
-                gain = 1.0 if solid.emissive else float(light[i])
-                side_gain = gain if solid.emissive else gain * SIDE_SHADE
+                top = fixed[(b - a) // 2:]
+                emissive = solid.emissive
+                gain = 1.0 if emissive else light_l[i]
+                side_gain = gain if emissive else gain * SIDE_SHADE
                 if luma:
                     top_rgb: tuple[float, ...] = (gain * solid.top_luma,)
                     side_rgb: tuple[float, ...] = (side_gain * solid.side_luma,)
@@ -393,20 +401,20 @@ class Rasterizer:
                     top_rgb = tuple(c * gain for c in solid.top_rgb)
                     side_rgb = tuple(c * side_gain for c in solid.side_rgb)
                 if glints and solid.mirror_normal_ned is not None:
-                    glint = glints[(int(i), j)] * gain
+                    glint = glints[(i, j)] * gain
                     if glint > 0.0:
                         top_rgb = tuple(c + glint for c in top_rgb)
-                cv2.fillConvexPoly(out.radiance, hull, side_rgb, cv2.LINE_8, SHIFT)
-                cv2.fillConvexPoly(out.radiance, top, top_rgb, cv2.LINE_8, SHIFT)
-                if out.temperature_c is not None:
-                    cv2.fillConvexPoly(out.temperature_c, hull, float(solid.side_temp_c), cv2.LINE_8, SHIFT)
-                    cv2.fillConvexPoly(out.temperature_c, top, float(solid.top_temp_c), cv2.LINE_8, SHIFT)
-                if out.ids is not None:
-                    cv2.fillConvexPoly(out.ids, hull, label_value, cv2.LINE_8, SHIFT)
-                if obj.label >= 0 and not solid.emissive:
-                    hull_pts.append(uv[a:b])
-            if obj.label >= 0 and hull_pts:
-                out.silhouettes[obj.label] = np.concatenate(hull_pts)
+                cv2.fillConvexPoly(radiance, hull, side_rgb, line8, SHIFT)
+                cv2.fillConvexPoly(radiance, top, top_rgb, line8, SHIFT)
+                if temperature is not None:
+                    cv2.fillConvexPoly(temperature, hull, solid.side_temp_c, line8, SHIFT)
+                    cv2.fillConvexPoly(temperature, top, solid.top_temp_c, line8, SHIFT)
+                if ids is not None:
+                    cv2.fillConvexPoly(ids, hull, label_value, line8, SHIFT)
+                if label >= 0 and not emissive:
+                    hull_ranges.append(uv[a:b])
+            if label >= 0 and hull_ranges:
+                out.silhouettes[label] = np.concatenate(hull_ranges)
 
 
 GLINT_WIDTH_DEG = 7.0

@@ -10,6 +10,7 @@ solids are built from the vehicle poses of each render pass.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -34,11 +35,11 @@ class Solid:
     """Glass: unit normal (NED, pointing up) of the specular top face; the sun glints off it
     where the mirrored sun direction meets the camera."""
 
-    @property
+    @cached_property
     def top_luma(self) -> float:
         return luma(self.top_rgb)
 
-    @property
+    @cached_property
     def side_luma(self) -> float:
         return luma(self.side_rgb)
 
