@@ -24,6 +24,7 @@ All images are in the common plane of the camera model (301 x 391 by default).
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import cv2
@@ -75,6 +76,21 @@ class RenderedFrame:
         return out
 
 
+RENDER_STAGES: tuple[str, ...] = ("scene", "full_pass", "event_subpasses", "event_sim", "rgb_sensor",
+                                  "thermal_sensor", "truth")
+"""Stages of :meth:`Renderer.render`: poses and vehicle solids; the full pass (RGB radiance,
+temperature, ids; also the event camera's middle sub-frame); the event camera's other
+sub-frames; the DVS simulation and binning; the RGB and LWIR sensor models (thermal with its
+AGC); the truth boxes."""
+
+
+def _luminance(radiance: np.ndarray) -> np.ndarray:
+    """(H, W) linear luminance of an (H, W, 3) radiance (Rec. 709) or an (H, W) luminance as is."""
+    if radiance.ndim == 2:
+        return radiance
+    return cv2.transform(radiance, LUMA[None, :])
+
+
 def _line_kernel(d_px: np.ndarray) -> np.ndarray | None:
     length = float(np.hypot(*d_px))
     if length < 0.4:
@@ -109,6 +125,8 @@ class Renderer:
         r2 = ((u - shape[1] / 2) ** 2 + (v - shape[0] / 2) ** 2) / ((shape[1] / 2) ** 2 + (shape[0] / 2) ** 2)
         self._vignette = r2.astype(np.float32)
         self._nuc_fields: dict[int, np.ndarray] = {}
+        self.last_stage_cpu_s: dict[str, float] = {}
+        """CPU seconds per stage of the last :meth:`render` (keys :data:`RENDER_STAGES`)."""
 
     def with_camera(self, camera: CameraModel) -> Renderer:
         """A renderer sharing this one's world rasters, for another camera model."""
@@ -143,7 +161,13 @@ class Renderer:
         return t_s - es.window_s / 2 + np.arange(es.substeps) * (es.window_s / (es.substeps - 1))
 
     def render(self, pose_at: PoseAt, t_s: float, time_of_day: str, rng: np.random.Generator) -> RenderedFrame:
-        """Render the frame at sim time ``t_s`` (the camera pose comes from ``pose_at``)."""
+        """Render the frame at sim time ``t_s`` (the camera pose comes from ``pose_at``).
+
+        :attr:`last_stage_cpu_s` then holds the CPU seconds of each stage of this render
+        (:data:`RENDER_STAGES`).
+        """
+        clock = time.process_time
+        c0 = clock()
         illum = ap.illumination(time_of_day)
         times = self.sub_times_s(t_s)
         mid = len(times) // 2 if len(times) % 2 else -1
@@ -155,32 +179,47 @@ class Renderer:
         pose, sub_poses, blur_poses = all_poses[0], all_poses[1:1 + len(times)], all_poses[1 + len(times):]
         lo, hi = self.rasterizer.view_bounds(pose, margin_m=30.0)
         built = self.rasterizer.vehicle_objects(self.world.vehicles_in(t_s, lo, hi), time_of_day, lo, hi)
+        c1 = clock()
         passes: list[PassResult] = []
+        full_pass_s = 0.0
         for k, t in enumerate(times):
+            c = clock()
             objects, pools = self._vehicles_moved(built, float(t) - t_s)
             passes.append(self.rasterizer.render_pass(sub_poses[k], objects, pools, time_of_day, k == mid))
+            if k == mid:
+                full_pass_s = clock() - c
         if mid >= 0:
             full = passes[mid]
         else:
+            c = clock()
             objects, pools = self._vehicles_moved(built, 0.0)
             full = self.rasterizer.render_pass(pose, objects, pools, time_of_day, True)
+            full_pass_s = clock() - c
         assert full.temperature_c is not None and full.ids is not None
+        c2 = clock()
 
-        log_frames = [self.events.log_intensity(p.radiance @ LUMA if p.radiance.ndim == 3 else p.radiance)
-                      for p in passes]
+        log_frames = [self.events.log_intensity(_luminance(p.radiance)) for p in passes]
         times_us = np.round(times * 1e6).astype(np.int64)
         events = self.events.simulate(log_frames, times_us, rng, darkness=1.0 - min(illum.scene_light * 4, 1.0))
         event = bin_polarity(events, self.shape_hw)
+        c3 = clock()
 
         rgb = self._rgb(full, blur_poses[0], blur_poses[1], illum, rng)
+        c4 = clock()
         counts = self._thermal_counts(full, blur_poses[2], blur_poses[3], t_s, rng)
         agc = self.settings.agc
         low, high = percentile_limits(counts, agc.low_percentile, agc.high_percentile)
         thermal = agc_linear(counts, low, high, agc.min_span_counts)
+        c5 = clock()
 
         truths = {tr.vehicle_id: tr for tr in self.world.truth_at(t_s, set(full.silhouettes))}
         boxes = truth_boxes(full.ids, full.silhouettes, truths, self.settings.min_visible_px,
                             self.settings.max_occlusion)
+        c6 = clock()
+        self.last_stage_cpu_s = {
+            "scene": c1 - c0, "full_pass": full_pass_s, "event_subpasses": c2 - c1 - full_pass_s,
+            "event_sim": c3 - c2, "rgb_sensor": c4 - c3, "thermal_sensor": c5 - c4, "truth": c6 - c5,
+        }
         return RenderedFrame(t_s, time_of_day, rgb, counts, thermal, event, events, tuple(boxes), pose)
 
     @staticmethod
