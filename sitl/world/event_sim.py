@@ -39,6 +39,10 @@ class EventSimulator:
         c, sd = settings.contrast_threshold, settings.threshold_sigma
         self.threshold_on = np.maximum(c + sd * rng.standard_normal(shape_hw), 0.03).astype(np.float32)
         self.threshold_off = np.maximum(c + sd * rng.standard_normal(shape_hw), 0.03).astype(np.float32)
+        self._threshold_on_flat = self.threshold_on.ravel()
+        self._threshold_off_flat = self.threshold_off.ravel()
+        # a hair under the smallest threshold: no pixel below it can cross one (float margin)
+        self._min_threshold = np.float32(min(self.threshold_on.min(), self.threshold_off.min()) * (1 - 1e-4))
         n_hot = round(settings.hot_pixel_fraction * shape_hw[0] * shape_hw[1])
         self.hot_pixels = rng.choice(shape_hw[0] * shape_hw[1], size=n_hot, replace=False)
         self._ref: np.ndarray | None = None
@@ -65,21 +69,30 @@ class EventSimulator:
         """``log(I + eps)`` of a linear luminance image (0..1, daylight white = 1)."""
         return np.log(np.maximum(luminance, 0.0) + self.settings.log_eps).astype(np.float32)
 
-    def _crossings(self, diff: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(thresholds crossed (float32, whole numbers), signed threshold per pixel) of a log change
-        ``diff`` (H, W) float32. Where ``diff`` is 0 nothing is crossed (the step's sign is then moot)."""
-        thr = np.where(diff > 0, self.threshold_on, self.threshold_off)
-        n = np.abs(diff)
-        np.divide(n, thr, out=n)
-        np.floor(n, out=n)
-        return n, np.copysign(thr, diff, out=thr)
+    def _step_crossings(self, log_frame: np.ndarray, ref: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Move ``ref`` (H, W) float32 in place towards ``log_frame`` by the thresholds crossed.
+
+        Returns, for the pixels that crossed at least one threshold: flat indices, number of
+        crossings (int64), signed threshold (float32) and log change from the old reference.
+        Only pixels whose change reaches the smallest threshold are examined (the same result
+        as examining all: the others cross nothing).
+        """
+        diff = log_frame - ref
+        cand = np.flatnonzero(np.abs(diff) >= self._min_threshold)
+        d = diff.ravel()[cand]
+        thr = np.where(d > 0, self._threshold_on_flat[cand], self._threshold_off_flat[cand])
+        n = np.floor(np.abs(d) / thr)
+        sel = np.flatnonzero(n)
+        idx, n, d = cand[sel], n[sel], d[sel]
+        step = np.copysign(thr[sel], d)
+        ref.ravel()[idx] += n * step  # crossings in the refractory period are consumed too
+        return idx, n.astype(np.int64), step, d
 
     def _carry(self, log_frame: np.ndarray) -> None:
         """Move the references to ``log_frame`` across an unrendered gap (events not returned)."""
         assert self._ref is not None
-        n, step = self._crossings(log_frame - self._ref)
-        n *= step
-        self._ref += n
+        self._step_crossings(log_frame, self._ref)
 
     def simulate(self, log_frames: list[np.ndarray], times_us: np.ndarray, rng: np.random.Generator,
                  darkness: float = 0.0) -> EventArrays:
@@ -106,18 +119,13 @@ class EventSimulator:
         xs, ys, ps, ts = [], [], [], []
         for k in range(1, len(log_frames)):
             t0, t1 = int(times_us[k - 1]), int(times_us[k])
-            diff = log_frames[k] - ref
-            n, step = self._crossings(diff)
-            idx = np.flatnonzero(n)
-            counts = n.ravel()[idx].astype(np.int64)
-            n *= step
-            ref += n  # crossings in the refractory period are consumed too
+            idx, counts, step, d = self._step_crossings(log_frames[k], ref)
             if idx.size == 0:
                 continue
             flat = np.repeat(idx, counts)
             j = np.arange(flat.size) - np.repeat(np.cumsum(counts) - counts, counts)  # 0.. n-1 per pixel
             # crossings are evenly spaced in time (linear log change over the step): spacing per pixel
-            spacing = (t1 - t0) * np.abs(step.ravel()[idx] / diff.ravel()[idx])
+            spacing = (t1 - t0) * np.abs(step / d)
             t = t0 + np.round(np.minimum((j + 1) * np.repeat(spacing, counts), t1 - t0)).astype(np.int64)
             if refr_us > 0:
                 # refractory: the first event >= refr_us after the pixel's previous one, then every
@@ -128,10 +136,12 @@ class EventSimulator:
                 j0r, mr = np.repeat(j0, counts), np.repeat(m, counts)
                 keep = (j >= j0r) & ((j - j0r) % mr == 0)
                 flat, t = flat[keep], t[keep]
+            else:
+                keep = slice(None)
             if flat.size == 0:
                 continue
             self._last_event_us.ravel()[flat] = t  # per pixel, later crossings come later: the last one wins
-            pol = (diff.ravel()[flat] > 0).astype(np.uint8)
+            pol = np.repeat(d > 0, counts)[keep].astype(np.uint8)
             xs.append(flat % w)
             ys.append(flat // w)
             ps.append(pol)
