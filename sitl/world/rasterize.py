@@ -294,22 +294,26 @@ class Rasterizer:
         inv_tan = 1.0 / np.tan(np.radians(illum.sun_elevation_deg))
         v = np.concatenate([o.verts_ned_m for o in vehicles])
         sizes = np.array([len(o.verts_ned_m) for o in vehicles])
-        ground = np.repeat(np.maximum.reduceat(v[:, 2], np.cumsum(sizes) - sizes), sizes)
-        dropped = np.empty((2, len(v), 3))
-        dropped[0, :, :2] = v[:, :2]
-        dropped[1, :, :2] = v[:, :2] + away[None, :] * ((ground - v[:, 2]) * inv_tan)[:, None]
-        dropped[:, :, 2] = ground
-        uv, _ = self.project(dropped.reshape(-1, 3), pose, r_ned_optical)
-        uv = uv.reshape(2, len(v), 2)
-        good = np.isfinite(uv).all(axis=(0, 2))
-        good[good] = np.abs(uv[:, good]).max(axis=(0, 2)) < 1e5
+        starts = np.cumsum(sizes) - sizes
+        ground = np.repeat(np.maximum.reduceat(v[:, 2], starts), sizes)
+        # footprint points on the ground: a prism's bottom and top rings share theirs (top ring only)
+        solid_sizes = np.concatenate([np.diff(o.offsets) for o in vehicles])
+        within = np.arange(len(v)) - np.repeat(np.cumsum(solid_sizes) - solid_sizes, solid_sizes)
+        top = within >= np.repeat(solid_sizes // 2, solid_sizes)
+        n_foot = np.bincount(np.repeat(np.arange(len(vehicles)), sizes)[top], minlength=len(vehicles))
+        foot = np.column_stack([v[top, :2], ground[top]])
+        cast = np.column_stack([v[:, :2] + away[None, :] * ((ground - v[:, 2]) * inv_tan)[:, None], ground])
+        uv, _ = self.project(np.concatenate([foot, cast]), pose, r_ned_optical)
+        good = np.isfinite(uv).all(axis=1)
+        good[good] = np.abs(uv[good]).max(axis=1) < 1e5
         fixed = _fixed(np.nan_to_num(uv))
-        start = 0
-        for n in sizes:
-            sl = slice(start, start + n)
-            start += n
-            if good[sl].all():
-                hull = cv2.convexHull(np.concatenate([fixed[0, sl], fixed[1, sl]]))
+        fixed_foot, fixed_cast = fixed[:len(foot)], fixed[len(foot):]
+        good_veh = (np.logical_and.reduceat(good[:len(foot)], np.cumsum(n_foot) - n_foot)
+                    & np.logical_and.reduceat(good[len(foot):], starts))
+        for f0, f1, c0, c1, ok in zip((np.cumsum(n_foot) - n_foot).tolist(), np.cumsum(n_foot).tolist(),
+                                      starts.tolist(), (starts + sizes).tolist(), good_veh.tolist(), strict=True):
+            if ok:
+                hull = cv2.convexHull(np.concatenate([fixed_foot[f0:f1], fixed_cast[c0:c1]]))
                 cv2.fillConvexPoly(buf, hull, 1.0, cv2.LINE_AA, SHIFT)
         return buf
 
