@@ -122,8 +122,10 @@ class EventSimulator:
             idx, counts, step, d = self._step_crossings(log_frames[k], ref)
             if idx.size == 0:
                 continue
+            idx = idx.astype(np.int32)  # pixel indices and crossing numbers fit 32 bits (faster)
             flat = np.repeat(idx, counts)
-            j = np.arange(flat.size) - np.repeat(np.cumsum(counts) - counts, counts)  # 0.. n-1 per pixel
+            starts = (np.cumsum(counts) - counts).astype(np.int32)
+            j = np.arange(flat.size, dtype=np.int32) - np.repeat(starts, counts)  # 0.. n-1 per pixel
             # crossings are evenly spaced in time (linear log change over the step): spacing per pixel
             spacing = (t1 - t0) * np.abs(step / d)
             t = t0 + np.round(np.minimum((j + 1) * np.repeat(spacing, counts), t1 - t0)).astype(np.int64)
@@ -133,11 +135,15 @@ class EventSimulator:
                 last = self._last_event_us.ravel()[idx]
                 j0 = np.maximum(np.ceil((last + refr_us - t0) / np.maximum(spacing, 1e-9)) - 1, 0)
                 m = np.maximum(np.ceil(refr_us / np.maximum(spacing, 1e-9)), 1)
-                j0r, mr = np.repeat(j0, counts), np.repeat(m, counts)
-                keep = (j >= j0r) & ((j - j0r) % mr == 0)
+                jj = j - np.repeat(np.minimum(j0, np.iinfo(np.int32).max).astype(np.int32), counts)
+                keep = jj >= 0
+                multi = np.flatnonzero(m > 1)  # pixels crossing faster than the refractory period (few)
+                if multi.size:
+                    ev = np.flatnonzero(np.repeat(m > 1, counts))
+                    keep[ev] &= jj[ev] % np.repeat(m[multi], counts[multi]).astype(np.int64) == 0
                 flat, t = flat[keep], t[keep]
             else:
-                keep = slice(None)
+                keep = np.ones(flat.size, bool)
             if flat.size == 0:
                 continue
             self._last_event_us.ravel()[flat] = t  # per pixel, later crossings come later: the last one wins
