@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import cached_property
+from itertools import pairwise
 
 import numpy as np
 
@@ -217,7 +218,9 @@ def vehicle_object(spec: VehicleSpec, pose: VehiclePose, ground_down_m: float, t
     tpl = _template(spec)
     temps = part_temps_c(spec, time_of_day, pose.engine_off_s)
     solids = []
-    footprints = np.split(to_world(tpl.stacked, pose), tpl.splits)
+    world_pts = to_world(tpl.stacked, pose)
+    bounds = [0, *tpl.splits.tolist(), len(world_pts)]
+    footprints = [world_pts[a:b] for a, b in pairwise(bounds)]  # np.split, cheaper
     for part, footprint, top, side, (t_top, t_side) in zip(spec.parts, footprints, tpl.top_rgb, tpl.side_rgb, temps,
                                                            strict=True):
         normal = None
