@@ -82,7 +82,15 @@ def live_render(frames: int, scenario_path: Path = FIELD_SCENARIO) -> dict[str, 
             _, wall, cpu = _timed(lambda k=k, tod=tod, rng=rng: renderer.render(scene.poses, t0 + 0.25 * k, tod, rng))
             cpu_s.append(cpu)
             wall_s.append(wall)
+        # the same frame sets again (same sensor history), timed per stage
+        renderer.events.reset()
+        rng = np.random.default_rng([scenario.world.seed, 4001])
+        renderer.render(scene.poses, t0 - 0.25, tod, rng)
+        renderer.time_stages = True
+        for k in range(frames):
+            renderer.render(scene.poses, t0 + 0.25 * k, tod, rng)
             stages.append(dict(renderer.last_stage_cpu_s))
+        renderer.time_stages = False
         per_stage = {name: round(1000 * float(np.median([s[name] for s in stages])), 2) for name in RENDER_STAGES}
         per_modality = {m: round(1000 * float(np.median([sum(s[n] for n in names) for s in stages])), 2)
                         for m, names in MODALITY_STAGES.items()}

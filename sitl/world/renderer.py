@@ -84,6 +84,10 @@ sub-frames; the DVS simulation and binning; the RGB and LWIR sensor models (ther
 AGC); the truth boxes."""
 
 
+def _no_clock() -> float:
+    return 0.0
+
+
 def _luminance(radiance: np.ndarray) -> np.ndarray:
     """(H, W) linear luminance of an (H, W, 3) radiance (Rec. 709) or an (H, W) luminance as is."""
     if radiance.ndim == 2:
@@ -125,8 +129,10 @@ class Renderer:
         r2 = ((u - shape[1] / 2) ** 2 + (v - shape[0] / 2) ** 2) / ((shape[1] / 2) ** 2 + (shape[0] / 2) ** 2)
         self._vignette = r2.astype(np.float32)
         self._nuc_fields: dict[int, np.ndarray] = {}
+        self.time_stages = False
+        """Measure the CPU time of each render stage (benchmarks)."""
         self.last_stage_cpu_s: dict[str, float] = {}
-        """CPU seconds per stage of the last :meth:`render` (keys :data:`RENDER_STAGES`)."""
+        """CPU seconds per stage of the last :meth:`render` with :attr:`time_stages` (keys :data:`RENDER_STAGES`)."""
 
     def with_camera(self, camera: CameraModel) -> Renderer:
         """A renderer sharing this one's world rasters, for another camera model."""
@@ -163,10 +169,11 @@ class Renderer:
     def render(self, pose_at: PoseAt, t_s: float, time_of_day: str, rng: np.random.Generator) -> RenderedFrame:
         """Render the frame at sim time ``t_s`` (the camera pose comes from ``pose_at``).
 
-        :attr:`last_stage_cpu_s` then holds the CPU seconds of each stage of this render
-        (:data:`RENDER_STAGES`).
+        With :attr:`time_stages` set, :attr:`last_stage_cpu_s` then holds the CPU seconds of
+        each stage of this render (:data:`RENDER_STAGES`); off by default (reading the process
+        CPU clock is a system call that can stall a loaded machine).
         """
-        clock = time.process_time
+        clock = time.process_time if self.time_stages else _no_clock
         c0 = clock()
         illum = ap.illumination(time_of_day)
         times = self.sub_times_s(t_s)
@@ -216,10 +223,11 @@ class Renderer:
         boxes = truth_boxes(full.ids, full.silhouettes, truths, self.settings.min_visible_px,
                             self.settings.max_occlusion)
         c6 = clock()
-        self.last_stage_cpu_s = {
-            "scene": c1 - c0, "full_pass": full_pass_s, "event_subpasses": c2 - c1 - full_pass_s,
-            "event_sim": c3 - c2, "rgb_sensor": c4 - c3, "thermal_sensor": c5 - c4, "truth": c6 - c5,
-        }
+        if self.time_stages:
+            self.last_stage_cpu_s = {
+                "scene": c1 - c0, "full_pass": full_pass_s, "event_subpasses": c2 - c1 - full_pass_s,
+                "event_sim": c3 - c2, "rgb_sensor": c4 - c3, "thermal_sensor": c5 - c4, "truth": c6 - c5,
+            }
         return RenderedFrame(t_s, time_of_day, rgb, counts, thermal, event, events, tuple(boxes), pose)
 
     @staticmethod
