@@ -100,6 +100,7 @@ class Rasterizer:
         map_r = np.interp(np.arange(h), self._hit_rows, np.arange(len(self._hit_rows))).astype(np.float32)
         map_c = np.interp(np.arange(w), self._hit_cols, np.arange(len(self._hit_cols))).astype(np.float32)
         self._hit_map_x, self._hit_map_y = np.meshgrid(map_c, map_r)
+        self._hit_flat = (self._hit_rows[:, None] * w + self._hit_cols[None, :]).ravel()
 
     def r_ned_optical(self, pose: CameraPose) -> np.ndarray:
         """``CameraModel.r_ned_optical`` of ``pose`` (3x3, optical -> NED), the mount part cached."""
@@ -156,7 +157,7 @@ class Rasterizer:
         # The hit distance along the ray is smooth over the image: solve on every
         # HIT_STRIDE_PX-th pixel (plus the last row and column) and interpolate it bilinearly.
         rows, cols = self._hit_rows, self._hit_cols
-        coarse_rays = rays[np.ix_(rows, cols)].reshape(-1, 3).astype(np.float64)
+        coarse_rays = rays.reshape(-1, 3)[self._hit_flat].astype(np.float64)
         pts = self.world.terrain.intersect(pos, coarse_rays)
         if not np.isfinite(pts[:, 0]).all():  # horizon in view: solve every pixel
             full = self.world.terrain.intersect(pos, rays.reshape(-1, 3))
@@ -169,7 +170,7 @@ class Rasterizer:
                           cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         north = np.float32(pos[0]) + along * rays[..., 0]
         east = np.float32(pos[1]) + along * rays[..., 1]
-        return north.astype(np.float32), east.astype(np.float32), np.ones((h, w), bool)
+        return north.astype(np.float32, copy=False), east.astype(np.float32, copy=False), np.ones((h, w), bool)
 
     @staticmethod
     def _view_bounds(north: np.ndarray, east: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
