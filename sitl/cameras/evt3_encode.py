@@ -77,8 +77,15 @@ def events_from_polarity_frame(frame: np.ndarray, t_start_us: int, t_end_us: int
     y = np.repeat(ys, counts)
     p = np.repeat((dev[ys, xs] > 0).astype(np.int64), counts)
     t = rng.integers(t_start_us, max(t_start_us + 1, t_end_us), x.shape[0], dtype=np.int64)
-    order = np.argsort(t, kind="stable")
-    return x[order], y[order], p[order], t[order]
+    return tuple(a[_time_order(t, t_start_us, t_end_us)] for a in (x, y, p, t))
+
+
+def _time_order(t_us: np.ndarray, t_start_us: int, t_end_us: int) -> np.ndarray:
+    """Stable argsort of times in ``[t_start_us, t_end_us)``: a radix sort of 16-bit offsets when
+    the span allows (a window of the event camera), else numpy's stable sort (same order)."""
+    if t_end_us - t_start_us <= 1 << 16:
+        return np.argsort((t_us - t_start_us).astype(np.uint16), kind="stable")
+    return np.argsort(t_us, kind="stable")
 
 
 def background_events(shape_hw: tuple[int, int], t_start_us: int, t_end_us: int, rate_hz: float,

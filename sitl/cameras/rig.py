@@ -159,8 +159,10 @@ class CameraRig:
             tail = background_events(self.shape_hw, max(t0 + 1, end), end + 2000, self.background_hz, rng)
         parts = [lead, win, tail]
         arrays = tuple(np.concatenate([p[i] for p in parts]) for i in range(4))
-        order = np.argsort(arrays[3], kind="stable")
-        return tuple(a[order] for a in arrays), end + 2000
+        if arrays[3].size > 1 and np.any(np.diff(arrays[3]) < 0):  # the parts cover disjoint, ordered spans
+            order = np.argsort(arrays[3], kind="stable")
+            arrays = tuple(a[order] for a in arrays)
+        return arrays, end + 2000
 
 
 class _CameraServer:
