@@ -39,8 +39,8 @@ class EventSimulator:
         c, sd = settings.contrast_threshold, settings.threshold_sigma
         self.threshold_on = np.maximum(c + sd * rng.standard_normal(shape_hw), 0.03).astype(np.float32)
         self.threshold_off = np.maximum(c + sd * rng.standard_normal(shape_hw), 0.03).astype(np.float32)
-        self._threshold_on_flat = self.threshold_on.ravel()
-        self._threshold_off_flat = self.threshold_off.ravel()
+        self._n_px = shape_hw[0] * shape_hw[1]
+        self._thresholds_off_on = np.concatenate([self.threshold_off.ravel(), self.threshold_on.ravel()])
         # a hair under the smallest threshold: no pixel below it can cross one (float margin)
         self._min_threshold = np.float32(min(self.threshold_on.min(), self.threshold_off.min()) * (1 - 1e-4))
         n_hot = round(settings.hot_pixel_fraction * shape_hw[0] * shape_hw[1])
@@ -81,7 +81,7 @@ class EventSimulator:
         diff = log_frame - ref
         cand = np.flatnonzero(np.abs(diff) >= self._min_threshold)
         d = diff.ravel()[cand]
-        thr = np.where(d > 0, self._threshold_on_flat[cand], self._threshold_off_flat[cand])
+        thr = self._thresholds_off_on[np.where(d > 0, cand + self._n_px, cand)]  # ON where brighter
         n = np.floor(np.abs(d) / thr)
         sel = np.flatnonzero(n)
         idx, n, d = cand[sel], n[sel], d[sel]
