@@ -56,7 +56,7 @@ def render_statistics() -> dict[str, Any]:
         renderer.events.reset()
         for k in range(FRAMES_PER_TOD):
             frame = renderer.render(fp.pose_at, 11.0 + 0.25 * k, tod, np.random.default_rng([11, i, k]))
-            boxes = [tuple(int(round(v)) for v in b.box_xyxy_px) for b in frame.truth if b.labelled]
+            boxes = [tuple(round(v) for v in b.box_xyxy_px) for b in frame.truth if b.labelled]
             luma = frame.rgb.astype(np.float64) @ LUMA
             event = frame.event.astype(np.float64) - 128.0
             out[f"{tod}_{k}"] = {
