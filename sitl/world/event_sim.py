@@ -39,6 +39,10 @@ class EventSimulator:
         c, sd = settings.contrast_threshold, settings.threshold_sigma
         self.threshold_on = np.maximum(c + sd * rng.standard_normal(shape_hw), 0.03).astype(np.float32)
         self.threshold_off = np.maximum(c + sd * rng.standard_normal(shape_hw), 0.03).astype(np.float32)
+        self._n_px = shape_hw[0] * shape_hw[1]
+        self._thresholds_off_on = np.concatenate([self.threshold_off.ravel(), self.threshold_on.ravel()])
+        # a hair under the smallest threshold: no pixel below it can cross one (float margin)
+        self._min_threshold = np.float32(min(self.threshold_on.min(), self.threshold_off.min()) * (1 - 1e-4))
         n_hot = round(settings.hot_pixel_fraction * shape_hw[0] * shape_hw[1])
         self.hot_pixels = rng.choice(shape_hw[0] * shape_hw[1], size=n_hot, replace=False)
         self._ref: np.ndarray | None = None
@@ -65,16 +69,30 @@ class EventSimulator:
         """``log(I + eps)`` of a linear luminance image (0..1, daylight white = 1)."""
         return np.log(np.maximum(luminance, 0.0) + self.settings.log_eps).astype(np.float32)
 
-    def _crossings(self, diff: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(thresholds crossed (int32), signed threshold per pixel) of a log change ``diff``."""
-        thr = np.where(diff > 0, self.threshold_on, self.threshold_off)
-        return np.floor(np.abs(diff) / thr).astype(np.int32), np.sign(diff) * thr
+    def _step_crossings(self, log_frame: np.ndarray, ref: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Move ``ref`` (H, W) float32 in place towards ``log_frame`` by the thresholds crossed.
+
+        Returns, for the pixels that crossed at least one threshold: flat indices, number of
+        crossings (int64), signed threshold (float32) and log change from the old reference.
+        Only pixels whose change reaches the smallest threshold are examined (the same result
+        as examining all: the others cross nothing).
+        """
+        diff = log_frame - ref
+        cand = np.flatnonzero(np.abs(diff) >= self._min_threshold)
+        d = diff.ravel()[cand]
+        thr = self._thresholds_off_on[np.where(d > 0, cand + self._n_px, cand)]  # ON where brighter
+        n = np.floor(np.abs(d) / thr)
+        sel = np.flatnonzero(n)
+        idx, n, d = cand[sel], n[sel], d[sel]
+        step = np.copysign(thr[sel], d)
+        ref.ravel()[idx] += n * step  # crossings in the refractory period are consumed too
+        return idx, n.astype(np.int64), step, d
 
     def _carry(self, log_frame: np.ndarray) -> None:
         """Move the references to ``log_frame`` across an unrendered gap (events not returned)."""
         assert self._ref is not None
-        n, step = self._crossings(log_frame - self._ref)
-        self._ref += n * step
+        self._step_crossings(log_frame, self._ref)
 
     def simulate(self, log_frames: list[np.ndarray], times_us: np.ndarray, rng: np.random.Generator,
                  darkness: float = 0.0) -> EventArrays:
@@ -101,17 +119,15 @@ class EventSimulator:
         xs, ys, ps, ts = [], [], [], []
         for k in range(1, len(log_frames)):
             t0, t1 = int(times_us[k - 1]), int(times_us[k])
-            diff = log_frames[k] - ref
-            n, step = self._crossings(diff)
-            ref += n * step  # crossings in the refractory period are consumed too
-            idx = np.flatnonzero(n)
+            idx, counts, step, d = self._step_crossings(log_frames[k], ref)
             if idx.size == 0:
                 continue
-            counts = n.ravel()[idx]
+            idx = idx.astype(np.int32)  # pixel indices and crossing numbers fit 32 bits (faster)
             flat = np.repeat(idx, counts)
-            j = np.arange(flat.size) - np.repeat(np.cumsum(counts) - counts, counts)  # 0.. n-1 per pixel
+            starts = (np.cumsum(counts) - counts).astype(np.int32)
+            j = np.arange(flat.size, dtype=np.int32) - np.repeat(starts, counts)  # 0.. n-1 per pixel
             # crossings are evenly spaced in time (linear log change over the step): spacing per pixel
-            spacing = (t1 - t0) * np.abs(step.ravel()[idx] / diff.ravel()[idx])
+            spacing = (t1 - t0) * np.abs(step / d)
             t = t0 + np.round(np.minimum((j + 1) * np.repeat(spacing, counts), t1 - t0)).astype(np.int64)
             if refr_us > 0:
                 # refractory: the first event >= refr_us after the pixel's previous one, then every
@@ -119,13 +135,19 @@ class EventSimulator:
                 last = self._last_event_us.ravel()[idx]
                 j0 = np.maximum(np.ceil((last + refr_us - t0) / np.maximum(spacing, 1e-9)) - 1, 0)
                 m = np.maximum(np.ceil(refr_us / np.maximum(spacing, 1e-9)), 1)
-                j0r, mr = np.repeat(j0, counts), np.repeat(m, counts)
-                keep = (j >= j0r) & ((j - j0r) % mr == 0)
+                jj = j - np.repeat(np.minimum(j0, np.iinfo(np.int32).max).astype(np.int32), counts)
+                keep = jj >= 0
+                multi = np.flatnonzero(m > 1)  # pixels crossing faster than the refractory period (few)
+                if multi.size:
+                    ev = np.flatnonzero(np.repeat(m > 1, counts))
+                    keep[ev] &= jj[ev] % np.repeat(m[multi], counts[multi]).astype(np.int64) == 0
                 flat, t = flat[keep], t[keep]
+            else:
+                keep = np.ones(flat.size, bool)
             if flat.size == 0:
                 continue
             self._last_event_us.ravel()[flat] = t  # per pixel, later crossings come later: the last one wins
-            pol = (diff.ravel()[flat] > 0).astype(np.uint8)
+            pol = np.repeat(d > 0, counts)[keep].astype(np.uint8)
             xs.append(flat % w)
             ys.append(flat // w)
             ps.append(pol)
@@ -149,11 +171,13 @@ class EventSimulator:
             ts.append(rng.integers(t_first, max(t_last, t_first + 1), size=flat.size))
         if not xs:
             return EventArrays.empty()
-        t_rel = (np.concatenate(ts) - t_first).astype(np.int32)
-        order = np.argsort(t_rel)  # ties (same microsecond) have no order on a real sensor either
+        t_rel = np.concatenate(ts) - t_first
+        # time order; ties (same microsecond) have no order on a real sensor either. A window
+        # under 65.5 ms fits 16 bits, where numpy's stable sort is a radix sort (linear time).
+        order = np.argsort(t_rel.astype(np.uint16 if t_last - t_first < 1 << 16 else np.int32), kind="stable")
         return EventArrays(
             np.concatenate(xs)[order].astype(np.uint16),
             np.concatenate(ys)[order].astype(np.uint16),
             np.concatenate(ps)[order].astype(np.uint8),
-            t_rel[order].astype(np.int64) + t_first,
+            t_rel[order] + t_first,
         )

@@ -24,6 +24,7 @@ All images are in the common plane of the camera model (301 x 391 by default).
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import cv2
@@ -36,7 +37,7 @@ from payload_app.types import FRAME_CHANNELS
 from sitl.world import appearance as ap
 from sitl.world.event_sim import EventSimulator
 from sitl.world.ortho import OrthoRasters
-from sitl.world.rasterize import CameraPose, PassResult, PoseAt, Rasterizer
+from sitl.world.rasterize import CameraPose, PassResult, PoseAt, Rasterizer, poses_at
 from sitl.world.scene import LightPool, SceneObject
 from sitl.world.settings import RenderSettings
 from sitl.world.traffic import VehiclePose
@@ -75,6 +76,25 @@ class RenderedFrame:
         return out
 
 
+RENDER_STAGES: tuple[str, ...] = ("scene", "full_pass", "event_subpasses", "event_sim", "rgb_sensor",
+                                  "thermal_sensor", "truth")
+"""Stages of :meth:`Renderer.render`: poses and vehicle solids; the full pass (RGB radiance,
+temperature, ids; also the event camera's middle sub-frame); the event camera's other
+sub-frames; the DVS simulation and binning; the RGB and LWIR sensor models (thermal with its
+AGC); the truth boxes."""
+
+
+def _no_clock() -> float:
+    return 0.0
+
+
+def _luminance(radiance: np.ndarray) -> np.ndarray:
+    """(H, W) linear luminance of an (H, W, 3) radiance (Rec. 709) or an (H, W) luminance as is."""
+    if radiance.ndim == 2:
+        return radiance
+    return cv2.transform(radiance, LUMA[None, :])
+
+
 def _line_kernel(d_px: np.ndarray) -> np.ndarray | None:
     length = float(np.hypot(*d_px))
     if length < 0.4:
@@ -109,6 +129,10 @@ class Renderer:
         r2 = ((u - shape[1] / 2) ** 2 + (v - shape[0] / 2) ** 2) / ((shape[1] / 2) ** 2 + (shape[0] / 2) ** 2)
         self._vignette = r2.astype(np.float32)
         self._nuc_fields: dict[int, np.ndarray] = {}
+        self.time_stages = False
+        """Measure the CPU time of each render stage (benchmarks)."""
+        self.last_stage_cpu_s: dict[str, float] = {}
+        """CPU seconds per stage of the last :meth:`render` with :attr:`time_stages` (keys :data:`RENDER_STAGES`)."""
 
     def with_camera(self, camera: CameraModel) -> Renderer:
         """A renderer sharing this one's world rasters, for another camera model."""
@@ -143,39 +167,67 @@ class Renderer:
         return t_s - es.window_s / 2 + np.arange(es.substeps) * (es.window_s / (es.substeps - 1))
 
     def render(self, pose_at: PoseAt, t_s: float, time_of_day: str, rng: np.random.Generator) -> RenderedFrame:
-        """Render the frame at sim time ``t_s`` (the camera pose comes from ``pose_at``)."""
+        """Render the frame at sim time ``t_s`` (the camera pose comes from ``pose_at``).
+
+        With :attr:`time_stages` set, :attr:`last_stage_cpu_s` then holds the CPU seconds of
+        each stage of this render (:data:`RENDER_STAGES`); off by default (reading the process
+        CPU clock is a system call that can stall a loaded machine).
+        """
+        clock = time.process_time if self.time_stages else _no_clock
+        c0 = clock()
         illum = ap.illumination(time_of_day)
         times = self.sub_times_s(t_s)
         mid = len(times) // 2 if len(times) % 2 else -1
-        pose = pose_at(t_s)
+        # every pose this frame needs, in one call (one batched trajectory evaluation in SITL):
+        # the frame time, the event sub-times, and the ends of the RGB exposure and bolometer lag
+        blur_times = [t_s - illum.exposure_s / 2, t_s + illum.exposure_s / 2,
+                      t_s - BOLOMETER_LAG_S / 2, t_s + BOLOMETER_LAG_S / 2]
+        all_poses = poses_at(pose_at, [t_s, *(float(t) for t in times), *blur_times])
+        pose, sub_poses, blur_poses = all_poses[0], all_poses[1:1 + len(times)], all_poses[1 + len(times):]
         lo, hi = self.rasterizer.view_bounds(pose, margin_m=30.0)
         built = self.rasterizer.vehicle_objects(self.world.vehicles_in(t_s, lo, hi), time_of_day, lo, hi)
+        c1 = clock()
         passes: list[PassResult] = []
+        full_pass_s = 0.0
         for k, t in enumerate(times):
+            c = clock()
             objects, pools = self._vehicles_moved(built, float(t) - t_s)
-            passes.append(self.rasterizer.render_pass(pose_at(float(t)), objects, pools, time_of_day, k == mid))
+            passes.append(self.rasterizer.render_pass(sub_poses[k], objects, pools, time_of_day, k == mid))
+            if k == mid:
+                full_pass_s = clock() - c
         if mid >= 0:
             full = passes[mid]
         else:
+            c = clock()
             objects, pools = self._vehicles_moved(built, 0.0)
             full = self.rasterizer.render_pass(pose, objects, pools, time_of_day, True)
+            full_pass_s = clock() - c
         assert full.temperature_c is not None and full.ids is not None
+        c2 = clock()
 
-        log_frames = [self.events.log_intensity(p.radiance @ LUMA if p.radiance.ndim == 3 else p.radiance)
-                      for p in passes]
+        log_frames = [self.events.log_intensity(_luminance(p.radiance)) for p in passes]
         times_us = np.round(times * 1e6).astype(np.int64)
         events = self.events.simulate(log_frames, times_us, rng, darkness=1.0 - min(illum.scene_light * 4, 1.0))
         event = bin_polarity(events, self.shape_hw)
+        c3 = clock()
 
-        rgb = self._rgb(full, pose_at, t_s, illum, rng)
-        counts = self._thermal_counts(full, pose_at, t_s, rng)
+        rgb = self._rgb(full, blur_poses[0], blur_poses[1], illum, rng)
+        c4 = clock()
+        counts = self._thermal_counts(full, blur_poses[2], blur_poses[3], t_s, rng)
         agc = self.settings.agc
         low, high = percentile_limits(counts, agc.low_percentile, agc.high_percentile)
         thermal = agc_linear(counts, low, high, agc.min_span_counts)
+        c5 = clock()
 
         truths = {tr.vehicle_id: tr for tr in self.world.truth_at(t_s, set(full.silhouettes))}
         boxes = truth_boxes(full.ids, full.silhouettes, truths, self.settings.min_visible_px,
                             self.settings.max_occlusion)
+        c6 = clock()
+        if self.time_stages:
+            self.last_stage_cpu_s = {
+                "scene": c1 - c0, "full_pass": full_pass_s, "event_subpasses": c2 - c1 - full_pass_s,
+                "event_sim": c3 - c2, "rgb_sensor": c4 - c3, "thermal_sensor": c5 - c4, "truth": c6 - c5,
+            }
         return RenderedFrame(t_s, time_of_day, rgb, counts, thermal, event, events, tuple(boxes), pose)
 
     @staticmethod
@@ -198,9 +250,14 @@ class Renderer:
         """Image displacement (du, dv) of the ground ``point`` (3,) NED over ``span_s`` around ``t_s``."""
         if not np.isfinite(point).all() or span_s <= 0:
             return np.zeros(2)
+        return self._motion_between(pose_at(t_s - span_s / 2), pose_at(t_s + span_s / 2), point)
+
+    def _motion_between(self, start: CameraPose, end: CameraPose, point: np.ndarray) -> np.ndarray:
+        """Image displacement (du, dv) of the ground ``point`` (3,) NED from pose ``start`` to ``end``."""
+        if not np.isfinite(point).all():
+            return np.zeros(2)
         uv = []
-        for t in (t_s - span_s / 2, t_s + span_s / 2):
-            p = pose_at(t)
+        for p in (start, end):
             q, _ = self.camera.project_ned(point[None], p.pos_ned_m, p.q_ned_frd, p.gimbal_q_ned_cam)
             uv.append(q[0])
         d = uv[1] - uv[0]
@@ -214,12 +271,12 @@ class Renderer:
         window = self._noise_bank[r0:r0 + h, c0:c0 + w, ch:ch + channels]
         return window[::-1] if rng.random() < 0.5 else window
 
-    def _rgb(self, full: PassResult, pose_at: PoseAt, t_s: float, illum: ap.Illumination,
+    def _rgb(self, full: PassResult, exposure_start: CameraPose, exposure_end: CameraPose, illum: ap.Illumination,
              rng: np.random.Generator) -> np.ndarray:
         s = self.settings
         lin: np.ndarray = full.radiance
-        if s.motion_blur:
-            kernel = _line_kernel(self.image_motion_px(pose_at, t_s, illum.exposure_s, full.centre_ground_ned_m))
+        if s.motion_blur and illum.exposure_s > 0:
+            kernel = _line_kernel(self._motion_between(exposure_start, exposure_end, full.centre_ground_ned_m))
             if kernel is not None:
                 lin = cv2.filter2D(lin, -1, kernel, borderType=cv2.BORDER_REFLECT)
         if s.rgb_defocus_px > 0:
@@ -234,13 +291,14 @@ class Renderer:
             img += self._noise(rng, 3) * np.float32(s.rgb_noise_sigma)
         return np.clip(img + 0.5, 0, 255).astype(np.uint8)
 
-    def _thermal_counts(self, full: PassResult, pose_at: PoseAt, t_s: float, rng: np.random.Generator) -> np.ndarray:
+    def _thermal_counts(self, full: PassResult, lag_start: CameraPose, lag_end: CameraPose, t_s: float,
+                        rng: np.random.Generator) -> np.ndarray:
         assert full.temperature_c is not None
         temp: np.ndarray = full.temperature_c + self._thermal_fpn
         if self.settings.thermal_blur_px > 0:
             temp = cv2.GaussianBlur(temp, (0, 0), self.settings.thermal_blur_px)
         if self.settings.motion_blur:
-            kernel = _line_kernel(self.image_motion_px(pose_at, t_s, BOLOMETER_LAG_S, full.centre_ground_ned_m))
+            kernel = _line_kernel(self._motion_between(lag_start, lag_end, full.centre_ground_ned_m))
             if kernel is not None:
                 temp = cv2.filter2D(temp, -1, kernel, borderType=cv2.BORDER_REFLECT)
         temp += self._vignette * np.float32(self.settings.thermal_vignetting_c) + self.nuc_residual_c(t_s)

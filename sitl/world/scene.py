@@ -10,6 +10,8 @@ solids are built from the vehicle poses of each render pass.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
+from itertools import pairwise
 
 import numpy as np
 
@@ -34,11 +36,11 @@ class Solid:
     """Glass: unit normal (NED, pointing up) of the specular top face; the sun glints off it
     where the mirrored sun direction meets the camera."""
 
-    @property
+    @cached_property
     def top_luma(self) -> float:
         return luma(self.top_rgb)
 
-    @property
+    @cached_property
     def side_luma(self) -> float:
         return luma(self.side_rgb)
 
@@ -216,7 +218,9 @@ def vehicle_object(spec: VehicleSpec, pose: VehiclePose, ground_down_m: float, t
     tpl = _template(spec)
     temps = part_temps_c(spec, time_of_day, pose.engine_off_s)
     solids = []
-    footprints = np.split(to_world(tpl.stacked, pose), tpl.splits)
+    world_pts = to_world(tpl.stacked, pose)
+    bounds = [0, *tpl.splits.tolist(), len(world_pts)]
+    footprints = [world_pts[a:b] for a, b in pairwise(bounds)]  # np.split, cheaper
     for part, footprint, top, side, (t_top, t_side) in zip(spec.parts, footprints, tpl.top_rgb, tpl.side_rgb, temps,
                                                            strict=True):
         normal = None
