@@ -42,6 +42,7 @@ import numpy as np
 from payload_app.config import PayloadConfig, load_config
 from payload_app.geo.frames import GeoOrigin, ned_to_geodetic
 from payload_app.geo.geolocate import build_camera
+from payload_app.geo.settings import GeoSettings
 from payload_app.mavlink.dialect import load_dialect
 from payload_app.missions.plan_file import Plan, read_plan
 from payload_app.missions.upload import attach, fly_plan
@@ -123,11 +124,21 @@ def scenario_world(scenario: Scenario) -> World:
     return World(scenario.world, origin=GeoOrigin(o.lat_deg, o.lon_deg, o.alt_amsl_m))
 
 
+def hardware_geo(geo: GeoSettings) -> GeoSettings:
+    """The camera as built: the profile's intrinsics and design mount WITHOUT the payload's own
+    boresight calibration (``boresight_*``, ``exposure_latency_ms``, ``boresight_file``). The
+    simulated hardware must not move when the payload is given a calibration (``calibrate
+    boresight``), or applying one would rotate the true camera with it and cancel itself."""
+    return geo.model_copy(update={"boresight_roll_deg": 0.0, "boresight_pitch_deg": 0.0, "boresight_yaw_deg": 0.0,
+                                  "exposure_latency_ms": 0.0, "boresight_file": None})
+
+
 def build_scene(scenario: Scenario, cfg: PayloadConfig, stub: AutopilotStub, seed: int,
                 world: World | None = None) -> TruthRecordingScene:
-    """The world of the scenario rendered through the TRUE camera: the payload's nominal camera
-    model with the scenario's camera errors (misalignment, focal length, principal point, latency)."""
-    renderer = Renderer(world or scenario_world(scenario), build_camera(cfg.geo))
+    """The world of the scenario rendered through the TRUE camera: the camera as built
+    (:func:`hardware_geo`) with the scenario's camera errors (misalignment, focal length,
+    principal point, latency)."""
+    renderer = Renderer(world or scenario_world(scenario), build_camera(hardware_geo(cfg.geo)))
     return TruthRecordingScene(renderer, stub.trajectory, stub.sim_time_from_mono_ns, seed=seed,
                                unix_of_mono_ns=unix_of_mono_ns, errors=scenario.errors)
 

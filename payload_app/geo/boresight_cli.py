@@ -7,24 +7,39 @@ import json
 import sys
 
 EXIT_BAD_INPUT = 2
+EXIT_REFUSED = 3
+"""The record was read but the calibration did not improve the held-out scatter: nothing written."""
 
 
 def calibrate_boresight_command(args: argparse.Namespace) -> int:
-    """Estimate, print the JSON and write it to ``--out``; exit 2 for a bad record or profile."""
+    """Estimate, print the JSON and write it to ``--out``; exit 2 for a bad record or profile, 3 when
+    the calibration is refused (cross-validation), writing nothing.
+
+    The camera model is the record's own (the ``[geo]`` it was flown with, from its manifest, so its
+    terrain file too) unless ``--config`` names a profile."""
     from payload_app.config import ConfigError, load_config
-    from payload_app.geo.boresight import BoresightError, calibrate_boresight
+    from payload_app.geo.boresight import BoresightError, BoresightRefused, calibrate_boresight, record_geo_settings
 
     if args.record is None:
         print("calibrate boresight: --record SESSION_DIR is required", file=sys.stderr)
         return EXIT_BAD_INPUT
     try:
-        cfg = load_config(args.config)
+        geo = None if args.config is not None else record_geo_settings(args.record)
+        if geo is None:
+            geo = load_config(args.config).geo
+        else:
+            print(f"calibrate boresight: using the [geo] settings the record was flown with "
+                  f"({args.record}/manifest.json; --config PROFILE to override)", file=sys.stderr)
+        estimate = calibrate_boresight(args.record, geo)
     except ConfigError as exc:
         for line in exc.problems:
             print(line, file=sys.stderr)
         return EXIT_BAD_INPUT
-    try:
-        estimate = calibrate_boresight(args.record, cfg.geo)
+    except BoresightRefused as exc:
+        print(json.dumps(exc.report, indent=2))
+        print(f"calibrate boresight: {exc}", file=sys.stderr)
+        print(f"calibrate boresight: nothing written to {args.out}", file=sys.stderr)
+        return EXIT_REFUSED
     except BoresightError as exc:
         print(f"calibrate boresight: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

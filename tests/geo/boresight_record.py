@@ -33,8 +33,8 @@ LEGS = (  # start (n, e), heading deg, mean speed m/s
 
 
 def sitl_like_geo() -> GeoSettings:
-    """The SITL camera: 40 deg horizontal FOV, 20 deg ahead of nadir."""
-    return GeoSettings(hfov_deg=40.0, mount_pitch_deg=-70.0)
+    """The SITL camera (40 deg horizontal FOV, 20 deg ahead of nadir) and timing sigma (config/sitl.toml)."""
+    return GeoSettings(hfov_deg=40.0, mount_pitch_deg=-70.0, sigma_timing_ms=25.0)
 
 
 def write_record(session_dir: Path, settings: GeoSettings, misalignment_deg: tuple[float, float, float],

@@ -32,7 +32,7 @@ def record(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def calibrated(record: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The CLI run once on the record, with the SITL camera profile."""
     profile = tmp_path_factory.mktemp("profile") / "geo.toml"
-    profile.write_text("[geo]\nhfov_deg = 40.0\nmount_pitch_deg = -70.0\n")
+    profile.write_text("[geo]\nhfov_deg = 40.0\nmount_pitch_deg = -70.0\nsigma_timing_ms = 25.0\n")
     out = tmp_path_factory.mktemp("cal") / "boresight.json"
     assert run_cli(["calibrate", "boresight", "--record", str(record), "--out", str(out),
                     "--config", str(profile)]) == 0
@@ -46,7 +46,9 @@ def test_estimate_recovers_the_misalignment_and_latency_within_its_uncertainty(c
     for name, truth in zip(PARAM_NAMES, TRUE, strict=True):
         value, sigma = doc[name], doc["sigma"][name]
         assert abs(value - truth) <= 3.0 * sigma, (name, value, truth, sigma)
-    assert max(doc["sigma"][n] for n in PARAM_NAMES[:3]) < 0.05 and doc["sigma"]["exposure_latency_ms"] < 5.0
+    assert doc["estimated"] == list(PARAM_NAMES) and doc["held"] == []  # four legs at four speeds: all observable
+    assert max(doc["sigma"][n] for n in PARAM_NAMES[:3]) < 0.05 and doc["sigma"]["exposure_latency_ms"] < 6.0
+    assert doc["cross_validation"]["passed"] and doc["cross_validation"]["gain"] > 0.5
     assert doc["scatter_rms_m"]["after"] < 0.3 * doc["scatter_rms_m"]["before"]
     assert np.asarray(doc["covariance"]).shape == (4, 4)
 
@@ -84,7 +86,11 @@ def test_noisy_attitude_and_pixels_still_give_an_estimate_within_its_uncertainty
     est = calibrate_boresight(tmp_path / "s", sitl_like_geo())
     for value, truth, sigma in zip(est.values, TRUE, est.sigma, strict=True):
         assert abs(value - truth) <= 3.0 * sigma, (value, truth, sigma)
-    assert est.sigma[3] < 20.0 and est.scatter_rms_after_m < 0.6 * est.scatter_rms_before_m
+    assert est.scatter_rms_after_m < 0.6 * est.scatter_rms_before_m
+    # The noise leaves the latency to +-13 ms from the data alone (> half its 25 ms prior): held at
+    # the profile's 0 ms, its prior sigma propagated into the pitch it trades with.
+    assert est.status[3] == "held" and est.sigma[3] == pytest.approx(25.0)
+    assert est.sigma[1] > 0.1 and abs(est.covariance[1, 3]) > 0.5 * est.sigma[1] * est.sigma[3]
 
 
 def test_at_one_constant_speed_pitch_and_latency_trade_off_and_the_uncertainty_says_so(tmp_path: Path) -> None:
