@@ -80,9 +80,10 @@ class CalibrationSettings:
     moving_window_s: float = 4.0
     min_sightings: int = 3
     f_scale_m: float = 1.0
-    prior_sigma_deg: tuple[float, float, float] = (2.0, 2.0, 2.0)
-    """Prior 1-sigma of the boresight roll, pitch and yaw about the profile's values (deg): how far
-    a camera mount is plausibly off."""
+    prior_sigma_deg: tuple[float, float, float] | None = None
+    """Prior 1-sigma of the boresight roll, pitch and yaw about the profile's values (deg); None:
+    the profile's own uncalibrated pointing error (``sigma_attitude_deg``, twice, and
+    ``sigma_yaw_deg``), which is what geolocation assumes without a calibration."""
     latency_prior_sigma_ms: float | None = None
     """Prior 1-sigma of the exposure latency about the profile's value (ms); None: the profile's
     ``sigma_timing_ms``."""
@@ -608,7 +609,9 @@ def calibrate_boresight(session_dir: Path, settings: GeoSettings,
                        geoid_height_m=settings.geoid_height_m)
     prior = np.array([getattr(settings, name) for name in PARAM_NAMES], dtype=float)
     latency_sigma = settings.sigma_timing_ms if cal.latency_prior_sigma_ms is None else cal.latency_prior_sigma_ms
-    prior_sigma = np.array([*cal.prior_sigma_deg, latency_sigma], dtype=float)
+    yaw_sigma = settings.sigma_attitude_deg if settings.sigma_yaw_deg is None else settings.sigma_yaw_deg
+    rotation_sigma = cal.prior_sigma_deg or (settings.sigma_attitude_deg, settings.sigma_attitude_deg, yaw_sigma)
+    prior_sigma = np.array([*rotation_sigma, latency_sigma], dtype=float)
     poses = _Poses(sightings, settings, origin)
     ne0 = locate(sightings, settings, prior, poses=poses)
     objects0 = _objects(sightings, ne0, cal, merge=False)

@@ -40,26 +40,33 @@ def sitl_like_geo() -> GeoSettings:
 def write_record(session_dir: Path, settings: GeoSettings, misalignment_deg: tuple[float, float, float],
                  latency_ms: float, *, seed: int = 0, pixel_noise_px: float = 0.3,
                  legs: tuple[tuple[tuple[float, float], float, float], ...] = LEGS,
-                 speed_variation: float = 0.25, attitude_noise_deg: float = 0.0) -> int:
+                 speed_variation: float = 0.25, attitude_noise_deg: float = 0.0, n_parked: int = 16,
+                 leg_misalignment_deg: tuple[tuple[float, float, float], ...] | None = None) -> int:
     """Fly the legs and write ``session_dir/record.sqlite``; returns the number of sightings.
 
-    ``attitude_noise_deg``: white noise per axis on the recorded (not the true) attitude."""
+    ``attitude_noise_deg``: white noise per axis on the recorded (not the true) attitude;
+    ``leg_misalignment_deg``: a misalignment per leg instead (a camera that shifts in its mount)."""
     rng = np.random.default_rng(seed)
     nominal = build_camera(settings)
     m = nominal.mount
-    true_camera = CameraModel(nominal.intrinsics, dataclasses.replace(
-        m, boresight_roll_deg=m.boresight_roll_deg + misalignment_deg[0],
-        boresight_pitch_deg=m.boresight_pitch_deg + misalignment_deg[1],
-        boresight_yaw_deg=m.boresight_yaw_deg + misalignment_deg[2]))
+
+    def camera_with(mis: tuple[float, float, float]) -> CameraModel:
+        return CameraModel(nominal.intrinsics, dataclasses.replace(
+            m, boresight_roll_deg=m.boresight_roll_deg + mis[0], boresight_pitch_deg=m.boresight_pitch_deg + mis[1],
+            boresight_yaw_deg=m.boresight_yaw_deg + mis[2]))
+
+    cameras = [camera_with(leg_misalignment_deg[k] if leg_misalignment_deg else misalignment_deg)
+               for k in range(len(legs))]
     # Parked vehicles beside the legs (30 m ahead of the aircraft is the image centre).
-    along = np.linspace(-150.0, 150.0, 16) + rng.uniform(-3.0, 3.0, 16)  # about 20 m apart
-    side = rng.uniform(-20.0, 20.0, 16)
+    along = np.linspace(-150.0, 150.0, n_parked) + rng.uniform(-3.0, 3.0, n_parked)  # about 20 m apart
+    side = rng.uniform(-20.0, 20.0, n_parked)
     pairs = enumerate(zip(along, side, strict=True))
     parked = np.array([(s, a) if k % 2 else (a, s) for k, (a, s) in pairs])  # beside E-W / N-S legs
     centre_down_m = -settings.target_height_m / 2.0  # the box centre's 3-D point
     store = SessionStore(ReportSettings(), session_dir).open()
     n_sightings, seq, t_s, next_id = 0, 0, 0.0, 1
     for leg, ((n0, e0), hdg_deg, speed) in enumerate(legs):
+        true_camera = cameras[leg]
         hdg = np.radians(hdg_deg)
         direction = np.array([np.cos(hdg), np.sin(hdg)])
         s_m, ids = 0.0, {}

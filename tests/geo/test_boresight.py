@@ -11,7 +11,14 @@ import pytest
 
 from payload_app.cli import main as run_cli
 from payload_app.config import ConfigError, load_config
-from payload_app.geo.boresight import PARAM_NAMES, BoresightError, calibrate_boresight, load_sightings, locate
+from payload_app.geo.boresight import (
+    PARAM_NAMES,
+    BoresightError,
+    BoresightRefused,
+    calibrate_boresight,
+    load_sightings,
+    locate,
+)
 from payload_app.geo.settings import GeoSettings
 from payload_app.report.settings import ReportSettings
 from payload_app.report.store import SessionStore
@@ -47,7 +54,7 @@ def test_estimate_recovers_the_misalignment_and_latency_within_its_uncertainty(c
         value, sigma = doc[name], doc["sigma"][name]
         assert abs(value - truth) <= 3.0 * sigma, (name, value, truth, sigma)
     assert doc["estimated"] == list(PARAM_NAMES) and doc["held"] == []  # four legs at four speeds: all observable
-    assert max(doc["sigma"][n] for n in PARAM_NAMES[:3]) < 0.05 and doc["sigma"]["exposure_latency_ms"] < 6.0
+    assert max(doc["sigma"][n] for n in PARAM_NAMES[:3]) < 0.05 and doc["sigma"]["exposure_latency_ms"] < 8.0
     assert doc["cross_validation"]["passed"] and doc["cross_validation"]["gain"] > 0.5
     assert doc["scatter_rms_m"]["after"] < 0.3 * doc["scatter_rms_m"]["before"]
     assert np.asarray(doc["covariance"]).shape == (4, 4)
@@ -93,20 +100,76 @@ def test_noisy_attitude_and_pixels_still_give_an_estimate_within_its_uncertainty
     assert est.sigma[1] > 0.1 and abs(est.covariance[1, 3]) > 0.5 * est.sigma[1] * est.sigma[3]
 
 
-def test_at_one_constant_speed_pitch_and_latency_trade_off_and_the_uncertainty_says_so(tmp_path: Path) -> None:
-    """Two opposite legs at the same constant speed: a pitch error and a latency both move the
-    sightings along the track (apart only through how the pitch shift grows with the view angle):
-    the uncertainty shows the two strongly anti-correlated, and the estimate lies within it when
-    judged jointly (one at 3 sigma is then expected along the traded direction)."""
-    one_speed = (((0.0, -200.0), 90.0, 10.0), ((0.0, 200.0), 270.0, 10.0))
-    write_record(tmp_path / "s", sitl_like_geo(), TRUE[:3], TRUE[3], legs=one_speed, speed_variation=0.0)
+ONE_SPEED = (((0.0, -200.0), 90.0, 10.0), ((0.0, 200.0), 270.0, 10.0))
+"""Two opposite legs at one constant speed: a pitch error and a latency both move the sightings
+along the track with the sign of the heading (apart only through how the pitch shift grows with
+the view angle), as on a survey lawnmower."""
+FIELD_NOISE = {"attitude_noise_deg": 0.2, "pixel_noise_px": 1.0}
+"""With field-like noise that small difference is lost: the flight alone gives the latency to
+about +-50 ms (with clean pixels and poses it would still resolve it to about +-8 ms)."""
+
+
+def test_at_one_constant_speed_the_latency_is_held_and_its_prior_propagates_into_the_pitch(tmp_path: Path) -> None:
+    """True latency 25 ms, unresolvable here: held at the profile's 0 ms with its prior sigma, and
+    the pitch fitted with it carries that uncertainty (anti-correlated), so the estimate lies
+    within its uncertainty when judged jointly."""
+    write_record(tmp_path / "s", sitl_like_geo(), TRUE[:3], TRUE[3], legs=ONE_SPEED, speed_variation=0.0,
+                 **FIELD_NOISE)
     est = calibrate_boresight(tmp_path / "s", sitl_like_geo())
+    doc = est.to_json()
+    assert "exposure_latency_ms" in doc["held"] and doc["parameters"]["exposure_latency_ms"]["value"] == 0.0
+    reason = doc["parameters"]["exposure_latency_ms"]["reason"]
+    assert "determines it only to" in reason and "boresight_pitch_deg" in reason, reason
+    assert doc["sigma"]["exposure_latency_ms"] == pytest.approx(25.0)
     corr = est.covariance[1, 3] / (est.sigma[1] * est.sigma[3])
     assert corr < -0.9
     err = est.values - np.array(TRUE)
     mahalanobis2 = float(err @ np.linalg.solve(est.covariance, err))
     assert mahalanobis2 <= 18.47, (err, est.sigma)  # chi-square, 4 dof, 99.9 %: judged jointly
-    assert est.to_json()["sigma"]["exposure_latency_ms"] > 2.0
+
+
+def test_degenerate_flight_with_no_latency_recovers_the_mount(tmp_path: Path) -> None:
+    """The same one-speed flight with a camera that really has no latency (an RFP/1 network camera
+    stamps its own exposure): the latency is held at 0 and roll, pitch and yaw come out right,
+    where a free latency would have traded against the pitch."""
+    write_record(tmp_path / "s", sitl_like_geo(), TRUE[:3], 0.0, legs=ONE_SPEED, speed_variation=0.0, **FIELD_NOISE)
+    est = calibrate_boresight(tmp_path / "s", sitl_like_geo())
+    assert est.status[3] == "held" and est.values[3] == 0.0 and "pitch" in est.estimated[0] + est.estimated[-1]
+    for name, value, truth, sigma, status in zip(PARAM_NAMES, est.values, (*TRUE[:3], 0.0), est.sigma, est.status,
+                                                 strict=True):
+        assert abs(value - truth) <= 3.0 * sigma, (name, value, truth, sigma)
+        if status == "held":  # at the profile's value, with the profile's own uncertainty
+            assert value == 0.0 and sigma == pytest.approx(est.prior_sigma[PARAM_NAMES.index(name)])
+    assert est.cross_validation["passed"] and est.scatter_rms_after_m < 0.6 * est.scatter_rms_before_m
+
+
+def test_a_camera_that_moved_during_the_flight_is_refused_by_cross_validation(tmp_path: Path) -> None:
+    """The mount shifts between the first two legs and the last two (+m, then -m): fitted on the
+    others, the held-out parts of the flight scatter more than uncalibrated with every parameter
+    set tried (all three, then fewer), so no calibration is written (exit 3) and the report says why."""
+    m, n = (0.8, 0.5, 0.0), (-0.8, -0.5, 0.0)
+    write_record(tmp_path / "s", sitl_like_geo(), (0.0, 0.0, 0.0), 0.0, leg_misalignment_deg=(m, m, n, n),
+                 speed_variation=0.0)
+    with pytest.raises(BoresightRefused, match="held-out") as info:
+        calibrate_boresight(tmp_path / "s", sitl_like_geo())
+    tried = info.value.report["tried"]
+    assert len(tried) >= 2 and all(t["gain"] <= 0.0 for t in tried), tried
+    profile = tmp_path / "geo.toml"
+    profile.write_text("[geo]\nhfov_deg = 40.0\nmount_pitch_deg = -70.0\nsigma_timing_ms = 25.0\n")
+    out = tmp_path / "b.json"
+    assert run_cli(["calibrate", "boresight", "--record", str(tmp_path / "s"), "--out", str(out),
+                    "--config", str(profile)]) == 3
+    assert not out.exists()
+
+
+def test_too_few_tracks_exit_2_naming_the_count(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    write_record(tmp_path / "s", sitl_like_geo(), TRUE[:3], TRUE[3], n_parked=2,
+                 legs=(((0.0, -200.0), 90.0, 8.0),))
+    out = tmp_path / "b.json"
+    assert run_cli(["calibrate", "boresight", "--record", str(tmp_path / "s"), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "too few to calibrate" in err and "need 5" in err and "calibration.plan" in err
+    assert not out.exists()
 
 
 def test_boresight_file_errors_name_the_file_and_key(tmp_path: Path) -> None:
