@@ -17,9 +17,21 @@ a later pass under a new track id). Each stationary object contributes its sight
 from their mean, weighted by ``stationary_weight``; each moving track, cut into pieces of at
 most ``moving_window_s``, contributes the offsets from a constant-velocity fit. The parameters
 minimise the robust (``soft_l1``, scale ``f_scale_m``) sum of squares with
-:func:`scipy.optimize.least_squares`, with a weak prior about the profile's values
-(``prior_sigma``); their covariance is ``s^2 (J^T J)^-1`` from its Jacobian
-at the solution, ``s^2`` the residual variance per degree of freedom.
+:func:`scipy.optimize.least_squares` plus a Gaussian prior about the profile's values (MAP; prior
+sigmas: the profile's ``sigma_attitude_deg``, ``sigma_yaw_deg`` and ``sigma_timing_ms`` unless
+:class:`CalibrationSettings` gives others), in units of the data's robust noise ``s``.
+
+Honesty (see :class:`CalibrationSettings`):
+
+* Observability: from the data-only Fisher information ``J^T W J / s^2`` the worst determined
+  parameter is held at the profile's value while its data-only sigma exceeds ``max_sigma_ratio``
+  of its prior sigma (a constant-speed lawnmower cannot tell latency from pitch); a held
+  parameter keeps its prior sigma, propagated into the estimated ones (consider covariance).
+* Uncertainty: the posterior ``(J^T W J / s^2 + P)^-1``, each sigma raised where a cluster-robust
+  (by object) sandwich or the jackknife of the cross-validation refits is larger.
+* Cross-validation: the objects in ``cv_folds`` time blocks; each left out, the free parameters
+  refitted on the rest, its scatter compared with the profile's values. Not better: hold the
+  worst determined parameter and try again; nothing left: :class:`BoresightRefused`.
 
 Output (JSON, :meth:`BoresightEstimate.to_json`): ``boresight_roll_deg``, ``boresight_pitch_deg``,
 ``boresight_yaw_deg`` (the values for the ``[geo]`` keys of the same names, i.e. absolute, not
@@ -587,7 +599,7 @@ def _cross_validate(prob: _Problem, free: list[int], values: np.ndarray, r_at: n
                     "rms_uncalibrated_m": round(float(np.sqrt(np.mean(r_b**2))), 4),
                     "rms_calibrated_m": round(float(np.sqrt(np.mean(r_cal**2))), 4),
                     "robust_cost_uncalibrated": round(c_b, 3), "robust_cost_calibrated": round(c_cal, 3),
-                    "refit": {PARAM_NAMES[i]: round(float(p[i]), 4) for i in free}})
+                    "refit": {PARAM_NAMES[i]: round(float(p[i]), 6) for i in free}})
     gain = 1.0 - total_cal / total_before if total_before > 0 else 0.0
     return {"split": "by time", "folds": out, "robust_cost_uncalibrated": round(total_before, 3),
             "robust_cost_calibrated": round(total_cal, 3), "gain": round(gain, 4),
@@ -673,12 +685,19 @@ def calibrate_boresight(session_dir: Path, settings: GeoSettings,
     a = jw.T @ jw / scale_m**2 + p_inv
     cov_f = np.linalg.inv(a)
     # Sightings of one object are not independent (GNSS and attitude errors correlate over a pass):
-    # a cluster-robust (sandwich) covariance by object, taken where it is larger.
+    # a cluster-robust (sandwich) covariance by object, taken per parameter where it is larger.
     rw = r_at * np.sqrt(w)
     scores = np.array([jw[prob.object_rows(k)].T @ rw[prob.object_rows(k)] / scale_m**2
                        for k in range(len(prob.objects))]).reshape(-1, len(idx))
     sandwich = cov_f @ (scores.T @ scores + p_inv) @ cov_f
-    inflate = np.sqrt(np.maximum(1.0, np.diag(sandwich) / np.diag(cov_f)))
+    # Errors that drift over the flight (GNSS over a minute, attitude biases) are shared by the
+    # vehicles seen in one pass: the spread of the leave-one-time-block-out refits (a jackknife)
+    # is a floor too.
+    refits = np.array([[f["refit"][PARAM_NAMES[i]] for i in free] for f in cv["folds"]], dtype=float)
+    k_folds = len(refits)
+    jackknife = (k_folds - 1) / k_folds * ((refits - refits.mean(axis=0)) ** 2).sum(axis=0)
+    inflate = np.sqrt(np.maximum.reduce([np.ones(len(idx)), np.diag(sandwich) / np.diag(cov_f),
+                                         jackknife / np.diag(cov_f)]))
     cov_f = cov_f * np.outer(inflate, inflate)
     # Held parameters are uncertain by their prior sigma: propagate that into the estimated ones
     # (a "consider" covariance: a held latency that is really off biases the pitch fitted with it).
