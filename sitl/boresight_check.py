@@ -15,6 +15,12 @@ filter passes on to its state, so this replays the calibration on exactly the sa
 that never had a located box keep their position. It is a first-order replay: the tracker's
 associations are those of the flight.
 
+``--biases-of OTHER/truth_errors.json`` swaps the attitude biases: each recorded attitude loses
+this run's realised roll, pitch and heading biases (its own ``truth_errors.json``) and gains the
+other run's at the same sim time, and both scorings use those poses. That asks what the
+calibration does on a flight whose autopilot biases it has not absorbed (another ``--seed``)
+with the same detections.
+
 Output: a table and ``--json FILE`` with ``flown`` and ``calibrated`` metrics (observed and
 coasting reports apart, as ``eval-track``) and the per-detection error of the associated boxes
 against the nearest visible truth vehicle, both ways.
