@@ -164,7 +164,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--record", type=Path, default=None, metavar="SESSION_DIR",
                    help="boresight: a flight record's session directory (DIR/state/sessions/<session>)")
     p.add_argument("--config", type=Path, default=None,
-                   help="boresight: the payload profile flown (its [geo] camera; default: defaults + env)")
+                   help="boresight: the payload profile whose [geo] camera to use (default: the [geo] the record "
+                        "was flown with, from its manifest; else defaults + env)")
     p.add_argument("--base", type=Path, default=None, help="start from this calibration (default: --out if present)")
     p.add_argument("--modality", choices=_MODALITIES, default=None, help="for a new camera not named after one")
     p.add_argument("--size", type=_size, default=None, help="native WIDTHxHEIGHT of a new camera")
