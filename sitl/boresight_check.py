@@ -91,7 +91,7 @@ def rebiased(sightings: Sightings, t_sim_s: np.ndarray, own: Path, other: Path) 
         rot = Rotation.from_quat(state.q_ned_frd, scalar_first=True)
         rpy = rot.as_euler("ZYX", degrees=True)[::-1] + d
         q = Rotation.from_euler("ZYX", rpy[::-1], degrees=True).as_quat(scalar_first=True)
-        states.append(dataclasses.replace(state, q_ned_frd=tuple(float(c) for c in q)))
+        states.append(dataclasses.replace(state, q_ned_frd=(float(q[0]), float(q[1]), float(q[2]), float(q[3]))))
     return dataclasses.replace(sightings, states=states)
 
 
