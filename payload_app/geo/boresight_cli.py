@@ -52,6 +52,13 @@ def calibrate_boresight_command(args: argparse.Namespace) -> int:
         print(f"calibrate boresight: cannot write {args.out}: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     print(text)
+    for name, par in doc["parameters"].items():
+        unit = "ms" if name == "exposure_latency_ms" else "deg"
+        print(f"  {name} = {par['value']:+.3f} +- {par['sigma']:.3f} {unit}: {par['status']}"
+              + ("" if par["status"] == "estimated" else f" ({par['reason']})"), file=sys.stderr)
+    cv = doc["cross_validation"]
+    print(f"  held-out scatter (robust cost) {cv['robust_cost_uncalibrated']:g} -> {cv['robust_cost_calibrated']:g} "
+          f"({cv['split']}, gain {cv['gain']:+.3f})", file=sys.stderr)
     print(f"wrote {args.out}; apply it with geo.boresight_file = \"{args.out}\" "
           f"(or PAYLOAD_GEO__BORESIGHT_FILE)", file=sys.stderr)
     return 0
