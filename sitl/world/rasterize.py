@@ -11,13 +11,14 @@ temperature (H, W) float32 in degrees C and an id buffer (H, W) int32 (vehicle i
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
 from payload_app.geo.camera import CameraModel
+from payload_app.geo.frames import R_FRD_FROM_OPTICAL, rotation_from_quat
 from sitl.world import appearance as ap
 from sitl.world.ortho import LUMA_WEIGHTS, OrthoRasters
 from sitl.world.scene import LightPool, SceneObject, static_objects, vehicle_object
@@ -29,6 +30,10 @@ HIT_STRIDE_PX = 8
 """Pixel stride of the exact ray/terrain solution on non-flat ground (interpolated between)."""
 SCALE = float(1 << SHIFT)
 SIDE_SHADE = 0.62
+POOL_BLUR_SIGMA_PX = 2.5
+"""Soft edge of the headlight beams on the ground (Gaussian sigma, pixels)."""
+POOL_BLUR_MARGIN_PX = 14
+"""Beyond the reach of OpenCV's kernel for that sigma (radius 10 px for float32)."""
 SKY_TEMP_C = -30.0
 
 
@@ -44,7 +49,21 @@ class CameraPose:
 
 
 PoseAt = Callable[[float], CameraPose]
-"""Camera pose as a function of sim time ``t_s`` (needed inside the exposure / event window)."""
+"""Camera pose as a function of sim time ``t_s`` (needed inside the exposure / event window).
+
+A pose source may also offer ``many(times_s) -> list[CameraPose]`` (all times in one batched
+call, e.g. one trajectory evaluation); :func:`poses_at` uses it when it is there."""
+
+
+def poses_at(pose_at: PoseAt, times_s: Sequence[float]) -> list[CameraPose]:
+    """The poses at every time of ``times_s`` (seconds): ``pose_at.many`` if offered, else one call each."""
+    many = getattr(pose_at, "many", None)
+    if callable(many):
+        poses = list(many(np.asarray(times_s, dtype=float)))
+        if len(poses) != len(times_s):
+            raise ValueError(f"pose source gave {len(poses)} poses for {len(times_s)} times")
+        return poses
+    return [pose_at(float(t)) for t in times_s]
 
 
 @dataclass(eq=False)
@@ -71,6 +90,23 @@ class Rasterizer:
         u, v = np.meshgrid(np.arange(k.width_px, dtype=float), np.arange(k.height_px, dtype=float))
         self._grid_optical = camera.optical_rays(np.column_stack([u.ravel(), v.ravel()])).astype(np.float32).reshape(
             k.height_px, k.width_px, 3)
+        # the mount half of CameraModel.r_ned_optical is constant: computed once, not per pass
+        self._r_frd_optical = camera.mount.r_frd_cam @ R_FRD_FROM_OPTICAL
+        self._r_cam_optical = camera.mount.r_boresight @ R_FRD_FROM_OPTICAL
+        # coarse grid of the ray/terrain solution and its bilinear upsampling maps (per image size)
+        h, w = k.height_px, k.width_px
+        self._hit_rows = np.unique(np.r_[np.arange(0, h, HIT_STRIDE_PX), h - 1])
+        self._hit_cols = np.unique(np.r_[np.arange(0, w, HIT_STRIDE_PX), w - 1])
+        map_r = np.interp(np.arange(h), self._hit_rows, np.arange(len(self._hit_rows))).astype(np.float32)
+        map_c = np.interp(np.arange(w), self._hit_cols, np.arange(len(self._hit_cols))).astype(np.float32)
+        self._hit_map_x, self._hit_map_y = np.meshgrid(map_c, map_r)
+        self._hit_flat = (self._hit_rows[:, None] * w + self._hit_cols[None, :]).ravel()
+
+    def r_ned_optical(self, pose: CameraPose) -> np.ndarray:
+        """``CameraModel.r_ned_optical`` of ``pose`` (3x3, optical -> NED), the mount part cached."""
+        if pose.gimbal_q_ned_cam is not None:
+            return rotation_from_quat(pose.gimbal_q_ned_cam, "gimbal_q_ned_cam").as_matrix() @ self._r_cam_optical
+        return rotation_from_quat(pose.q_ned_frd, "q_ned_frd").as_matrix() @ self._r_frd_optical
 
     def project(self, points_ned_m: np.ndarray, pose: CameraPose, r_ned_optical: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray]:
@@ -120,9 +156,8 @@ class Rasterizer:
         h, w = rays.shape[:2]
         # The hit distance along the ray is smooth over the image: solve on every
         # HIT_STRIDE_PX-th pixel (plus the last row and column) and interpolate it bilinearly.
-        rows = np.unique(np.r_[np.arange(0, h, HIT_STRIDE_PX), h - 1])
-        cols = np.unique(np.r_[np.arange(0, w, HIT_STRIDE_PX), w - 1])
-        coarse_rays = rays[np.ix_(rows, cols)].reshape(-1, 3).astype(np.float64)
+        rows, cols = self._hit_rows, self._hit_cols
+        coarse_rays = rays.reshape(-1, 3)[self._hit_flat].astype(np.float64)
         pts = self.world.terrain.intersect(pos, coarse_rays)
         if not np.isfinite(pts[:, 0]).all():  # horizon in view: solve every pixel
             full = self.world.terrain.intersect(pos, rays.reshape(-1, 3))
@@ -131,14 +166,11 @@ class Rasterizer:
             hits = full.astype(np.float32)
             return hits[:, 0].reshape(h, w), hits[:, 1].reshape(h, w), valid.reshape(h, w)
         dist = np.linalg.norm(pts - pos[None, :], axis=1) / np.linalg.norm(coarse_rays, axis=1)
-        map_r = np.interp(np.arange(h), rows, np.arange(len(rows))).astype(np.float32)
-        map_c = np.interp(np.arange(w), cols, np.arange(len(cols))).astype(np.float32)
-        map_x, map_y = np.meshgrid(map_c, map_r)
-        along = cv2.remap(dist.reshape(len(rows), len(cols)).astype(np.float32), map_x, map_y, cv2.INTER_LINEAR,
-                          borderMode=cv2.BORDER_REPLICATE)
+        along = cv2.remap(dist.reshape(len(rows), len(cols)).astype(np.float32), self._hit_map_x, self._hit_map_y,
+                          cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         north = np.float32(pos[0]) + along * rays[..., 0]
         east = np.float32(pos[1]) + along * rays[..., 1]
-        return north.astype(np.float32), east.astype(np.float32), np.ones((h, w), bool)
+        return north.astype(np.float32, copy=False), east.astype(np.float32, copy=False), np.ones((h, w), bool)
 
     @staticmethod
     def _view_bounds(north: np.ndarray, east: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -189,8 +221,8 @@ class Rasterizer:
         illum = ap.illumination(time_of_day)
         h, w = cam.intrinsics.height_px, cam.intrinsics.width_px
         pos = np.asarray(pose.pos_ned_m, dtype=np.float64)
-        r_ned_optical = cam.r_ned_optical(pose.q_ned_frd, pose.gimbal_q_ned_cam)
-        rays = self._grid_optical @ r_ned_optical.T.astype(np.float32)
+        r_ned_optical = self.r_ned_optical(pose)
+        rays = cv2.transform(self._grid_optical, r_ned_optical.astype(np.float32))  # (H, W, 3) NED rays
         north, east, valid = self._ground_hits(pos, rays)
         # level of detail from the ground sampling distance at the image centre
         cy, cx = h // 2, w // 2
@@ -263,22 +295,26 @@ class Rasterizer:
         inv_tan = 1.0 / np.tan(np.radians(illum.sun_elevation_deg))
         v = np.concatenate([o.verts_ned_m for o in vehicles])
         sizes = np.array([len(o.verts_ned_m) for o in vehicles])
-        ground = np.repeat(np.maximum.reduceat(v[:, 2], np.cumsum(sizes) - sizes), sizes)
-        dropped = np.empty((2, len(v), 3))
-        dropped[0, :, :2] = v[:, :2]
-        dropped[1, :, :2] = v[:, :2] + away[None, :] * ((ground - v[:, 2]) * inv_tan)[:, None]
-        dropped[:, :, 2] = ground
-        uv, _ = self.project(dropped.reshape(-1, 3), pose, r_ned_optical)
-        uv = uv.reshape(2, len(v), 2)
-        good = np.isfinite(uv).all(axis=(0, 2))
-        good[good] = np.abs(uv[:, good]).max(axis=(0, 2)) < 1e5
+        starts = np.cumsum(sizes) - sizes
+        ground = np.repeat(np.maximum.reduceat(v[:, 2], starts), sizes)
+        # footprint points on the ground: a prism's bottom and top rings share theirs (top ring only)
+        solid_sizes = np.concatenate([np.diff(o.offsets) for o in vehicles])
+        within = np.arange(len(v)) - np.repeat(np.cumsum(solid_sizes) - solid_sizes, solid_sizes)
+        top = within >= np.repeat(solid_sizes // 2, solid_sizes)
+        n_foot = np.bincount(np.repeat(np.arange(len(vehicles)), sizes)[top], minlength=len(vehicles))
+        foot = np.column_stack([v[top, :2], ground[top]])
+        cast = np.column_stack([v[:, :2] + away[None, :] * ((ground - v[:, 2]) * inv_tan)[:, None], ground])
+        uv, _ = self.project(np.concatenate([foot, cast]), pose, r_ned_optical)
+        good = np.isfinite(uv).all(axis=1)
+        good[good] = np.abs(uv[good]).max(axis=1) < 1e5
         fixed = _fixed(np.nan_to_num(uv))
-        start = 0
-        for n in sizes:
-            sl = slice(start, start + n)
-            start += n
-            if good[sl].all():
-                hull = cv2.convexHull(np.concatenate([fixed[0, sl], fixed[1, sl]]))
+        fixed_foot, fixed_cast = fixed[:len(foot)], fixed[len(foot):]
+        good_veh = (np.logical_and.reduceat(good[:len(foot)], np.cumsum(n_foot) - n_foot)
+                    & np.logical_and.reduceat(good[len(foot):], starts))
+        for f0, f1, c0, c1, ok in zip((np.cumsum(n_foot) - n_foot).tolist(), np.cumsum(n_foot).tolist(),
+                                      starts.tolist(), (starts + sizes).tolist(), good_veh.tolist(), strict=True):
+            if ok:
+                hull = cv2.convexHull(np.concatenate([fixed_foot[f0:f1], fixed_cast[c0:c1]]))
                 cv2.fillConvexPoly(buf, hull, 1.0, cv2.LINE_AA, SHIFT)
         return buf
 
@@ -288,11 +324,23 @@ class Rasterizer:
         buf = np.zeros(shape_hw, np.float32)
         verts = np.concatenate([pl.polygon_ned_m for pl in pools])
         uv, _ = self.project(verts, pose, r_ned_optical)
+        lo = np.array([np.inf, np.inf])
+        hi = -lo
         for k, pl in enumerate(pools):
             q = uv[4 * k: 4 * k + 4]
             if np.isfinite(q).all() and np.abs(q).max() < 1e5:
                 cv2.fillConvexPoly(buf, _fixed(q), float(pl.irradiance), cv2.LINE_AA, SHIFT)
-        return np.asarray(cv2.GaussianBlur(buf, (0, 0), 2.5), np.float32)
+                lo, hi = np.minimum(lo, q.min(axis=0)), np.maximum(hi, q.max(axis=0))
+        # blur only the box around the beams drawn, with a margin beyond the kernel's reach over
+        # zeros: the same values as blurring the whole buffer (outside it all stays 0)
+        h, w = shape_hw
+        m = POOL_BLUR_MARGIN_PX
+        if not np.isfinite(lo).all() or hi[0] < -m or hi[1] < -m or lo[0] > w + m or lo[1] > h + m:
+            return buf
+        c0, r0 = max(int(lo[0]) - m, 0), max(int(lo[1]) - m, 0)
+        c1, r1 = min(int(hi[0]) + m + 2, w), min(int(hi[1]) + m + 2, h)
+        buf[r0:r1, c0:c1] = cv2.GaussianBlur(buf[r0:r1, c0:c1], (0, 0), POOL_BLUR_SIGMA_PX)
+        return buf
 
     def _draw_objects(self, drawn: list[SceneObject], pose: CameraPose, r_ned_optical: np.ndarray, time_of_day: str,
                       out: PassResult) -> None:
@@ -322,40 +370,56 @@ class Rasterizer:
         if illum.shadow_strength > 0:  # direction to the sun (NED)
             el, az = np.radians(illum.sun_elevation_deg), ras.sun_azimuth_rad
             sun = np.array([np.cos(az) * np.cos(el), np.sin(az) * np.cos(el), -np.sin(el)])
-        for i in order:
+        glints: dict[tuple[int, int], float] = {}
+        if sun is not None:  # every glass face's glint in one array operation
+            keys = [(i, j) for i, o in enumerate(drawn) for j, sd in enumerate(o.solids)
+                    if sd.mirror_normal_ned is not None]
+            if keys:
+                normals = np.array([drawn[i].solids[j].mirror_normal_ned for i, j in keys], dtype=np.float64)
+                to_camera = pos[None, :] - centres[[i for i, _ in keys]]
+                glints = dict(zip(keys, _glints(normals, sun, to_camera).tolist(), strict=True))
+        # plain Python numbers in the loop (numpy scalar indexing costs more than the drawing)
+        base_l, bad_l, light_l = base.tolist(), bad_cum.tolist(), light.tolist()
+        radiance, temperature, ids = out.radiance, out.temperature_c, out.ids
+        line8 = cv2.LINE_8
+        for i in order.tolist():
             obj = drawn[i]
-            label_value = obj.label + 1 if obj.label >= 0 else 0
-            hull_pts = []
+            label = obj.label
+            label_value = label + 1 if label >= 0 else 0
+            hull_ranges = []
+            b0 = base_l[i]
+            offs = obj.offsets.tolist()
             for j, solid in enumerate(obj.solids):
-                a, b = base[i] + obj.offsets[j], base[i] + obj.offsets[j + 1]
-                if bad_cum[b] != bad_cum[a]:
+                a, b = b0 + offs[j], b0 + offs[j + 1]
+                if bad_l[b] != bad_l[a]:
                     continue
                 fixed = fixed_all[a:b]
                 hull = cv2.convexHull(fixed)
-                top = fixed[len(fixed) // 2:]
-                gain = 1.0 if solid.emissive else float(light[i])
-                side_gain = gain if solid.emissive else gain * SIDE_SHADE
+                top = fixed[(b - a) // 2:]
+                emissive = solid.emissive
+                gain = 1.0 if emissive else light_l[i]
+                side_gain = gain if emissive else gain * SIDE_SHADE
                 if luma:
                     top_rgb: tuple[float, ...] = (gain * solid.top_luma,)
                     side_rgb: tuple[float, ...] = (side_gain * solid.side_luma,)
                 else:
                     top_rgb = tuple(c * gain for c in solid.top_rgb)
                     side_rgb = tuple(c * side_gain for c in solid.side_rgb)
-                if sun is not None and solid.mirror_normal_ned is not None:
-                    glint = _glint(np.asarray(solid.mirror_normal_ned), sun, pos - centres[i]) * gain
+                if glints and solid.mirror_normal_ned is not None:
+                    glint = glints[(i, j)] * gain
                     if glint > 0.0:
                         top_rgb = tuple(c + glint for c in top_rgb)
-                cv2.fillConvexPoly(out.radiance, hull, side_rgb, cv2.LINE_8, SHIFT)
-                cv2.fillConvexPoly(out.radiance, top, top_rgb, cv2.LINE_8, SHIFT)
-                if out.temperature_c is not None:
-                    cv2.fillConvexPoly(out.temperature_c, hull, float(solid.side_temp_c), cv2.LINE_8, SHIFT)
-                    cv2.fillConvexPoly(out.temperature_c, top, float(solid.top_temp_c), cv2.LINE_8, SHIFT)
-                if out.ids is not None:
-                    cv2.fillConvexPoly(out.ids, hull, label_value, cv2.LINE_8, SHIFT)
-                if obj.label >= 0 and not solid.emissive:
-                    hull_pts.append(uv[a:b])
-            if obj.label >= 0 and hull_pts:
-                out.silhouettes[obj.label] = np.concatenate(hull_pts)
+                cv2.fillConvexPoly(radiance, hull, side_rgb, line8, SHIFT)
+                cv2.fillConvexPoly(radiance, top, top_rgb, line8, SHIFT)
+                if temperature is not None:
+                    cv2.fillConvexPoly(temperature, hull, solid.side_temp_c, line8, SHIFT)
+                    cv2.fillConvexPoly(temperature, top, solid.top_temp_c, line8, SHIFT)
+                if ids is not None:
+                    cv2.fillConvexPoly(ids, hull, label_value, line8, SHIFT)
+                if label >= 0 and not emissive:
+                    hull_ranges.append(uv[a:b])
+            if label >= 0 and hull_ranges:
+                out.silhouettes[label] = np.concatenate(hull_ranges)
 
 
 GLINT_WIDTH_DEG = 7.0
@@ -363,15 +427,14 @@ GLINT_PEAK = 3.0
 """Specular sun glint off glass: peak radiance (daylight white = 1) and angular width."""
 
 
-def _glint(normal_ned: np.ndarray, sun_ned: np.ndarray, to_camera_ned: np.ndarray) -> float:
-    """Radiance added by the sun mirrored in a glass face of ``normal_ned`` towards the camera."""
-    mirrored = 2.0 * float(normal_ned @ sun_ned) * normal_ned - sun_ned
-    view = to_camera_ned / max(float(np.linalg.norm(to_camera_ned)), 1e-9)
-    cos_a = float(np.clip(mirrored @ view, -1.0, 1.0))
-    angle_deg = float(np.degrees(np.arccos(cos_a)))
-    if angle_deg > 3 * GLINT_WIDTH_DEG:
-        return 0.0
-    return GLINT_PEAK * float(np.exp(-((angle_deg / GLINT_WIDTH_DEG) ** 2)))
+def _glints(normals_ned: np.ndarray, sun_ned: np.ndarray, to_camera_ned: np.ndarray) -> np.ndarray:
+    """(N,) radiance added by the sun (3,) mirrored in glass faces of unit ``normals_ned`` (N, 3)
+    towards the camera (``to_camera_ned`` (N, 3), from each face's object to the camera)."""
+    mirrored = 2.0 * (normals_ned @ sun_ned)[:, None] * normals_ned - sun_ned[None, :]
+    dist = np.maximum(np.linalg.norm(to_camera_ned, axis=1), 1e-9)
+    cos_a = np.clip(np.einsum("ij,ij->i", mirrored, to_camera_ned) / dist, -1.0, 1.0)
+    angle_deg = np.degrees(np.arccos(cos_a))
+    return np.where(angle_deg > 3 * GLINT_WIDTH_DEG, 0.0, GLINT_PEAK * np.exp(-((angle_deg / GLINT_WIDTH_DEG) ** 2)))
 
 
 def _fixed(uv: np.ndarray) -> np.ndarray:
