@@ -63,7 +63,9 @@ from sitl.world.renderer import RenderedFrame, Renderer
 from sitl.world.world import World
 
 CACHE_VERSION = 1
-"""Bump when the cached arrays change meaning."""
+"""Bump when the cached arrays change meaning, or when the renderer, the world or the stub's error
+model changes what is drawn or told: the key covers the scenario, seed, rate, duration and the
+detector, not the simulator's code (deleting ``out/lockstep_cache`` does the same)."""
 DEFAULT_CACHE_DIR = REPO_ROOT / "out" / "lockstep_cache"
 EPOCH_UNIX_S = 1_700_000_000.0
 """UNIX time of sim time 0 (reports and truth carry UNIX seconds, as in a ``sitl run``)."""
