@@ -123,11 +123,11 @@ class TrackScheduler:
                 and float(track.extra.get("in_view", 0.0)) >= 1.0)
 
     def reportable(self, tracks: Iterable[Track]) -> list[Track]:
-        """Confirmed tracks and the coasting ones still within ``max_coast_h_acc_m`` (and not dropped
-        or held)."""
+        """Confirmed tracks and the coasting ones still within ``max_coast_h_acc_m`` (and not dropped).
+        Held tracks are among them: the primary track (an operator's pin) and the mirror keep a
+        track the camera misses for a frame; only its PAYLOAD_TRACK_REPORT waits."""
         return [t for t in tracks if t.state == "confirmed"
-                or (t.state == "coasting" and t.track_id not in self._retired and not self.too_uncertain(t)
-                    and not self.held(t))]
+                or (t.state == "coasting" and t.track_id not in self._retired and not self.too_uncertain(t))]
 
     def set_rate_hz(self, report_rate_hz: float) -> None:
         if not report_rate_hz > 0:

@@ -24,10 +24,12 @@ class ReportSettings(Settings):
     coast_in_view: bool = False
     """Report coasting tracks that are predicted inside the camera view (not detected although
     looked at). Off: they are held, their last report standing, until detected again, out of view
-    (then reported coasting) or lost. Lockstep field scenario (4 Hz, two seeds): such reports
-    were two thirds of the coasting ones and missed 2.45 h_acc about a third of the time, mostly
-    by 10-20 m (a track already off its vehicle); holding them takes the coasting 2.45 h_acc
-    calibration from about 0.75 to 0.9 and leaves recall as it is."""
+    (then reported coasting) or lost. In view, a missing detection more often means a track that
+    is already off its vehicle (errors of 10-20 m) than a vehicle that hid. Lockstep field
+    scenario (4 Hz, seeds 0 / 1, config/sitl.toml): such reports are 50-57 of 185-190 coasting
+    ones; holding them takes the coasting 2.45 h_acc calibration from 0.85 / 0.79 to 0.92 / 0.86
+    and the coasting share from 0.19 to 0.14, at the same recall and purity. Only
+    PAYLOAD_TRACK_REPORT waits: the primary track and the mirror keep such a track."""
     bandwidth_bytes_s: float = Field(2880.0, gt=0)
     """Everything the payload sends must fit this; default 40 % of a 57.6 kbit/s radio (7200 B/s)."""
     burst_bytes: float = Field(1200.0, gt=0)

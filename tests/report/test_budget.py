@@ -151,7 +151,7 @@ def test_coasting_in_view_is_held_until_seen_again_out_of_view_or_lost() -> None
     held = TrackScheduler(report_rate_hz=2.0, coast_in_view=False)
     assert _sent(held, 0.0, [track("confirmed", True)]) == [(4, "confirmed")]
     assert [_sent(held, 0.5 * k, [track("coasting", True)]) for k in range(1, 5)] == [[], [], [], []]
-    assert held.reportable([track("coasting", True)]) == []  # nor primary, nor mirror
+    assert held.reportable([track("coasting", True)]) != []  # the primary track (a pin) keeps it
     assert _sent(held, 2.5, [track("confirmed", True)]) == [(4, "confirmed")]
     assert _sent(held, 3.0, [track("coasting", True)]) == []
     assert _sent(held, 3.5, [track("coasting", False)]) == [(4, "coasting")]  # left the view
