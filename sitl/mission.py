@@ -50,7 +50,7 @@ from payload_app.report.gcs import GroundTool
 from payload_app.report.mission_log import detection_intervals, detection_switches
 from payload_app.sensors.camera import Camera
 from payload_app.service.payload_service import PayloadService, build_service
-from payload_app.track.evaluate import INTERVALS_FILE, evaluate_run_dir, write_intervals
+from payload_app.track.evaluate import INTERVALS_FILE, RECALL_CAUSES, evaluate_run_dir, write_intervals
 from sitl.autopilot.stub import AutopilotStub
 from sitl.hub import UdpHub
 from sitl.paths import DEFAULT_CONFIG, DEFAULT_SCENARIO, REPO_ROOT
@@ -378,6 +378,7 @@ SITL mission summary ({metrics['duration_s']:.0f} s, {Path(metrics['scenario']).
   geolocation, detections  CEP50 {num(single.get('cep50_m'))} m, R95 {num(single.get('r95_m'))} m
   observed reports         {kind(tracks)}
   coasting reports         {kind(coast)}; share of track reports {num(t.get('coasting_share'), '.3f')}
+  visible truth points     {_breakdown_text(t.get('recall_breakdown'), t.get('scored_intervals_unix_s') is not None)}
   tracking                 MOTA {num(mot.get('MOTA'), '.3f')}, IDF1 {num(mot.get('IDF1'), '.3f')}, \
 HOTA {num(mot.get('HOTA'), '.3f')}
   trigger-to-report        median {num(lat['median'], '.0f')} ms, p95 {num(lat['p95'], '.0f')} ms
@@ -387,6 +388,14 @@ HOTA {num(mot.get('HOTA'), '.3f')}
   mission                  {_mission_text(metrics.get('mission'))}
   outputs                  {out_dir}/ (truth.geojson, reports.geojson, map.png, metrics.json, state/)
 """)
+
+
+def _breakdown_text(counts: dict[str, int] | None, while_on: bool = True) -> str:
+    """``evaluate.recall_breakdown`` counts in one line (``while_on``: truth restricted to detection-on)."""
+    if not counts:
+        return "n/a"
+    return f"{counts['total']}{' while detection was on' if while_on else ''}: " + ", ".join(
+        f"{name.replace('_', ' ')} {counts[name]}" for name in RECALL_CAUSES)
 
 
 def _detection_text(intervals: list[dict[str, Any]]) -> str:
