@@ -25,6 +25,7 @@ from collections.abc import AsyncIterator, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
+from payload_app.stage_timing import stage_times
 from payload_app.types import Detection, Footprint, FrameSet, GeoTarget, Track, VehicleState
 
 log = logging.getLogger(__name__)
@@ -94,6 +95,8 @@ class PipelineStats:
     last_tracks: int = 0
     last_latency_ms: float = float("nan")
     latencies_ms: list[float] | None = None
+    stages_ms: list[dict[str, float]] | None = None
+    """Per processed frame set, its stages (:func:`payload_app.stage_timing.stage_times`), last 2000."""
 
     def note_latency(self, ms: float, keep: int = 2000) -> None:
         self.last_latency_ms = ms
@@ -101,6 +104,12 @@ class PipelineStats:
             self.latencies_ms = []
         self.latencies_ms.append(ms)
         del self.latencies_ms[:-keep]
+
+    def note_stages(self, stages: dict[str, float], keep: int = 2000) -> None:
+        if self.stages_ms is None:
+            self.stages_ms = []
+        self.stages_ms.append(stages)
+        del self.stages_ms[:-keep]
 
 
 def usable_pose(frame_set: FrameSet) -> VehicleState | None:
@@ -164,7 +173,9 @@ class Pipeline:
     async def process(self, frame_set: FrameSet) -> list[Track]:
         """One frame set through detection, geolocation and tracking; returns the tracks."""
         self._tracking = True
+        t_detect_ns = time.monotonic_ns()
         detections = await self.detector.detect(frame_set)
+        t_detected_ns = time.monotonic_ns()
         self.health.beat("detector")
         self.stats.detected += 1
         self.stats.detections += len(detections)
@@ -182,5 +193,10 @@ class Pipeline:
         self.record.record_tracks(tracks)
         self.reporter.on_tracks(tracks, t_unix_s=frame_set.t_unix_s)
         self.stats.last_tracks = sum(t.state in ("confirmed", "coasting") for t in tracks)
-        self.stats.note_latency((time.monotonic_ns() - frame_set.t_mono_ns) / 1e6)
+        t_reported_ns = time.monotonic_ns()
+        timing = frame_set.timing
+        # from the trigger when the frame source says when it was (frame_set.t_mono_ns may be the exposure)
+        self.stats.note_latency((t_reported_ns - (timing.t_trigger_mono_ns if timing else frame_set.t_mono_ns)) / 1e6)
+        if timing is not None:
+            self.stats.note_stages(stage_times(timing, t_detect_ns, t_detected_ns, t_reported_ns))
         return tracks

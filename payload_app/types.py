@@ -16,6 +16,7 @@ Frozen dataclasses with units and frames in their field names. Conventions used 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import IntFlag
 from typing import TYPE_CHECKING, Protocol
@@ -85,6 +86,23 @@ class VehicleState:
     age_ms: float = 0.0
 
 
+@dataclass(frozen=True)
+class FrameTiming:
+    """Where a frame set's time went before the detector, local ``time.monotonic_ns()``.
+
+    ``t_trigger_mono_ns``: the trigger instant; ``t_frames_mono_ns``: when each camera's answer
+    reached the frame source (capture thread), by modality name (``rgb``, ``thermal``,
+    ``event``; a camera that answered empty is absent); ``t_taken_mono_ns``: when the consumer
+    took the set (after waiting for its last camera or its timeout, and for itself to be free);
+    ``t_assembled_mono_ns``: when assembly (warp, AGC, stacking) ended.
+    """
+
+    t_trigger_mono_ns: int
+    t_frames_mono_ns: Mapping[str, int]
+    t_taken_mono_ns: int
+    t_assembled_mono_ns: int
+
+
 @dataclass(frozen=True, eq=False)
 class FrameSet:
     """One triggered, aligned 5-channel frame set.
@@ -101,6 +119,8 @@ class FrameSet:
     t_boot_ms: float | None = None
     t_unix_s: float | None = None
     state: VehicleState | None = None
+    timing: FrameTiming | None = None
+    """Capture and assembly times (the frame source fills it; None for sets made elsewhere)."""
 
     @property
     def degraded(self) -> bool:

@@ -42,6 +42,8 @@ from payload_app.types import FRAME_CHANNELS, FRAME_HEIGHT_PX, FRAME_WIDTH_PX, D
 log = logging.getLogger(__name__)
 
 LATENCY_WINDOW = 200
+RUN_WINDOW = 5000
+"""Inference times kept for the run summary (:meth:`DetectorRuntime.run_summary`)."""
 
 
 class DetectorUnavailable(RuntimeError):
@@ -87,6 +89,8 @@ class DetectorRuntime:
         self._device = torch.device("cpu")
         self._executor: ThreadPoolExecutor | None = None
         self._latencies_ms: deque[float] = deque(maxlen=LATENCY_WINDOW)
+        self._run_ms: deque[tuple[float, float]] = deque(maxlen=RUN_WINDOW)
+        """(wall ms, worker-thread CPU ms) of each inference since warm-up."""
         self._lock = threading.Lock()
         self.errors = 0
 
@@ -160,6 +164,7 @@ class DetectorRuntime:
         for _ in range(s.warmup_runs):
             self._infer(blank, Modality.ALL)
         self._latencies_ms.clear()
+        self._run_ms.clear()
         log.info("detector ready: %s engine on %s, %d proposals", s.engine, self._device, s.proposals)
 
     def _infer(self, image: np.ndarray, modalities: Modality) -> list[Detection]:
@@ -169,10 +174,12 @@ class DetectorRuntime:
         used = model.effective_modalities(modalities)
         if used == Modality.NONE:
             return []
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         boxes, scores, labels = self._engine.predict(image, used)
+        wall_ms, cpu_ms = (time.perf_counter() - t0) * 1e3, (time.thread_time() - c0) * 1e3
         with self._lock:
-            self._latencies_ms.append((time.perf_counter() - t0) * 1e3)
+            self._latencies_ms.append(wall_ms)
+            self._run_ms.append((wall_ms, cpu_ms))
         return [
             Detection(
                 box_xyxy_px=(float(b[0]), float(b[1]), float(b[2]), float(b[3])),
@@ -222,3 +229,17 @@ class DetectorRuntime:
         if not values:
             return None
         return LatencyStats(len(values), values[-1], statistics.median(values), float(np.percentile(values, 90)))
+
+    def run_summary(self) -> dict[str, object]:
+        """Inference times of the whole run (since warm-up; the last :data:`RUN_WINDOW` calls), ms.
+
+        ``wall_ms``: ``{n, median, p95, mean}`` of each call's wall time on the worker thread;
+        ``cpu_ms``: the same of the worker thread's own CPU time (with ``threads`` > 1 the
+        intra-op pool's other threads are not in it); plus the engine and thread count.
+        """
+        from payload_app.stage_timing import summarize_values
+
+        with self._lock:
+            calls = list(self._run_ms)
+        return {"engine": self.settings.engine, "threads": self.settings.threads or torch.get_num_threads(),
+                "wall_ms": summarize_values([w for w, _ in calls]), "cpu_ms": summarize_values([c for _, c in calls])}

@@ -28,6 +28,7 @@ import collections
 import contextlib
 import dataclasses
 import logging
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from types import TracebackType
@@ -39,7 +40,7 @@ from payload_app.sensors.capture import CameraHealth, CaptureThread
 from payload_app.sensors.frame_recorder import FrameRecorder, FrameRecorderStatus
 from payload_app.sensors.settings import CaptureSettings
 from payload_app.sensors.trigger import Trigger, TriggerScheduler
-from payload_app.types import FrameSet, Modality, VehicleState
+from payload_app.types import FrameSet, FrameTiming, Modality, VehicleState
 
 log = logging.getLogger(__name__)
 
@@ -73,6 +74,8 @@ class _Pending:
     trigger: Trigger
     expected: int
     frames: dict[Modality, RawFrame] = field(default_factory=dict)
+    arrived_ns: dict[str, int] = field(default_factory=dict)
+    """When each camera's frame reached the source (capture thread's clock), by modality name."""
     answered: int = 0
     dropped: bool = False
     done: asyncio.Event = field(default_factory=asyncio.Event)
@@ -180,9 +183,9 @@ class FrameSource:
         loop = self._loop
         if loop is not None and not loop.is_closed():
             with contextlib.suppress(RuntimeError):  # loop closing during shutdown
-                loop.call_soon_threadsafe(self._deliver, seq, modality, frame)
+                loop.call_soon_threadsafe(self._deliver, seq, modality, frame, time.monotonic_ns())
 
-    def _deliver(self, seq: int, modality: Modality, frame: RawFrame | None) -> None:
+    def _deliver(self, seq: int, modality: Modality, frame: RawFrame | None, t_arrived_ns: int | None = None) -> None:
         pending = self._by_seq.get(seq)
         if pending is None:
             if frame is not None:
@@ -192,6 +195,7 @@ class FrameSource:
             return
         if frame is not None:
             pending.frames[modality] = frame
+            pending.arrived_ns[modality.names()[0]] = t_arrived_ns or time.monotonic_ns()
         pending.answered += 1
         if pending.answered >= pending.expected:
             pending.done.set()
@@ -222,7 +226,7 @@ class FrameSource:
                 continue  # the producer gave up on it while we waited: take the next one
             self._pending.popleft()
             self._by_seq.pop(pending.trigger.seq, None)
-            return await asyncio.to_thread(self._assemble, pending)
+            return await asyncio.to_thread(self._assemble, pending, time.monotonic_ns())
 
     def _frame_time(self, pending: _Pending) -> Trigger:
         """The trigger, re-stamped at the cameras' mean exposure time when ``frame_time = "exposure"``
@@ -251,7 +255,7 @@ class FrameSource:
                 log.warning("no vehicle state at t_boot_ms %.1f: %s", trig.t_boot_ms, exc)
             return None
 
-    def _assemble(self, pending: _Pending) -> FrameSet:
+    def _assemble(self, pending: _Pending, t_taken_ns: int) -> FrameSet:
         trig = self._frame_time(pending)
         state = self._state(trig)
         fs = self._assembler.assemble(
@@ -262,6 +266,8 @@ class FrameSource:
             t_unix_s=trig.t_unix_s,
             state=state,
         )
+        timing = FrameTiming(pending.trigger.t_mono_ns, dict(pending.arrived_ns), t_taken_ns, time.monotonic_ns())
+        fs = dataclasses.replace(fs, timing=timing)
         self._sets += 1
         if fs.degraded:
             self._degraded += 1

@@ -58,6 +58,7 @@ from payload_app.service.health import HealthMonitor
 from payload_app.service.mission_control import build_mission_control
 from payload_app.service.reload import apply_reload, reloaded_config
 from payload_app.service.sdnotify import SystemdNotifier, await_extending_start, watchdog_interval_s
+from payload_app.stage_timing import summarize_stages
 from payload_app.track.tracker import Tracker
 from payload_app.types import VehicleState
 
@@ -232,9 +233,13 @@ class PayloadService:
         self.control.outbox.post("payload stopping")
         self.store.update_manifest(timesync=dataclasses.asdict(self.timesync.status()),
                                    utc_source=self.timesync.utc_source,
-                                   pipeline=dataclasses.asdict(self.pipeline.stats) | {"latencies_ms": None},
+                                   pipeline=dataclasses.asdict(self.pipeline.stats)
+                                   | {"latencies_ms": None, "stages_ms": None},
                                    latency_ms=_latency_summary(self.pipeline.stats.latencies_ms or []),
+                                   stages_ms=summarize_stages(self.pipeline.stats.stages_ms or []),
                                    detector_median_ms=self._detector_median_ms(),
+                                   detector=self.detector.runtime.run_summary(),
+                                   process_cpu_s=round(time.process_time(), 2),
                                    frames=self._frame_counts())
         await self._stack.aclose()
         self.notifier.close()

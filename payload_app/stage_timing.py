@@ -1,0 +1,77 @@
+"""Where a frame set's trigger-to-report time goes, stage by stage (milliseconds).
+
+Per processed frame set, :func:`stage_times` splits the time from the trigger to the tracks
+handed to the reporter into consecutive stages (local monotonic clock):
+
+* ``capture``: trigger -> the slowest camera's frame reached the frame source (exposure,
+  the camera's readout/render, transport, RFP/1 receive, EVT 3.0 decode and binning); also
+  per camera as ``capture_rgb`` / ``capture_thermal`` / ``capture_event``;
+* ``waited``: the last frame (or the set's timeout) -> the consumer took the set: the time a
+  complete set waits while the detector is still busy with an earlier one;
+* ``assemble``: warping, thermal AGC and 5-channel stacking;
+* ``handoff``: assembled -> inference submitted (flight-record and reporter calls);
+* ``detect``: the detector call (worker thread, its queue included);
+* ``post``: geolocation, tracking, flight record, reporter;
+* ``total``: trigger -> tracks handed to the reporter (the trigger-to-report latency).
+
+:func:`summarize_stages` gives the median, p95 and mean of each stage over a run and, to show
+what makes the tail, the mean of each stage over the slowest 5 % of frame sets (by ``total``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+from payload_app.types import FrameTiming
+
+STAGES: tuple[str, ...] = ("capture", "waited", "assemble", "handoff", "detect", "post", "total")
+
+
+def stage_times(
+    timing: FrameTiming, t_detect_start_ns: int, t_detect_end_ns: int, t_reported_ns: int
+) -> dict[str, float]:
+    """The stages of one frame set in ms (see the module doc); ``capture`` is 0 when no camera answered."""
+    t0 = timing.t_trigger_mono_ns
+    t_last = max(timing.t_frames_mono_ns.values(), default=t0)
+    out = {
+        "capture": (t_last - t0) / 1e6,
+        "waited": max(0, timing.t_taken_mono_ns - t_last) / 1e6,
+        "assemble": (timing.t_assembled_mono_ns - timing.t_taken_mono_ns) / 1e6,
+        "handoff": (t_detect_start_ns - timing.t_assembled_mono_ns) / 1e6,
+        "detect": (t_detect_end_ns - t_detect_start_ns) / 1e6,
+        "post": (t_reported_ns - t_detect_end_ns) / 1e6,
+        "total": (t_reported_ns - t0) / 1e6,
+    }
+    for name, t_ns in timing.t_frames_mono_ns.items():
+        out[f"capture_{name}"] = (t_ns - t0) / 1e6
+    return out
+
+
+def percentile(values: Sequence[float], q: float) -> float:
+    """The nearest-rank ``q`` percentile (0 < q <= 100) of non-empty ``values``."""
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, max(0, math.ceil(q / 100.0 * len(ordered)) - 1))]
+
+
+def summarize_values(values: Sequence[float]) -> dict[str, float | int | None]:
+    """``n``, ``median`` (nearest rank, upper middle), ``p95`` and ``mean`` of ``values`` (ms), rounded to 0.1 ms."""
+    if not values:
+        return {"n": 0, "median": None, "p95": None, "mean": None}
+    ordered = sorted(values)
+    return {"n": len(ordered), "median": round(ordered[len(ordered) // 2], 1),
+            "p95": round(percentile(ordered, 95.0), 1), "mean": round(sum(ordered) / len(ordered), 1)}
+
+
+def summarize_stages(records: Sequence[Mapping[str, float]]) -> dict[str, object]:
+    """Per stage ``{n, median, p95, mean}`` over ``records`` and ``slowest_5pct_mean``: each
+    stage's mean over the frame sets whose ``total`` is at or above the run's p95."""
+    names = [*STAGES, *sorted({k for r in records for k in r} - set(STAGES))]
+    out: dict[str, object] = {name: summarize_values([r[name] for r in records if name in r]) for name in names}
+    totals = [r["total"] for r in records]
+    if totals:
+        cut = percentile(totals, 95.0)
+        tail = [r for r in records if r["total"] >= cut]
+        out["slowest_5pct_mean"] = {name: round(sum(r.get(name, 0.0) for r in tail) / len(tail), 1)
+                                    for name in STAGES}
+    return out
