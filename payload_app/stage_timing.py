@@ -21,7 +21,10 @@ what makes the tail, the mean of each stage over the slowest 5 % of frame sets (
 from __future__ import annotations
 
 import math
+import os
+import threading
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 
 from payload_app.types import FrameTiming
 
@@ -74,4 +77,20 @@ def summarize_stages(records: Sequence[Mapping[str, float]]) -> dict[str, object
         tail = [r for r in records if r["total"] >= cut]
         out["slowest_5pct_mean"] = {name: round(sum(r.get(name, 0.0) for r in tail) / len(tail), 1)
                                     for name in STAGES}
+    return out
+
+
+def thread_cpu_s() -> dict[str, float]:
+    """CPU seconds (user + system) of each live Python thread of this process, by thread name
+    (Linux ``/proc/self/task/TID/stat``; empty elsewhere). Threads that have ended and native
+    threads (an engine's own pool) are not in it: compare the sum with ``time.process_time()``."""
+    ticks = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    out: dict[str, float] = {}
+    for thread in threading.enumerate():
+        try:
+            fields = Path(f"/proc/self/task/{thread.native_id}/stat").read_text().rsplit(")", 1)[1].split()
+            cpu_s = (int(fields[11]) + int(fields[12])) / ticks  # utime, stime after the command name
+        except (OSError, IndexError, ValueError):
+            continue
+        out[thread.name] = round(out.get(thread.name, 0.0) + cpu_s, 2)
     return out

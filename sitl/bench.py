@@ -6,24 +6,17 @@
 * ``sensors``: the product's sensor bench (:func:`payload_app.sensors.bench.run`) plus the
   sustained rate with the SITL world cameras (``sitl.world.live``, scenario
   ``config/scenarios/defaults.toml``).
-* ``pipeline``: the whole payload under SITL. Flies the demo mission (:func:`sitl.mission.fly`)
-  with the detector at its fastest CPU configuration and reports trigger-to-report latency
-  (median, p95; trigger instant to the tracks handed to the MAVLink reporter), the sustained
-  frame-set rate, the process's CPU share (of all cores) and its peak RSS. Everything (world
-  renderer, stub, ground tool) runs in the measured process, so CPU and RSS are upper bounds
-  for the payload alone.
+* ``pipeline``: the payload as deployed (``sitl up`` and ``payload-app run`` as separate
+  processes) flying the demo mission, quiet and with a CPU-bound process pinned to one core
+  (:mod:`sitl.bench_deployed`): sustained frame-set rate, drops, trigger-to-report latency
+  (median, p95) against the detector's own median, the per-stage breakdown and the payload
+  process's CPU seconds.
 * ``world`` lives beside what it measures (:mod:`sitl.world.bench`).
 """
 
 from __future__ import annotations
 
-import asyncio
-import os
-import resource
-import socket
-import tempfile
 import time
-from pathlib import Path
 from typing import Any, cast
 
 from payload_app.sensors.camera import Camera
@@ -31,11 +24,6 @@ from sitl.paths import REPO_ROOT
 
 SCENARIO = REPO_ROOT / "config/scenarios/defaults.toml"
 
-FASTEST_CPU_DETECTOR = {
-    "PAYLOAD_DETECTOR__PROPOSALS": "50",
-    "PAYLOAD_DETECTOR__PRE_NMS_PROPOSALS": "200",
-}
-"""Runtime overrides: fewer RPN proposals (vehicles per frame are far fewer than 50)."""
 
 
 def world_cameras() -> list[Camera]:
@@ -73,34 +61,8 @@ def sensors(quick: bool) -> dict[str, Any]:
 
 
 def pipeline(quick: bool) -> dict[str, Any]:
-    """``payload-app bench pipeline``: see the module doc."""
-    from sitl.mission import MissionOptions, fly
+    """``payload-app bench pipeline``: the deployed pipeline quiet and with a one-core CPU hog
+    (:func:`sitl.bench_deployed.pipeline`, shared with ``payload-app sitl bench``)."""
+    from sitl.bench_deployed import pipeline as deployed_pipeline
 
-    duration_s = 30.0 if quick else 90.0
-    with tempfile.TemporaryDirectory(prefix="bench-pipeline-") as tmp:
-        cpu0 = time.process_time()
-        t0 = time.monotonic()
-        opts = MissionOptions(out_dir=Path(tmp), duration_s=duration_s, hub_port=_free_port(),
-                              config_overrides=FASTEST_CPU_DETECTOR, progress_every_s=10.0,
-                              use_mission_file=False)
-        metrics = asyncio.run(fly(opts)).metrics
-        wall_s = time.monotonic() - t0
-        cpu_s = time.process_time() - cpu0
-    peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    return {
-        "duration_s": duration_s,
-        "trigger_to_report_latency_ms": metrics["trigger_to_report_latency_ms"],
-        "frame_sets": metrics["frame_sets"],
-        "frame_set_rate_hz": metrics["frame_sets"] / duration_s,
-        "frames_dropped": metrics["frames_dropped"],
-        "cpu_share_of_all_cores": cpu_s / wall_s / (os.cpu_count() or 1),
-        "peak_rss_mb": peak_rss_mb,
-        "vehicles_reported": metrics["vehicles_reported"],
-        "detector_overrides": FASTEST_CPU_DETECTOR,
-    }
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+    return deployed_pipeline(quick)

@@ -7,11 +7,16 @@ Both take one uint8 frame (301, 391, 5) and the modalities to use, and return nu
   channels-last conv weights when asked).
 * :class:`OnnxEngine`: the model exported to ONNX at start-up (with the runtime's proposal
   count and score threshold baked in) and run by onnxruntime on CPU: the deployment path
-  towards other accelerators (TensorRT/CUDA execution providers consume the same file).
+  towards other accelerators (TensorRT/CUDA execution providers consume the same file). The
+  export (~5 s of CPU for the SITL model) is cached by content (:func:`cached_export`), so a
+  restart with the same model and settings loads the file in well under a second.
 """
 
 from __future__ import annotations
 
+import hashlib
+import logging
+import os
 import tempfile
 from contextlib import AbstractContextManager, nullcontext
 from pathlib import Path
@@ -25,6 +30,8 @@ from payload_app.detect.normalize import channel_keep
 from payload_app.types import FRAME_HEIGHT_PX, FRAME_WIDTH_PX, Modality
 
 Prediction = tuple[np.ndarray, np.ndarray, np.ndarray]
+
+log = logging.getLogger(__name__)
 
 
 class Engine(Protocol):
@@ -57,22 +64,75 @@ class TorchEngine:
         pass
 
 
+def onnx_cache_dir() -> Path:
+    """Where exported models are kept between starts: ``$XDG_CACHE_HOME/payload_app/onnx``
+    (default ``~/.cache/payload_app/onnx``)."""
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "payload_app" / "onnx"
+
+
+def export_key(model: TriModalFasterRCNN) -> str:
+    """A digest of everything the exported graph depends on: the architecture (its repr), every
+    parameter and buffer, the test-time proposal counts, score threshold and detection cap,
+    the input size and the torch version."""
+    digest = hashlib.sha256()
+    rpn, heads = model.rpn, model.roi_heads
+    settings = (repr(model), rpn._pre_nms_top_n, rpn._post_nms_top_n, rpn.nms_thresh, rpn.score_thresh,
+                heads.score_thresh, heads.nms_thresh,
+                heads.detections_per_img, FRAME_HEIGHT_PX, FRAME_WIDTH_PX, torch.__version__)
+    digest.update(repr(settings).encode())
+    for name, value in model.state_dict().items():
+        digest.update(name.encode())
+        digest.update(value.detach().float().cpu().contiguous().numpy().tobytes())
+    return digest.hexdigest()[:32]
+
+
+def cached_export(
+    model: TriModalFasterRCNN, cache_dir: Path | None
+) -> tuple[Path, tempfile.TemporaryDirectory[str] | None]:
+    """The model's ONNX file: from ``cache_dir`` when exported before (same :func:`export_key`),
+    else exported now (into ``cache_dir`` atomically; into a temporary directory, returned for
+    cleanup, when ``cache_dir`` is None or cannot be written)."""
+    from payload_app.detect.export import export_model
+
+    if cache_dir is not None:
+        path = cache_dir / f"detector-{export_key(model)}.onnx"
+        if path.is_file():
+            return path, None
+        try:
+            cache_dir.mkdir(parents=True, exist_ok=True, mode=0o700)
+            with tempfile.TemporaryDirectory(dir=cache_dir, prefix=".export-") as tmp:
+                partial = export_model(model, "onnx", Path(tmp) / path.name, height=FRAME_HEIGHT_PX,
+                                       width=FRAME_WIDTH_PX)
+                os.replace(partial, path)
+            return path, None
+        except OSError as exc:
+            log.warning("detector: cannot cache the ONNX export in %s (%s); exporting to a temporary file",
+                        cache_dir, exc)
+    tmp_dir = tempfile.TemporaryDirectory(prefix="payload-detector-")
+    path = export_model(model, "onnx", Path(tmp_dir.name) / "detector.onnx", height=FRAME_HEIGHT_PX,
+                        width=FRAME_WIDTH_PX)
+    return path, tmp_dir
+
+
 class OnnxEngine:
-    """The model exported to a temporary ONNX file and run by onnxruntime (CPU)."""
+    """The model exported to ONNX (cached by :func:`cached_export`) and run by onnxruntime (CPU)."""
 
-    def __init__(self, model: TriModalFasterRCNN, *, threads: int | None = None) -> None:
-        from payload_app.detect.export import export_model, load_exported
+    def __init__(self, model: TriModalFasterRCNN, *, threads: int | None = None,
+                 cache_dir: Path | None = None) -> None:
+        from payload_app.detect.export import load_exported
 
-        self._dir = tempfile.TemporaryDirectory(prefix="payload-detector-")
-        path = Path(self._dir.name) / "detector.onnx"
-        export_model(model, "onnx", path, height=FRAME_HEIGHT_PX, width=FRAME_WIDTH_PX)
+        path, self._tmp = cached_export(model, cache_dir)
+        self.path = path
         self._run = load_exported(path, threads=threads)
 
     def predict(self, image: np.ndarray, used: Modality) -> Prediction:
-        chw = np.ascontiguousarray(image.transpose(2, 0, 1), dtype=np.float32) / np.float32(255.0)
+        chw = np.ascontiguousarray(image.transpose(2, 0, 1), dtype=np.float32)
+        chw /= np.float32(255.0)  # in place: one float copy of the frame, not two
         keep = np.asarray(channel_keep(used), dtype=np.float32)
         boxes, labels, scores = self._run(chw, keep)
         return boxes, scores, labels
 
     def close(self) -> None:
-        self._dir.cleanup()
+        if self._tmp is not None:
+            self._tmp.cleanup()

@@ -33,7 +33,7 @@ import numpy as np
 import torch
 
 from payload_app.detect.checkpoint import load_checkpoint
-from payload_app.detect.engines import Engine, OnnxEngine, TorchEngine
+from payload_app.detect.engines import Engine, OnnxEngine, TorchEngine, onnx_cache_dir
 from payload_app.detect.model import TriModalFasterRCNN, build_detector
 from payload_app.detect.presets import preset
 from payload_app.detect.settings import DetectorSettings
@@ -156,7 +156,7 @@ class DetectorRuntime:
         if s.engine == "onnxruntime":
             if self._device.type != "cpu":
                 raise ValueError(f"engine 'onnxruntime' runs on the CPU here; set device = 'cpu' (got {s.device!r})")
-            self._engine = OnnxEngine(model, threads=s.threads)
+            self._engine = OnnxEngine(model, threads=s.threads, cache_dir=onnx_cache_dir())
         else:
             self._engine = TorchEngine(model, self._device, half=s.half_precision, channels_last=s.channels_last)
         self._model = model

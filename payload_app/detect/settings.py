@@ -26,9 +26,10 @@ class DetectorSettings(Settings):
     """Build this preset with random weights when no checkpoint is given (smoke tests only)."""
     engine: Literal["torch", "onnxruntime"] = "torch"
     """``torch`` (eager; CPU or CUDA) or ``onnxruntime`` (CPU; the model is exported to ONNX at
-    start-up with these settings' proposal count and threshold baked in). onnxruntime ran B0 in
-    0.20 s vs 0.40 s on a moderately loaded 2-core machine, but 2x slower than torch under heavy
-    contention; hence torch stays the default."""
+    start-up with these settings' proposal count and threshold baked in). At one thread the
+    SITL demo model took 75 ms CPU per frame against torch's 91 ms with the same detections
+    (boxes within 1e-4 px; ``config/sitl.toml`` uses it); export adds ~5 s to start-up. torch
+    stays the default (CUDA, and no export step)."""
     device: str = "auto"
     """``auto`` (CUDA when available), ``cpu``, ``cuda`` or ``cuda:N``."""
     half_precision: bool = True
@@ -47,7 +48,9 @@ class DetectorSettings(Settings):
     """Convert the conv weights (FPN, RPN, patch embeddings) to channels-last memory format:
     about 13 % less CPU time per frame for MiT-B0 (oneDNN convolutions); same results."""
     threads: int | None = Field(None, ge=1, le=256)
-    """torch intra-op threads of the worker (None: torch's default)."""
+    """Intra-op threads of the engine (torch's, or onnxruntime's session; None: the engine's
+    default, one per core). Use 1 on a CPU shared with other busy processes: on 2 cores beside
+    the SITL renderer a 2-thread torch pool ran 10x slower than one thread (1.06 s vs 0.11 s)."""
     warmup_runs: int = Field(2, ge=0, le=50)
     """Inference runs on a blank frame at start-up (first-call allocation and kernel selection)."""
 

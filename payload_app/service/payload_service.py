@@ -58,7 +58,7 @@ from payload_app.service.health import HealthMonitor
 from payload_app.service.mission_control import build_mission_control
 from payload_app.service.reload import apply_reload, reloaded_config
 from payload_app.service.sdnotify import SystemdNotifier, await_extending_start, watchdog_interval_s
-from payload_app.stage_timing import summarize_stages
+from payload_app.stage_timing import summarize_stages, thread_cpu_s
 from payload_app.track.tracker import Tracker
 from payload_app.types import VehicleState
 
@@ -240,6 +240,7 @@ class PayloadService:
                                    detector_median_ms=self._detector_median_ms(),
                                    detector=self.detector.runtime.run_summary(),
                                    process_cpu_s=round(time.process_time(), 2),
+                                   thread_cpu_s=thread_cpu_s(),
                                    frames=self._frame_counts())
         await self._stack.aclose()
         self.notifier.close()
