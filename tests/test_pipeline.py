@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import pytest
 
 from payload_app.pipeline import Pipeline
 from payload_app.types import Detection, Footprint, FrameSet, GeoTarget, Modality, Track, VehicleState
@@ -219,3 +220,34 @@ def test_latencies_are_bounded_in_memory() -> None:
         pipeline.stats.note_latency(float(k))
     assert pipeline.stats.latencies_ms is not None and len(pipeline.stats.latencies_ms) == 2000
     assert pipeline.stats.last_latency_ms == 4999.0
+
+
+@dataclass
+class SlowDetector(FakeDetector):
+    """Takes ``delay_s`` per call (an inference)."""
+
+    delay_s: float = 0.03
+
+    async def detect(self, frame_set: FrameSet) -> list[Detection]:
+        await asyncio.sleep(self.delay_s)
+        return await super().detect(frame_set)
+
+
+def test_stages_of_a_frame_set_are_timed_from_its_trigger() -> None:
+    import time
+
+    from payload_app.types import FrameTiming
+
+    now = time.monotonic_ns()
+    ms = 1_000_000
+    timing = FrameTiming(now - 100 * ms, {"rgb": now - 60 * ms, "thermal": now - 40 * ms}, now - 30 * ms, now - 20 * ms)
+    # the frame set is stamped at its exposure (10 ms after the trigger); latency counts from the trigger
+    fs = dataclasses.replace(make_frame_set(0), t_mono_ns=now - 90 * ms, timing=timing)
+    stats = Rig(detector=SlowDetector(delay_s=0.03)).run([fs, make_frame_set(1)]).stats
+    assert stats.stages_ms is not None and len(stats.stages_ms) == 1  # the set without timing has none
+    st = stats.stages_ms[0]
+    assert st["capture"] == 60.0 and st["capture_rgb"] == 40.0 and st["waited"] == 10.0 and st["assemble"] == 10.0
+    assert 30.0 <= st["detect"] < 1000.0 and st["total"] >= 130.0  # 100 ms before the run + the detector
+    assert st["total"] == pytest.approx(sum(st[k] for k in ("capture", "waited", "assemble", "handoff", "detect",
+                                                              "post")), abs=1e-6)
+    assert stats.latencies_ms is not None and stats.latencies_ms[0] == pytest.approx(st["total"], abs=1e-6)

@@ -143,3 +143,72 @@ def test_channels_last_gives_the_same_detections(checkpoint: Path) -> None:
     assert len(results[0]) == len(results[1]) > 0
     for a, b in zip(*results, strict=True):
         assert np.allclose(a.box_xyxy_px, b.box_xyxy_px, atol=1e-2) and abs(a.score - b.score) < 1e-4
+
+
+def test_onnx_export_is_cached_by_content_and_reused(checkpoint: Path, tmp_path: Path,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    from payload_app.detect import export
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    image = _frame(5)
+    with DetectorRuntime(_settings(checkpoint, engine="onnxruntime", threads=1)) as runtime:
+        first = runtime.detect_sync(image)
+    cached = list((tmp_path / "cache/payload_app/onnx").glob("detector-*.onnx"))
+    assert len(cached) == 1
+
+    def no_export(*args: object, **kw: object) -> Path:
+        raise AssertionError("exported again although the cache holds this model")
+
+    monkeypatch.setattr(export, "export_model", no_export)
+    with DetectorRuntime(_settings(checkpoint, engine="onnxruntime", threads=1)) as runtime:
+        assert runtime.detect_sync(image) == first
+    assert cached[0].exists()  # a cached file outlives the runtime
+
+
+def test_export_key_changes_with_weights_and_baked_in_settings() -> None:
+    from payload_app.detect.engines import export_key
+
+    model = tiny_detector().eval()
+    key = export_key(model)
+    assert export_key(model) == key and len(key) == 32
+    model.set_proposals(pre_nms_top_n=50, post_nms_top_n=7)
+    assert export_key(model) != key
+    key = export_key(model)
+    model.roi_heads.score_thresh = 0.33
+    assert export_key(model) != key
+    key = export_key(model)
+    with torch.no_grad():
+        next(model.parameters()).add_(1e-3)
+    assert export_key(model) != key
+
+
+def test_onnx_export_falls_back_to_a_temporary_file_when_the_cache_cannot_be_written(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from payload_app.detect import export
+    from payload_app.detect.engines import cached_export
+
+    def fake_export(model: object, fmt: str, out: Path, **kw: object) -> Path:
+        Path(out).write_bytes(b"onnx")
+        return Path(out)
+
+    monkeypatch.setattr(export, "export_model", fake_export)
+    blocker = tmp_path / "not-a-dir"
+    blocker.write_text("")
+    path, tmp = cached_export(tiny_detector().eval(), blocker / "onnx")
+    assert tmp is not None and path.read_bytes() == b"onnx" and not path.is_relative_to(blocker)
+    tmp.cleanup()
+    path, tmp = cached_export(tiny_detector().eval(), tmp_path / "cache")
+    assert tmp is None and path.parent == tmp_path / "cache" and path.is_file()
+    assert [p.name for p in (tmp_path / "cache").iterdir()] == [path.name]  # no partial file left
+
+
+def test_run_summary_has_every_inference_since_warm_up(checkpoint: Path) -> None:
+    with DetectorRuntime(_settings(checkpoint, threads=1, warmup_runs=2)) as runtime:
+        for seed in range(3):
+            runtime.detect_sync(_frame(seed))
+        runtime.detect_sync(_frame(0), Modality.NONE)  # no inference: not counted
+        summary = runtime.run_summary()
+    assert summary["engine"] == "torch" and summary["threads"] == 1
+    wall, cpu = summary["wall_ms"], summary["cpu_ms"]
+    assert isinstance(wall, dict) and isinstance(cpu, dict) and wall["n"] == cpu["n"] == 3
+    assert 0.0 < cpu["median"] <= wall["p95"] * 1.5

@@ -200,3 +200,19 @@ def test_frame_time_exposure_stamps_sets_at_the_cameras_mean_exposure() -> None:
         assert fs.t_boot_ms == pytest.approx(fs.t_mono_ns / 1e6 + 1000.0)
     for fs, t_trigger in asyncio.run(main("trigger")):
         assert fs.t_mono_ns == t_trigger
+
+
+def test_frame_sets_carry_when_each_camera_answered_and_when_they_were_assembled() -> None:
+    async def main() -> list[FrameSet]:
+        cams = _cameras()
+        cams[2] = HangingCamera(0.05)  # events 50 ms after the trigger
+        trigger = TriggerScheduler(TriggerSettings(rate_hz=10))
+        async with FrameSource(cams, trigger, Assembler(identity_rig()), FAST_RETRY) as source:
+            return await _take(source, 3)
+
+    for fs in asyncio.run(main()):
+        t = fs.timing
+        assert t is not None and set(t.t_frames_mono_ns) == {"rgb", "thermal", "event"}
+        assert all(t.t_trigger_mono_ns <= v <= t.t_taken_mono_ns for v in t.t_frames_mono_ns.values())
+        assert t.t_frames_mono_ns["event"] - t.t_trigger_mono_ns >= 50_000_000  # the slow camera
+        assert t.t_taken_mono_ns <= t.t_assembled_mono_ns

@@ -133,3 +133,24 @@ def test_bad_endpoint_and_a_peer_that_is_not_rfp_give_camera_errors() -> None:
         cam.open()  # nobody listens any more
     with pytest.raises(rfp.ProtocolError, match="pixel bytes"):
         rfp.unpack_frame(rfp.FRAME.pack(0, 0, 0, 0, 0, 4, 4, 1, 0, 0, 12) + b"\0" * 10)
+
+
+def test_clock_fit_equals_the_filter_it_documents() -> None:
+    """Offset and skew from the samples whose round trip is within the window's 20 % quantile."""
+    rng = np.random.default_rng(5)
+    fit = CameraClockFit(window=64)
+    pairs = []
+    for k in range(200):
+        t1 = 10_000_000_000 + k * 100_000_000
+        rtt = int(rng.integers(50_000, 2_000_000))
+        t2 = round((t1 + rtt // 2) * (1 + 40e-6)) + 7_000_000  # camera 40 ppm fast, offset 7 ms
+        fit.add_exchange(t1, t2, t2 + 1000, t1 + rtt + 1000)
+        pairs.append(((t2 + t2 + 1000) // 2, (t1 + t1 + rtt + 1000) // 2, rtt))
+    window = pairs[-64:]
+    cut = np.quantile([r for _, _, r in window], 0.2)
+    kept = [(c, loc) for c, loc, r in window if r <= cut]
+    cam_ref, local_ref, _ = min(window, key=lambda p: p[2])
+    slope, intercept = np.polyfit([c - cam_ref for c, _ in kept], [loc - local_ref for _, loc in kept], 1)
+    probe = pairs[-1][0] + 50_000_000
+    assert fit.local_ns(probe) == local_ref + round(intercept + slope * (probe - cam_ref))
+    assert abs(fit.skew_ppm - 40.0) < 2.0

@@ -1,0 +1,60 @@
+"""The per-stage breakdown of trigger-to-report time: arithmetic, run summary and its tail."""
+
+from __future__ import annotations
+
+import threading
+
+from payload_app.stage_timing import STAGES, percentile, stage_times, summarize_stages, summarize_values, thread_cpu_s
+from payload_app.types import FrameTiming
+
+MS = 1_000_000
+
+
+def test_stages_add_up_to_the_total_and_name_each_camera() -> None:
+    timing = FrameTiming(0, {"rgb": 80 * MS, "event": 95 * MS}, 120 * MS, 125 * MS)
+    st = stage_times(timing, 126 * MS, 206 * MS, 210 * MS)
+    assert st == {"capture": 95.0, "waited": 25.0, "assemble": 5.0, "handoff": 1.0, "detect": 80.0, "post": 4.0,
+                  "total": 210.0, "capture_rgb": 80.0, "capture_event": 95.0}
+
+
+def test_a_set_no_camera_answered_has_no_capture_time_and_waited_for_its_timeout() -> None:
+    st = stage_times(FrameTiming(0, {}, 1000 * MS, 1001 * MS), 1001 * MS, 1002 * MS, 1003 * MS)
+    assert st["capture"] == 0.0 and st["waited"] == 1000.0 and "capture_rgb" not in st
+
+
+def test_summary_shows_what_makes_the_slowest_sets_slow() -> None:
+    fast = {"capture": 90.0, "waited": 0.0, "assemble": 5.0, "handoff": 0.0, "detect": 80.0, "post": 5.0,
+            "total": 180.0}
+    slow = fast | {"waited": 200.0, "total": 380.0}  # a complete set that sat while the detector was busy
+    summary = summarize_stages([fast] * 19 + [slow])
+    assert set(STAGES) <= set(summary)
+    assert summary["total"] == {"n": 20, "median": 180.0, "p95": 180.0, "mean": 190.0}
+    assert summary["slowest_5pct_mean"]["waited"] > 0.0  # type: ignore[index]
+    assert summarize_stages([fast] * 18 + [slow] * 2)["slowest_5pct_mean"] == {k: slow[k] for k in STAGES}
+    assert summarize_stages([]) == {k: {"n": 0, "median": None, "p95": None, "mean": None} for k in STAGES}
+
+
+def test_percentile_and_values_use_the_nearest_rank() -> None:
+    values = [float(k) for k in range(1, 101)]
+    assert percentile(values, 95.0) == 95.0 and percentile(values, 100.0) == 100.0 and percentile([3.0], 50) == 3.0
+    assert summarize_values(values) == {"n": 100, "median": 51.0, "p95": 95.0, "mean": 50.5}
+
+
+def test_thread_cpu_names_the_threads_that_burnt_it() -> None:
+    def spin() -> None:
+        x = 0
+        for k in range(3_000_000):
+            x += k
+        done.wait(5.0)
+
+    done = threading.Event()
+    worker = threading.Thread(target=spin, name="spinner")
+    worker.start()
+    try:
+        while worker.is_alive() and thread_cpu_s().get("spinner", 0.0) < 0.05:
+            done.wait(0.02)
+        cpu = thread_cpu_s()
+    finally:
+        done.set()
+        worker.join()
+    assert cpu["spinner"] >= 0.05 and "MainThread" in cpu
