@@ -20,9 +20,11 @@ what makes the tail, the mean of each stage over the slowest 5 % of frame sets (
 
 from __future__ import annotations
 
+import gc
 import math
 import os
 import threading
+import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -94,3 +96,57 @@ def thread_cpu_s() -> dict[str, float]:
             continue
         out[thread.name] = round(out.get(thread.name, 0.0) + cpu_s, 2)
     return out
+
+
+class GcPauses:
+    """Pauses of Python's cyclic garbage collector, by generation (``gc.callbacks``; ms, wall).
+
+    A full collection walks every tracked object while holding the GIL: with torch, torchvision
+    and timm imported that is ~460,000 objects, about 0.2 s of CPU, during which no Python
+    thread (event loop, camera receivers, the detector's Python side) runs. The service calls
+    :func:`freeze_startup_objects` once the model is loaded, so later collections skip them.
+    """
+
+    def __init__(self) -> None:
+        self._t0_ns = 0
+        self._pauses: dict[int, list[float]] = {0: [], 1: [], 2: []}
+        self._installed = False
+
+    def _callback(self, phase: str, info: dict[str, int]) -> None:
+        if phase == "start":
+            self._t0_ns = time.perf_counter_ns()
+        elif self._t0_ns:
+            pauses = self._pauses.setdefault(int(info.get("generation", 2)), [])
+            pauses.append((time.perf_counter_ns() - self._t0_ns) / 1e6)
+            del pauses[:-10000]
+            self._t0_ns = 0
+
+    def install(self) -> GcPauses:
+        if not self._installed:
+            gc.callbacks.append(self._callback)
+            self._installed = True
+        return self
+
+    def uninstall(self) -> None:
+        if self._installed:
+            gc.callbacks.remove(self._callback)
+            self._installed = False
+
+    def summary(self) -> dict[str, dict[str, float | int | None]]:
+        """Per generation ``{n, median, p95, mean, max, total}`` of the pauses seen (ms)."""
+        out: dict[str, dict[str, float | int | None]] = {}
+        for generation, pauses in sorted(self._pauses.items()):
+            stats = summarize_values(pauses)
+            stats["max"] = round(max(pauses), 1) if pauses else None
+            stats["total"] = round(sum(pauses), 1)
+            out[f"gen{generation}"] = stats
+        return out
+
+
+def freeze_startup_objects() -> int:
+    """Collect once, then move every object alive now (modules, the model) to the collector's
+    permanent generation (``gc.freeze``), so later collections do not walk them; returns how
+    many objects were frozen."""
+    gc.collect()
+    gc.freeze()
+    return gc.get_freeze_count()

@@ -73,7 +73,7 @@ def case_result(metrics: Mapping[str, Any], manifest: Mapping[str, Any], *, hog:
         "processed": processed, "processed_rate_hz": round(processed / duration_s, 2),
         "latency_ms": lat, "detector_median_ms": det, "detector": detector,
         "stages_ms": manifest.get("stages_ms"), "payload_process_cpu_s": cpu_s,
-        "payload_thread_cpu_s": manifest.get("thread_cpu_s"),
+        "payload_thread_cpu_s": manifest.get("thread_cpu_s"), "gc_pauses_ms": manifest.get("gc_pauses_ms"),
         "frame_to_pose_ms": metrics.get("frame_to_pose_ms"), "errors": metrics["errors"],
     }
     if det is not None and lat.get("p95") is not None:

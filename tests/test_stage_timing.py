@@ -4,7 +4,16 @@ from __future__ import annotations
 
 import threading
 
-from payload_app.stage_timing import STAGES, percentile, stage_times, summarize_stages, summarize_values, thread_cpu_s
+from payload_app.stage_timing import (
+    STAGES,
+    GcPauses,
+    freeze_startup_objects,
+    percentile,
+    stage_times,
+    summarize_stages,
+    summarize_values,
+    thread_cpu_s,
+)
 from payload_app.types import FrameTiming
 
 MS = 1_000_000
@@ -58,3 +67,32 @@ def test_thread_cpu_names_the_threads_that_burnt_it() -> None:
         done.set()
         worker.join()
     assert cpu["spinner"] >= 0.05 and "MainThread" in cpu
+
+
+def test_gc_pauses_are_recorded_by_generation() -> None:
+    import gc
+
+    pauses = GcPauses().install()
+    try:
+        gc.collect(0)
+        gc.collect(2)
+    finally:
+        pauses.uninstall()
+    gc.collect()  # after uninstall: not recorded
+    summary = pauses.summary()
+    assert summary["gen0"]["n"] >= 1 and summary["gen2"]["n"] == 1
+    assert summary["gen2"]["max"] is not None and summary["gen2"]["total"] >= 0.0
+
+
+def test_freezing_start_up_objects_keeps_full_collections_off_them() -> None:
+    import gc
+
+    try:
+        frozen = freeze_startup_objects()
+        assert frozen > 1000 and gc.get_freeze_count() == frozen
+        cycle: list[object] = []
+        cycle.append(cycle)  # garbage made after the freeze is still collected
+        del cycle
+        assert gc.collect() >= 1
+    finally:
+        gc.unfreeze()

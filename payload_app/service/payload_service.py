@@ -25,6 +25,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
+import gc
 import json
 import logging
 import math
@@ -58,7 +59,7 @@ from payload_app.service.health import HealthMonitor
 from payload_app.service.mission_control import build_mission_control
 from payload_app.service.reload import apply_reload, reloaded_config
 from payload_app.service.sdnotify import SystemdNotifier, await_extending_start, watchdog_interval_s
-from payload_app.stage_timing import summarize_stages, thread_cpu_s
+from payload_app.stage_timing import GcPauses, freeze_startup_objects, summarize_stages, thread_cpu_s
 from payload_app.track.tracker import Tracker
 from payload_app.types import VehicleState
 
@@ -142,6 +143,8 @@ class PayloadService:
         self._stage_tasks: set[asyncio.Task[Any]] = set()
         """Background tasks the stages started while entering (supervised by :meth:`run`)."""
         self._failure: str | None = None
+        self.gc_pauses: GcPauses | None = None
+        """Garbage-collector pauses while running (``serve`` installs it), summarised in the manifest."""
 
     def _detector_median_ms(self) -> float | None:
         lat = self.detector.runtime.latency
@@ -241,6 +244,7 @@ class PayloadService:
                                    detector=self.detector.runtime.run_summary(),
                                    process_cpu_s=round(time.process_time(), 2),
                                    thread_cpu_s=thread_cpu_s(),
+                                   gc_pauses_ms=self.gc_pauses.summary() if self.gc_pauses else None,
                                    frames=self._frame_counts())
         await self._stack.aclose()
         self.notifier.close()
@@ -419,7 +423,17 @@ async def serve(cfg: PayloadConfig, *, config_path: Path | None = None, duration
     loop.add_signal_handler(signal.SIGINT, service.request_stop)
     loop.add_signal_handler(signal.SIGHUP, service.reload)
     async with service:
-        await service.run(duration_s)
+        # the process is the service's alone: keep the cyclic GC off the start-up heap (torch,
+        # the model: ~460k objects, ~0.2 s of CPU per full collection with the GIL held) and
+        # record the pauses that remain in the session manifest
+        frozen = freeze_startup_objects()
+        service.gc_pauses = GcPauses().install()
+        log.info("garbage collector: %d start-up objects frozen", frozen)
+        try:
+            await service.run(duration_s)
+        finally:  # leave the interpreter as found (tests run the service in their own process)
+            service.gc_pauses.uninstall()
+            gc.unfreeze()
     log.info("payload stopped cleanly")
     return 0
 
