@@ -6,8 +6,10 @@ handed to the reporter into consecutive stages (local monotonic clock):
 * ``capture``: trigger -> the slowest camera's frame reached the frame source (exposure,
   the camera's readout/render, transport, RFP/1 receive, EVT 3.0 decode and binning); also
   per camera as ``capture_rgb`` / ``capture_thermal`` / ``capture_event``;
-* ``waited``: the last frame (or the set's timeout) -> the consumer took the set: the time a
-  complete set waits while the detector is still busy with an earlier one;
+* ``waited``: the last frame -> the consumer took the set: the time a complete set waits
+  while the detector is still busy with an earlier one;
+* ``timeout``: the same for a set that lacks a camera's frame: it waited for
+  ``frame_timeout_ms`` (or for the detector), then went on degraded;
 * ``assemble``: warping, thermal AGC and 5-channel stacking;
 * ``handoff``: assembled -> inference submitted (flight-record and reporter calls);
 * ``detect``: the detector call (worker thread, its queue included);
@@ -30,7 +32,7 @@ from pathlib import Path
 
 from payload_app.types import FrameTiming
 
-STAGES: tuple[str, ...] = ("capture", "waited", "assemble", "handoff", "detect", "post", "total")
+STAGES: tuple[str, ...] = ("capture", "waited", "timeout", "assemble", "handoff", "detect", "post", "total")
 
 
 def stage_times(
@@ -39,9 +41,12 @@ def stage_times(
     """The stages of one frame set in ms (see the module doc); ``capture`` is 0 when no camera answered."""
     t0 = timing.t_trigger_mono_ns
     t_last = max(timing.t_frames_mono_ns.values(), default=t0)
+    waited_ms = max(0, timing.t_taken_mono_ns - t_last) / 1e6
+    complete = len(timing.t_frames_mono_ns) >= timing.cameras
     out = {
         "capture": (t_last - t0) / 1e6,
-        "waited": max(0, timing.t_taken_mono_ns - t_last) / 1e6,
+        "waited": waited_ms if complete else 0.0,
+        "timeout": 0.0 if complete else waited_ms,
         "assemble": (timing.t_assembled_mono_ns - timing.t_taken_mono_ns) / 1e6,
         "handoff": (t_detect_start_ns - timing.t_assembled_mono_ns) / 1e6,
         "detect": (t_detect_end_ns - t_detect_start_ns) / 1e6,

@@ -101,6 +101,8 @@ class FrameTiming:
     t_frames_mono_ns: Mapping[str, int]
     t_taken_mono_ns: int
     t_assembled_mono_ns: int
+    cameras: int = 3
+    """Cameras asked for a frame (a set with fewer frames waited for its timeout)."""
 
 
 @dataclass(frozen=True, eq=False)

@@ -240,7 +240,8 @@ def test_stages_of_a_frame_set_are_timed_from_its_trigger() -> None:
 
     now = time.monotonic_ns()
     ms = 1_000_000
-    timing = FrameTiming(now - 100 * ms, {"rgb": now - 60 * ms, "thermal": now - 40 * ms}, now - 30 * ms, now - 20 * ms)
+    timing = FrameTiming(now - 100 * ms, {"rgb": now - 60 * ms, "thermal": now - 40 * ms}, now - 30 * ms, now - 20 * ms,
+                         cameras=2)
     # the frame set is stamped at its exposure (10 ms after the trigger); latency counts from the trigger
     fs = dataclasses.replace(make_frame_set(0), t_mono_ns=now - 90 * ms, timing=timing)
     stats = Rig(detector=SlowDetector(delay_s=0.03)).run([fs, make_frame_set(1)]).stats
@@ -248,6 +249,6 @@ def test_stages_of_a_frame_set_are_timed_from_its_trigger() -> None:
     st = stats.stages_ms[0]
     assert st["capture"] == 60.0 and st["capture_rgb"] == 40.0 and st["waited"] == 10.0 and st["assemble"] == 10.0
     assert 30.0 <= st["detect"] < 1000.0 and st["total"] >= 130.0  # 100 ms before the run + the detector
-    assert st["total"] == pytest.approx(sum(st[k] for k in ("capture", "waited", "assemble", "handoff", "detect",
-                                                              "post")), abs=1e-6)
+    assert st["total"] == pytest.approx(sum(st[k] for k in ("capture", "waited", "timeout", "assemble", "handoff",
+                                                              "detect", "post")), abs=1e-6)
     assert stats.latencies_ms is not None and stats.latencies_ms[0] == pytest.approx(st["total"], abs=1e-6)

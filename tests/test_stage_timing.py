@@ -20,20 +20,22 @@ MS = 1_000_000
 
 
 def test_stages_add_up_to_the_total_and_name_each_camera() -> None:
-    timing = FrameTiming(0, {"rgb": 80 * MS, "event": 95 * MS}, 120 * MS, 125 * MS)
+    timing = FrameTiming(0, {"rgb": 80 * MS, "event": 95 * MS}, 120 * MS, 125 * MS, cameras=2)
     st = stage_times(timing, 126 * MS, 206 * MS, 210 * MS)
-    assert st == {"capture": 95.0, "waited": 25.0, "assemble": 5.0, "handoff": 1.0, "detect": 80.0, "post": 4.0,
-                  "total": 210.0, "capture_rgb": 80.0, "capture_event": 95.0}
+    assert st == {"capture": 95.0, "waited": 25.0, "timeout": 0.0, "assemble": 5.0, "handoff": 1.0, "detect": 80.0,
+                  "post": 4.0, "total": 210.0, "capture_rgb": 80.0, "capture_event": 95.0}
 
 
-def test_a_set_no_camera_answered_has_no_capture_time_and_waited_for_its_timeout() -> None:
+def test_a_set_missing_a_camera_waited_for_its_timeout_not_for_the_detector() -> None:
+    st = stage_times(FrameTiming(0, {"rgb": 90 * MS}, 1000 * MS, 1001 * MS), 1001 * MS, 1002 * MS, 1003 * MS)
+    assert st["capture"] == 90.0 and st["timeout"] == 910.0 and st["waited"] == 0.0
     st = stage_times(FrameTiming(0, {}, 1000 * MS, 1001 * MS), 1001 * MS, 1002 * MS, 1003 * MS)
-    assert st["capture"] == 0.0 and st["waited"] == 1000.0 and "capture_rgb" not in st
+    assert st["capture"] == 0.0 and st["timeout"] == 1000.0 and "capture_rgb" not in st
 
 
 def test_summary_shows_what_makes_the_slowest_sets_slow() -> None:
-    fast = {"capture": 90.0, "waited": 0.0, "assemble": 5.0, "handoff": 0.0, "detect": 80.0, "post": 5.0,
-            "total": 180.0}
+    fast = {"capture": 90.0, "waited": 0.0, "timeout": 0.0, "assemble": 5.0, "handoff": 0.0, "detect": 80.0,
+            "post": 5.0, "total": 180.0}
     slow = fast | {"waited": 200.0, "total": 380.0}  # a complete set that sat while the detector was busy
     summary = summarize_stages([fast] * 19 + [slow])
     assert set(STAGES) <= set(summary)

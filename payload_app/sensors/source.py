@@ -266,7 +266,8 @@ class FrameSource:
             t_unix_s=trig.t_unix_s,
             state=state,
         )
-        timing = FrameTiming(pending.trigger.t_mono_ns, dict(pending.arrived_ns), t_taken_ns, time.monotonic_ns())
+        timing = FrameTiming(pending.trigger.t_mono_ns, dict(pending.arrived_ns), t_taken_ns, time.monotonic_ns(),
+                             pending.expected)
         fs = dataclasses.replace(fs, timing=timing)
         self._sets += 1
         if fs.degraded:

@@ -212,7 +212,7 @@ def test_frame_sets_carry_when_each_camera_answered_and_when_they_were_assembled
 
     for fs in asyncio.run(main()):
         t = fs.timing
-        assert t is not None and set(t.t_frames_mono_ns) == {"rgb", "thermal", "event"}
+        assert t is not None and set(t.t_frames_mono_ns) == {"rgb", "thermal", "event"} and t.cameras == 3
         assert all(t.t_trigger_mono_ns <= v <= t.t_taken_mono_ns for v in t.t_frames_mono_ns.values())
         assert t.t_frames_mono_ns["event"] - t.t_trigger_mono_ns >= 50_000_000  # the slow camera
         assert t.t_taken_mono_ns <= t.t_assembled_mono_ns
