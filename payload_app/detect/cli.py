@@ -1,4 +1,4 @@
-"""Detector commands: ``payload-app detector params|proposals|compact`` and ``payload-app export-model``.
+"""Detector commands: ``payload-app detector params|proposals|engines|compact`` and ``payload-app export-model``.
 
 (``export-model`` is named so it does not clash with the flight-record ``payload-app export``.)
 """
@@ -61,6 +61,20 @@ def _proposals(args: argparse.Namespace) -> int:
     return 0
 
 
+def _engines(args: argparse.Namespace) -> int:
+    from payload_app.detect.engine_check import DEFAULT_VARIANTS, check_engines
+
+    variants = [json.loads(v) for v in args.variant] or list(DEFAULT_VARIANTS)
+    try:
+        rows = check_engines(args.checkpoint, args.data, variants=variants)
+    except (OSError, ValueError) as exc:
+        print(f"payload-app detector engines: {exc}", file=sys.stderr)
+        return 2
+    for row in rows:
+        print(json.dumps(row))
+    return 0
+
+
 def _compact(args: argparse.Namespace) -> int:
     from payload_app.detect.checkpoint import CheckpointError, compact_checkpoint
 
@@ -103,6 +117,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--data", type=Path, required=True, help="dataset directory (held-out frames)")
     s.add_argument("--budget", action="append", metavar="PRE/POST", help="repeatable (default 1000/1000 ... 300/50)")
     s.set_defaults(handler=_proposals)
+    g = det_sub.add_parser("engines", help="mAP, CPU ms per frame and detection differences of the runtime per engine")
+    g.add_argument("--checkpoint", type=Path, required=True)
+    g.add_argument("--data", type=Path, required=True, help="dataset directory (held-out frames)")
+    g.add_argument("--variant", action="append", default=[], metavar="JSON",
+                   help='detector settings to try, e.g. \'{"engine": "onnxruntime", "threads": 1}\' (repeatable; '
+                        "default: torch and onnxruntime at one thread; differences are against the first)")
+    g.set_defaults(handler=_engines)
     c = det_sub.add_parser("compact", help="rewrite a checkpoint with fp16 weights (half the size, for shipping)")
     c.add_argument("--checkpoint", type=Path, required=True)
     c.add_argument("--out", type=Path, required=True)

@@ -167,7 +167,7 @@ def load_exported(path: str | Path, *, threads: int | None = None) -> Runner:
     return run_ts
 
 
-def _matched_diffs(
+def matched_diffs(
     boxes: np.ndarray, scores: np.ndarray, other_boxes: np.ndarray, other_scores: np.ndarray
 ) -> tuple[float, float]:
     """Max abs box and score differences after pairing the two detection sets one to one.
@@ -208,7 +208,7 @@ def check_parity(model: TriModalFasterRCNN, exported: str | Path, images: Sequen
         t2 = time.perf_counter()
         t_eager, t_exp = t_eager + t1 - t0, t_exp + t2 - t1
         n_eager, n_exp = n_eager + len(boxes), n_exp + len(e_boxes)
-        b, s = _matched_diffs(boxes.numpy(), scores.numpy(), e_boxes, e_scores)
+        b, s = matched_diffs(boxes.numpy(), scores.numpy(), e_boxes, e_scores)
         box_diff, score_diff = max(box_diff, b), max(score_diff, s)
     count = max(1, len(images))
     return ParityReport(len(images), n_eager, n_exp, box_diff, score_diff, t_eager / count, t_exp / count)

@@ -67,10 +67,10 @@ def test_cli_export_model(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
 
 
 def test_parity_pairs_tied_detections_regardless_of_order() -> None:
-    from payload_app.detect.export import _matched_diffs
+    from payload_app.detect.export import matched_diffs
 
     boxes = np.array([[0, 0, 10, 10], [50, 50, 60, 70], [5, 5, 20, 20]], dtype=np.float32)
     scores = np.array([0.9, 0.5, 0.5], dtype=np.float32)
     order = [0, 2, 1]
-    box_diff, score_diff = _matched_diffs(boxes, scores, boxes[order] + 0.01, scores[order])
+    box_diff, score_diff = matched_diffs(boxes, scores, boxes[order] + 0.01, scores[order])
     assert box_diff == pytest.approx(0.01, abs=1e-4) and score_diff == 0.0

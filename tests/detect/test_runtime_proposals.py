@@ -51,3 +51,23 @@ def test_cli_proposals(tmp_path: Path, checkpoint: Path, capsys: pytest.CaptureF
     assert "30/10" in capsys.readouterr().out
     assert main([*argv, "x"]) == 1
     assert "PRE/POST" in capsys.readouterr().err
+
+
+def test_engines_check_compares_runtime_variants_on_a_dataset(tmp_path: Path, checkpoint: Path,
+                                                               capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    from payload_app.detect.engine_check import check_engines
+
+    data = _dataset(tmp_path / "data")
+    rows = check_engines(checkpoint, data, variants=[{"engine": "torch", "threads": 1},
+                                                     {"engine": "torch", "threads": 1, "channels_last": False}],
+                         score_threshold=0.0)
+    assert [r["frames"] for r in rows] == [2, 2] and rows[0]["map50"] is not None and rows[0]["cpu_ms_per_frame"] > 0
+    assert rows[1]["vs_first"]["same_counts"] and rows[1]["vs_first"]["max_box_diff_px"] < 0.05
+    argv = ["detector", "engines", "--checkpoint", str(checkpoint), "--data", str(data),
+            "--variant", '{"engine": "torch", "threads": 1, "proposals": 5}']
+    assert main(argv) == 0
+    assert json.loads(capsys.readouterr().out.splitlines()[0])["proposals"] == 5
+    assert main([*argv[:4], "--data", str(tmp_path / "missing")]) == 2
+    assert "missing" in capsys.readouterr().err
