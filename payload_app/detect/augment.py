@@ -183,6 +183,11 @@ class ModalityDropout:
     modalities: tuple[str, ...] = ("rgb", "thermal", "event")
     fill5: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
     keep_one_p: float = 0.0
+    keep_mix: tuple[tuple[str, float], ...] = ()
+    """Explicit mix instead of ``p``/``keep_one_p``: (kept modalities joined by ``+``, weight)
+    pairs, e.g. ``(("rgb+thermal+event", 0.25), ("rgb+event", 0.25), ("rgb", 0.25), ...)``;
+    each draw keeps one entry's modalities (weights are normalized) and blanks the others.
+    Only the modalities in ``modalities`` count; an entry keeping none of them blanks nothing."""
 
     def __post_init__(self) -> None:
         unknown = [m for m in self.modalities if m not in MODALITY_CHANNELS]
@@ -193,16 +198,39 @@ class ModalityDropout:
         for name, value in (("p", self.p), ("keep_one_p", self.keep_one_p)):
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"modality dropout: {name}={value}; must be in [0, 1]")
+        for kept, weight in self.keep_mix:
+            names = kept.split("+")
+            bad = [m for m in names if m not in MODALITY_CHANNELS]
+            if bad or len(set(names)) != len(names):
+                raise ValueError(
+                    f"modality dropout: keep_mix entry {kept!r}; expected modalities from "
+                    f"{sorted(MODALITY_CHANNELS)} joined by '+'"
+                )
+            if not weight >= 0.0:
+                raise ValueError(f"modality dropout: keep_mix weight {weight} for {kept!r}; must be >= 0")
+        if self.keep_mix and sum(w for _, w in self.keep_mix) <= 0.0:
+            raise ValueError("modality dropout: keep_mix weights sum to 0")
 
     def blanked(self, rng: np.random.Generator) -> tuple[str, ...]:
         """The modalities one draw blanks (empty: none); consumes ``rng`` identically per call."""
         n = len(self.modalities)
+        if self.keep_mix:
+            return self._blanked_by_mix(rng) if n >= 2 else ()
         if n < 2 or rng.random() >= self.p:
             return ()
         if n > 2 and rng.random() < self.keep_one_p:
             keep = self.modalities[int(rng.integers(n))]
             return tuple(m for m in self.modalities if m != keep)
         return (self.modalities[int(rng.integers(n))],)
+
+    def _blanked_by_mix(self, rng: np.random.Generator) -> tuple[str, ...]:
+        weights = np.array([w for _, w in self.keep_mix], dtype=np.float64)
+        u = rng.random() * float(weights.sum())
+        entry = min(int(np.searchsorted(np.cumsum(weights), u, side="right")), len(weights) - 1)
+        kept = set(self.keep_mix[entry][0].split("+")) & set(self.modalities)
+        if not kept:
+            return ()
+        return tuple(m for m in self.modalities if m not in kept)
 
     def __call__(
         self, image: torch.Tensor, boxes: torch.Tensor, labels: torch.Tensor, rng: np.random.Generator
@@ -244,8 +272,14 @@ class AugmentConfig:
     """Chance a training sample loses sensors (:class:`ModalityDropout`; 0: off)."""
     modality_dropout_keep_one_p: float = 0.4
     """Of those, the chance only one modality survives (else exactly one is lost)."""
+    modality_keep_mix: tuple[tuple[str, float], ...] = ()
+    """Explicit (kept modalities, weight) mix replacing the two above (``ModalityDropout.keep_mix``)."""
     crop_hw: tuple[int, int] | None = None
     """Train on random native-scale crops of this size (None: whole frames)."""
+
+    def __post_init__(self) -> None:
+        if self.modality_keep_mix:
+            ModalityDropout(keep_mix=tuple(self.modality_keep_mix))  # raises ValueError naming the bad entry
 
 
 def build_transform(
@@ -274,9 +308,15 @@ def build_transform(
             steps.append(HorizontalFlip(aug.hflip_p))
         if aug.photometric_p > 0 and "rgb" in modalities:
             steps.append(RgbPhotometric(p=aug.photometric_p))
-        if aug.modality_dropout_p > 0 and len(modalities) >= 2:
+        if (aug.modality_dropout_p > 0 or aug.modality_keep_mix) and len(modalities) >= 2:
             fill = tuple(float(v) for v in fill5) if fill5 is not None else (0.0,) * 5
             steps.append(
-                ModalityDropout(aug.modality_dropout_p, tuple(modalities), fill, aug.modality_dropout_keep_one_p)
+                ModalityDropout(
+                    aug.modality_dropout_p,
+                    tuple(modalities),
+                    fill,
+                    aug.modality_dropout_keep_one_p,
+                    tuple((str(k), float(w)) for k, w in aug.modality_keep_mix),
+                )
             )
     return Compose(tuple(steps))

@@ -49,6 +49,23 @@ def parse_size(text: str) -> tuple[int, int]:
     return h, w
 
 
+def parse_modality_mix(text: str) -> tuple[tuple[str, float], ...]:
+    """``rgb+thermal+event=0.5,rgb=0.5`` -> (("rgb+thermal+event", 0.5), ("rgb", 0.5))."""
+    out: list[tuple[str, float]] = []
+    for part in text.split(","):
+        kept, sep, weight = part.strip().partition("=")
+        try:
+            value = float(weight)
+        except ValueError:
+            value = float("nan")
+        if not sep or not kept or not value >= 0:
+            raise argparse.ArgumentTypeError(
+                f"modality mix {text!r}: expected KEPT=WEIGHT pairs such as rgb+thermal+event=0.5,rgb=0.5"
+            )
+        out.append((kept.strip(), value))
+    return tuple(out)
+
+
 def parse_fractions(text: str) -> tuple[float, float, float]:
     try:
         a, b, c = (float(p) for p in text.split(","))
@@ -85,6 +102,9 @@ def _add_schedule_args(p: argparse.ArgumentParser, *, defaults: bool) -> None:
                    help="probability a training sample loses sensors (default 0.3)")
     g.add_argument("--modality-dropout-keep-one", type=float, default=None,
                    help="of those, probability only one modality survives (default 0.4)")
+    g.add_argument("--modality-mix", type=parse_modality_mix, default=None,
+                   help="explicit kept-modality mix replacing the two above, "
+                   "e.g. rgb+thermal+event=0.25,rgb+event=0.5,rgb=0.25")
     g.add_argument("--train-crop", type=parse_size, default=None,
                    help="train on random native-scale HxW crops (cheaper steps, same object size)")
     g.add_argument("--train-condition", choices=["day", "night"], default=None, help="train on day or night frames")
@@ -153,6 +173,8 @@ def schedule_from_args(args: argparse.Namespace) -> dict[str, Any]:
         augment["modality_dropout_p"] = args.modality_dropout
     if args.modality_dropout_keep_one is not None:
         augment["modality_dropout_keep_one_p"] = args.modality_dropout_keep_one
+    if args.modality_mix is not None:
+        augment["modality_keep_mix"] = args.modality_mix
     if args.train_crop is not None:
         augment["crop_hw"] = tuple(args.train_crop)
     if augment:

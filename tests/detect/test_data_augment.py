@@ -156,3 +156,44 @@ def test_training_dropout_is_exactly_the_input_eval_without_gives_the_model() ->
             a = model([blanked])[0]
             b = model([image], modality_mask=mask)[0]
         assert all(torch.equal(a[k], b[k]) for k in ("boxes", "scores", "labels"))
+
+
+def test_modality_keep_mix_draws_the_given_kept_subsets_at_their_weights() -> None:
+    """An explicit mix (e.g. thermal lost in half the samples, RGB alone in a quarter) keeps
+    exactly one entry's modalities per draw, at the entry's normalized weight."""
+    mix = (("rgb+thermal+event", 0.25), ("rgb+event", 0.25), ("rgb", 0.25), ("thermal+event", 0.25))
+    drop = ModalityDropout(fill5=(0.5,) * 5, keep_mix=mix)
+    rng = np.random.default_rng(0)
+    draws = [frozenset(drop.blanked(rng)) for _ in range(4000)]
+    expected = {frozenset(): 0.25, frozenset({"thermal"}): 0.25, frozenset({"thermal", "event"}): 0.25,
+                frozenset({"rgb"}): 0.25}
+    assert set(draws) == set(expected)
+    for blanked, share in expected.items():
+        assert abs(draws.count(blanked) / len(draws) - share) < 0.03
+    image, boxes, labels = _scene()
+    out, _, _ = ModalityDropout(fill5=(0.5,) * 5, keep_mix=(("rgb", 1.0),))(image, boxes, labels, rng)
+    assert torch.equal(out[:3], image[:3]) and bool((out[3:] == 0.5).all())
+    # Only the model's modalities count: an RGB+thermal model never blanks both.
+    two = ModalityDropout(modalities=("rgb", "thermal"), keep_mix=(("event", 1.0),))
+    assert two.blanked(rng) == ()
+    # The training config carries it, and bad entries fail with the entry named.
+    transform = build_transform(train=True, augment=AugmentConfig(modality_dropout_p=0.0, modality_keep_mix=mix))
+    assert any(isinstance(t, ModalityDropout) and t.keep_mix == mix for t in transform.transforms)
+    for bad, match in ((("rgb+lidar", 1.0),), "rgb\\+lidar"), ((("rgb", -1.0),), "weight"), ((("rgb", 0.0),), "sum"):
+        with pytest.raises(ValueError, match=match):
+            AugmentConfig(modality_keep_mix=bad)
+
+
+def test_modality_mix_flag_parses_and_reaches_the_train_config() -> None:
+    import argparse
+
+    from payload_app.detect.experiment_cli import parse_modality_mix
+    from payload_app.detect.train import TrainConfig
+
+    mix = parse_modality_mix("rgb+thermal+event=0.5, rgb=0.5")
+    assert mix == (("rgb+thermal+event", 0.5), ("rgb", 0.5))
+    cfg = TrainConfig.from_mapping({"data_dir": "d", "out_dir": "o", "augment": {"modality_keep_mix": mix}})
+    assert TrainConfig.from_mapping(cfg.to_dict()).augment.modality_keep_mix == mix  # checkpoint round trip
+    for text in ("rgb", "rgb=x", "rgb=-1", "=0.5"):
+        with pytest.raises(argparse.ArgumentTypeError, match="KEPT=WEIGHT"):
+            parse_modality_mix(text)
