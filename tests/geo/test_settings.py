@@ -20,9 +20,12 @@ def test_example_profile_documents_the_defaults() -> None:
     raw = tomllib.loads((ROOT / "config/payload.example.toml").read_text())
     assert GeoSettings(**raw["geo"]) == GeoSettings()
     assert TrackerSettings(**raw["tracker"]) == TrackerSettings()
-    for key in GeoSettings.model_fields:
-        assert key in raw["geo"] or f"# {key} =" in (ROOT / "config/payload.example.toml").read_text(), key
-    assert set(raw["tracker"]) == set(TrackerSettings.model_fields)
+    text = (ROOT / "config/payload.example.toml").read_text()
+    # every key is set to its default, or (an optional key whose default is "unset") shown commented out
+    for section, model in (("geo", GeoSettings), ("tracker", TrackerSettings)):
+        for key in model.model_fields:
+            assert key in raw[section] or f"# {key} =" in text, (section, key)
+        assert set(raw[section]) <= set(model.model_fields), section
 
 
 def test_sitl_profile_camera_is_within_30_deg_of_nadir() -> None:
