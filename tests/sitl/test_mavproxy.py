@@ -1,7 +1,9 @@
 """MAVProxy (its own venv, built by ``make test`` or ``make mavproxy``) joins the hub as a second real ground station.
 
 Beside a pymavlink ground station, MAVProxy must see the payload's components (supervisor 191,
-cameras 100-102), read the supervisor's parameters (``param fetch`` to 1/191) and receive its
+cameras 100-102), read the supervisor's parameters (``param fetch`` to 1/191, over PARAM_REQUEST_LIST:
+with ``param_ftp`` on, MAVProxy first tries a MAVLink FTP download the payload does not serve and
+falls back only after its FTP retries, which on a loaded machine outlasted the test) and receive its
 camera messages and companion status. What MAVProxy received is read back from its own tlog.
 The hub runs in mavlink-router's targeted mode (:mod:`sitl.routing`).
 """
@@ -83,7 +85,7 @@ def test_mavproxy_sees_components_reads_parameters_and_receives_camera_messages(
                     proc = subprocess.Popen(
                         [str(MAVPROXY), f"--master=udpout:127.0.0.1:{port}", "--non-interactive",
                          "--target-system=1", "--target-component=191", "--source-system=254",
-                         f"--logfile={tlog}", "--cmd=set heartbeat 1; param fetch"],
+                         f"--logfile={tlog}", "--cmd=set heartbeat 1; set param_ftp 0; param fetch"],
                         cwd=tmp_path, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                         stderr=subprocess.STDOUT)
                     try:
