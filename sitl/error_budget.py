@@ -35,7 +35,7 @@ from payload_app.config import load_config
 from payload_app.geo.frames import GeoOrigin
 from payload_app.geo.geolocate import Geolocator, GeoRejected, build_camera
 from payload_app.geo.settings import GeoSettings
-from payload_app.types import Detection, VehicleState
+from payload_app.types import Detection
 from sitl.autopilot.errors import TelemetryErrors
 from sitl.autopilot.trajectory import Trajectory
 from sitl.scenario import ErrorSettings, Scenario, load_scenario
@@ -123,13 +123,7 @@ def budget_row(scenario: Scenario, geo: GeoSettings, n: int, *, payload_terrain:
         if not np.isfinite(hit).all():
             continue
         telemetry = TelemetryErrors(scenario.errors, scenario.autopilot, o, np.random.default_rng([seed0, i]))
-        told = traj.state_at(t_trigger)
-        lat, lon, alt, rel = telemetry.position(told, t_trigger)
-        q = telemetry.attitude(told.q_ned_frd, t_trigger).as_quat(scalar_first=True)
-        state = VehicleState(t_boot_ms=t_trigger * 1000.0, lat_deg=lat, lon_deg=lon, alt_amsl_m=alt,
-                             alt_rel_home_m=rel, vel_ned_m_s=told.vel_ned_m_s,
-                             q_ned_frd=tuple(float(x) for x in q),  # type: ignore[arg-type]
-                             home_alt_amsl_m=o.alt_amsl_m, rate_frd_rad_s=told.rates_frd_rad_s)
+        state = telemetry.told_state(traj.state_at(t_trigger), t_trigger, home_alt_amsl_m=o.alt_amsl_m)
         try:
             target = locator.locate_pixel((float(uv[0]), float(uv[1])), state)
         except GeoRejected:
@@ -171,13 +165,7 @@ def rendered_boxes_row(scenario: Scenario, geo: GeoSettings, frames: int, *, pay
         boxes = [b for b in frame.truth if b.labelled and b.truncation == 0.0 and b.occlusion < 0.2]
         if not boxes:
             continue
-        told = traj.state_at(float(t_trigger))
-        lat, lon, alt, rel = telemetry.position(told, float(t_trigger))
-        q = telemetry.attitude(told.q_ned_frd, float(t_trigger)).as_quat(scalar_first=True)
-        state = VehicleState(t_boot_ms=float(t_trigger) * 1000.0, lat_deg=lat, lon_deg=lon, alt_amsl_m=alt,
-                             alt_rel_home_m=rel, vel_ned_m_s=told.vel_ned_m_s,
-                             q_ned_frd=tuple(float(x) for x in q),  # type: ignore[arg-type]
-                             home_alt_amsl_m=o.alt_amsl_m, rate_frd_rad_s=told.rates_frd_rad_s)
+        state = telemetry.told_state(traj.state_at(float(t_trigger)), float(t_trigger), home_alt_amsl_m=o.alt_amsl_m)
         targets, _ = locator.locate_all([Detection(b.box_xyxy_px, 1.0) for b in boxes], state)
         by_box = {tg.detection.box_xyxy_px: tg for tg in targets}
         for b in boxes:

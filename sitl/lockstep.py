@@ -208,13 +208,7 @@ def detect_frames(scenario_path: Path, cfg: PayloadConfig, seed: int, rate_hz: f
     try:
         for i, t in enumerate(times):
             frame = scene.frame_for(round(float(t) * 1e9))
-            told = traj.state_at(float(t))
-            lat, lon, alt, rel = telemetry.position(told, float(t))
-            q = telemetry.attitude(told.q_ned_frd, float(t)).as_quat(scalar_first=True)
-            state = VehicleState(t_boot_ms=float(t) * 1000.0, lat_deg=lat, lon_deg=lon, alt_amsl_m=alt,
-                                 alt_rel_home_m=rel, vel_ned_m_s=told.vel_ned_m_s,
-                                 q_ned_frd=tuple(float(x) for x in q),  # type: ignore[arg-type]
-                                 rate_frd_rad_s=told.rates_frd_rad_s)
+            state = telemetry.told_state(traj.state_at(float(t)), float(t))
             states.append(_state_row(state))
             for d in detect(frame):
                 det_rows.append((i, d.box_xyxy_px, d.score, d.class_id, int(d.modalities)))

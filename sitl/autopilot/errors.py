@@ -21,6 +21,7 @@ import pymap3d
 from scipy.signal import lfilter
 from scipy.spatial.transform import Rotation
 
+from payload_app.types import VehicleState
 from sitl.autopilot.trajectory import TrueState
 from sitl.scenario import AutopilotSettings, ErrorSettings, OriginSettings
 
@@ -127,6 +128,16 @@ class TelemetryErrors:
             n + dn, e + de, d, self._origin.lat_deg, self._origin.lon_deg, self._origin.alt_amsl_m
         )
         return float(lat), float(lon), state.alt_amsl_m + d_alt, state.alt_rel_home_m + d_alt
+
+    def told_state(self, state: TrueState, t_s: float, home_alt_amsl_m: float | None = None) -> VehicleState:
+        """The payload's view of the true ``state`` at sim time ``t_s`` (boot time = sim time): the
+        sent position and attitude (drawn in that order), the true velocity and body rates."""
+        lat, lon, alt, rel = self.position(state, t_s)
+        q = self.attitude(state.q_ned_frd, t_s).as_quat(scalar_first=True)
+        return VehicleState(t_boot_ms=t_s * 1000.0, lat_deg=lat, lon_deg=lon, alt_amsl_m=alt, alt_rel_home_m=rel,
+                            vel_ned_m_s=state.vel_ned_m_s,
+                            q_ned_frd=(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+                            home_alt_amsl_m=home_alt_amsl_m, rate_frd_rad_s=state.rates_frd_rad_s)
 
     def series(self, t0_s: float, t1_s: float, dt_s: float = 1.0) -> dict[str, Any]:
         """The realised slowly varying errors from ``t0_s`` to ``t1_s`` (for ``truth_errors.json``):

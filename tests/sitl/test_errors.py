@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from payload_app.tomlcompat import tomllib
 from sitl.autopilot.errors import GaussMarkov, TelemetryErrors
@@ -72,6 +73,11 @@ def test_telemetry_errors_shift_what_is_sent_not_the_truth() -> None:
     assert alt - state.alt_amsl_m == pytest.approx(bias) and rel - state.alt_rel_home_m == pytest.approx(bias)
     dn, _ = errs.gps.value_at(30.0)
     assert (lat - state.lat_deg) * 111_200 == pytest.approx(dn, abs=0.02)
+    told = errs.told_state(state, 30.0, home_alt_amsl_m=12.0)  # what lockstep and the error budget tell the payload
+    assert (told.t_boot_ms, told.lat_deg, told.alt_amsl_m, told.home_alt_amsl_m) == (30_000.0, lat, alt, 12.0)
+    assert told.vel_ned_m_s == state.vel_ned_m_s
+    told_rpy = Rotation.from_quat(told.q_ned_frd, scalar_first=True).as_euler("ZYX")[::-1]
+    np.testing.assert_allclose(told_rpy - true, errs.attitude_bias_rad(30.0), atol=1e-9)
     series = errs.series(0.0, 10.0)
     assert len(series["t_sim_s"]) == 11 and series["heading_bias_deg"][3] == pytest.approx(
         np.degrees(errs.attitude_bias_rad(3.0)[2]), abs=1e-3)
