@@ -144,6 +144,8 @@ class Pipeline:
         self.stats = PipelineStats()
         self._tracking = False
         """True while the tracker holds tracks from detection that is still switched on."""
+        self._tracks_t_unix_s: float | None = None
+        """UTC time (s) of the frame set the tracker's states were last updated to."""
 
     async def run(self) -> None:
         """Process frame sets until the source ends or the task is cancelled."""
@@ -161,14 +163,16 @@ class Pipeline:
         """Detection went off: every live track is reported (and recorded) lost once, then forgotten.
 
         Without this the reporter would keep re-sending the last states as if still observed, and
-        a later switch-on would coast tracks across the whole gap.
+        a later switch-on would coast tracks across the whole gap. The lost reports carry the time
+        of the frame set those states belong to (the last one processed), not the moment of the
+        switch-off: their positions are as of then.
         """
         ended = [dataclasses.replace(t, state="lost") for t in self.tracker.tracks
                  if t.state in ("confirmed", "coasting")]
         self.tracker.reset()
         self._tracking = False
         self.record.record_tracks(ended)
-        self.reporter.on_tracks(ended)
+        self.reporter.on_tracks(ended, t_unix_s=self._tracks_t_unix_s)
 
     async def process(self, frame_set: FrameSet) -> list[Track]:
         """One frame set through detection, geolocation and tracking; returns the tracks."""
@@ -190,6 +194,7 @@ class Pipeline:
         self.record.record_detections([*targets, *(d for d, _ in rejected)], frame_seq=frame_set.seq,
                                         t_boot_ms=frame_set.t_boot_ms)
         tracks = self.tracker.update(targets, frame_set.t_boot_ms, self.locator.footprint(state))
+        self._tracks_t_unix_s = frame_set.t_unix_s
         self.record.record_tracks(tracks)
         self.reporter.on_tracks(tracks, t_unix_s=frame_set.t_unix_s)
         self.stats.last_tracks = sum(t.state in ("confirmed", "coasting") for t in tracks)

@@ -113,6 +113,7 @@ class FakeReporter:
     frame_sets: int = 0
     reported: list[list[int]] = field(default_factory=list)
     states: list[list[tuple[int, str]]] = field(default_factory=list)
+    times_unix_s: list[float | None] = field(default_factory=list)
 
     def on_frame_set(self, frame_set: FrameSet, *, file_url: str = "") -> int:
         self.frame_sets += 1
@@ -121,6 +122,7 @@ class FakeReporter:
     def on_tracks(self, tracks: Sequence[Track], *, t_unix_s: float | None = None) -> None:
         self.reported.append([t.track_id for t in tracks])
         self.states.append([(t.track_id, t.state) for t in tracks if t.state != "tentative"])
+        self.times_unix_s.append(t_unix_s)
 
 
 @dataclass
@@ -210,6 +212,10 @@ def test_switching_detection_off_reports_live_tracks_lost_once_and_forgets_them(
     assert len(rig.reporter.states) == 3  # two frames tracked, one end of tracking, nothing after
     assert rig.reporter.states[-1] == [(1, "lost")]  # the confirmed track, not the tentative one
     assert rig.record.tracks[-1] == 1
+    # the lost report is stamped with the last tracked frame's time (its state's), not left unstamped
+    frames = [make_frame_set(k) for k in range(5)]
+    assert rig.reporter.times_unix_s == [frames[0].t_unix_s, frames[1].t_unix_s, frames[1].t_unix_s]
+    assert frames[1].t_unix_s is not None
 
 
 def test_latencies_are_bounded_in_memory() -> None:
