@@ -180,7 +180,6 @@ def test_tcp_transport_reconnects(free_tcp_port: Any) -> None:
 
 
 def test_serial_transport_over_a_pty() -> None:
-    pytest.importorskip("serial")
     master, slave = os.openpty()
     os.set_blocking(master, False)
     device = os.ttyname(slave)

@@ -14,12 +14,8 @@ import os
 import threading
 import time
 
-import pytest
-
 from payload_app.mavlink.transport import SerialTransport, make_transport
 from payload_app.mavlink.urls import parse_url
-
-pytest.importorskip("serial")
 
 PACKETS = 2000
 PACKET_BYTES = 64

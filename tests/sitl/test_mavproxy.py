@@ -67,7 +67,7 @@ def test_mavproxy_venv_build_without_the_package_index_leaves_the_reason_and_doe
 _REASON = mavproxy_unavailable(MAVPROXY_VENV)
 
 
-@pytest.mark.skipif(_REASON is not None, reason=_REASON or "")
+@pytest.mark.skipif(_REASON is not None, reason=f"no usable MAVProxy venv: {_REASON}")
 
 
 def test_mavproxy_sees_components_reads_parameters_and_receives_camera_messages(tmp_path: Path) -> None:
