@@ -41,6 +41,7 @@ the scatter before and after. ``geo.boresight_file`` applies such a file.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import sqlite3
@@ -51,6 +52,7 @@ from typing import Any
 import numpy as np
 
 from payload_app.geo.settings import GeoSettings
+from payload_app.report.record_schema import pose_from_row
 from payload_app.types import Detection, VehicleState
 
 PARAM_NAMES = ("boresight_roll_deg", "boresight_pitch_deg", "boresight_yaw_deg", "exposure_latency_ms")
@@ -155,10 +157,7 @@ def load_sightings(session_dir: Path, settings: GeoSettings) -> Sightings:
             lacking = ", ".join(sorted(needed - cols))
             raise BoresightError(f"{Path(session_dir) / 'record.sqlite'}: tracks lack {lacking} (recorded before "
                                  "flight-record schema 2); fly with this version to calibrate")
-        frames = db.execute(
-            "SELECT t_boot_ms, lat_deg, lon_deg, alt_amsl_m, alt_rel_home_m, q_w, q_x, q_y, q_z, vel_n_m_s, vel_e_m_s, "
-            "vel_d_m_s FROM frame_sets WHERE t_boot_ms IS NOT NULL AND lat_deg IS NOT NULL AND q_w IS NOT NULL "
-            "AND (stale IS NULL OR stale = 0) ORDER BY t_boot_ms").fetchall()
+        frames = db.execute("SELECT * FROM frame_sets WHERE t_boot_ms IS NOT NULL ORDER BY t_boot_ms").fetchall()
         rows = db.execute(
             "SELECT t_boot_ms, track_id, box_x_min_px, box_y_min_px, box_x_max_px, box_y_max_px FROM tracks "
             "WHERE updated = 1 AND box_x_min_px IS NOT NULL AND state IN ('tentative', 'confirmed') "
@@ -170,14 +169,11 @@ def load_sightings(session_dir: Path, settings: GeoSettings) -> Sightings:
     states: list[VehicleState] = []
     index: dict[float, int] = {}
     for f in frames:
-        values = [f[k] for k in range(len(f))]
-        if not all(v is not None and math.isfinite(v) for v in values):
+        state = pose_from_row(f)
+        if state is None or state.stale:
             continue
-        index[round(float(f["t_boot_ms"]), 3)] = len(states)
-        states.append(VehicleState(
-            t_boot_ms=float(f["t_boot_ms"]), lat_deg=f["lat_deg"], lon_deg=f["lon_deg"], alt_amsl_m=f["alt_amsl_m"],
-            alt_rel_home_m=f["alt_rel_home_m"], vel_ned_m_s=(f["vel_n_m_s"], f["vel_e_m_s"], f["vel_d_m_s"]),
-            q_ned_frd=(f["q_w"], f["q_x"], f["q_y"], f["q_z"])))
+        index[round(state.t_boot_ms, 3)] = len(states)
+        states.append(dataclasses.replace(state, stale=False))
     anchor = Geolocator(settings)
     frame, tids, uvs, ts = [], [], [], []
     for r in rows:
@@ -245,8 +241,6 @@ class _Poses:
         self.states = sightings.states
 
     def at(self, params: np.ndarray) -> dict[int, Any]:
-        import dataclasses
-
         from payload_app.geo.build import build_camera
 
         # Fixed mount: r_ned_optical = r_ned_frd r_frd_optical, so another boresight is one constant

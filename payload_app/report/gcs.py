@@ -17,7 +17,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
-import math
 import sys
 import time
 from collections import Counter, deque
@@ -31,7 +30,7 @@ from payload_app.mavlink.dialect import load_dialect
 from payload_app.mavlink.parser import PacketParser
 from payload_app.mavlink.transport import make_transport
 from payload_app.mavlink.urls import parse_url
-from payload_app.report.received import ReceivedReport, decode_report
+from payload_app.report.received import ReceivedReport, decode_report, reports_geojson
 
 GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = 190
@@ -165,25 +164,8 @@ class GroundTool:
         return "\n".join(lines)
 
     def geojson(self) -> dict[str, Any]:
-        """FeatureCollection: one Point per received report (properties track_id, t_unix_s, h_acc_m...)."""
-
-        def num(v: float) -> float | None:
-            return v if math.isfinite(v) else None
-
-        features = [
-            {
-                "type": "Feature",
-                "geometry": {"type": "Point", "coordinates": [r.lon_deg, r.lat_deg, num(r.alt_amsl_m)]},
-                "properties": {
-                    "msg_type": r.msg_type, "track_id": r.track_id, "t_unix_s": r.t_unix_s,
-                    "t_rx_unix_s": r.t_rx_unix_s, "h_acc_m": num(r.h_acc_m), "state": r.state,
-                    "vel_n_m_s": num(r.vel_n_m_s), "vel_e_m_s": num(r.vel_e_m_s),
-                    "confidence": num(r.confidence), "class_id": r.class_id,
-                },
-            }
-            for r in self.reports
-        ]
-        return {"type": "FeatureCollection", "features": features}
+        """FeatureCollection: one Point per received report (:func:`~payload_app.report.received.reports_geojson`)."""
+        return reports_geojson(self.reports)
 
     def write_geojson(self, path: Path) -> None:
         Path(path).write_text(json.dumps(self.geojson(), indent=1) + "\n", encoding="utf-8")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -79,3 +80,27 @@ def decode_report(msg: Any, *, t_rx_unix_s: float | None = None) -> ReceivedRepo
             vel_e_m_s=math.nan, state=f"image {msg.image_index}", confidence=math.nan, class_id=0, **common,
         )
     return None
+
+
+def reports_geojson(reports: Iterable[ReceivedReport]) -> dict[str, Any]:
+    """FeatureCollection: one Point (lon, lat, alt AMSL m) per report, properties ``msg_type``,
+    ``track_id``, ``t_unix_s``, ``t_rx_unix_s``, ``h_acc_m``, ``state``, ``vel_n_m_s``, ``vel_e_m_s``,
+    ``confidence``, ``class_id`` (non-finite numbers as null). The form of ``reports.geojson``."""
+
+    def num(v: float) -> float | None:
+        return v if math.isfinite(v) else None
+
+    features = [
+        {
+            "type": "Feature",
+            "geometry": {"type": "Point", "coordinates": [r.lon_deg, r.lat_deg, num(r.alt_amsl_m)]},
+            "properties": {
+                "msg_type": r.msg_type, "track_id": r.track_id, "t_unix_s": r.t_unix_s,
+                "t_rx_unix_s": r.t_rx_unix_s, "h_acc_m": num(r.h_acc_m), "state": r.state,
+                "vel_n_m_s": num(r.vel_n_m_s), "vel_e_m_s": num(r.vel_e_m_s),
+                "confidence": num(r.confidence), "class_id": r.class_id,
+            },
+        }
+        for r in reports
+    ]
+    return {"type": "FeatureCollection", "features": features}

@@ -20,9 +20,12 @@ Five tables, one row per item, all times kept in the time base they came in:
 
 from __future__ import annotations
 
+import math
+import sqlite3
+from collections.abc import Mapping
 from typing import Any
 
-from payload_app.types import Detection, FrameSet, GeoTarget, Track
+from payload_app.types import Detection, FrameSet, GeoTarget, Modality, Track, VehicleState
 
 SCHEMA_VERSION = 2
 
@@ -79,6 +82,28 @@ def frame_set_row(frame_set: FrameSet) -> tuple[Any, ...]:
                 int(s.stale))
     return (_i(frame_set.seq), _i(frame_set.t_mono_ns), _f(frame_set.t_boot_ms), _f(frame_set.t_unix_s),
             int(frame_set.modalities), *pose)
+
+
+_POSE_COLUMNS = ("t_boot_ms", "lat_deg", "lon_deg", "alt_amsl_m", "alt_rel_home_m", "q_w", "q_x", "q_y", "q_z",
+                 "vel_n_m_s", "vel_e_m_s", "vel_d_m_s")
+
+
+def pose_from_row(row: sqlite3.Row | Mapping[str, Any]) -> VehicleState | None:
+    """The recorded pose of a ``frame_sets`` row (the inverse of :func:`frame_set_row`'s pose part);
+    None where any of its values is missing or not finite. Only what the record keeps comes back
+    (no home altitude, gimbal, range to ground or body rates)."""
+    values = [row[k] for k in _POSE_COLUMNS]
+    if not all(v is not None and math.isfinite(v) for v in values):
+        return None
+    t, lat, lon, alt, rel, qw, qx, qy, qz, vn, ve, vd = map(float, values)
+    return VehicleState(t_boot_ms=t, lat_deg=lat, lon_deg=lon, alt_amsl_m=alt, alt_rel_home_m=rel,
+                        vel_ned_m_s=(vn, ve, vd), q_ned_frd=(qw, qx, qy, qz), stale=bool(row["stale"]))
+
+
+def detection_from_row(row: sqlite3.Row | Mapping[str, Any]) -> Detection:
+    """The detector output of a ``detections`` row (box, score, class, modalities; not its geolocation)."""
+    box = (float(row["x_min_px"]), float(row["y_min_px"]), float(row["x_max_px"]), float(row["y_max_px"]))
+    return Detection(box, float(row["score"]), int(row["class_id"]), Modality(int(row["modalities"])))
 
 
 def detection_row(item: Detection | GeoTarget, frame_seq: int | None, t_boot_ms: float | None) -> tuple[Any, ...]:

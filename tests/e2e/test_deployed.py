@@ -148,3 +148,33 @@ def test_sitl_run_flies_a_plan_as_separate_processes(tmp_path: Path, free_udp_po
     summary = run.stdout
     for line in ("vehicles reported", "detection on             ", "mission                  10 items"):
         assert line in summary, line
+    _reprocess_reproduces_the_flight(Path(metrics["session_db"]).parent, out)
+
+
+def _track_reports(path: Path) -> dict[tuple[int, float, str], tuple[float, float]]:
+    """(track id, report time, state) -> (lat, lon) of every PAYLOAD_TRACK_REPORT in a reports.geojson."""
+    doc = json.loads(path.read_text())
+    return {(p["track_id"], round(p["t_unix_s"], 3), p["state"]): (f["geometry"]["coordinates"][1],
+                                                                   f["geometry"]["coordinates"][0])
+            for f in doc["features"] if (p := f["properties"])["msg_type"] == "PAYLOAD_TRACK_REPORT"}
+
+
+def _reprocess_reproduces_the_flight(session: Path, out: Path) -> None:
+    """``payload-app reprocess`` of the flight's record with its own settings sends the flight's
+    reports again: the same tracks at the same times in the same places, except where the report
+    budget's timing decided differently."""
+    import math
+
+    from payload_app.cli import main as run_cli
+
+    again = out / "reprocessed"
+    assert run_cli(["reprocess", "--record", str(session), "--out", str(again)]) == 0
+    live, replayed = _track_reports(out / "reports.geojson"), _track_reports(again / "reports.geojson")
+    twins = sorted(set(live) & set(replayed))
+    print(f"reprocess: {len(replayed)} track reports, {len(live)} live, {len(twins)} the same")
+    assert len(live) > 10
+    assert len(twins) >= 0.6 * len(live) and abs(len(replayed) - len(live)) <= 0.25 * len(live)
+    apart_m = sorted(math.hypot(live[k][0] - replayed[k][0],
+                                (live[k][1] - replayed[k][1]) * math.cos(math.radians(live[k][0]))) * 111_195.0
+                     for k in twins)
+    assert apart_m[int(0.9 * (len(apart_m) - 1))] < 0.3, apart_m[-10:]

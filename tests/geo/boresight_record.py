@@ -20,7 +20,7 @@ from payload_app.geo.frames import GeoOrigin, ned_to_geodetic, quat_from_euler_d
 from payload_app.geo.settings import GeoSettings
 from payload_app.report.settings import ReportSettings
 from payload_app.report.store import SessionStore
-from payload_app.types import FrameSet, VehicleState
+from payload_app.types import Detection, FrameSet, VehicleState
 from tests.report.factories import make_track
 
 ORIGIN = GeoOrigin(47.3977, 8.5456, 488.0)
@@ -37,15 +37,31 @@ def sitl_like_geo() -> GeoSettings:
     return GeoSettings(hfov_deg=40.0, mount_pitch_deg=-70.0, sigma_timing_ms=25.0)
 
 
+def _parked(rng: np.random.Generator, n_parked: int) -> np.ndarray:
+    """(n_parked, 2) north/east m of parked vehicles beside the legs (the first draws of ``rng``)."""
+    along = np.linspace(-150.0, 150.0, n_parked) + rng.uniform(-3.0, 3.0, n_parked)  # about 20 m apart
+    side = rng.uniform(-20.0, 20.0, n_parked)
+    pairs = enumerate(zip(along, side, strict=True))
+    return np.array([(s, a) if k % 2 else (a, s) for k, (a, s) in pairs])  # beside E-W / N-S legs
+
+
+def parked_ne_m(seed: int = 0, n_parked: int = 16) -> np.ndarray:
+    """The parked vehicles of :func:`write_record` with this ``seed`` and ``n_parked`` (north/east m from ORIGIN)."""
+    return _parked(np.random.default_rng(seed), n_parked)
+
+
 def write_record(session_dir: Path, settings: GeoSettings, misalignment_deg: tuple[float, float, float],
                  latency_ms: float, *, seed: int = 0, pixel_noise_px: float = 0.3,
                  legs: tuple[tuple[tuple[float, float], float, float], ...] = LEGS,
                  speed_variation: float = 0.25, attitude_noise_deg: float = 0.0, n_parked: int = 16,
-                 leg_misalignment_deg: tuple[tuple[float, float, float], ...] | None = None) -> int:
+                 leg_misalignment_deg: tuple[tuple[float, float, float], ...] | None = None,
+                 detections: bool = False) -> int:
     """Fly the legs and write ``session_dir/record.sqlite``; returns the number of sightings.
 
     ``attitude_noise_deg``: white noise per axis on the recorded (not the true) attitude;
-    ``leg_misalignment_deg``: a misalignment per leg instead (a camera that shifts in its mount)."""
+    ``leg_misalignment_deg``: a misalignment per leg instead (a camera that shifts in its mount);
+    ``detections``: record each sighting's box as a detection too (score 0.9), as the pipeline does.
+    The parked vehicles are :func:`parked_ne_m` of the same ``seed`` and ``n_parked``."""
     rng = np.random.default_rng(seed)
     nominal = build_camera(settings)
     m = nominal.mount
@@ -57,11 +73,7 @@ def write_record(session_dir: Path, settings: GeoSettings, misalignment_deg: tup
 
     cameras = [camera_with(leg_misalignment_deg[k] if leg_misalignment_deg else misalignment_deg)
                for k in range(len(legs))]
-    # Parked vehicles beside the legs (30 m ahead of the aircraft is the image centre).
-    along = np.linspace(-150.0, 150.0, n_parked) + rng.uniform(-3.0, 3.0, n_parked)  # about 20 m apart
-    side = rng.uniform(-20.0, 20.0, n_parked)
-    pairs = enumerate(zip(along, side, strict=True))
-    parked = np.array([(s, a) if k % 2 else (a, s) for k, (a, s) in pairs])  # beside E-W / N-S legs
+    parked = _parked(rng, n_parked)
     centre_down_m = -settings.target_height_m / 2.0  # the box centre's 3-D point
     store = SessionStore(ReportSettings(), session_dir).open()
     n_sightings, seq, t_s, next_id = 0, 0, 0.0, 1
@@ -92,14 +104,17 @@ def write_record(session_dir: Path, settings: GeoSettings, misalignment_deg: tup
             uv, front = true_camera.project_ned(pts, cam, q)
             seen = front & np.isfinite(uv).all(axis=1)
             seen[seen] = true_camera.in_image(uv[seen])
-            tracks = []
+            tracks, boxes = [], []
             for k in np.flatnonzero(seen):
                 u, w = uv[k] + rng.normal(0.0, pixel_noise_px, 2)
                 if k not in ids:
                     ids[k], next_id = next_id, next_id + 1
-                track = dataclasses.replace(make_track(ids[k], t_boot_ms=t_boot_ms), last_box_xyxy_px=(
-                    float(u - 8), float(w - 5), float(u + 8), float(w + 5)), extra={"updated": 1.0})
-                tracks.append(track)
+                box = (float(u - 8), float(w - 5), float(u + 8), float(w + 5))
+                boxes.append(Detection(box, 0.9))
+                tracks.append(dataclasses.replace(make_track(ids[k], t_boot_ms=t_boot_ms), last_box_xyxy_px=box,
+                                                  extra={"updated": 1.0}))
+            if detections:
+                store.record_detections(boxes, frame_seq=seq, t_boot_ms=t_boot_ms)
             store.record_tracks(tracks)
             n_sightings += len(tracks)
             seq += 1
