@@ -10,11 +10,12 @@ Each sub-subcommand is one ``add_*_parser`` function listed in :data:`SUBCOMMAND
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from sitl.bench_deployed import add_bench_parser
 from sitl.paths import DEFAULT_CONFIG, DEFAULT_SCENARIO
@@ -133,6 +134,22 @@ def add_autopilot_parser(sub: argparse._SubParsersAction) -> None:  # type: igno
     p.set_defaults(handler=run_autopilot)
 
 
+def _post_flight(args: argparse.Namespace, metrics: dict[str, Any]) -> None:
+    """``--post-flight-calibration``: calibrate, reprocess and score the flight (:mod:`sitl.post_flight`);
+    the result goes into ``metrics["post_flight"]`` and metrics.json."""
+    if not args.post_flight_calibration or not metrics.get("session_db"):
+        return
+    from sitl.post_flight import post_flight_calibration
+
+    print("sitl run: post-flight calibration (calibrate boresight on the record, reprocess, score; ~1 min of CPU)",
+          file=sys.stderr)
+    try:
+        metrics["post_flight"] = post_flight_calibration(args.out, Path(metrics["session_db"]).parent)
+    except Exception as exc:  # the flight's own outputs stand; say why this part is missing
+        metrics["post_flight"] = {"error": f"{type(exc).__name__}: {exc}"}
+    (args.out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+
+
 def run_mission(args: argparse.Namespace) -> int:
     import asyncio
 
@@ -154,6 +171,7 @@ def run_mission(args: argparse.Namespace) -> int:
         except (OSError, RuntimeError) as exc:
             print(f"sitl run: cannot fly: {type(exc).__name__}: {exc}", file=sys.stderr)
             return 1
+        _post_flight(args, metrics)
         print_summary(metrics, args.out)
         for error in metrics["errors"]:
             print(f"sitl run: {error}", file=sys.stderr)
@@ -166,6 +184,7 @@ def run_mission(args: argparse.Namespace) -> int:
     except (OSError, RuntimeError) as exc:  # e.g. no detector checkpoint, port in use
         print(f"sitl run: cannot fly: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 1
+    _post_flight(args, result.metrics)
     print_summary(result.metrics, args.out)
     for error in result.errors:
         print(f"sitl run: {error}", file=sys.stderr)
@@ -196,6 +215,9 @@ def add_run_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[typ
     p.add_argument("--processes", action="store_true", help=argparse.SUPPRESS)  # the default now; kept for scripts
     p.add_argument("--no-payload-terrain", dest="payload_terrain", action="store_false",
                    help="do not point the payload at the world's DEM (DIR/terrain.tif): it assumes flat ground")
+    p.add_argument("--post-flight-calibration", action="store_true",
+                   help="after the flight: calibrate the boresight on its record, reprocess it with that "
+                        "(payload-app reprocess) and score the result too (DIR/post_flight/)")
     p.set_defaults(handler=run_mission)
 
 

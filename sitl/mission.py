@@ -54,6 +54,7 @@ from payload_app.track.evaluate import INTERVALS_FILE, RECALL_CAUSES, evaluate_r
 from sitl.autopilot.stub import AutopilotStub
 from sitl.hub import UdpHub
 from sitl.paths import DEFAULT_CONFIG, DEFAULT_SCENARIO, REPO_ROOT
+from sitl.post_flight import summary_lines as post_flight_lines
 from sitl.run_truth import TruthRecordingScene, truth_errors, write_truth_errors, write_truth_geojson
 from sitl.scenario import Scenario, load_scenario
 from sitl.world.dem import write_dem
@@ -386,6 +387,7 @@ HOTA {num(mot.get('HOTA'), '.3f')}
   frame sets               {metrics['frame_sets']} ({metrics['frames_dropped']} dropped)
   detection on             {_detection_text(metrics.get('detection', []))}
   mission                  {_mission_text(metrics.get('mission'))}
+{post_flight_lines(metrics.get("post_flight"))}\
   outputs                  {out_dir}/ (truth.geojson, reports.geojson, map.png, metrics.json, state/)
 """)
 

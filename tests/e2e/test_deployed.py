@@ -125,7 +125,7 @@ def test_sitl_run_flies_a_plan_as_separate_processes(tmp_path: Path, free_udp_po
     t0 = time.monotonic()
     run = subprocess.run([sys.executable, "-m", "payload_app", "sitl", "run", "--mission", str(plan),
                           "--duration", "35", "--out", str(out), "--port", str(free_udp_port()),
-                          "--camera-port", str(free_tcp_port()), "--seed", "1"],
+                          "--camera-port", str(free_tcp_port()), "--seed", "1", "--post-flight-calibration"],
                          cwd=REPO, env=env, text=True, capture_output=True, timeout=240)
     print(f"wall {time.monotonic() - t0:.0f} s\n{run.stdout[-4000:]}")
     assert run.returncode == 0, (run.stdout[-3000:], run.stderr[-3000:], (out / "payload.log").read_text()[-3000:])
@@ -148,6 +148,10 @@ def test_sitl_run_flies_a_plan_as_separate_processes(tmp_path: Path, free_udp_po
     summary = run.stdout
     for line in ("vehicles reported", "detection on             ", "mission                  10 items"):
         assert line in summary, line
+    # after landing: too short a flight to calibrate on (refused, said so), or calibrated and reprocessed
+    post = metrics["post_flight"]
+    assert ("refused" in post and "post-flight calibration  none:" in summary) or (
+        post["tracking"]["reports"]["n"] > 0 and "reprocessed reports      CEP50" in summary), post
     _reprocess_reproduces_the_flight(Path(metrics["session_db"]).parent, out)
 
 

@@ -28,7 +28,7 @@ from tests.geo.boresight_record import ORIGIN, parked_ne_m, sitl_like_geo, write
 TRUE = (0.6, -0.8, 0.7, 0.0)  # roll, pitch, yaw deg; latency ms
 
 
-def _manifest(session: Path) -> None:
+def write_manifest(session: Path) -> None:
     """What the service writes about its settings: the sections reprocess reads."""
     geo = sitl_like_geo()
     config = {"geo": json.loads(geo.model_dump_json()), "tracker": json.loads(TrackerSettings().model_dump_json()),
@@ -40,7 +40,7 @@ def _manifest(session: Path) -> None:
 def record(tmp_path_factory: pytest.TempPathFactory) -> Path:
     session = tmp_path_factory.mktemp("flight") / "session"
     assert write_record(session, sitl_like_geo(), TRUE[:3], TRUE[3], detections=True) > 500
-    _manifest(session)
+    write_manifest(session)
     return session
 
 
