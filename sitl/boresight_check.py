@@ -50,7 +50,8 @@ from payload_app.geo.boresight import (
 )
 from payload_app.geo.frames import GeoOrigin, geodetic_to_ned
 from payload_app.geo.settings import GeoSettings
-from payload_app.track.evaluate import REPORT_MSG_TYPE, load_run, score_run
+from payload_app.track.evaluate import score_run
+from payload_app.track.run_files import REPORT_MSG_TYPE, load_run
 
 
 def _session(run_dir: Path) -> Path:

@@ -54,7 +54,9 @@ from payload_app.mavlink.dialect import load_dialect
 from payload_app.report.settings import ReportSettings
 from payload_app.report.sink import ReportSink
 from payload_app.track import evaluate as ev
+from payload_app.track import run_files as rf
 from payload_app.track.tracker import Tracker
+from payload_app.track.truth_index import TruthIndex
 from payload_app.types import Detection, FrameSet, Modality, VehicleState
 from sitl.paths import DEFAULT_CONFIG, DEFAULT_SCENARIO, REPO_ROOT
 from sitl.scenario import load_scenario
@@ -269,7 +271,7 @@ class _RecordingLink:
 class Replay:
     """What :func:`replay` produced: the scored run, the tracker's own output and truth attributes."""
 
-    run: ev.RunData
+    run: rf.RunData
     tracks: ev.TrackStates
     detections_per_frame: float
     scheduler_coasts_ended: int
@@ -312,24 +314,24 @@ def replay(detected: DetectedRun, cfg: PayloadConfig, report: ReportSettings | N
                 clock[0] = t + k / SINK_TICK_HZ
                 sink.pump()
     lat0, lon0 = o.lat_deg, o.lon_deg
-    reports = [m for m in link.sent if m.get_type() == ev.REPORT_MSG_TYPE and int(m.state) != 3]
-    rep = ev.make_series(
+    reports = [m for m in link.sent if m.get_type() == rf.REPORT_MSG_TYPE and int(m.state) != 3]
+    rep = rf.make_series(
         t_unix_s=np.array([m.time_utc_us / 1e6 for m in reports]), ids=np.array([int(m.track_id) for m in reports]),
         lat_deg=np.array([m.lat / 1e7 for m in reports]), lon_deg=np.array([m.lon / 1e7 for m in reports]),
         h_acc_m=np.array([float(m.h_acc) for m in reports]), coasting=np.array([int(m.state) == 2 for m in reports]),
         origin_lat_lon=(lat0, lon0))
-    truth = ev.make_series(t_unix_s=detected.truth_t_unix_s, ids=detected.truth_vid, lat_deg=detected.truth_lat_deg,
+    truth = rf.make_series(t_unix_s=detected.truth_t_unix_s, ids=detected.truth_vid, lat_deg=detected.truth_lat_deg,
                            lon_deg=detected.truth_lon_deg, visible=detected.truth_visible, origin_lat_lon=(lat0, lon0))
     order = np.argsort(detected.truth_t_unix_s, kind="stable")
     tg = np.array(tgt_rows, dtype=float).reshape(-1, 3)
-    dets = ev.make_series(t_unix_s=tg[:, 0], ids=np.full(len(tg), -1), lat_deg=tg[:, 1], lon_deg=tg[:, 2],
+    dets = rf.make_series(t_unix_s=tg[:, 0], ids=np.full(len(tg), -1), lat_deg=tg[:, 1], lon_deg=tg[:, 2],
                           origin_lat_lon=(lat0, lon0))
     tr = np.array(trk_rows, dtype=float).reshape(-1, 5)
-    states = ev.make_series(t_unix_s=tr[:, 0], ids=tr[:, 1].astype(int), lat_deg=tr[:, 2], lon_deg=tr[:, 3],
+    states = rf.make_series(t_unix_s=tr[:, 0], ids=tr[:, 1].astype(int), lat_deg=tr[:, 2], lon_deg=tr[:, 3],
                             origin_lat_lon=(lat0, lon0))
     track_order = np.argsort(tr[:, 0], kind="stable")
     return Replay(
-        run=ev.RunData(truth, rep, dets, (lat0, lon0)),
+        run=rf.RunData(truth, rep, dets, (lat0, lon0)),
         tracks=ev.TrackStates(states, tr[track_order, 4].astype(int)),
         detections_per_frame=len(tg) / max(len(detected.t_s), 1),
         scheduler_coasts_ended=sink.scheduler.coasts_ended, bucket_refused=sink.bucket.refused,
@@ -354,7 +356,7 @@ def _miss_causes(rp: Replay, breakdown: ev.RecallBreakdown) -> dict[str, int]:
 def score_replay(rp: Replay, hold_s: float = 1.0) -> dict[str, Any]:
     """The ``sitl run`` metrics of a replay (observed / coasting / all), plus the recall breakdown."""
     metrics = ev.score_run(rp.run, hold_s=hold_s, mot=False)
-    index = ev.TruthIndex(rp.run.truth)
+    index = TruthIndex(rp.run.truth)
     bd = ev.recall_breakdown(rp.run, index, hold_s, tracks=rp.tracks)
     return {**metrics, "recall_breakdown": {**bd.counts(), "no_detection_by_truth": _miss_causes(rp, bd)},
             "detections_per_frame": round(rp.detections_per_frame, 3),

@@ -50,7 +50,8 @@ from payload_app.report.gcs import GroundTool
 from payload_app.report.mission_log import detection_intervals, detection_switches
 from payload_app.sensors.camera import Camera
 from payload_app.service.payload_service import PayloadService, build_service
-from payload_app.track.evaluate import INTERVALS_FILE, RECALL_CAUSES, evaluate_run_dir, write_intervals
+from payload_app.track.evaluate import RECALL_CAUSES, evaluate_run_dir
+from payload_app.track.run_files import INTERVALS_FILE, write_intervals
 from sitl.autopilot.stub import AutopilotStub
 from sitl.hub import UdpHub
 from sitl.paths import DEFAULT_CONFIG, DEFAULT_SCENARIO, REPO_ROOT

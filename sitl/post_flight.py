@@ -20,7 +20,8 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-from payload_app.track.evaluate import INTERVALS_FILE, TRUTH_FILE, evaluate_run_dir
+from payload_app.track.evaluate import evaluate_run_dir
+from payload_app.track.run_files import INTERVALS_FILE, TRUTH_FILE
 
 POST_FLIGHT_DIR = "post_flight"
 

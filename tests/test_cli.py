@@ -66,7 +66,7 @@ def test_json_command_prints_nothing_but_json_on_stdout() -> None:
 
 
 def test_tracking_evaluator_import_keeps_stdout_clean(capfd: pytest.CaptureFixture[str]) -> None:
-    from payload_app.track.evaluate import _trackeval_metrics
+    from payload_app.track.mot import _trackeval_metrics
 
     sys.modules.pop("trackeval", None)  # the package's import-time notices are what this checks
     for name in [m for m in sys.modules if m.startswith("trackeval.")]:

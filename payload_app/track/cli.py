@@ -10,7 +10,8 @@ from pathlib import Path
 
 def _eval_track(args: argparse.Namespace) -> int:
     from payload_app.json_output import json_stdout
-    from payload_app.track.evaluate import EvalInputError, evaluate_run_dir, format_table
+    from payload_app.track.evaluate import evaluate_run_dir, format_table
+    from payload_app.track.run_files import EvalInputError
 
     try:
         with json_stdout():  # nothing but the report (or the JSON) on stdout

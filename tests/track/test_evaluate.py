@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from payload_app.track import cli
-from payload_app.track.evaluate import EvalInputError, evaluate_run_dir, load_run, score_run
+from payload_app.track.evaluate import evaluate_run_dir, score_run
+from payload_app.track.run_files import EvalInputError, load_run
 from tests.track.geojson_run import point, write
 from tests.track.scenario import run_scenario
 
@@ -173,7 +174,7 @@ def test_perfect_reports_at_every_visible_instant_score_one_across_a_gap(tmp_pat
 
 
 def test_truth_is_not_interpolated_across_a_gap(tmp_path: Path) -> None:
-    from payload_app.track.evaluate import TruthIndex
+    from payload_app.track.truth_index import TruthIndex
 
     gap_run(tmp_path, list_hidden=False)
     index = TruthIndex(load_run(tmp_path).truth)
@@ -237,7 +238,7 @@ def test_purity_counts_reports_of_a_track_on_another_vehicle(tmp_path: Path) -> 
 
 def _series(rows: list[tuple[float, int, float, float]], **cols: object):  # type: ignore[no-untyped-def]
     """PointSeries of (t, id, north_m, east_m) rows, about the geojson_run origin."""
-    from payload_app.track.evaluate import make_series
+    from payload_app.track.run_files import make_series
     from tests.track.geojson_run import LAT0, LON0
 
     lat, lon = [], []
@@ -253,7 +254,9 @@ def test_recall_breakdown_names_the_stage_that_lost_each_truth_point() -> None:
     """Vehicle 7 (east along north 0): frames 0-4 undetected, 5-9 only a tentative track, 10-14 a
     confirmed but unreported track, 15-19 reported. Vehicle 9 (north 100): frames 0-4 reported 7 m
     off, 5-9 detected but untracked."""
-    from payload_app.track.evaluate import RunData, TrackStates, TruthIndex, recall_breakdown
+    from payload_app.track.evaluate import TrackStates, recall_breakdown
+    from payload_app.track.run_files import RunData
+    from payload_app.track.truth_index import TruthIndex
 
     truth, reports, dets, tracks, codes = [], [], [], [], []
     for k in range(20):
@@ -290,7 +293,7 @@ def test_recall_breakdown_names_the_stage_that_lost_each_truth_point() -> None:
 def test_truth_counts_only_while_detection_was_on(tmp_path: Path) -> None:
     """Reports cover vehicle 7 only while detection was on (frames 5-14 of 20): recall 1.0 with the
     detection intervals, 0.65 without; a malformed intervals file names itself."""
-    from payload_app.track.evaluate import INTERVALS_FILE, write_intervals
+    from payload_app.track.run_files import INTERVALS_FILE, write_intervals
 
     truth, reports = [], []
     for k in range(20):
