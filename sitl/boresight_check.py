@@ -40,11 +40,11 @@ from typing import Any
 
 import numpy as np
 
-from payload_app.geo.boresight import (
+from payload_app.geo.boresight import locate
+from payload_app.geo.boresight_data import (
     PARAM_NAMES,
     Sightings,
     load_sightings,
-    locate,
     read_boresight_file,
     record_geo_settings,
 )

@@ -28,7 +28,8 @@ POST_FLIGHT_DIR = "post_flight"
 
 def post_flight_calibration(out_dir: Path, session_dir: Path) -> dict[str, Any]:
     """Calibrate, reprocess and score (see the module doc); the ``post_flight`` entry of metrics.json."""
-    from payload_app.geo.boresight import BoresightError, BoresightRefused, calibrate_boresight, record_geo_settings
+    from payload_app.geo.boresight import BoresightRefused, calibrate_boresight
+    from payload_app.geo.boresight_data import BoresightError, record_geo_settings
     from payload_app.service.reprocess import reprocess_record
 
     post = out_dir / POST_FLIGHT_DIR

@@ -18,7 +18,8 @@ def calibrate_boresight_command(args: argparse.Namespace) -> int:
     The camera model is the record's own (the ``[geo]`` it was flown with, from its manifest, so its
     terrain file too) unless ``--config`` names a profile."""
     from payload_app.config import ConfigError, load_config
-    from payload_app.geo.boresight import BoresightError, BoresightRefused, calibrate_boresight, record_geo_settings
+    from payload_app.geo.boresight import BoresightRefused, calibrate_boresight
+    from payload_app.geo.boresight_data import BoresightError, record_geo_settings
 
     if args.record is None:
         print("calibrate boresight: --record SESSION_DIR is required", file=sys.stderr)

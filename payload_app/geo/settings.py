@@ -125,7 +125,7 @@ class GeoSettings(Settings):
     def _apply_boresight_file(self) -> GeoSettings:
         if self.boresight_file is None:
             return self
-        from payload_app.geo.boresight import read_boresight_file
+        from payload_app.geo.boresight_data import read_boresight_file
 
         values = read_boresight_file(self.boresight_file)  # ValueError naming the file and key
         for name, value in values.items():

@@ -18,7 +18,7 @@ What runs is the production :class:`~payload_app.pipeline.Pipeline` itself, fed 
   reports every live track lost once, as in flight;
 * geolocation and tracker: built from the ``[geo]`` and ``[tracker]`` settings the record was
   flown with (its manifest), or from ``--config``; ``--boresight`` replaces the four calibrated
-  values (:func:`payload_app.geo.boresight.read_boresight_file`);
+  values (:func:`payload_app.geo.boresight_data.read_boresight_file`);
 * reports: the production :class:`~payload_app.report.sink.ReportSink` with the record's
   ``[report]`` budget and rates, its clock set to each frame set's recorded monotonic time and
   ticked at 20 Hz between them, so the same scheduling and bandwidth decisions are made. Every
@@ -343,7 +343,7 @@ async def reprocess(frames: Sequence[RecordedFrame], settings: ReprocessSettings
 def reprocess_record(session_dir: Path, out_dir: Path, *, boresight_file: Path | None = None,
                      profile: Path | None = None) -> dict[str, Any]:
     """Reprocess ``session_dir`` into ``out_dir`` (``reports.geojson``, ``reprocess.json``); returns the summary."""
-    from payload_app.geo.boresight import PARAM_NAMES, read_boresight_file
+    from payload_app.geo.boresight_data import PARAM_NAMES, read_boresight_file
 
     if not Path(session_dir).is_dir():
         raise ReprocessError(f"{session_dir}: no such session directory (give STATE_DIR/sessions/<session>)")

@@ -11,14 +11,8 @@ import pytest
 
 from payload_app.cli import main as run_cli
 from payload_app.config import ConfigError, load_config
-from payload_app.geo.boresight import (
-    PARAM_NAMES,
-    BoresightError,
-    BoresightRefused,
-    calibrate_boresight,
-    load_sightings,
-    locate,
-)
+from payload_app.geo.boresight import BoresightRefused, calibrate_boresight, locate
+from payload_app.geo.boresight_data import PARAM_NAMES, BoresightError, load_sightings
 from payload_app.geo.settings import GeoSettings
 from payload_app.report.settings import ReportSettings
 from payload_app.report.store import SessionStore

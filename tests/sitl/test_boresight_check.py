@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from payload_app.geo.boresight import PARAM_NAMES, load_sightings, locate
+from payload_app.geo.boresight import locate
+from payload_app.geo.boresight_data import PARAM_NAMES, load_sightings
 from payload_app.geo.frames import GeoOrigin, ned_to_geodetic
 from sitl.boresight_check import _frame_unix, main
 from tests.geo.boresight_record import sitl_like_geo, write_record
