@@ -66,6 +66,8 @@ FLUSH_S = 2.0
 SWITCH_TOLERANCE_S = 1.0
 """A frame set counts as inside a detection interval this far beyond its ends (the switch is
 stamped when received, the frame set when exposed)."""
+PROGRESS_EVERY = 2000
+"""A progress line every 10 % of the frame sets, and not more often than this many."""
 _NO_PIXELS = np.zeros((0, 0, 5), dtype=np.uint8)
 
 
@@ -149,6 +151,10 @@ def load_recorded_frames(session_dir: Path) -> list[RecordedFrame]:
                       t_boot_ms=None if r["t_boot_ms"] is None else float(r["t_boot_ms"]),
                       t_unix_s=None if r["t_unix_s"] is None else float(r["t_unix_s"]), state=pose_from_row(r))
         frames.append(RecordedFrame(fs, bool(processed[i]), tuple(by_seq.get(fs.seq, ()))))
+    outside = sum(len(f.detections) for f in frames if not f.processed)
+    if outside:
+        log.warning("%s: %d recorded detections lie outside the detection-on intervals of its mission events; "
+                    "they are not reprocessed", db_path, outside)
     return frames
 
 
@@ -164,7 +170,10 @@ class RecordReplay:
         self._current: RecordedFrame | None = None
 
     async def __aiter__(self) -> AsyncIterator[FrameSet]:
-        for frame in self._frames:
+        step = max(len(self._frames) // 10, PROGRESS_EVERY)
+        for i, frame in enumerate(self._frames):
+            if i and i % step == 0:
+                log.info("reprocess: %d of %d frame sets (%.0f %%)", i, len(self._frames), 100 * i / len(self._frames))
             t_s = frame.frame_set.t_mono_ns / 1e9
             if frame.frame_set.t_unix_s is not None:
                 self._clock.unix_minus_mono_s = frame.frame_set.t_unix_s - t_s

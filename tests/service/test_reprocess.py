@@ -12,6 +12,7 @@ nothing changes) is checked in ``tests/e2e/test_deployed.py``.
 from __future__ import annotations
 
 import json
+import logging
 import sqlite3
 from pathlib import Path
 
@@ -84,9 +85,11 @@ def test_a_boresight_file_moves_the_reprocessed_reports_onto_the_vehicles(record
     assert summary["messages"]["CAMERA_IMAGE_CAPTURED"] == summary["frame_sets"]
 
 
-def test_only_frame_sets_inside_a_detection_interval_are_processed(record: Path, tmp_path: Path) -> None:
+def test_only_frame_sets_inside_a_detection_interval_are_processed(record: Path, tmp_path: Path,
+                                                                   caplog: pytest.LogCaptureFixture) -> None:
     """A switch on and off in the record's mission events bounds what the flight ran detection on;
-    leaving the interval reports every live track lost once."""
+    leaving the interval reports every live track lost once. Detections recorded outside it (here
+    the synthetic record has them throughout) are said to be left out."""
     session = tmp_path / "session"
     session.mkdir()
     for name in ("record.sqlite", "manifest.json"):
@@ -96,7 +99,9 @@ def test_only_frame_sets_inside_a_detection_interval_are_processed(record: Path,
         for t, on in ((t0 + 50.0, 1.0), (t0 + 90.0, 0.0)):
             db.execute("INSERT INTO mission_events VALUES (?, ?, 'command', NULL, ?, ?, 255, 190, 'ground station', "
                        "191, 0)", (int(t * 1e9), t, USER_1, json.dumps([on, 0, 0, 0, 0, 0, 0])))
-    frames = load_recorded_frames(session)
+    with caplog.at_level(logging.WARNING, logger="payload_app.service.reprocess"):
+        frames = load_recorded_frames(session)
+    assert "recorded detections lie outside the detection-on intervals" in caplog.text
     processed = [f.frame_set.t_unix_s - t0 for f in frames if f.processed]
     assert 80 <= len(processed) <= 85  # 40 s at 2 Hz, and up to the 1 s switch tolerance either side
     assert min(processed) >= 49.0 and max(processed) <= 91.0
