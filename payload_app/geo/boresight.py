@@ -131,15 +131,13 @@ def locate(sightings: Sightings, settings: GeoSettings, params: np.ndarray, orig
     poses = _Poses(sightings, settings, origin) if poses is None else poses
     by_frame = poses.at(params)
     out = np.full((len(sightings), 2), np.nan)
-    order = np.argsort(sightings.frame, kind="stable")
-    frames = sightings.frame[order]
-    starts = np.flatnonzero(np.r_[True, frames[1:] != frames[:-1]])
-    for a, b in zip(starts, np.r_[starts[1:], len(frames)], strict=True):
-        pose = by_frame.get(int(frames[a]))
-        if pose is None:
-            continue
-        idx = order[a:b]
-        out[idx] = poses.geo.ground_points(sightings.uv_px[idx], pose, sightings.point_height_m)[:, :2]
+    frames = sorted(by_frame)
+    slot = {f: k for k, f in enumerate(frames)}
+    rows = np.flatnonzero([int(f) in slot for f in sightings.frame])
+    if rows.size:
+        index = np.array([slot[int(f)] for f in sightings.frame[rows]])
+        out[rows] = poses.geo.ground_points_of_poses(sightings.uv_px[rows], [by_frame[f] for f in frames], index,
+                                                     sightings.point_height_m)[:, :2]
     return out
 
 

@@ -32,7 +32,14 @@ from payload_app.geo.dem import DemGrid
 from payload_app.geo.footprint import GroundFootprint, camera_footprint
 from payload_app.geo.frames import GeoOrigin, geodetic_to_ned, ned_to_geodetic, rotation_from_quat
 from payload_app.geo.settings import GeoSettings
-from payload_app.geo.terrain import GroundChain, GroundModel, TerrainGrid, TerrainReports, intersect_ray_with_surface
+from payload_app.geo.terrain import (
+    GroundChain,
+    GroundModel,
+    TerrainGrid,
+    TerrainReports,
+    intersect_ray_with_surface,
+    intersect_rays_with_surface,
+)
 from payload_app.geo.uncertainty import ErrorModel, horizontal_covariance
 from payload_app.types import Detection, GeoTarget, VehicleState
 
@@ -272,28 +279,46 @@ class Geolocator:
     def ground_points(self, uv_px: np.ndarray, pose: CameraPose, point_height_m: float = 0.0) -> np.ndarray:
         """(K, 2) pixels of one pose -> (K, 3) NED ground points (NaN where rejected); no uncertainty
         (for calibration, which locates the same pixels many times)."""
-        rays = self.camera.optical_rays(np.asarray(uv_px, dtype=float).reshape(-1, 2)) @ pose.r_ned_optical.T
-        out = np.full((len(rays), 3), np.nan)
-        steep = np.degrees(np.arcsin(np.clip(rays[:, 2], -1.0, 1.0))) >= self.settings.min_depression_deg
-        cam = pose.cam_pos_ned_m
-        if not self._uses_terrain():  # flat: one division per ray
-            if pose.ground_down_m - cam[2] <= 0.0:
-                return out
-            with np.errstate(divide="ignore", invalid="ignore"):
-                slant = (pose.ground_down_m - point_height_m - cam[2]) / rays[:, 2]
-            ok = steep & np.isfinite(slant) & (slant > 0) & (slant <= self.settings.max_range_m)
-            out[ok, :2] = cam[:2] + slant[ok, None] * rays[ok, :2]
-            out[ok, 2] = pose.ground_down_m
+        uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
+        return self.ground_points_of_poses(uv, [pose], np.zeros(len(uv), dtype=int), point_height_m)
+
+    def ground_points_of_poses(self, uv_px: np.ndarray, poses: Sequence[CameraPose], pose_index: np.ndarray,
+                               point_height_m: float = 0.0) -> np.ndarray:
+        """(N, 2) pixels, each of ``poses[pose_index[n]]`` -> (N, 3) NED ground points (NaN where
+        rejected), every ray through the terrain in one batch (:func:`intersect_rays_with_surface`)."""
+        uv = np.asarray(uv_px, dtype=float).reshape(-1, 2)
+        index = np.asarray(pose_index, dtype=int)
+        out = np.full((len(uv), 3), np.nan)
+        if not len(uv):
             return out
-        for k, ray in enumerate(rays):
-            if not steep[k]:
-                continue
-            try:
-                slant, plane_down, _ = self._intersect(ray, pose, point_height_m)
-            except GeoRejected:
-                continue
-            hit = cam + slant * ray
-            out[k] = (hit[0], hit[1], plane_down)
+        r_ned_optical = np.stack([p.r_ned_optical for p in poses])[index]  # (N, 3, 3)
+        rays = np.einsum("nij,nj->ni", r_ned_optical, self.camera.optical_rays(uv))
+        cams = np.stack([p.cam_pos_ned_m for p in poses])[index]
+        ground = np.array([p.ground_down_m for p in poses])[index]
+        steep = np.degrees(np.arcsin(np.clip(rays[:, 2], -1.0, 1.0))) >= self.settings.min_depression_deg
+        ok = steep & (ground - cams[:, 2] > 0.0)  # a camera not above its ground model locates nothing
+        max_range = self.settings.max_range_m
+        if not self._uses_terrain():  # flat: one division per ray
+            with np.errstate(divide="ignore", invalid="ignore"):
+                slant = (ground - point_height_m - cams[:, 2]) / rays[:, 2]
+            ok &= np.isfinite(slant) & (slant > 0) & (slant <= max_range)
+            out[ok, :2] = cams[ok, :2] + slant[ok, None] * rays[ok, :2]
+            out[ok, 2] = ground[ok]
+            return out
+        rows = np.flatnonzero(ok)
+        flat = ground[rows]
+
+        def surface(ne: np.ndarray, ray: np.ndarray) -> np.ndarray:  # each ray's flat plane where unknown
+            down = self._terrain_down_at(ne, np.nan)
+            return np.where(np.isfinite(down), down, flat[ray]) - point_height_m
+
+        slant = intersect_rays_with_surface(cams[rows], rays[rows], surface, max_range)
+        hit = np.isfinite(slant) & (slant > 0) & (slant <= max_range)
+        rows, slant = rows[hit], slant[hit]
+        pts = cams[rows] + slant[:, None] * rays[rows]
+        down = self._terrain_down_at(pts[:, :2], np.nan)
+        out[rows, :2] = pts[:, :2]
+        out[rows, 2] = np.where(np.isfinite(down), down, ground[rows])
         return out
 
     def _intersect(self, ray: np.ndarray, p: CameraPose, point_height_m: float) -> tuple[float, float, bool]:

@@ -116,6 +116,74 @@ class GroundChain:
         return out
 
 
+def intersect_rays_with_surface(
+    cam_pos_ned_m: np.ndarray,
+    rays_ned: np.ndarray,
+    ground_down_at: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    max_range_m: float,
+    step_m: float = 5.0,
+    tol_m: float = 1e-3,
+) -> np.ndarray:
+    """Slant distances along unit NED rays to their first crossing of a terrain surface, all at once.
+
+    ``cam_pos_ned_m`` (3,) or (K, 3): where each ray starts; ``rays_ned`` (K, 3) unit vectors;
+    ``ground_down_at((M, 2) north/east metres, (M,) ray index) -> (M,)`` gives the terrain's NED
+    down coordinate (called with every ray's points together; the index lets a ray have its own
+    fallback where the terrain is unknown). Each ray is sampled every ``step_m`` up to
+    ``max_range_m``; its first bracket where it passes below the surface is refined by the
+    Illinois variant of regula falsi (a smooth surface is nearly linear over a step, so a few
+    evaluations reach ``tol_m`` of clearance), every ray stopping on its own. Returns (K,) slant
+    metres, NaN where the start is not above the surface or the ray does not reach it within range.
+    """
+    rays = np.asarray(rays_ned, dtype=float).reshape(-1, 3)
+    k = len(rays)
+    cams = np.broadcast_to(np.asarray(cam_pos_ned_m, dtype=float), (k, 3))
+    out = np.full(k, np.nan)
+    if k == 0:
+        return out
+    s = np.arange(0.0, max_range_m + step_m, step_m)
+    pts = cams[:, None, :] + s[None, :, None] * rays[:, None, :]  # (K, S, 3)
+    ray_of_point = np.repeat(np.arange(k), len(s))
+    clearance = ground_down_at(pts[..., :2].reshape(-1, 2), ray_of_point).reshape(k, len(s)) - pts[..., 2]  # > 0: above
+    below = ~(clearance > 0)
+    has = below.any(axis=1) & np.isfinite(clearance[:, 0]) & (clearance[:, 0] > 0)
+    i = np.argmax(below, axis=1)
+    rows = np.flatnonzero(has & np.isfinite(clearance[np.arange(k), i]))
+    if rows.size == 0:
+        return out
+    i = i[rows]
+    a, b = s[i - 1], s[i]
+    fa, fb = clearance[rows, i - 1], clearance[rows, i]
+    root = b.copy()
+    side = np.zeros(rows.size, dtype=int)
+    active = np.ones(rows.size, dtype=bool)
+    for _ in range(40):
+        idx = np.flatnonzero(active)
+        if idx.size == 0:
+            break
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = np.where(fb[idx] != fa[idx], (a[idx] * fb[idx] - b[idx] * fa[idx]) / (fb[idx] - fa[idx]),
+                         0.5 * (a[idx] + b[idx]))
+        root[idx] = r
+        p = cams[rows[idx]] + r[:, None] * rays[rows[idx]]
+        fr = ground_down_at(p[:, :2], rows[idx]) - p[:, 2]
+        bad = ~np.isfinite(fr)
+        root[idx[bad]] = np.nan
+        done = bad | (np.abs(fr) <= tol_m) | (b[idx] - a[idx] <= tol_m)
+        active[idx[done]] = False
+        go = ~done
+        above = go & (fr > 0)  # still above the surface: the crossing is beyond root
+        under = go & ~(fr > 0)
+        j = idx[above]
+        fb[j] = np.where(side[j] == 1, 0.5 * fb[j], fb[j])
+        a[j], fa[j], side[j] = r[above], fr[above], 1
+        j = idx[under]
+        fa[j] = np.where(side[j] == -1, 0.5 * fa[j], fa[j])
+        b[j], fb[j], side[j] = r[under], fr[under], -1
+    out[rows] = np.where(root <= max_range_m, root, np.nan)
+    return out
+
+
 def intersect_ray_with_surface(
     cam_pos_ned_m: np.ndarray,
     ray_ned: np.ndarray,
@@ -124,49 +192,8 @@ def intersect_ray_with_surface(
     step_m: float = 5.0,
     tol_m: float = 1e-3,
 ) -> float | None:
-    """Slant distance along a unit NED ray to its first crossing of a terrain surface.
-
-    ``ground_down_at((K, 2) north/east metres) -> (K,)`` gives the terrain's NED down coordinate.
-    The ray is sampled every ``step_m`` up to ``max_range_m`` (one vectorised call); the first
-    bracket where it passes below the surface is refined by the Illinois variant of regula falsi
-    (a smooth surface is nearly linear over a step, so a few evaluations reach ``tol_m`` of
-    clearance). Returns None when the camera is not above the surface or the ray does not reach
-    it within range.
-    """
-    s = np.arange(0.0, max_range_m + step_m, step_m)
-    pts = cam_pos_ned_m[None, :] + s[:, None] * ray_ned[None, :]
-    clearance = ground_down_at(pts[:, :2]) - pts[:, 2]  # > 0 while the ray is above the terrain
-    if not np.isfinite(clearance[0]) or clearance[0] <= 0:
-        return None
-    below = np.flatnonzero(~(clearance > 0))
-    if below.size == 0:
-        return None
-    i = int(below[0])
-    if not np.isfinite(clearance[i]):
-        return None
-
-    def f(dist: float) -> float:
-        p = cam_pos_ned_m + dist * ray_ned
-        return float(ground_down_at(p[None, :2])[0] - p[2])
-
-    a, b, fa, fb = float(s[i - 1]), float(s[i]), float(clearance[i - 1]), float(clearance[i])
-    root = b
-    side = 0
-    for _ in range(40):
-        root = (a * fb - b * fa) / (fb - fa) if fb != fa else 0.5 * (a + b)
-        fr = f(root)
-        if not np.isfinite(fr):
-            return None
-        if abs(fr) <= tol_m or b - a <= tol_m:
-            break
-        if fr > 0:  # still above the surface: the crossing is beyond root
-            a, fa = root, fr
-            if side == 1:
-                fb *= 0.5
-            side = 1
-        else:
-            b, fb = root, fr
-            if side == -1:
-                fa *= 0.5
-            side = -1
-    return root if root <= max_range_m else None
+    """:func:`intersect_rays_with_surface` for one ray (``ground_down_at((M, 2) north/east) -> (M,)``):
+    its slant distance, None where it has none."""
+    hit = float(intersect_rays_with_surface(cam_pos_ned_m, np.asarray(ray_ned, dtype=float)[None, :],
+                                            lambda ne, _ray: ground_down_at(ne), max_range_m, step_m, tol_m)[0])
+    return hit if np.isfinite(hit) else None

@@ -101,6 +101,33 @@ def test_ray_meets_the_dem_where_it_meets_the_analytic_surface(tmp_path: Path, w
     assert max(flat_errors) > 2.0, flat_errors
 
 
+def test_batched_ground_points_are_the_one_ray_answers(tmp_path: Path) -> None:
+    """``ground_points_of_poses`` (every ray of many poses through the DEM at once, as the boresight
+    calibration uses it) gives each ray the answer of locating it alone, also where the ray leaves
+    the DEM and each pose's own flat plane stands in; rejected rays are NaN in both."""
+    dem = tmp_path / "dem.tif"
+    write_geographic_dem(dem)  # about 330 m north-south, 300 m east-west around the origin
+    geo = Geolocator(GeoSettings(terrain_file=dem, mount_pitch_deg=-45.0), origin=ORIGIN)
+    rng = np.random.default_rng(5)
+    poses, uv, index = [], [], []
+    for k in range(8):  # some poses near the DEM's edge look off it
+        n0, e0 = float(rng.uniform(-200, 200)), float(rng.uniform(-200, 200))
+        poses.append(geo.pose(state_at(n0, e0, float(rng.uniform(60, 150)),
+                                       rpy_deg=(0.0, 0.0, float(rng.uniform(0, 360))))))
+        for _ in range(6):
+            uv.append((float(rng.uniform(0, 390)), float(rng.uniform(-200, 300))))  # some above the horizon
+            index.append(k)
+    uv_px = np.array(uv)
+    batch = geo.ground_points_of_poses(uv_px, poses, np.array(index), point_height_m=0.75)
+    one = np.vstack([geo.ground_points(uv_px[j:j + 1], poses[index[j]], point_height_m=0.75) for j in range(len(uv))])
+    np.testing.assert_allclose(batch, one, atol=1e-9)
+    hits = np.isfinite(batch).all(axis=1)
+    assert 0 < hits.sum() < len(uv)
+    off_dem = hits & ~np.isfinite(geo._terrain_down_at(batch[:, :2], np.nan))
+    assert off_dem.any()  # located on their pose's flat plane
+    np.testing.assert_allclose(batch[off_dem, 2], [poses[index[j]].ground_down_m for j in np.flatnonzero(off_dem)])
+
+
 def test_dem_reader_interpolates_and_answers_nan_outside(tmp_path: Path) -> None:
     dem = tmp_path / "dem.tif"
     write_geographic_dem(dem)
