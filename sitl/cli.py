@@ -141,7 +141,7 @@ def _post_flight(args: argparse.Namespace, metrics: dict[str, Any]) -> None:
         return
     from sitl.post_flight import post_flight_calibration
 
-    print("sitl run: post-flight calibration (calibrate boresight on the record, reprocess, score; ~1 min of CPU)",
+    print("sitl run: post-flight calibration (calibrate boresight on the record, reprocess, score; ~15 s)",
           file=sys.stderr)
     try:
         metrics["post_flight"] = post_flight_calibration(args.out, Path(metrics["session_db"]).parent)
