@@ -20,7 +20,7 @@ is 8 cm at 1 km and ignored).
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from enum import Enum
 
@@ -120,6 +120,18 @@ class Geolocator:
         self._has_grid = bool(sources)
         sources.append(self.terrain_reports)
         self._ground = GroundChain(sources)
+
+    def recalibrate(self, values: Mapping[str, float]) -> None:
+        """Locate with other calibrated values from now on (``boresight_roll_deg``, ``boresight_pitch_deg``,
+        ``boresight_yaw_deg``, ``exposure_latency_ms``: an in-flight refit); ValueError when out of range."""
+        names = {"boresight_roll_deg", "boresight_pitch_deg", "boresight_yaw_deg", "exposure_latency_ms"}
+        unknown = set(values) - names
+        if unknown:
+            raise ValueError(f"recalibrate: not calibrated values: {', '.join(sorted(unknown))}")
+        # validated (ranges); the boresight file's values are already in and these replace them
+        settings = GeoSettings(**{**self.settings.model_dump(), **values, "boresight_file": None})
+        self.camera = build_camera(settings)
+        self.settings = settings
 
     # ---- frame and ground -------------------------------------------------------------------
     @property

@@ -45,6 +45,13 @@ class GeoSettings(Settings):
     """JSON written by ``payload-app calibrate boresight``; its ``boresight_roll_deg``,
     ``boresight_pitch_deg``, ``boresight_yaw_deg`` and ``exposure_latency_ms`` replace the values
     above (also ``PAYLOAD_GEO__BORESIGHT_FILE``). None: use the values above."""
+    inflight_refit_s: float = Field(0.0, ge=0, le=3600)
+    """While detection is on, refit the boresight and exposure latency on this flight's own record
+    every this many seconds (``calibrate boresight`` in a background process at low priority) and
+    locate with each accepted estimate from then on; 0: off. The estimate absorbs this flight's
+    autopilot attitude biases, which a calibration from another flight cannot."""
+    inflight_refit_min_objects: int = Field(15, ge=5, le=10_000)
+    """Vehicles (tracks or parked vehicles seen 3 times or more) a refit needs; fewer: wait."""
 
     # Error model used for h_acc / v_acc and the tracker's measurement covariance.
     sigma_pixel_px: float = Field(1.0, ge=0)

@@ -67,6 +67,7 @@ from payload_app.sensors.camera import Camera
 from payload_app.sensors.source import FrameSource
 from payload_app.service.detection_switch import DetectionSwitch
 from payload_app.service.health import HealthMonitor
+from payload_app.service.inflight_boresight import InFlightBoresight
 from payload_app.service.mission_control import MissionControl, build_mission_control
 from payload_app.service.reload import apply_reload, reloaded_config
 from payload_app.service.sdnotify import SystemdNotifier, await_extending_start, watchdog_interval_s
@@ -181,6 +182,8 @@ class PayloadService:
             enabled=cfg.control.detection_enabled_at_start,
         )
         self.locator = given.locator if given.locator is not None else Geolocator(cfg.geo)
+        self.refit: InFlightBoresight | None = None
+        """The in-flight boresight refit while the service runs (``geo.inflight_refit_s > 0``)."""
         self.link.subscribe("TERRAIN_REPORT", self._on_terrain_report, from_autopilot=True)
         self.link.subscribe("GLOBAL_POSITION_INT", self._on_position, from_autopilot=True)
         self.tracker = given.tracker if given.tracker is not None else Tracker(cfg.tracker)
@@ -290,6 +293,11 @@ class PayloadService:
                 await stack.enter_async_context(self.mirror_link)
             await stack.enter_async_context(self.mission)
             await stack.enter_async_context(self.companion)
+            if self.cfg.geo.inflight_refit_s > 0 and isinstance(self.locator, Geolocator):
+                self.refit = InFlightBoresight(
+                    self.cfg.geo, lambda: self.store.session_dir, detecting=self.detector.detection_active,
+                    apply=self.locator.recalibrate, tell=self.control.outbox.post, flush=self.store.flush)
+                await stack.enter_async_context(self.refit)
             await self._load_model()
             stack.callback(self.detector.runtime.close)
             await stack.enter_async_context(self.frames)
@@ -313,7 +321,8 @@ class PayloadService:
                                    process_cpu_s=round(time.process_time(), 2),
                                    thread_cpu_s=thread_cpu_s(),
                                    gc_pauses_ms=self.gc_pauses.summary() if self.gc_pauses else None,
-                                   frames=self._frame_counts())
+                                   frames=self._frame_counts(),
+                                   inflight_boresight=None if self.refit is None else self.refit.summary())
         await self._stack.aclose()
         self.notifier.close()
 
