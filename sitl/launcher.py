@@ -294,7 +294,7 @@ async def launch(opts: MissionOptions, *, camera_port: int = 5600, pilots: Seque
     metrics = summarize(opts, gcs, [], int(frames.get("sets", 0)), int(frames.get("dropped", 0)), session_db)
     metrics["trigger_to_report_latency_ms"] = {"median": latency.get("median"), "p95": latency.get("p95")}
     # the payload's own numbers: its detector's inference times and where each frame set's time went
-    for key in ("detector", "stages_ms", "process_cpu_s", "thread_cpu_s", "gc_pauses_ms"):
+    for key in ("detector", "stages_ms", "process_cpu_s", "thread_cpu_s", "gc_pauses_ms", "inflight_boresight"):
         metrics[key] = manifest.get(key)
     metrics["detection"] = detection_summary(session_db, t_run_unix_s)
     sim_doc = json.loads((out / "sitl_up.json").read_text()) if (out / "sitl_up.json").exists() else {}

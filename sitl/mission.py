@@ -388,9 +388,23 @@ HOTA {num(mot.get('HOTA'), '.3f')}
   frame sets               {metrics['frame_sets']} ({metrics['frames_dropped']} dropped)
   detection on             {_detection_text(metrics.get('detection', []))}
   mission                  {_mission_text(metrics.get('mission'))}
-{post_flight_lines(metrics.get("post_flight"))}\
+{_refit_text(metrics.get("inflight_boresight"))}{post_flight_lines(metrics.get("post_flight"))}\
   outputs                  {out_dir}/ (truth.geojson, reports.geojson, map.png, metrics.json, state/)
 """)
+
+
+def _refit_text(refits: list[dict[str, Any]] | None) -> str:
+    """The in-flight boresight refits (``geo.inflight_refit_s``) in one summary line ('' when off)."""
+    if not refits:
+        return ""
+    applied = [r for r in refits if r["applied"]]
+    if not applied:
+        return f"  in-flight refits         {len(refits)}, none applied ({refits[-1]['reason']})\n"
+    last = applied[-1]["applied"]
+    first_s = applied[0]["t_s"]
+    return (f"  in-flight refits         {len(refits)}, {len(applied)} applied (the first {first_s:.0f} s after the "
+            f"payload started); last roll {last['boresight_roll_deg']:+.2f} pitch {last['boresight_pitch_deg']:+.2f} "
+            f"yaw {last['boresight_yaw_deg']:+.2f} deg, latency {last['exposure_latency_ms']:+.0f} ms\n")
 
 
 def _breakdown_text(counts: dict[str, int] | None, while_on: bool = True) -> str:
