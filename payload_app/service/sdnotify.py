@@ -19,7 +19,7 @@ log = logging.getLogger(__name__)
 
 
 class SystemdNotifier:
-    """Sends notify messages; never raises (a failed notify is logged once)."""
+    """Sends notify messages; never raises and never blocks (a failed or dropped notify is logged once)."""
 
     def __init__(self, socket_path: str | None = None) -> None:
         path = socket_path if socket_path is not None else os.environ.get("NOTIFY_SOCKET")
@@ -40,7 +40,10 @@ class SystemdNotifier:
         payload = "\n".join(f"{k}={v}" for k, v in fields.items()).encode()
         try:
             if self._sock is None:
-                self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+                # non-blocking: a manager that stops reading (its queue full) must not stall the
+                # service's event loop; that notification is dropped (BlockingIOError below)
+                flags = socket.SOCK_DGRAM | socket.SOCK_CLOEXEC | socket.SOCK_NONBLOCK
+                self._sock = socket.socket(socket.AF_UNIX, flags)
             self._sock.sendto(payload, self._address)
             return True
         except OSError as exc:

@@ -56,6 +56,28 @@ def test_dead_socket_never_raises(tmp_path: Path) -> None:
     assert SystemdNotifier(str(tmp_path / "missing.sock")).watchdog() is False
 
 
+def test_a_manager_that_stops_reading_never_blocks_the_service(notify_socket) -> None:
+    """The manager's queue fills (nobody reads): the notifications beyond it are dropped at once,
+    not waited for (a blocking send stalled the service's event loop), and sending resumes."""
+    import time
+
+    path, sock = notify_socket
+    n = SystemdNotifier(path)
+    t0 = time.monotonic()
+    sent = [n.watchdog() for _ in range(500)]
+    assert time.monotonic() - t0 < 1.0
+    assert sent[0] and not all(sent)  # the queue (net.unix.max_dgram_qlen, 10 by default) filled
+    while True:  # the manager catches up
+        sock.settimeout(0.05)
+        try:
+            sock.recv(1024)
+        except TimeoutError:
+            break
+    assert n.stopping("bye")
+    assert sock.recv(1024).startswith(b"STOPPING=1")
+    n.close()
+
+
 def test_watchdog_interval(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("WATCHDOG_USEC", "10000000")
     monkeypatch.setenv("WATCHDOG_PID", str(os.getpid()))

@@ -9,6 +9,7 @@ notify socket standing in for systemd.
 from __future__ import annotations
 
 import asyncio
+import json
 import socket
 import sqlite3
 import time
@@ -88,30 +89,36 @@ def test_service_heartbeats_switches_detection_records_and_stops(
     notify.setblocking(False)
     gcs = GroundClient(hub_port)
 
-    async def scenario() -> tuple[list[bytes], int]:
-        t_start = time.monotonic()
-        service = _service(hub_port, tmp_path / "state")
-        async with service:
-            runner = asyncio.create_task(service.run(duration_s=20))
-            deadline = time.monotonic() + 15
-            sent_on = False
-            while time.monotonic() < deadline:
-                gcs.hello()
-                gcs.poll()
-                if len(gcs.heartbeats) == 4 and not sent_on:
-                    gcs.detection(True)
-                    sent_on = True
-                if sent_on and service.pipeline.stats.detected >= 3:
-                    break
-                await asyncio.sleep(0.2)
-            service.request_stop()
-            await runner
-        messages = []
+    messages: list[bytes] = []
+
+    def drain() -> None:  # read the notify socket as systemd does (its queue holds ~10 datagrams)
         while True:
             try:
                 messages.append(notify.recv(4096))
             except BlockingIOError:
                 break
+
+    async def scenario() -> tuple[list[bytes], int]:
+        t_start = time.monotonic()
+        service = _service(hub_port, tmp_path / "state", PAYLOAD_GEO__INFLIGHT_REFIT_S="1.0")
+        async with service:
+            runner = asyncio.create_task(service.run(duration_s=40))
+            deadline = time.monotonic() + 30
+            sent_on = False
+            while time.monotonic() < deadline:
+                gcs.hello()
+                gcs.poll()
+                drain()
+                if len(gcs.heartbeats) == 4 and not sent_on:
+                    gcs.detection(True)
+                    sent_on = True
+                # the in-flight refit's first try spawns its worker process (imports numpy, scipy)
+                if sent_on and service.pipeline.stats.detected >= 3 and service.refit and service.refit.history:
+                    break
+                await asyncio.sleep(0.2)
+            service.request_stop()
+            await runner
+        drain()
         assert all(t - t_start < 10 for t in gcs.heartbeats.values()), gcs.heartbeats
         return messages, service.pipeline.stats.detected
 
@@ -128,3 +135,7 @@ def test_service_heartbeats_switches_detection_records_and_stops(
     db = sqlite3.connect(sessions[0] / "record.sqlite")
     frames = db.execute("select count(*) from frame_sets").fetchone()[0]
     assert frames >= 3 and detected >= 3  # every frame set recorded; the detector ran once switched on
+    # geo.inflight_refit_s: refitted on the live record; test patterns leave too few vehicles to apply
+    refits = json.loads((sessions[0] / "manifest.json").read_text())["inflight_boresight"]
+    assert refits and refits[0]["applied"] is None, refits
+    assert "no associated detections" in refits[0]["reason"] or "too few to calibrate" in refits[0]["reason"]
