@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml requirements-nodeps.txt
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/payload-app sitl run --duration 150 --post-flight-calibration --out out/
+	$(BIN)/payload-app sitl run --duration 150 --inflight-refit 20 --post-flight-calibration --out out/
 
 lint: $(STAMP)
 	$(BIN)/ruff check payload_app sitl tests

@@ -23,6 +23,7 @@ from sitl.up import add_up_parser
 
 if TYPE_CHECKING:
     from sitl.autopilot.stub import StubStatus
+    from sitl.mission import MissionOptions
 
 # Building the parser imports no simulator module (they import pymavlink, scipy, the world):
 # each handler imports what it runs.
@@ -134,6 +135,18 @@ def add_autopilot_parser(sub: argparse._SubParsersAction) -> None:  # type: igno
     p.set_defaults(handler=run_autopilot)
 
 
+def mission_options(args: argparse.Namespace) -> MissionOptions:
+    """The ``sitl run`` arguments as :class:`~sitl.mission.MissionOptions` (``--inflight-refit`` is
+    the payload profile's ``geo.inflight_refit_s`` for this run)."""
+    from sitl.mission import MissionOptions
+
+    overrides = {} if args.inflight_refit is None else {"PAYLOAD_GEO__INFLIGHT_REFIT_S": str(args.inflight_refit)}
+    return MissionOptions(out_dir=args.out, duration_s=args.duration, scenario_path=args.scenario,
+                          config_path=args.config, hub_port=args.port, seed=args.seed,
+                          payload_terrain=args.payload_terrain, mission_path=args.mission,
+                          use_mission_file=not args.scripted, config_overrides=overrides)
+
+
 def _post_flight(args: argparse.Namespace, metrics: dict[str, Any]) -> None:
     """``--post-flight-calibration``: calibrate, reprocess and score the flight (:mod:`sitl.post_flight`);
     the result goes into ``metrics["post_flight"]`` and metrics.json."""
@@ -154,12 +167,9 @@ def run_mission(args: argparse.Namespace) -> int:
     import asyncio
 
     from payload_app.config import ConfigError
-    from sitl.mission import MissionOptions, fly, print_summary
+    from sitl.mission import fly, print_summary
 
-    opts = MissionOptions(out_dir=args.out, duration_s=args.duration, scenario_path=args.scenario,
-                          config_path=args.config, hub_port=args.port, seed=args.seed,
-                          payload_terrain=args.payload_terrain, mission_path=args.mission,
-                          use_mission_file=not args.scripted)
+    opts = mission_options(args)
     if not args.in_process:
         from sitl.launcher import launch
 
@@ -215,6 +225,9 @@ def add_run_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[typ
     p.add_argument("--processes", action="store_true", help=argparse.SUPPRESS)  # the default now; kept for scripts
     p.add_argument("--no-payload-terrain", dest="payload_terrain", action="store_false",
                    help="do not point the payload at the world's DEM (DIR/terrain.tif): it assumes flat ground")
+    p.add_argument("--inflight-refit", type=float, default=None, metavar="S",
+                   help="refit the boresight on the live flight record every S seconds while detection is on "
+                        "(the payload's geo.inflight_refit_s; default: the profile's, off in config/sitl.toml)")
     p.add_argument("--post-flight-calibration", action="store_true",
                    help="after the flight: calibrate the boresight on its record, reprocess it with that "
                         "(payload-app reprocess) and score the result too (DIR/post_flight/)")

@@ -144,3 +144,20 @@ def test_sitl_run_points_the_payload_at_the_world_dem(tmp_path: Path) -> None:
     other.write_bytes(dem.read_bytes())
     opts = MissionOptions(out_dir=tmp_path, config_overrides={"PAYLOAD_GEO__TERRAIN_FILE": f'"{other}"'})
     assert payload_config(opts, dem).geo.terrain_file == other  # an explicit choice wins
+
+
+def test_sitl_run_inflight_refit_option_reaches_the_payload_profile(tmp_path: Path) -> None:
+    """``sitl run --inflight-refit S`` sets the payload's ``geo.inflight_refit_s`` in both forms: the
+    separate payload process's environment and the in-process profile; without it the profile's (off)."""
+    from payload_app.cli import build_parser
+    from sitl.cli import mission_options
+    from sitl.launcher import payload_environ
+    from sitl.mission import payload_config
+
+    args = build_parser().parse_args(["sitl", "run", "--out", str(tmp_path), "--inflight-refit", "20"])
+    opts = mission_options(args)
+    assert payload_environ(opts, 5600)["PAYLOAD_GEO__INFLIGHT_REFIT_S"] == "20.0"
+    assert payload_config(opts, None).geo.inflight_refit_s == 20.0
+    plain = mission_options(build_parser().parse_args(["sitl", "run", "--out", str(tmp_path)]))
+    assert payload_config(plain, None).geo.inflight_refit_s == 0.0
+
