@@ -242,19 +242,21 @@ class _NoRecord:
     """The pipeline's flight record in a replay: the input is the record, nothing is written."""
 
     def record_frame_set(self, frame_set: FrameSet) -> None:
-        pass
+        """Nothing to write: this frame set came from the record."""
 
     def record_detections(self, items: Sequence[Detection | GeoTarget], *, frame_seq: int | None = None,
                           t_boot_ms: float | None = None) -> None:
-        pass
+        """Nothing to write (the reprocessed reports are the output)."""
 
     def record_tracks(self, tracks: Sequence[Track]) -> None:
-        pass
+        """Nothing to write (the reprocessed reports are the output)."""
 
 
 class _NoHealth:
+    """No watchdog in a replay."""
+
     def beat(self, name: str, note: str = "") -> None:
-        pass
+        """A replay has no stage that could stall unseen."""
 
 
 @dataclass(frozen=True)
