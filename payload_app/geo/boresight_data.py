@@ -136,12 +136,10 @@ def record_geo_settings(session_dir: Path) -> GeoSettings | None:
     Raises :class:`BoresightError` when they no longer validate (e.g. its terrain file is gone)."""
     from pydantic import ValidationError
 
-    path = Path(session_dir) / "manifest.json"
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError):
-        return None
-    geo = doc.get("config", {}).get("geo") if isinstance(doc, dict) and isinstance(doc.get("config"), dict) else None
+    from payload_app.report.store import MANIFEST_NAME, flown_config
+
+    path = Path(session_dir) / MANIFEST_NAME
+    geo = (flown_config(session_dir) or {}).get("geo")
     if not isinstance(geo, dict):
         return None
     try:

@@ -377,3 +377,15 @@ def read_rows(session_dir: Path, table: str) -> list[sqlite3.Row]:
         return list(db.execute(f"SELECT * FROM {table}"))
     finally:
         db.close()
+
+
+def flown_config(session_dir: Path) -> dict[str, Any] | None:
+    """The profile a session was flown with (its manifest's ``config``, one dict per section);
+    None when the manifest is missing, unreadable or has none."""
+    try:
+        doc = json.loads((Path(session_dir) / MANIFEST_NAME).read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError):
+        return None
+    config = doc.get("config") if isinstance(doc, dict) else None
+    return config if isinstance(config, dict) else None
+

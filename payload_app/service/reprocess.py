@@ -53,7 +53,7 @@ from payload_app.report.mission_log import detection_intervals, detection_switch
 from payload_app.report.received import ReceivedReport, decode_report, reports_geojson
 from payload_app.report.record_schema import detection_from_row, pose_from_row
 from payload_app.report.settings import ReportSettings
-from payload_app.report.store import DB_NAME, read_rows
+from payload_app.report.store import DB_NAME, MANIFEST_NAME, flown_config, read_rows
 from payload_app.track.settings import TrackerSettings
 from payload_app.types import Detection, FrameSet, GeoTarget, Modality, Track
 
@@ -298,6 +298,7 @@ def record_settings(session_dir: Path, profile: Path | None = None) -> Reprocess
     (the flight's own), or of ``profile`` when given (:class:`ReprocessError` when neither loads)."""
     from pydantic import ValidationError
 
+    from payload_app.geo.boresight_data import BoresightError, record_geo_settings
     from payload_app.mavlink.settings import LinkSettings
 
     if profile is not None:
@@ -309,19 +310,19 @@ def record_settings(session_dir: Path, profile: Path | None = None) -> Reprocess
             raise ReprocessError("; ".join(exc.problems)) from None
         return ReprocessSettings(cfg.geo, cfg.tracker, cfg.report, cfg.link.supervisor_component_id,
                                  cfg.link.signing_key_file is not None, str(profile))
-    path = Path(session_dir) / "manifest.json"
+    path = Path(session_dir) / MANIFEST_NAME
+    config = flown_config(session_dir) or {}
+    if not all(isinstance(config.get(k), dict) for k in ("geo", "tracker", "report", "link")):
+        raise ReprocessError(f"{path}: no flown [geo]/[tracker]/[report]/[link] settings; give the profile "
+                             "with --config")
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-        config = doc["config"]
-        sections = {k: config[k] for k in ("geo", "tracker", "report", "link")}
-    except (OSError, json.JSONDecodeError, KeyError, TypeError) as exc:
-        raise ReprocessError(f"{path}: no flown [geo]/[tracker]/[report]/[link] settings ({exc}); give the profile "
-                             "with --config") from None
-    try:
-        geo = GeoSettings(**{**sections["geo"], "boresight_file": None})  # its values are already in
-        link = LinkSettings(**sections["link"])
-        return ReprocessSettings(geo, TrackerSettings(**sections["tracker"]), ReportSettings(**sections["report"]),
+        geo = record_geo_settings(session_dir)
+        assert geo is not None  # checked above
+        link = LinkSettings(**config["link"])
+        return ReprocessSettings(geo, TrackerSettings(**config["tracker"]), ReportSettings(**config["report"]),
                                  link.supervisor_component_id, link.signing_key_file is not None, "record manifest")
+    except BoresightError as exc:
+        raise ReprocessError(str(exc)) from None
     except (ValidationError, ValueError, TypeError) as exc:
         raise ReprocessError(f"{path}: the settings it was flown with do not load here ({exc}); give the profile "
                              "with --config") from None

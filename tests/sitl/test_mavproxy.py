@@ -68,8 +68,6 @@ _REASON = mavproxy_unavailable(MAVPROXY_VENV)
 
 
 @pytest.mark.skipif(_REASON is not None, reason=f"no usable MAVProxy venv: {_REASON}")
-
-
 def test_mavproxy_sees_components_reads_parameters_and_receives_camera_messages(tmp_path: Path) -> None:
     tlog = tmp_path / "mavproxy.tlog"
 
