@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import socket
 import time
 from collections.abc import AsyncIterator, Callable, Sequence
 from contextlib import asynccontextmanager, suppress
@@ -124,6 +125,12 @@ class GcsClient:
         loop = asyncio.get_running_loop()
         self.transport, _ = await loop.create_datagram_endpoint(
             lambda: _Proto(self), remote_addr=("127.0.0.1", self.port))
+        # A test that pauses reading (tests/mavlink/test_link_fuzz.py) must not lose what arrives
+        # meanwhile: on a loaded machine the pause outlasted the default ~200 KB buffer (4 of 102
+        # messages lost once). 4 MB, as far as the kernel allows (net.core.rmem_max).
+        sock = self.transport.get_extra_info("socket")
+        with contextlib.suppress(OSError):
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
         self.send(D.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))
         return self
 
