@@ -144,7 +144,8 @@ def mission_options(args: argparse.Namespace) -> MissionOptions:
     return MissionOptions(out_dir=args.out, duration_s=args.duration, scenario_path=args.scenario,
                           config_path=args.config, hub_port=args.port, seed=args.seed,
                           payload_terrain=args.payload_terrain, mission_path=args.mission,
-                          use_mission_file=not args.scripted, config_overrides=overrides)
+                          use_mission_file=not args.scripted, config_overrides=overrides,
+                          render_ahead=args.render_ahead)
 
 
 def _post_flight(args: argparse.Namespace, metrics: dict[str, Any]) -> None:
@@ -231,6 +232,9 @@ def add_run_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[typ
     p.add_argument("--post-flight-calibration", action="store_true",
                    help="after the flight: calibrate the boresight on its record, reprocess it with that "
                         "(payload-app reprocess) and score the result too (DIR/post_flight/)")
+    p.add_argument("--render-ahead", action=argparse.BooleanOptionalAction, default=True,
+                   help="the sim renders each periodic trigger's exposure before it comes, so a camera's delivery "
+                        "latency is its readout, not the render (default on; sitl up --no-render-ahead)")
     p.set_defaults(handler=run_mission)
 
 

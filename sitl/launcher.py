@@ -224,7 +224,8 @@ async def launch(opts: MissionOptions, *, camera_port: int = 5600, pilots: Seque
         _command("sitl", "up", "--scenario", str(opts.scenario_path), "--config", str(opts.config_path),
                  "--duration", str(opts.duration_s + margin_s), "--out", str(out), "--seed", str(opts.seed),
                  "--port", str(opts.hub_port), "--camera-port", str(camera_port),
-                 *(["--wait-for-mission"] if flies_plan else [])),
+                 *(["--wait-for-mission"] if flies_plan else []),
+                 *([] if opts.render_ahead else ["--no-render-ahead"])),
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     payload: subprocess.Popen[str] | None = None
     errors: list[str] = []
@@ -299,6 +300,7 @@ async def launch(opts: MissionOptions, *, camera_port: int = 5600, pilots: Seque
     metrics["detection"] = detection_summary(session_db, t_run_unix_s)
     sim_doc = json.loads((out / "sitl_up.json").read_text()) if (out / "sitl_up.json").exists() else {}
     metrics["mission"] = sim_doc.get("mission")
+    metrics["render_ahead"] = sim_doc.get("render_ahead")
     parts = frame_time_errors(out / "exposures.jsonl", session_db)
     metrics["frame_to_pose_ms"] = summarize_errors([p.total_ms for p in parts]) | {
         "camera_clock_part": summarize_errors([p.camera_ms for p in parts]),

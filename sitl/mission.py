@@ -89,6 +89,9 @@ class MissionOptions:
     use_mission_file: bool = True
     """False: ignore the scenario's ``mission_file`` and fly its scripted survey, detection switched on
     from the ground at once (benchmarks and fault tests, which need detection on from the start)."""
+    render_ahead: bool = True
+    """The separately running sim renders each periodic trigger's exposure ahead of it
+    (:mod:`sitl.cameras.rig`); False: only after the trigger, the render time adding to latency."""
 
 
 

@@ -65,7 +65,14 @@ class TruthRecordingScene(SyntheticScene):
     def __init__(self, *args: Any, unix_of_mono_ns: Callable[[int], float], **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self._unix_of_mono_ns = unix_of_mono_ns
-        self.truth_frames: list[TruthFrame] = []
+        self._truth: dict[int, TruthFrame] = {}
+
+    @property
+    def truth_frames(self) -> list[TruthFrame]:
+        """The truth of every frame rendered and not forgotten, in time order."""
+        with self._lock:
+            frames = list(self._truth.values())
+        return sorted(frames, key=lambda f: f.t_sim_s)
 
     def frame_for(self, t_trigger_mono_ns: int) -> RenderedFrame:
         renders = self.renders
@@ -73,8 +80,13 @@ class TruthRecordingScene(SyntheticScene):
         if self.renders != renders:  # a new render, not a cached one
             record = self._truth_of(frame, int(t_trigger_mono_ns))
             with self._lock:
-                self.truth_frames.append(record)
+                self._truth[int(t_trigger_mono_ns)] = record
         return frame
+
+    def forget(self, t_trigger_mono_ns: int) -> None:
+        """Drop the truth of a frame rendered but never exposed (a camera rig's unused render ahead)."""
+        with self._lock:
+            self._truth.pop(int(t_trigger_mono_ns), None)
 
     def _truth_of(self, frame: RenderedFrame, t_trigger_mono_ns: int) -> TruthFrame:
         labelled = {b.vehicle_id for b in frame.truth if b.labelled}

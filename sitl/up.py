@@ -113,7 +113,9 @@ def run_up(args: argparse.Namespace) -> int:
     ports = {"rgb": args.camera_port, "thermal": args.camera_port + 1, "event": args.camera_port + 2}
     rig = CameraRig(render, shape_hw=(cfg.geo.height_px, cfg.geo.width_px), latency_ms=scene.settings.latency_ms,
                     seed=args.seed, event_window_ms=cfg.sensors.event.window_ms,
-                    ports=ports if args.camera_port else None)
+                    ports=ports if args.camera_port else None, render_ahead=args.render_ahead,
+                    world_revision=lambda: stub.trajectory.revision,
+                    discard=lambda t_exposure_mono_ns: scene.forget(t_exposure_mono_ns - latency_ns))
     try:
         rig.start()
     except OSError as exc:
@@ -135,7 +137,7 @@ def run_up(args: argparse.Namespace) -> int:
                 break
             if time.monotonic() >= next_status:
                 print(f"sitl up: t={time.monotonic() - t0:5.0f} s exposures={len(rig.exposures)} "
-                      f"renders={rig.renders}", flush=True)
+                      f"renders={rig.renders} (ahead: {rig.ahead_used} used, {rig.ahead_missed} missed)", flush=True)
                 next_status += args.status_every
     finally:
         rig.stop()
@@ -149,6 +151,9 @@ def run_up(args: argparse.Namespace) -> int:
         doc["configured"] = configured.errors.model_dump(mode="json")  # as the scenario file says
         write_truth_errors(doc, out / "truth_errors.json")
         (out / "sitl_up.json").write_text(json.dumps({"exposures": n, "renders": rig.renders,
+                                                      "render_ahead": {"on": rig.render_ahead,
+                                                                       "used": rig.ahead_used,
+                                                                       "missed": rig.ahead_missed},
                                                       "duration_s": time.monotonic() - t0,
                                                       "mission": mission_summary(stub)}) + "\n")
         print(f"sitl up: stopped after {time.monotonic() - t0:.0f} s; {n} exposures; truth in {out}", flush=True)
@@ -176,4 +181,7 @@ def add_up_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
                    help="hold where the scenario starts until a ground station uploads and starts a mission "
                         "(default: fly the scripted survey; an uploaded mission takes over when started)")
     p.add_argument("--status-every", type=float, default=10.0, help="status line period (s)")
+    p.add_argument("--render-ahead", action=argparse.BooleanOptionalAction, default=True,
+                   help="render the next periodic trigger's exposure before it comes, so frames leave the "
+                        "cameras a readout after the exposure rather than a render after the trigger (default on)")
     p.set_defaults(handler=run_up)

@@ -23,6 +23,8 @@ class FlightPath:
 
     def __init__(self, first: Trajectory) -> None:
         self._pieces: tuple[tuple[float, Trajectory], ...] = ((-math.inf, first),)
+        self.revision = 0
+        """Counts :meth:`take_over` calls: a state of the future computed before a change is stale."""
 
     @property
     def current(self) -> Trajectory:
@@ -32,6 +34,7 @@ class FlightPath:
         """From ``t_from_s`` on the vehicle flies ``trajectory`` (later pieces are dropped)."""
         kept = tuple(p for p in self._pieces if p[0] < t_from_s)
         self._pieces = (*kept, (t_from_s, trajectory))
+        self.revision += 1
 
     def _at(self, t_s: float) -> Trajectory:
         pieces = self._pieces

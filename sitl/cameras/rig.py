@@ -12,6 +12,19 @@ stamps that instant in its own clock. The event camera streams EVT 3.0 (time bas
 microseconds): for each exposure the rendered polarity frame becomes events spread over the
 ``event_window_ms`` window centred on it, with background-activity noise in between.
 
+Delivery is physical, not the renderer's: a frame leaves the camera ``exposure_ms / 2 +
+readout_ms`` after its exposure mid-time, an event window 2 ms after it closes, never sooner.
+
+Render ahead (``render_ahead``): a renderer takes far longer than a camera's readout, so while a
+periodic line is idle the rig renders the exposure its next edge will start
+(:class:`~sitl.cameras.cadence.TriggerCadence`), ``ahead_guard_ms`` after the edge's predicted
+receipt plus latency. The edge adopts that exposure when it falls between its own ``receipt +
+latency`` and ``ahead_max_delay_ms`` after it: never before the edge, so the trigger-to-exposure
+delay varies within that span, as a camera exposing on its next internal line tick does, and
+every camera still stamps the instant really rendered. Otherwise (a late or early edge, or the
+vehicle's future path changed since: ``world_revision``) the edge renders afresh as without
+render ahead, and ``discard`` is told the unused exposure time.
+
 Truth: :attr:`CameraRig.exposures` lists every shared exposure (host-clock exposure time, the
 host tags of the triggers that joined it) for the frame-to-pose error.
 """
@@ -29,6 +42,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from payload_app.sensors import rfp
+from sitl.cameras.cadence import TriggerCadence
 from sitl.cameras.evt3_encode import Evt3Encoder, background_events, events_from_polarity_frame, metavision_header
 
 log = logging.getLogger(__name__)
@@ -63,6 +77,8 @@ class Exposure:
     tags: dict[str, int] = field(default_factory=dict)
     frames: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
     ready: threading.Event = field(default_factory=threading.Event)
+    world_revision: object = None
+    """What ``world_revision()`` said when a render ahead began (None otherwise)."""
 
 
 class CameraRig:
@@ -70,14 +86,27 @@ class CameraRig:
 
     def __init__(self, render: Render, *, shape_hw: tuple[int, int], latency_ms: float = 2.0,
                  group_ms: float = 500.0, exposure_ms: float = 5.0, event_window_ms: float = 33.3,
-                 background_hz: float = 2000.0, seed: int = 0, host: str = "127.0.0.1",
-                 ports: dict[str, int] | None = None, clocks: dict[str, SimCameraClock] | None = None) -> None:
+                 readout_ms: float = 8.0, background_hz: float = 2000.0, seed: int = 0,
+                 host: str = "127.0.0.1", ports: dict[str, int] | None = None,
+                 clocks: dict[str, SimCameraClock] | None = None, render_ahead: bool = True,
+                 ahead_guard_ms: float = 3.0, ahead_max_delay_ms: float = 12.0,
+                 world_revision: Callable[[], object] | None = None,
+                 discard: Callable[[int], None] | None = None) -> None:
+        if not 0 <= ahead_guard_ms <= ahead_max_delay_ms:
+            raise ValueError(f"need 0 <= ahead_guard_ms ({ahead_guard_ms}) <= ahead_max_delay_ms "
+                             f"({ahead_max_delay_ms})")
         self._render = render
         self.shape_hw = shape_hw
         self.latency_ns = round(latency_ms * 1e6)
         self.group_ns = round(group_ms * 1e6)
         self.exposure_ns = round(exposure_ms * 1e6)
+        self.readout_ns = round(readout_ms * 1e6)
         self.event_window_us = round(event_window_ms * 1000)
+        self.render_ahead = render_ahead
+        self.ahead_guard_ns = round(ahead_guard_ms * 1e6)
+        self.ahead_max_delay_ns = round(ahead_max_delay_ms * 1e6)
+        self._world_revision = world_revision or (lambda: None)
+        self._discard = discard
         self.background_hz = background_hz
         self._rng = np.random.default_rng([seed, 5150])
         epoch = time.monotonic_ns()
@@ -93,6 +122,16 @@ class CameraRig:
         self._render_lock = threading.Lock()
         self.exposures: list[Exposure] = []
         self.renders = 0
+        self.ahead_used = 0
+        """Edges that adopted the exposure rendered ahead for them."""
+        self.ahead_missed = 0
+        """Exposures rendered ahead that no edge could adopt (rendered afresh instead)."""
+        self._cadence = TriggerCadence()
+        self._ahead: Exposure | None = None
+        self._unused: list[Exposure] = []
+        self._wake = threading.Event()
+        self._stopping = threading.Event()
+        self._ahead_thread: threading.Thread | None = None
 
     @property
     def urls(self) -> dict[str, str]:
@@ -104,11 +143,18 @@ class CameraRig:
             srv = _CameraServer(self, name, self._host, self._ports.get(name, 0))
             srv.start()
             self._servers[name] = srv
+        if self.render_ahead:
+            self._ahead_thread = threading.Thread(target=self._render_ahead_loop, name="cam-ahead", daemon=True)
+            self._ahead_thread.start()
         return self
 
     def stop(self) -> None:
         for srv in self._servers.values():
             srv.stop()
+        self._stopping.set()
+        self._wake.set()
+        if self._ahead_thread is not None:
+            self._ahead_thread.join(timeout=5.0)
 
     def __enter__(self) -> CameraRig:
         return self.start()
@@ -127,24 +173,88 @@ class CameraRig:
                 if t_receipt_mono_ns - last.t_receipt_mono_ns > self.group_ns:
                     last = None
             if last is None or camera in last.tags:
-                last = Exposure(t_receipt_mono_ns, t_receipt_mono_ns + self.latency_ns)
+                last = self._adopt_ahead(t_receipt_mono_ns) or Exposure(t_receipt_mono_ns,
+                                                                         t_receipt_mono_ns + self.latency_ns)
                 self.exposures.append(last)
                 if len(self.exposures) > 100_000:
                     del self.exposures[:10_000]
+                self._cadence.observe(t_receipt_mono_ns)
+                self._wake.set()
             last.tags[camera] = host_tag
             return last
 
+    def _adopt_ahead(self, t_receipt_mono_ns: int) -> Exposure | None:
+        """The exposure rendered ahead, if this edge may take it (see the module doc); caller holds the lock."""
+        ahead, self._ahead = self._ahead, None
+        if ahead is None:
+            return None
+        delay_ns = ahead.t_exposure_mono_ns - (t_receipt_mono_ns + self.latency_ns)
+        if 0 <= delay_ns <= self.ahead_max_delay_ns and ahead.world_revision == self._world_revision():
+            ahead.t_receipt_mono_ns = t_receipt_mono_ns
+            self.ahead_used += 1
+            return ahead
+        self.ahead_missed += 1
+        self._unused.append(ahead)
+        return None
+
     def frames_of(self, exposure: Exposure) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The rendered images of ``exposure`` (the first camera to ask renders; others wait)."""
+        """The rendered images of ``exposure`` (the first to ask renders; others wait)."""
+        if exposure.ready.is_set():  # rendered (ahead): no need to wait for a render in progress
+            assert exposure.frames is not None
+            return exposure.frames
         with self._render_lock:
             if exposure.frames is None:
-                wait_ns = exposure.t_exposure_mono_ns - time.monotonic_ns()
-                if wait_ns > 0:
-                    time.sleep(wait_ns / 1e9)  # the exposure has not happened yet
                 exposure.frames = self._render(exposure.t_exposure_mono_ns)
                 self.renders += 1
                 exposure.ready.set()
             return exposure.frames
+
+    def _render_ahead_loop(self) -> None:
+        """After each edge's frames are rendered, render the next edge's exposure while the line is idle."""
+        while True:
+            self._wake.wait()
+            self._wake.clear()
+            if self._stopping.is_set():
+                return
+            self._tell_unused()
+            with self._lock:
+                current = self.exposures[-1] if self.exposures else None
+            if current is None or not current.ready.wait(timeout=2.0):
+                continue  # no camera asked for this edge's frames (no client): nothing to get ahead of
+            edge_ns = self._cadence.next_edge_ns()
+            if edge_ns is None:
+                continue
+            t_exposure = edge_ns + self.latency_ns + self.ahead_guard_ns
+            ahead = Exposure(0, t_exposure, world_revision=self._world_revision())
+            with self._lock:
+                if self.exposures[-1] is not current or t_exposure <= current.t_exposure_mono_ns:
+                    continue  # a newer edge came meanwhile: it wakes this loop again
+                self._ahead = ahead
+            try:
+                self.frames_of(ahead)
+            except Exception:  # a render ahead is an optimisation: the edge renders afresh
+                log.exception("camera rig: render ahead at %d ns failed", t_exposure)
+                with self._lock:
+                    if self._ahead is ahead:
+                        self._ahead = None
+                    if ahead in self._unused:
+                        self._unused.remove(ahead)
+            self._tell_unused()
+
+    def _tell_unused(self) -> None:
+        """Report the finished renders ahead that no edge adopted (``discard``)."""
+        with self._lock:
+            done = [e for e in self._unused if e.ready.is_set()]
+            self._unused = [e for e in self._unused if not e.ready.is_set()]
+        if self._discard is not None:
+            for e in done:
+                self._discard(e.t_exposure_mono_ns)
+
+    def available_ns(self, camera: str, exposure: Exposure) -> int:
+        """Host time at which ``camera``'s data of ``exposure`` physically exists (see the module doc)."""
+        if camera == "event":
+            return exposure.t_exposure_mono_ns + self.event_window_us * 500 + 2_000_000
+        return exposure.t_exposure_mono_ns + self.exposure_ns // 2 + self.readout_ns
 
     def event_batch(self, frame: np.ndarray, centre_cam_us: int, cursor_us: int) -> tuple[tuple[np.ndarray, ...], int]:
         """Background noise from ``cursor_us`` to the window, the window's events, noise to its end
@@ -282,6 +392,9 @@ class _Connection:
 
     def _deliver(self, tag: int, t_trig_cam: int, exposure: Exposure) -> None:
         rgb, thermal, event = self.rig.frames_of(exposure)
+        wait_ns = self.rig.available_ns(self.server.name, exposure) - time.monotonic_ns()
+        if wait_ns > 0:
+            time.sleep(wait_ns / 1e9)  # the exposure (or the event window) is not over yet
         t_exp_cam = self.clock.cam_ns(exposure.t_exposure_mono_ns)
         if self.server.name == "event":
             assert self._cursor_us is not None

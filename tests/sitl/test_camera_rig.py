@@ -1,0 +1,152 @@
+"""The simulated camera rig's render ahead: the next periodic edge's exposure is rendered before
+the edge, adopted only when it is not before the edge, and frames leave the cameras a readout
+after the exposure. Real RFP/1 cameras of the payload over loopback TCP."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import pytest
+
+from payload_app.sensors.rfp_camera import RfpFrameCamera
+from payload_app.sensors.settings import NetworkCameraSettings
+from payload_app.types import Modality
+from sitl.cameras.cadence import TriggerCadence
+from sitl.cameras.rig import CameraRig
+
+H, W = 40, 50
+RENDER_S = 0.12
+PERIOD_S = 0.25
+
+
+class SlowRender:
+    """A renderer that takes ``RENDER_S`` (asleep, so a loaded CI machine barely changes it) and
+    writes its exposure time into the image, so a frame shows which instant it was rendered for."""
+
+    def __init__(self) -> None:
+        self.times: list[int] = []
+        self.lock = threading.Lock()
+
+    def __call__(self, t_mono_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        time.sleep(RENDER_S)
+        with self.lock:
+            self.times.append(t_mono_ns)
+        rgb = np.zeros((H, W, 3), np.uint8)
+        rgb[0, :8, 0] = np.frombuffer(int(t_mono_ns).to_bytes(8, "little"), np.uint8)
+        return rgb, np.full((H, W), 30_000, np.uint16), np.full((H, W), 128, np.uint8)
+
+
+def _rendered_for(image: np.ndarray) -> int:
+    return int.from_bytes(image[0, :8, 0].tobytes(), "little")
+
+
+def test_cadence_predicts_a_periodic_line_from_its_least_delayed_edge() -> None:
+    rng = np.random.default_rng(3)
+    cadence = TriggerCadence()
+    period = 250_000_000
+    schedule = [10**12 + k * period for k in range(20)]
+    for t in schedule[:10]:
+        assert cadence.next_edge_ns() is None or cadence.period_ns is not None
+        cadence.observe(t + int(rng.exponential(1e6)))  # each edge late by ~1 ms
+    predicted = cadence.next_edge_ns()
+    assert predicted is not None
+    assert abs(predicted - schedule[10]) < 1_500_000  # the schedule, not the delays
+    cadence.observe(schedule[10] + 130_000_000)  # a stall: the line is no longer periodic
+    assert cadence.next_edge_ns() is None
+    for k in range(6):  # a new rate: predicted again once six edges agree
+        cadence.observe(schedule[10] + 130_000_000 + (k + 1) * 100_000_000)
+    assert cadence.period_ns == pytest.approx(100_000_000, rel=1e-6)
+    with pytest.raises(ValueError, match="3 edges"):
+        TriggerCadence(edges=2)
+
+
+def _fly(rig: CameraRig, cams: tuple[RfpFrameCamera, RfpFrameCamera], n: int,
+         on_edge: Callable[[int], None] | None = None) -> list[tuple[int, int, int, int]]:
+    """Trigger both cameras every PERIOD_S on a fixed schedule; per edge (trigger, arrival of the
+    later frame, RGB stamp, the instant the RGB image was rendered for), all host-clock ns."""
+    out = []
+    pool = ThreadPoolExecutor(2)
+    try:
+        t0 = time.monotonic_ns() + 100_000_000
+        for k in range(n):
+            t = t0 + round(k * PERIOD_S * 1e9)
+            time.sleep(max(0.0, (t - time.monotonic_ns()) / 1e9))
+            if on_edge is not None:
+                on_edge(k)
+            f_rgb, _ = pool.map(lambda cam, t=t: cam.read(t), cams)
+            out.append((t, time.monotonic_ns(), f_rgb.t_mono_ns, _rendered_for(f_rgb.image)))
+    finally:
+        pool.shutdown()
+    return out
+
+
+def _cameras(rig: CameraRig) -> tuple[RfpFrameCamera, RfpFrameCamera]:
+    settings = NetworkCameraSettings(clock_rate_hz=50.0, frame_timeout_ms=5_000.0)
+    cams = (RfpFrameCamera(rig.urls["rgb"], Modality.RGB, settings),
+            RfpFrameCamera(rig.urls["thermal"], Modality.THERMAL, settings))
+    for cam in cams:
+        cam.open()
+    return cams
+
+
+def test_render_ahead_delivers_a_readout_after_the_exposure_never_before_the_trigger() -> None:
+    render = SlowRender()
+    with CameraRig(render, shape_hw=(H, W), latency_ms=1.0, readout_ms=8.0, ahead_guard_ms=3.0,
+                   ahead_max_delay_ms=40.0) as rig:
+        cams = _cameras(rig)
+        try:
+            edges = _fly(rig, cams, 16)
+        finally:
+            for cam in cams:
+                cam.close()
+    assert rig.ahead_used >= 8, (rig.ahead_used, rig.ahead_missed)
+    delays_ms = [(e.t_exposure_mono_ns - e.t_receipt_mono_ns) / 1e6 for e in rig.exposures]
+    assert min(delays_ms) >= 1.0 - 1e-6  # an exposure never starts before its edge plus latency
+    assert max(delays_ms) <= 40.0 + 1.0 + 1e-6
+    arrival_ms = [(arrived - t) / 1e6 for t, arrived, _, _ in edges[6:]]
+    # the frames of adopted edges left a readout after the exposure, not a render after the edge
+    assert float(np.median(arrival_ms)) < RENDER_S * 1000 - 20, arrival_ms
+    for _t, arrived, stamp, rendered in edges:
+        assert abs(stamp - rendered) < 1_000_000  # the stamp is the instant rendered (clock mapping < 1 ms)
+        assert arrived >= rendered + 5_000_000 // 2 + 8_000_000 - 1_000_000  # never before the readout
+
+
+def test_without_render_ahead_every_edge_waits_for_its_render() -> None:
+    with CameraRig(SlowRender(), shape_hw=(H, W), latency_ms=1.0, render_ahead=False) as rig:
+        cams = _cameras(rig)
+        try:
+            edges = _fly(rig, cams, 8)
+        finally:
+            for cam in cams:
+                cam.close()
+    assert rig.ahead_used == rig.ahead_missed == 0
+    assert min((arrived - t) / 1e6 for t, arrived, _, _ in edges) >= RENDER_S * 1000
+
+
+def test_a_changed_future_path_discards_the_render_ahead_and_renders_afresh() -> None:
+    revision = [0]
+    discarded: list[int] = []
+    render = SlowRender()
+    with CameraRig(render, shape_hw=(H, W), latency_ms=1.0, ahead_max_delay_ms=40.0,
+                   world_revision=lambda: revision[0], discard=discarded.append) as rig:
+        cams = _cameras(rig)
+
+        def take_over(k: int) -> None:
+            if k == 10:
+                revision[0] += 1  # e.g. a mission took over the vehicle between render and edge
+
+        try:
+            edges = _fly(rig, cams, 14, take_over)
+        finally:
+            for cam in cams:
+                cam.close()
+    assert rig.ahead_missed >= 1 and discarded, (rig.ahead_used, rig.ahead_missed)
+    # the discarded render was for edge 10's predicted exposure; edge 10 got a render of its own
+    t10, _, stamp10, rendered10 = edges[10]
+    assert abs(rendered10 - stamp10) < 1_000_000 and rendered10 not in discarded
+    assert any(abs(d - t10) < 45_000_000 for d in discarded)
+    assert rig.ahead_used >= 5
