@@ -391,21 +391,23 @@ class _Connection:
                 return
 
     def _deliver(self, tag: int, t_trig_cam: int, exposure: Exposure) -> None:
+        """Encode this camera's data of ``exposure``, then send it once it physically exists."""
         rgb, thermal, event = self.rig.frames_of(exposure)
-        wait_ns = self.rig.available_ns(self.server.name, exposure) - time.monotonic_ns()
-        if wait_ns > 0:
-            time.sleep(wait_ns / 1e9)  # the exposure (or the event window) is not over yet
         t_exp_cam = self.clock.cam_ns(exposure.t_exposure_mono_ns)
         if self.server.name == "event":
             assert self._cursor_us is not None
             (x, y, p, t), self._cursor_us = self.rig.event_batch(event, t_exp_cam // 1000, self._cursor_us)
-            self.send(rfp.pack(rfp.MsgType.EVENTS, self._encoder.encode(x, y, p, t)))
-            return
-        image = rgb if self.server.name == "rgb" else thermal
-        fmt = rfp.pixfmt_of(image)
-        h, w = image.shape[:2]
-        header = rfp.FrameHeader(self._seq, tag, t_trig_cam, t_exp_cam, self.rig.exposure_ns, w, h, fmt,
-                                 w * image.itemsize * (3 if image.ndim == 3 else 1))
-        self.send(rfp.pack_frame(header, image))
-        self._seq += 1
-        self.server.frames_sent += 1
+            message = rfp.pack(rfp.MsgType.EVENTS, self._encoder.encode(x, y, p, t))
+        else:
+            image = rgb if self.server.name == "rgb" else thermal
+            h, w = image.shape[:2]
+            header = rfp.FrameHeader(self._seq, tag, t_trig_cam, t_exp_cam, self.rig.exposure_ns, w, h,
+                                     rfp.pixfmt_of(image), w * image.itemsize * (3 if image.ndim == 3 else 1))
+            message = rfp.pack_frame(header, image)
+        wait_ns = self.rig.available_ns(self.server.name, exposure) - time.monotonic_ns()
+        if wait_ns > 0:
+            time.sleep(wait_ns / 1e9)  # the exposure (or the event window) is not over yet
+        self.send(message)
+        if self.server.name != "event":
+            self._seq += 1
+            self.server.frames_sent += 1

@@ -71,6 +71,10 @@ def test_complete_truth_lists_every_vehicle_near_the_footprint(scenario: Scenari
         scene.frame_for(T0_NS + k * 500_000_000)
     scene.frame_for(T0_NS)  # cached: not recorded twice
     assert len(scene.truth_frames) == 3
+    scene.frame_for(T0_NS + 250_000_000)  # rendered ahead for an edge that never adopted it
+    scene.forget(T0_NS + 250_000_000)
+    assert [f.t_sim_s for f in scene.truth_frames] == sorted(f.t_sim_s for f in scene.truth_frames)
+    assert len(scene.truth_frames) == 3
     frame = scene.truth_frames[0]
     assert frame.latency_ms == pytest.approx(scene.latency.latency_ms(T0_NS))
     visible = [v for v in frame.vehicles if v.visible]
