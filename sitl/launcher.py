@@ -108,6 +108,15 @@ def _command(*args: str) -> list[str]:
     return [sys.executable, "-m", "payload_app", *args]
 
 
+def sim_command(opts: MissionOptions, camera_port: int, *, duration_s: float, flies_plan: bool) -> list[str]:
+    """The ``payload-app sitl up`` command line of a launched mission."""
+    return _command("sitl", "up", "--scenario", str(opts.scenario_path), "--config", str(opts.config_path),
+                    "--duration", str(duration_s), "--out", str(opts.out_dir), "--seed", str(opts.seed),
+                    "--port", str(opts.hub_port), "--camera-port", str(camera_port),
+                    *(["--wait-for-mission"] if flies_plan else []),
+                    *([] if opts.render_ahead else ["--no-render-ahead"]))
+
+
 async def _wait_line(proc: subprocess.Popen[str], line: str, timeout_s: float, log: Path) -> bool:
     """Copy ``proc``'s stdout to ``log`` until ``line`` appears (True) or it exits / times out."""
     deadline = time.monotonic() + timeout_s
@@ -220,13 +229,8 @@ async def launch(opts: MissionOptions, *, camera_port: int = 5600, pilots: Seque
     for log in (sim_log, payload_log):
         log.write_text("")
     margin_s = start_timeout_s + 30.0  # the sim outlives the flight; it is stopped with SIGTERM
-    sim = subprocess.Popen(
-        _command("sitl", "up", "--scenario", str(opts.scenario_path), "--config", str(opts.config_path),
-                 "--duration", str(opts.duration_s + margin_s), "--out", str(out), "--seed", str(opts.seed),
-                 "--port", str(opts.hub_port), "--camera-port", str(camera_port),
-                 *(["--wait-for-mission"] if flies_plan else []),
-                 *([] if opts.render_ahead else ["--no-render-ahead"])),
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    sim = subprocess.Popen(sim_command(opts, camera_port, duration_s=opts.duration_s + margin_s, flies_plan=flies_plan),
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     payload: subprocess.Popen[str] | None = None
     errors: list[str] = []
     t0 = time.monotonic()

@@ -137,7 +137,7 @@ def run_up(args: argparse.Namespace) -> int:
                 break
             if time.monotonic() >= next_status:
                 print(f"sitl up: t={time.monotonic() - t0:5.0f} s exposures={len(rig.exposures)} "
-                      f"renders={rig.renders} (ahead: {rig.ahead_used} used, {rig.ahead_missed} missed)", flush=True)
+                      f"renders={rig.renders} (edges and their render ahead: {rig.ahead_edges})", flush=True)
                 next_status += args.status_every
     finally:
         rig.stop()
@@ -152,8 +152,7 @@ def run_up(args: argparse.Namespace) -> int:
         write_truth_errors(doc, out / "truth_errors.json")
         (out / "sitl_up.json").write_text(json.dumps({"exposures": n, "renders": rig.renders,
                                                       "render_ahead": {"on": rig.render_ahead,
-                                                                       "used": rig.ahead_used,
-                                                                       "missed": rig.ahead_missed},
+                                                                       "edges": rig.ahead_edges},
                                                       "duration_s": time.monotonic() - t0,
                                                       "mission": mission_summary(stub)}) + "\n")
         print(f"sitl up: stopped after {time.monotonic() - t0:.0f} s; {n} exposures; truth in {out}", flush=True)

@@ -4,7 +4,9 @@ The simulated rig renders a frame set ahead of its trigger (:mod:`sitl.cameras.r
 know when the next edge will come. A payload triggering by time keeps a fixed cadence; each edge
 reaches the rig that schedule plus a delay of zero or more (the sender's wake-up, the socket).
 So the period is the median interval of the last edges, and the phase is fixed by the
-least-delayed edge: ``next = min_i(edge_i + (n - i) * period)``. A line that is not periodic
+least-delayed edge: ``next = min_i(edge_i + (n - i) * period)``, which a late edge cannot move.
+The line counts as periodic while most intervals (at least half) are within a tolerance of that
+median: one late edge spoils two intervals, not the cadence. A line that is not periodic
 (distance or command triggering, a change of rate) gives no prediction until it settles again.
 """
 
@@ -18,13 +20,13 @@ import numpy as np
 class TriggerCadence:
     """Predicts the next edge of a periodic trigger line (host-clock ns) from the last ``edges``.
 
-    The line counts as periodic while every interval is within ``tolerance`` (a fraction) of
-    their median.
+    The line counts as periodic while at least half of the intervals are within ``tolerance``
+    (a fraction) of their median.
     """
 
-    def __init__(self, edges: int = 6, tolerance: float = 0.2) -> None:
-        if edges < 3:
-            raise ValueError(f"need at least 3 edges to see a cadence, got {edges}")
+    def __init__(self, edges: int = 8, tolerance: float = 0.1) -> None:
+        if edges < 4:
+            raise ValueError(f"need at least 4 edges to see a cadence, got {edges}")
         self.tolerance = tolerance
         self._edges: deque[int] = deque(maxlen=edges)
 
@@ -39,7 +41,7 @@ class TriggerCadence:
             return None
         intervals = np.diff(np.asarray(self._edges, np.int64)).astype(np.float64)
         period = float(np.median(intervals))
-        if period <= 0 or bool(np.any(np.abs(intervals - period) > self.tolerance * period)):
+        if period <= 0 or 2 * int(np.sum(np.abs(intervals - period) <= self.tolerance * period)) < len(intervals):
             return None
         return period
 

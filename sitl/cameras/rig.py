@@ -18,8 +18,11 @@ readout_ms`` after its exposure mid-time, an event window 2 ms after it closes, 
 Render ahead (``render_ahead``): a renderer takes far longer than a camera's readout, so while a
 periodic line is idle the rig renders the exposure its next edge will start
 (:class:`~sitl.cameras.cadence.TriggerCadence`), ``ahead_guard_ms`` after the edge's predicted
-receipt plus latency. The edge adopts that exposure when it falls between its own ``receipt +
-latency`` and ``ahead_max_delay_ms`` after it: never before the edge, so the trigger-to-exposure
+receipt plus latency. It renders just in time, starting the p90 of the recent render times plus
+``ahead_margin_ms`` before the edge: on a shared machine the payload has then finished with the
+frames before (its detector and the renderer do not compete for the cores). The edge adopts
+that exposure when it falls between its own ``receipt + latency`` and ``ahead_max_delay_ms``
+after it: never before the edge, so the trigger-to-exposure
 delay varies within that span, as a camera exposing on its next internal line tick does, and
 every camera still stamps the instant really rendered. Otherwise (a late or early edge, or the
 vehicle's future path changed since: ``world_revision``) the edge renders afresh as without
@@ -36,6 +39,7 @@ import logging
 import socket
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -89,7 +93,7 @@ class CameraRig:
                  readout_ms: float = 8.0, background_hz: float = 2000.0, seed: int = 0,
                  host: str = "127.0.0.1", ports: dict[str, int] | None = None,
                  clocks: dict[str, SimCameraClock] | None = None, render_ahead: bool = True,
-                 ahead_guard_ms: float = 3.0, ahead_max_delay_ms: float = 12.0,
+                 ahead_guard_ms: float = 3.0, ahead_max_delay_ms: float = 12.0, ahead_margin_ms: float = 25.0,
                  world_revision: Callable[[], object] | None = None,
                  discard: Callable[[int], None] | None = None) -> None:
         if not 0 <= ahead_guard_ms <= ahead_max_delay_ms:
@@ -105,6 +109,8 @@ class CameraRig:
         self.render_ahead = render_ahead
         self.ahead_guard_ns = round(ahead_guard_ms * 1e6)
         self.ahead_max_delay_ns = round(ahead_max_delay_ms * 1e6)
+        self.ahead_margin_ns = round(ahead_margin_ms * 1e6)
+        self._render_wall_ns: deque[int] = deque(maxlen=20)
         self._world_revision = world_revision or (lambda: None)
         self._discard = discard
         self.background_hz = background_hz
@@ -122,10 +128,10 @@ class CameraRig:
         self._render_lock = threading.Lock()
         self.exposures: list[Exposure] = []
         self.renders = 0
-        self.ahead_used = 0
-        """Edges that adopted the exposure rendered ahead for them."""
-        self.ahead_missed = 0
-        """Exposures rendered ahead that no edge could adopt (rendered afresh instead)."""
+        self.ahead_edges = {"used": 0, "late": 0, "early": 0, "path_changed": 0, "none": 0}
+        """Edges by what became of the render ahead: ``used`` (adopted); rendered afresh because the
+        edge came too ``late`` or too ``early`` for it, because the vehicle's ``path_changed``, or
+        because there was ``none`` (no cadence yet, or no render ahead started)."""
         self._cadence = TriggerCadence()
         self._ahead: Exposure | None = None
         self._unused: list[Exposure] = []
@@ -187,15 +193,27 @@ class CameraRig:
         """The exposure rendered ahead, if this edge may take it (see the module doc); caller holds the lock."""
         ahead, self._ahead = self._ahead, None
         if ahead is None:
+            self.ahead_edges["none"] += self.render_ahead
             return None
         delay_ns = ahead.t_exposure_mono_ns - (t_receipt_mono_ns + self.latency_ns)
-        if 0 <= delay_ns <= self.ahead_max_delay_ns and ahead.world_revision == self._world_revision():
+        outcome = ("late" if delay_ns < 0 else "early" if delay_ns > self.ahead_max_delay_ns
+                   else "path_changed" if ahead.world_revision != self._world_revision() else "used")
+        self.ahead_edges[outcome] += 1
+        if outcome == "used":
             ahead.t_receipt_mono_ns = t_receipt_mono_ns
-            self.ahead_used += 1
             return ahead
-        self.ahead_missed += 1
         self._unused.append(ahead)
         return None
+
+    @property
+    def ahead_used(self) -> int:
+        """Edges that adopted the exposure rendered ahead for them."""
+        return self.ahead_edges["used"]
+
+    @property
+    def ahead_missed(self) -> int:
+        """Renders ahead that no edge could adopt (the edge rendered afresh)."""
+        return self.ahead_edges["late"] + self.ahead_edges["early"] + self.ahead_edges["path_changed"]
 
     def frames_of(self, exposure: Exposure) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The rendered images of ``exposure`` (the first to ask renders; others wait)."""
@@ -204,10 +222,17 @@ class CameraRig:
             return exposure.frames
         with self._render_lock:
             if exposure.frames is None:
+                t0 = time.monotonic_ns()
                 exposure.frames = self._render(exposure.t_exposure_mono_ns)
+                self._render_wall_ns.append(time.monotonic_ns() - t0)
                 self.renders += 1
                 exposure.ready.set()
             return exposure.frames
+
+    def _render_lead_ns(self) -> int:
+        """How long before an edge a render ahead starts: p90 of the recent render times plus the margin."""
+        recent = list(self._render_wall_ns)
+        return (int(np.percentile(recent, 90)) if recent else 0) + self.ahead_margin_ns
 
     def _render_ahead_loop(self) -> None:
         """After each edge's frames are rendered, render the next edge's exposure while the line is idle."""
@@ -225,6 +250,10 @@ class CameraRig:
             if edge_ns is None:
                 continue
             t_exposure = edge_ns + self.latency_ns + self.ahead_guard_ns
+            wait_ns = edge_ns - self._render_lead_ns() - time.monotonic_ns()
+            if wait_ns > 0 and self._wake.wait(wait_ns / 1e9):
+                self._wake.set()  # an edge (or stop) came first: handle it at the top
+                continue
             ahead = Exposure(0, t_exposure, world_revision=self._world_revision())
             with self._lock:
                 if self.exposures[-1] is not current or t_exposure <= current.t_exposure_mono_ns:

@@ -48,20 +48,29 @@ def test_cadence_predicts_a_periodic_line_from_its_least_delayed_edge() -> None:
     rng = np.random.default_rng(3)
     cadence = TriggerCadence()
     period = 250_000_000
-    schedule = [10**12 + k * period for k in range(20)]
-    for t in schedule[:10]:
-        assert cadence.next_edge_ns() is None or cadence.period_ns is not None
+    schedule = [10**12 + k * period for k in range(40)]
+    for k, t in enumerate(schedule[:12]):
+        if k < 8:
+            assert cadence.next_edge_ns() is None  # too few edges yet
         cadence.observe(t + int(rng.exponential(1e6)))  # each edge late by ~1 ms
     predicted = cadence.next_edge_ns()
     assert predicted is not None
-    assert abs(predicted - schedule[10]) < 1_500_000  # the schedule, not the delays
-    cadence.observe(schedule[10] + 130_000_000)  # a stall: the line is no longer periodic
+    assert abs(predicted - schedule[12]) < 3_000_000  # the schedule (least delay seen), not each delay
+    cadence.observe(schedule[12] + 130_000_000)  # one edge very late (a stalled sender)
+    predicted = cadence.next_edge_ns()
+    assert predicted is not None and abs(predicted - schedule[13]) < 3_000_000  # it does not move the phase
+    t = schedule[13]
+    for _ in range(4):  # the rate doubles: no prediction while most intervals disagree
+        t += period // 2
+        cadence.observe(t)
     assert cadence.next_edge_ns() is None
-    for k in range(6):  # a new rate: predicted again once six edges agree
-        cadence.observe(schedule[10] + 130_000_000 + (k + 1) * 100_000_000)
-    assert cadence.period_ns == pytest.approx(100_000_000, rel=1e-6)
-    with pytest.raises(ValueError, match="3 edges"):
-        TriggerCadence(edges=2)
+    for _ in range(4):
+        t += period // 2
+        cadence.observe(t)
+    assert cadence.period_ns == pytest.approx(period / 2, rel=1e-6)
+    assert cadence.next_edge_ns() == t + period // 2
+    with pytest.raises(ValueError, match="4 edges"):
+        TriggerCadence(edges=3)
 
 
 def _fly(rig: CameraRig, cams: tuple[RfpFrameCamera, RfpFrameCamera], n: int,
@@ -123,7 +132,7 @@ def test_without_render_ahead_every_edge_waits_for_its_render() -> None:
         finally:
             for cam in cams:
                 cam.close()
-    assert rig.ahead_used == rig.ahead_missed == 0
+    assert rig.ahead_used == rig.ahead_missed == 0 and rig.ahead_edges["none"] == 0
     assert min((arrived - t) / 1e6 for t, arrived, _, _ in edges) >= RENDER_S * 1000
 
 

@@ -165,3 +165,21 @@ def test_sitl_run_inflight_refit_option_reaches_the_payload_profile(tmp_path: Pa
     plain = mission_options(build_parser().parse_args(["sitl", "run", "--out", str(tmp_path)]))
     assert payload_config(plain, None).geo.inflight_refit_s == 0.0
 
+
+
+def test_sitl_run_no_render_ahead_reaches_sitl_up(tmp_path: Path) -> None:
+    """``sitl run --no-render-ahead`` starts ``sitl up --no-render-ahead``; both parse it; on by default."""
+    from payload_app.cli import build_parser
+    from sitl.cli import mission_options
+    from sitl.launcher import sim_command
+
+    parser = build_parser()
+    off = mission_options(parser.parse_args(["sitl", "run", "--out", str(tmp_path), "--no-render-ahead"]))
+    on = mission_options(parser.parse_args(["sitl", "run", "--out", str(tmp_path)]))
+    assert not off.render_ahead and on.render_ahead
+    cmd = sim_command(off, 5600, duration_s=10.0, flies_plan=False)
+    assert cmd[cmd.index("up") - 1:cmd.index("up") + 1] == ["sitl", "up"] and "--no-render-ahead" in cmd
+    assert "--no-render-ahead" not in sim_command(on, 5600, duration_s=10.0, flies_plan=False)
+    up = parser.parse_args(cmd[cmd.index("sitl"):])
+    assert up.render_ahead is False
+    assert parser.parse_args(["sitl", "up", "--out", str(tmp_path)]).render_ahead is True
