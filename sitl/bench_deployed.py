@@ -74,7 +74,8 @@ def case_result(metrics: Mapping[str, Any], manifest: Mapping[str, Any], *, hog:
         "latency_ms": lat, "detector_median_ms": det, "detector": detector,
         "stages_ms": manifest.get("stages_ms"), "payload_process_cpu_s": cpu_s,
         "payload_thread_cpu_s": manifest.get("thread_cpu_s"), "gc_pauses_ms": manifest.get("gc_pauses_ms"),
-        "frame_to_pose_ms": metrics.get("frame_to_pose_ms"), "errors": metrics["errors"],
+        "frame_to_pose_ms": metrics.get("frame_to_pose_ms"), "render_ahead": metrics.get("render_ahead"),
+        "errors": metrics["errors"],
     }
     if det is not None and lat.get("p95") is not None:
         out["latency_target_ms"] = round(latency_target_ms(det, hog), 1)

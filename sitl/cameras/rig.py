@@ -93,7 +93,7 @@ class CameraRig:
                  readout_ms: float = 8.0, background_hz: float = 2000.0, seed: int = 0,
                  host: str = "127.0.0.1", ports: dict[str, int] | None = None,
                  clocks: dict[str, SimCameraClock] | None = None, render_ahead: bool = True,
-                 ahead_guard_ms: float = 3.0, ahead_max_delay_ms: float = 12.0, ahead_margin_ms: float = 25.0,
+                 ahead_guard_ms: float = 6.0, ahead_max_delay_ms: float = 16.0, ahead_margin_ms: float = 25.0,
                  world_revision: Callable[[], object] | None = None,
                  discard: Callable[[int], None] | None = None) -> None:
         if not 0 <= ahead_guard_ms <= ahead_max_delay_ms:
@@ -353,24 +353,34 @@ class _CameraServer:
 
 
 class _Connection:
-    """One client session: answers clock requests at once; renders and sends in a worker thread."""
+    """One client session. Its reader answers clock requests and takes triggers the moment they
+    arrive; a worker renders and encodes; a sender writes everything out in order. The reader
+    never sends, so a large frame waiting on a slow client cannot delay a trigger's receipt (a
+    camera's trigger input does not wait for its data link)."""
+
+    OUTBOX_LIMIT = 64
+    """Messages queued for a client that has stopped reading before the camera drops it."""
 
     def __init__(self, server: _CameraServer, sock: socket.socket) -> None:
         self.server = server
         self.sock = sock
         self.rig = server.rig
         self.clock = server.clock
-        self._send_lock = threading.Lock()
         self._seq = 0
         self._encoder = Evt3Encoder()
         self._cursor_us: int | None = None
         self._work: list[tuple[int, int, Exposure]] = []
         self._cond = threading.Condition()
         self._closed = False
+        self._outbox: deque[bytes | tuple[int, int]] = deque()
+        """Messages to send; ``(t1, t2)`` is a clock reply, stamped ``t3`` when it is sent."""
 
-    def send(self, data: bytes) -> None:
-        with self._send_lock:
-            self.sock.sendall(data)
+    def send(self, data: bytes | tuple[int, int]) -> None:
+        with self._cond:
+            if len(self._outbox) >= self.OUTBOX_LIMIT:
+                raise OSError(f"client has not read {len(self._outbox)} messages")
+            self._outbox.append(data)
+            self._cond.notify_all()
 
     def run(self) -> None:
         h, w = self.rig.shape_hw
@@ -381,27 +391,47 @@ class _Connection:
         if self.server.name == "event":
             self._cursor_us = self.clock.now_ns() // 1000
             self.send(rfp.pack(rfp.MsgType.EVENTS, metavision_header(w, h)))
-        worker = threading.Thread(target=self._worker, name=f"cam-{self.server.name}-tx", daemon=True)
-        worker.start()
+        threads = [threading.Thread(target=self._worker, name=f"cam-{self.server.name}-work", daemon=True),
+                   threading.Thread(target=self._sender, name=f"cam-{self.server.name}-tx", daemon=True)]
+        for thread in threads:
+            thread.start()
         try:
             while True:
                 kind, payload = rfp.recv_message(self.sock)
                 t_rx_mono = time.monotonic_ns()
                 if kind == rfp.MsgType.CLOCK_REQ:
                     (t1,) = rfp.CLOCK_REQ.unpack(payload)
-                    t2 = self.clock.cam_ns(t_rx_mono)
-                    self.send(rfp.pack(rfp.MsgType.CLOCK_RESP, rfp.CLOCK_RESP.pack(t1, t2, self.clock.now_ns())))
+                    self.send((t1, self.clock.cam_ns(t_rx_mono)))
                 elif kind == rfp.MsgType.TRIGGER:
                     (tag,) = rfp.TRIGGER.unpack(payload)
                     exposure = self.rig.join_exposure(self.server.name, tag, t_rx_mono)
                     with self._cond:
                         self._work.append((tag, self.clock.cam_ns(t_rx_mono), exposure))
-                        self._cond.notify()
+                        self._cond.notify_all()
         finally:
             with self._cond:
                 self._closed = True
-                self._cond.notify()
-            worker.join(timeout=5.0)
+                self._cond.notify_all()
+            for thread in threads:
+                thread.join(timeout=5.0)
+
+    def _sender(self) -> None:
+        while True:
+            with self._cond:
+                while not self._outbox and not self._closed:
+                    self._cond.wait()
+                if self._closed:
+                    return
+                item = self._outbox.popleft()
+            if isinstance(item, tuple):  # a clock reply leaves now: t3 is this instant
+                item = rfp.pack(rfp.MsgType.CLOCK_RESP, rfp.CLOCK_RESP.pack(item[0], item[1], self.clock.now_ns()))
+            try:
+                self.sock.sendall(item)
+            except OSError as exc:
+                log.info("camera %s: send failed: %s", self.server.name, exc)
+                with contextlib.suppress(OSError):
+                    self.sock.shutdown(socket.SHUT_RDWR)  # the reader sees the end and closes the session
+                return
 
     def _worker(self) -> None:
         while True:
@@ -416,7 +446,9 @@ class _Connection:
             try:
                 self._deliver(tag, t_trig_cam, exposure)
             except (OSError, ValueError) as exc:
-                log.info("camera %s: send failed: %s", self.server.name, exc)
+                log.info("camera %s: dropping the client: %s", self.server.name, exc)
+                with contextlib.suppress(OSError):
+                    self.sock.shutdown(socket.SHUT_RDWR)
                 return
 
     def _deliver(self, tag: int, t_trig_cam: int, exposure: Exposure) -> None:

@@ -73,13 +73,18 @@ def test_cadence_predicts_a_periodic_line_from_its_least_delayed_edge() -> None:
         TriggerCadence(edges=3)
 
 
-def _fly(rig: CameraRig, cams: tuple[RfpFrameCamera, RfpFrameCamera], n: int,
-         on_edge: Callable[[int], None] | None = None) -> list[tuple[int, int, int, int]]:
-    """Trigger both cameras every PERIOD_S on a fixed schedule; per edge (trigger, arrival of the
-    later frame, RGB stamp, the instant the RGB image was rendered for), all host-clock ns."""
+def _fly(rig: CameraRig, n: int, on_edge: Callable[[int], None] | None = None) -> list[tuple[int, int, int, int]]:
+    """Trigger the payload's RGB and thermal RFP/1 cameras every PERIOD_S on a fixed schedule; per
+    edge (trigger, arrival of the later frame, RGB stamp, the instant the RGB image was rendered
+    for), all host-clock ns."""
+    settings = NetworkCameraSettings(clock_rate_hz=50.0, frame_timeout_ms=5_000.0)
+    cams = (RfpFrameCamera(rig.urls["rgb"], Modality.RGB, settings),
+            RfpFrameCamera(rig.urls["thermal"], Modality.THERMAL, settings))
     out = []
     pool = ThreadPoolExecutor(2)
     try:
+        for cam in cams:
+            cam.open()
         t0 = time.monotonic_ns() + 100_000_000
         for k in range(n):
             t = t0 + round(k * PERIOD_S * 1e9)
@@ -90,33 +95,21 @@ def _fly(rig: CameraRig, cams: tuple[RfpFrameCamera, RfpFrameCamera], n: int,
             out.append((t, time.monotonic_ns(), f_rgb.t_mono_ns, _rendered_for(f_rgb.image)))
     finally:
         pool.shutdown()
+        for cam in cams:
+            cam.close()
     return out
-
-
-def _cameras(rig: CameraRig) -> tuple[RfpFrameCamera, RfpFrameCamera]:
-    settings = NetworkCameraSettings(clock_rate_hz=50.0, frame_timeout_ms=5_000.0)
-    cams = (RfpFrameCamera(rig.urls["rgb"], Modality.RGB, settings),
-            RfpFrameCamera(rig.urls["thermal"], Modality.THERMAL, settings))
-    for cam in cams:
-        cam.open()
-    return cams
 
 
 def test_render_ahead_delivers_a_readout_after_the_exposure_never_before_the_trigger() -> None:
     render = SlowRender()
     with CameraRig(render, shape_hw=(H, W), latency_ms=1.0, readout_ms=8.0, ahead_guard_ms=3.0,
                    ahead_max_delay_ms=40.0) as rig:
-        cams = _cameras(rig)
-        try:
-            edges = _fly(rig, cams, 16)
-        finally:
-            for cam in cams:
-                cam.close()
-    assert rig.ahead_used >= 8, (rig.ahead_used, rig.ahead_missed)
+        edges = _fly(rig, 20)
+    assert rig.ahead_used >= 9, rig.ahead_edges  # from the 9th edge on (the cadence needs 8)
     delays_ms = [(e.t_exposure_mono_ns - e.t_receipt_mono_ns) / 1e6 for e in rig.exposures]
     assert min(delays_ms) >= 1.0 - 1e-6  # an exposure never starts before its edge plus latency
     assert max(delays_ms) <= 40.0 + 1.0 + 1e-6
-    arrival_ms = [(arrived - t) / 1e6 for t, arrived, _, _ in edges[6:]]
+    arrival_ms = [(arrived - t) / 1e6 for t, arrived, _, _ in edges[9:]]
     # the frames of adopted edges left a readout after the exposure, not a render after the edge
     assert float(np.median(arrival_ms)) < RENDER_S * 1000 - 20, arrival_ms
     for _t, arrived, stamp, rendered in edges:
@@ -126,12 +119,7 @@ def test_render_ahead_delivers_a_readout_after_the_exposure_never_before_the_tri
 
 def test_without_render_ahead_every_edge_waits_for_its_render() -> None:
     with CameraRig(SlowRender(), shape_hw=(H, W), latency_ms=1.0, render_ahead=False) as rig:
-        cams = _cameras(rig)
-        try:
-            edges = _fly(rig, cams, 8)
-        finally:
-            for cam in cams:
-                cam.close()
+        edges = _fly(rig, 10)
     assert rig.ahead_used == rig.ahead_missed == 0 and rig.ahead_edges["none"] == 0
     assert min((arrived - t) / 1e6 for t, arrived, _, _ in edges) >= RENDER_S * 1000
 
@@ -142,20 +130,15 @@ def test_a_changed_future_path_discards_the_render_ahead_and_renders_afresh() ->
     render = SlowRender()
     with CameraRig(render, shape_hw=(H, W), latency_ms=1.0, ahead_max_delay_ms=40.0,
                    world_revision=lambda: revision[0], discard=discarded.append) as rig:
-        cams = _cameras(rig)
 
         def take_over(k: int) -> None:
             if k == 10:
                 revision[0] += 1  # e.g. a mission took over the vehicle between render and edge
 
-        try:
-            edges = _fly(rig, cams, 14, take_over)
-        finally:
-            for cam in cams:
-                cam.close()
-    assert rig.ahead_missed >= 1 and discarded, (rig.ahead_used, rig.ahead_missed)
+        edges = _fly(rig, 18, take_over)
+    assert rig.ahead_edges["path_changed"] >= 1 and discarded, rig.ahead_edges
     # the discarded render was for edge 10's predicted exposure; edge 10 got a render of its own
     t10, _, stamp10, rendered10 = edges[10]
     assert abs(rendered10 - stamp10) < 1_000_000 and rendered10 not in discarded
     assert any(abs(d - t10) < 45_000_000 for d in discarded)
-    assert rig.ahead_used >= 5
+    assert rig.ahead_used >= 6, rig.ahead_edges
