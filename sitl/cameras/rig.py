@@ -144,6 +144,10 @@ class CameraRig:
         """``tcp:HOST:PORT`` of each camera (after ``start``)."""
         return {name: f"tcp:{self._host}:{srv.port}" for name, srv in self._servers.items()}
 
+    def has_client(self, camera: str) -> bool:
+        """Whether ``camera`` (rgb, thermal, event) is serving a client now."""
+        return self._servers[camera].client_connected
+
     def start(self) -> CameraRig:
         for name in ("rgb", "thermal", "event"):
             srv = _CameraServer(self, name, self._host, self._ports.get(name, 0))
@@ -321,6 +325,10 @@ class _CameraServer:
         self._client: socket.socket | None = None
         self.frames_sent = 0
 
+    @property
+    def client_connected(self) -> bool:
+        return self._client is not None
+
     def start(self) -> None:
         self._thread.start()
 
@@ -428,10 +436,14 @@ class _Connection:
             try:
                 self.sock.sendall(item)
             except OSError as exc:
-                log.info("camera %s: send failed: %s", self.server.name, exc)
-                with contextlib.suppress(OSError):
-                    self.sock.shutdown(socket.SHUT_RDWR)  # the reader sees the end and closes the session
+                self._drop_client(f"send failed: {exc}")
                 return
+
+    def _drop_client(self, why: str) -> None:
+        """End the session from the worker or sender: the reader sees the end and closes it."""
+        log.info("camera %s: dropping the client: %s", self.server.name, why)
+        with contextlib.suppress(OSError):
+            self.sock.shutdown(socket.SHUT_RDWR)
 
     def _worker(self) -> None:
         while True:
@@ -446,9 +458,7 @@ class _Connection:
             try:
                 self._deliver(tag, t_trig_cam, exposure)
             except (OSError, ValueError) as exc:
-                log.info("camera %s: dropping the client: %s", self.server.name, exc)
-                with contextlib.suppress(OSError):
-                    self.sock.shutdown(socket.SHUT_RDWR)
+                self._drop_client(str(exc))
                 return
 
     def _deliver(self, tag: int, t_trig_cam: int, exposure: Exposure) -> None:

@@ -142,3 +142,40 @@ def test_a_changed_future_path_discards_the_render_ahead_and_renders_afresh() ->
     assert abs(rendered10 - stamp10) < 1_000_000 and rendered10 not in discarded
     assert any(abs(d - t10) < 45_000_000 for d in discarded)
     assert rig.ahead_used >= 6, rig.ahead_edges
+
+
+def test_a_client_that_stops_reading_is_dropped_and_the_camera_serves_the_next() -> None:
+    """Triggers keep being taken while big frames back up behind a client that reads nothing; once
+    64 messages wait, the camera drops that client, and a new one gets frames again."""
+    import socket
+
+    from payload_app.sensors import rfp
+
+    big_h, big_w = 600, 800  # 1.4 MB frames: a few fill the socket buffers
+
+    def render(t_mono_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return (np.zeros((big_h, big_w, 3), np.uint8), np.zeros((big_h, big_w), np.uint16),
+                np.full((big_h, big_w), 128, np.uint8))
+
+    with CameraRig(render, shape_hw=(big_h, big_w), readout_ms=0.0, render_ahead=False) as rig:
+        host, port = rig.urls["rgb"].split(":")[1:]
+        stalled = socket.create_connection((host, int(port)), timeout=5.0)
+        stalled.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 65536)
+        for k in range(8):  # frames pile up in the sender: the socket is full, nobody reads
+            stalled.sendall(rfp.pack(rfp.MsgType.TRIGGER, rfp.TRIGGER.pack(k + 1)))
+            time.sleep(0.05)
+        for _ in range(200):  # clock requests: the replies queue behind the frames
+            stalled.sendall(rfp.pack(rfp.MsgType.CLOCK_REQ, rfp.CLOCK_REQ.pack(time.monotonic_ns())))
+        deadline = time.monotonic() + 10.0
+        while rig.has_client("rgb") and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not rig.has_client("rgb"), "the stalled client was not dropped"
+        stalled.close()
+        assert len(rig.exposures) >= 8  # every trigger was taken while the frames backed up
+        cam = RfpFrameCamera(rig.urls["rgb"], Modality.RGB, NetworkCameraSettings(frame_timeout_ms=5_000.0))
+        cam.open()
+        try:
+            frame = cam.read(time.monotonic_ns())
+        finally:
+            cam.close()
+        assert frame.image.shape == (big_h, big_w, 3)
