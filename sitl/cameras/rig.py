@@ -55,6 +55,8 @@ Render = Callable[[int], tuple[np.ndarray, np.ndarray, np.ndarray]]
 """``render(t_exposure_mono_ns) -> (rgb (H, W, 3) uint8, thermal (H, W) uint16, event (H, W) uint8)``."""
 
 _MODALITY_CODE = {"rgb": 1, "thermal": 2, "event": 4}
+EVENT_TAIL_US = 2000
+"""Noise events sent past each event window's end: the payload sees the window close."""
 
 
 @dataclass(frozen=True)
@@ -197,7 +199,8 @@ class CameraRig:
         """The exposure rendered ahead, if this edge may take it (see the module doc); caller holds the lock."""
         ahead, self._ahead = self._ahead, None
         if ahead is None:
-            self.ahead_edges["none"] += self.render_ahead
+            if self.render_ahead:
+                self.ahead_edges["none"] += 1
             return None
         delay_ns = ahead.t_exposure_mono_ns - (t_receipt_mono_ns + self.latency_ns)
         outcome = ("late" if delay_ns < 0 else "early" if delay_ns > self.ahead_max_delay_ns
@@ -286,7 +289,7 @@ class CameraRig:
     def available_ns(self, camera: str, exposure: Exposure) -> int:
         """Host time at which ``camera``'s data of ``exposure`` physically exists (see the module doc)."""
         if camera == "event":
-            return exposure.t_exposure_mono_ns + self.event_window_us * 500 + 2_000_000
+            return exposure.t_exposure_mono_ns + (self.event_window_us // 2 + EVENT_TAIL_US) * 1000
         return exposure.t_exposure_mono_ns + self.exposure_ns // 2 + self.readout_ns
 
     def event_batch(self, frame: np.ndarray, centre_cam_us: int, cursor_us: int) -> tuple[tuple[np.ndarray, ...], int]:
@@ -299,13 +302,13 @@ class CameraRig:
             lead = background_events(self.shape_hw, cursor_us, max(cursor_us, start), self.background_hz, rng)
             t0 = max(start, cursor_us)
             win = events_from_polarity_frame(frame, t0, max(t0 + 1, end), rng)
-            tail = background_events(self.shape_hw, max(t0 + 1, end), end + 2000, self.background_hz, rng)
+            tail = background_events(self.shape_hw, max(t0 + 1, end), end + EVENT_TAIL_US, self.background_hz, rng)
         parts = [lead, win, tail]
         arrays = tuple(np.concatenate([p[i] for p in parts]) for i in range(4))
         if arrays[3].size > 1 and np.any(np.diff(arrays[3]) < 0):  # the parts cover disjoint, ordered spans
             order = np.argsort(arrays[3], kind="stable")
             arrays = tuple(a[order] for a in arrays)
-        return arrays, end + 2000
+        return arrays, end + EVENT_TAIL_US
 
 
 class _CameraServer:

@@ -43,7 +43,8 @@ def mavproxy_unavailable(venv: Path) -> str | None:
     return f"{venv.name} not built (make test or make mavproxy builds it from the package index)"
 
 
-@pytest.mark.skipif(shutil.which("make") is None, reason="make not installed")
+@pytest.mark.skipif(shutil.which("make") is None,
+                    reason="make not installed: this test runs the Makefile's mavproxy target (make test needs make)")
 def test_mavproxy_venv_build_without_the_package_index_leaves_the_reason_and_does_not_fail(tmp_path: Path) -> None:
     """The Makefile's build, run for real with pip cut off from every index: exit 0, no stamp, a reason."""
     venv = tmp_path / ".venv-mavproxy"
