@@ -21,7 +21,7 @@ from payload_app.geo.camera import CameraModel
 from payload_app.geo.frames import R_FRD_FROM_OPTICAL, rotation_from_quat
 from sitl.world import appearance as ap
 from sitl.world.ortho import LUMA_WEIGHTS, OrthoRasters
-from sitl.world.scene import LightPool, SceneObject, static_objects, vehicle_object
+from sitl.world.scene import LightPool, SceneObject, static_objects, vehicle_object, with_sun_shadows
 from sitl.world.traffic import VehiclePose
 from sitl.world.world import World
 
@@ -68,8 +68,9 @@ def poses_at(pose_at: PoseAt, times_s: Sequence[float]) -> list[CameraPose]:
 
 @dataclass(eq=False)
 class PassResult:
-    """Buffers of one pass (see module doc); ``silhouettes`` maps vehicle id -> (M, 2) projected vertices;
-    ``centre_ground_ned_m`` (3,) is the ground point at the image centre (NaN if sky)."""
+    """Buffers of one pass (see module doc); ``silhouettes`` maps vehicle id -> (M, 2) projected vertices
+    (full passes only: they feed the truth boxes); ``centre_ground_ned_m`` (3,) is the ground point at
+    the image centre (NaN if sky)."""
 
     radiance: np.ndarray
     centre_ground_ned_m: np.ndarray
@@ -200,7 +201,8 @@ class Rasterizer:
 
     def vehicle_objects(self, vehicles: list[VehiclePose], time_of_day: str, lo: np.ndarray, hi: np.ndarray
                         ) -> list[tuple[SceneObject, list[LightPool], VehiclePose]]:
-        """Scene objects (and headlight pools) of the vehicles whose centre lies in the box lo..hi."""
+        """Scene objects (and headlight pools) of the vehicles whose centre lies in the box lo..hi,
+        with their sun shadows cast when the sun shines (they move with the objects)."""
         lamps = ap.illumination(time_of_day).lamps
         out = []
         for p in vehicles:
@@ -208,6 +210,10 @@ class Rasterizer:
                 under = float(self.world.ground_down_m(p.north_m, p.east_m))
                 obj, pools = vehicle_object(self.world.spec(p.vehicle_id), p, under, time_of_day, lamps)
                 out.append((obj, pools, p))
+        illum = ap.illumination(time_of_day)
+        if out and illum.shadow_strength > 0:
+            cast = with_sun_shadows([obj for obj, _, _ in out], self.rasters.sun_away_ne(), illum.sun_elevation_deg)
+            out = [(obj, pools, p) for obj, (_, pools, p) in zip(cast, out, strict=True)]
         return out
 
     def render_pass(self, pose: CameraPose, dynamic: list[SceneObject], pools: list[LightPool], time_of_day: str,
@@ -281,41 +287,30 @@ class Rasterizer:
 
     def _vehicle_shadows(self, dynamic: list[SceneObject], pose: CameraPose, r_ned_optical: np.ndarray,
                          shape_hw: tuple[int, int], illum: ap.Illumination) -> np.ndarray:
-        """0..1 (H, W) sun shadow the vehicles cast on the ground around them (soft edge).
+        """0 or 1 (H, W) sun shadow the vehicles cast on the ground around them (hard-edged: OpenCV
+        antialiases 8-bit images only, so ``LINE_AA`` would fill this float buffer as ``LINE_8`` does).
 
-        Each vertex at height z drops ``z / tan(elevation)`` away from the sun onto the ground
-        plane under the vehicle; the shadow is the convex hull of the dropped vertices and the
-        footprint. Drawn under the vehicles (they are painted over it).
+        The shadows are the vehicles' ground polygons (:func:`~sitl.world.scene.with_sun_shadows`:
+        cast once per frame by :meth:`vehicle_objects`, or here for objects built without), drawn
+        under the vehicles (they are painted over it).
         """
         buf = np.zeros(shape_hw, np.float32)
         vehicles = [o for o in dynamic if o.label >= 0 and len(o.verts_ned_m)]
         if not vehicles:
             return buf
-        away = self.rasters.sun_away_ne()
-        inv_tan = 1.0 / np.tan(np.radians(illum.sun_elevation_deg))
-        v = np.concatenate([o.verts_ned_m for o in vehicles])
-        sizes = np.array([len(o.verts_ned_m) for o in vehicles])
-        starts = np.cumsum(sizes) - sizes
-        ground = np.repeat(np.maximum.reduceat(v[:, 2], starts), sizes)
-        # footprint points on the ground: a prism's bottom and top rings share theirs (top ring only)
-        solid_sizes = np.concatenate([np.diff(o.offsets) for o in vehicles])
-        within = np.arange(len(v)) - np.repeat(np.cumsum(solid_sizes) - solid_sizes, solid_sizes)
-        top = within >= np.repeat(solid_sizes // 2, solid_sizes)
-        n_foot = np.bincount(np.repeat(np.arange(len(vehicles)), sizes)[top], minlength=len(vehicles))
-        foot = np.column_stack([v[top, :2], ground[top]])
-        cast = np.column_stack([v[:, :2] + away[None, :] * ((ground - v[:, 2]) * inv_tan)[:, None], ground])
-        uv, _ = self.project(np.concatenate([foot, cast]), pose, r_ned_optical)
+        if any(o.shadow_ned_m is None for o in vehicles):
+            vehicles = with_sun_shadows(vehicles, self.rasters.sun_away_ne(), illum.sun_elevation_deg)
+        polygons = [o.shadow_ned_m for o in vehicles if o.shadow_ned_m is not None]
+        sizes = [len(p) for p in polygons]
+        uv, _ = self.project(np.concatenate(polygons), pose, r_ned_optical)
         good = np.isfinite(uv).all(axis=1)
         good[good] = np.abs(uv[good]).max(axis=1) < 1e5
+        ends = np.cumsum(sizes)
+        good_polygon = np.logical_and.reduceat(good, ends - sizes).tolist()
         fixed = _fixed(np.nan_to_num(uv))
-        fixed_foot, fixed_cast = fixed[:len(foot)], fixed[len(foot):]
-        good_veh = (np.logical_and.reduceat(good[:len(foot)], np.cumsum(n_foot) - n_foot)
-                    & np.logical_and.reduceat(good[len(foot):], starts))
-        for f0, f1, c0, c1, ok in zip((np.cumsum(n_foot) - n_foot).tolist(), np.cumsum(n_foot).tolist(),
-                                      starts.tolist(), (starts + sizes).tolist(), good_veh.tolist(), strict=True):
-            if ok:
-                hull = cv2.convexHull(np.concatenate([fixed_foot[f0:f1], fixed_cast[c0:c1]]))
-                cv2.fillConvexPoly(buf, hull, 1.0, cv2.LINE_AA, SHIFT)
+        for a, b, ok in zip((ends - sizes).tolist(), ends.tolist(), good_polygon, strict=True):
+            if ok:  # the projection of a convex ground polygon in front of the camera is convex
+                cv2.fillConvexPoly(buf, fixed[a:b], 1.0, cv2.LINE_8, SHIFT)
         return buf
 
     def _pools(self, pools: list[LightPool], pose: CameraPose, r_ned_optical: np.ndarray, shape_hw: tuple[int, int]
@@ -355,8 +350,8 @@ class Rasterizer:
         verts = np.concatenate([o.verts_ned_m for o in drawn])
         uv, _ = self.project(verts, pose, r_ned_optical)
         base = np.cumsum([0] + [len(o.verts_ned_m) for o in drawn])
-        bad = ~np.isfinite(uv).all(axis=1)
-        bad[~bad] = np.abs(uv[~bad]).max(axis=1) > 1e5
+        with np.errstate(invalid="ignore"):
+            bad = ~(np.abs(uv) <= 1e5).all(axis=1)  # behind the camera (NaN) or far outside
         bad_cum = np.concatenate([[0], np.cumsum(bad)])
         fixed_all = np.round(np.nan_to_num(uv) * SCALE).astype(np.int32)
         # light on each object: scene light, daytime shadow and street lamps at its position
@@ -381,6 +376,7 @@ class Rasterizer:
         # plain Python numbers in the loop (numpy scalar indexing costs more than the drawing)
         base_l, bad_l, light_l = base.tolist(), bad_cum.tolist(), light.tolist()
         radiance, temperature, ids = out.radiance, out.temperature_c, out.ids
+        silhouettes = ids is not None  # the truth boxes come from full passes only
         line8 = cv2.LINE_8
         for i in order.tolist():
             obj = drawn[i]
@@ -416,9 +412,9 @@ class Rasterizer:
                     cv2.fillConvexPoly(temperature, top, solid.top_temp_c, line8, SHIFT)
                 if ids is not None:
                     cv2.fillConvexPoly(ids, hull, label_value, line8, SHIFT)
-                if label >= 0 and not emissive:
+                if silhouettes and label >= 0 and not emissive:
                     hull_ranges.append(uv[a:b])
-            if label >= 0 and hull_ranges:
+            if hull_ranges:
                 out.silhouettes[label] = np.concatenate(hull_ranges)
 
 

@@ -9,10 +9,11 @@ solids are built from the vehicle poses of each render pass.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from itertools import pairwise
 
+import cv2
 import numpy as np
 
 from sitl.world import appearance as ap
@@ -63,6 +64,9 @@ class SceneObject:
     label: int = -1
     verts_ned_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     offsets: np.ndarray = field(default_factory=lambda: np.zeros(1, int))
+    shadow_ned_m: np.ndarray | None = None
+    """The convex ground polygon (K, 3) NED of the object's sun shadow, once cast
+    (:func:`with_sun_shadows`); it moves with the object."""
 
     @classmethod
     def of(cls, centre_ned_m: np.ndarray, solids: tuple[Solid, ...], label: int = -1) -> SceneObject:
@@ -73,8 +77,39 @@ class SceneObject:
     def moved(self, d_ned_m: np.ndarray) -> SceneObject:
         """The same object displaced by ``d_ned_m`` (3,) metres (solid vertices keep their old place;
         only ``verts_ned_m`` and the centre move, which is what the rasterizer draws)."""
+        shadow = None if self.shadow_ned_m is None else self.shadow_ned_m + d_ned_m
         return SceneObject(self.centre_ned_m + d_ned_m, self.solids, self.label, self.verts_ned_m + d_ned_m,
-                           self.offsets)
+                           self.offsets, shadow)
+
+
+def with_sun_shadows(objects: list[SceneObject], away_ne: np.ndarray, sun_elevation_deg: float) -> list[SceneObject]:
+    """``objects`` with their :attr:`SceneObject.shadow_ned_m` cast by the sun (objects without
+    vertices are returned as they are).
+
+    Each vertex at height z over the object's ground (its lowest point) drops
+    ``z / tan(elevation)`` along ``away_ne`` (unit north/east, away from the sun) onto the ground
+    plane under the object; the shadow is the convex hull of the dropped vertices and the
+    footprint (the top rings' outlines: a prism's bottom and top rings share theirs).
+    """
+    solid = [o for o in objects if len(o.verts_ned_m)]
+    if not solid:
+        return list(objects)
+    inv_tan = 1.0 / np.tan(np.radians(sun_elevation_deg))
+    v = np.concatenate([o.verts_ned_m for o in solid])
+    sizes = np.array([len(o.verts_ned_m) for o in solid])
+    starts = np.cumsum(sizes) - sizes
+    ground = np.repeat(np.maximum.reduceat(v[:, 2], starts), sizes)
+    solid_sizes = np.concatenate([np.diff(o.offsets) for o in solid])
+    within = np.arange(len(v)) - np.repeat(np.cumsum(solid_sizes) - solid_sizes, solid_sizes)
+    top = within >= np.repeat(solid_sizes // 2, solid_sizes)
+    cast = v[:, :2] + away_ne[None, :] * ((ground - v[:, 2]) * inv_tan)[:, None]
+    points = np.concatenate([v[:, :2], cast], axis=1).astype(np.float32)  # (N, 4): footprint NE, cast NE
+    shadows: dict[int, np.ndarray] = {}
+    for o, a, b, g in zip(solid, starts.tolist(), (starts + sizes).tolist(), ground[starts].tolist(), strict=True):
+        ne = np.concatenate([points[a:b][top[a:b], :2], points[a:b, 2:]])
+        hull = cv2.convexHull(ne)[:, 0, :].astype(np.float64)
+        shadows[id(o)] = np.column_stack([hull, np.full(len(hull), g)])
+    return [replace(o, shadow_ned_m=shadows[id(o)]) if id(o) in shadows else o for o in objects]
 
 
 @dataclass(frozen=True, eq=False)
