@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from sitl.autopilot.mission_plan import Segment
-from sitl.autopilot.trajectory import Phase, Trajectory, TrueState
+from sitl.autopilot.trajectory import Phase, Trajectory, TrueState, TrueStates
 from sitl.scenario import Scenario
 
 
@@ -46,7 +46,12 @@ class FlightPath:
     def state_at(self, t_s: float) -> TrueState:
         return self._at(t_s).state_at(t_s)
 
-    def states_at(self, t_s: np.ndarray | list[float]) -> object:
+    def next_take_over_after(self, t_s: float) -> float:
+        """Sim time at which the next trajectory after ``t_s`` takes over (inf: none planned), so
+        that states of times before it come from one trajectory."""
+        return min((t_from for t_from, _ in self._pieces if t_from > t_s), default=math.inf)
+
+    def states_at(self, t_s: np.ndarray | list[float]) -> TrueStates:
         """Vectorised states when all times fall in one piece (else the latest piece's view)."""
         t = np.atleast_1d(np.asarray(t_s, dtype=float))
         return self._at(float(t.min())).states_at(t) if len(t) else self.current.states_at(t)

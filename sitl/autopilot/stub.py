@@ -1,8 +1,9 @@
 """The autopilot stub: a pymavlink vehicle that flies the scenario's trajectory in real time.
 
 One thread runs the loop: receive and answer (TIMESYNC, commands, parameters), send the due
-telemetry streams of the TRUE state at that instant (noise added to the sent values only), record
-the truth, and release delayed packets. Sim time ``t_s`` is seconds since :meth:`start`; the boot
+telemetry streams of the TRUE state of the autopilot's latest sampling tick, stamped with its time
+(:mod:`sitl.autopilot.tick_states`, 2 ms; noise added to the sent values only), record the truth
+at those ticks, and release delayed packets. Sim time ``t_s`` is seconds since :meth:`start`; the boot
 clock reads ``scenario.autopilot.boot_offset_ms`` at start and restarts on a reboot.
 
 Faults come from ``scenario.faults`` (at given sim times) and from the methods
@@ -23,6 +24,7 @@ from pathlib import Path
 from types import TracebackType
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from sitl.autopilot.boot_clock import BootClock
 from sitl.autopilot.delay_line import DelayLine, check_latency, check_loss
@@ -41,6 +43,7 @@ from sitl.autopilot.messages import (
 from sitl.autopilot.mission_runner import MissionRunner
 from sitl.autopilot.params import ParamTable
 from sitl.autopilot.streams import StreamScheduler
+from sitl.autopilot.tick_states import TickStates
 from sitl.autopilot.trajectory import TrueState
 from sitl.autopilot.transport import UdpEndpoint, UdpUrl
 from sitl.autopilot.truth_log import TruthLog, TruthSample
@@ -102,6 +105,8 @@ class AutopilotStub:
                                       hold_until_mission=hold_until_mission)
         self.trajectory = self.missions.path
         """The true flight (scripted, or the mission flown; see :mod:`sitl.autopilot.flight_path`)."""
+        self._ticks = TickStates(self.trajectory)
+        self._reported: tuple[TrueState, Rotation] | None = None
         self._params = ParamTable(ap.params)
         self.errors = TelemetryErrors(scenario.errors, ap, scenario.origin, noise_rng)
         self._truth_path = truth_path
@@ -294,16 +299,19 @@ class AutopilotStub:
             mission_wake = self.missions.step(now) if up else now + MAX_SLEEP_NS
             due = self._scheduler.pop_due(now)
             state: TrueState | None = None
+            t_sample_ns = now
             if due or now >= self._next_truth_ns:
-                state = self.trajectory.state_at(self._clock.sim_time_from_mono_ns(now))
+                # the sample of the autopilot's latest tick, stamped with that tick's time
+                state = self._ticks.at_or_before(self._clock.sim_time_from_mono_ns(now))
+                t_sample_ns = self._clock.sim_start_mono_ns + round(state.t_s * 1e9)
             if state is not None and now >= self._next_truth_ns:
-                self._truth.append(TruthSample.of(state, now, self._clock.boot_ms_from_mono_ns(now)))
+                self._truth.append(TruthSample.of(state, t_sample_ns, self._clock.boot_ms_from_mono_ns(t_sample_ns)))
                 self._next_truth_ns += self._truth_period_ns
                 if self._next_truth_ns <= now:  # fell behind: resume the grid from now, no burst
                     self._next_truth_ns = now + self._truth_period_ns
             if up and state is not None:
                 for msg_id in due:
-                    self._send(msg_id, state, now)
+                    self._send(msg_id, state, t_sample_ns)
             for packet in self._delay.pop_due(time.monotonic_ns()):
                 if self._endpoint.send(packet):
                     self._tx_packets += 1
@@ -343,8 +351,15 @@ class AutopilotStub:
         now = time.monotonic_ns()
         return self._send(msg_id, self.trajectory.state_at(self._clock.sim_time_from_mono_ns(now)), now)
 
+    def _reported_attitude(self, state: TrueState) -> Rotation:
+        """The attitude the autopilot reports for ``state`` (its errors applied once per sample:
+        ATTITUDE and ATTITUDE_QUATERNION of one sample carry the same estimate)."""
+        if self._reported is None or self._reported[0] is not state:
+            self._reported = (state, self.errors.attitude(state.q_ned_frd, state.t_s))
+        return self._reported[1]
+
     def _send(self, msg_id: int, state: TrueState, now_ns: int) -> bool:
-        """Encode one message of ``msg_id`` for ``state`` at local time ``now_ns``."""
+        """Encode one message of ``msg_id`` for ``state``, sampled at local time ``now_ns`` (its stamp)."""
         assert self._clock is not None
         ap = self.scenario.autopilot
         t_boot_ms = self._clock.boot_ms_from_mono_ns(now_ns)
@@ -352,14 +367,13 @@ class AutopilotStub:
             flying = state.armed and state.phase not in GROUND_PHASES
             send_heartbeat(self._mav, ap, state.armed, flying, self.missions.custom_mode(flying))
         elif msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
-            send_attitude(self._mav, t_boot_ms, self.errors.attitude(state.q_ned_frd, state.t_s), state.rates_frd_rad_s)
+            send_attitude(self._mav, t_boot_ms, self._reported_attitude(state), state.rates_frd_rad_s)
         elif msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
-            rot = self.errors.attitude(state.q_ned_frd, state.t_s)
-            send_attitude_quaternion(self._mav, t_boot_ms, rot, state.rates_frd_rad_s)
+            send_attitude_quaternion(self._mav, t_boot_ms, self._reported_attitude(state), state.rates_frd_rad_s)
         elif msg_id == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             send_global_position_int(self._mav, t_boot_ms, self.errors.position(state, state.t_s), state)
-        elif msg_id == mavlink.MAVLINK_MSG_ID_SYSTEM_TIME:
-            send_system_time(self._mav, t_boot_ms, time.time_ns() // 1000)
+        elif msg_id == mavlink.MAVLINK_MSG_ID_SYSTEM_TIME:  # both clocks read now, not at the sample
+            send_system_time(self._mav, self._clock.boot_ms_from_mono_ns(time.monotonic_ns()), time.time_ns() // 1000)
         elif msg_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
             send_home_position(self._mav, self.scenario.origin, round(t_boot_ms * 1000))
         elif msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:

@@ -105,3 +105,34 @@ def test_urls_parse(url: str, expected: UdpUrl) -> None:
 def test_bad_urls_are_named(url: str) -> None:
     with pytest.raises(ValueError, match="allowed udpout:HOST:PORT"):
         UdpUrl.parse(url)
+
+
+def test_tick_states_are_the_exact_states_of_their_ticks_a_batch_at_a_time() -> None:
+    """Each query gets the state of the latest 2 ms tick, equal to a single evaluation there;
+    a batch stops where a new trajectory takes over, and a later take-over discards it."""
+    from sitl.autopilot.flight_path import FlightPath, holding
+    from sitl.autopilot.tick_states import TickStates
+    from sitl.autopilot.trajectory import Trajectory
+    from sitl.paths import DEFAULT_SCENARIO
+    from sitl.scenario import load_scenario
+
+    scenario = load_scenario(DEFAULT_SCENARIO)
+    path = FlightPath(Trajectory(scenario))
+    ticks = TickStates(path, tick_s=0.002, batch=100)
+    times = 30.0 + np.cumsum(np.random.default_rng(2).uniform(0.0, 0.012, 300))  # ~1.8 s of queries
+    for t in times:
+        got = ticks.at_or_before(float(t))
+        t_tick = np.floor(t / 0.002 + 1e-9) * 0.002
+        assert got.t_s == pytest.approx(t_tick, abs=1e-9) and got.t_s <= t + 1e-9
+        want = path.state_at(float(t_tick))
+        assert got.q_ned_frd == pytest.approx(want.q_ned_frd, abs=1e-9)
+        assert got.pos_ned_m == pytest.approx(want.pos_ned_m, abs=1e-6)
+    assert ticks.evaluations <= 10  # ~1.8 s in batches of 0.2 s, not one evaluation per query
+    hover = holding(scenario, 0, (5.0, 6.0, -40.0), armed_from_s=0.0)
+    path.take_over(40.05, hover)  # planned ahead: the batch from 40.0 s must stop at it
+    before = ticks.at_or_before(40.04)
+    assert before.pos_ned_m == pytest.approx(path.state_at(40.04).pos_ned_m, abs=1e-6)
+    after = ticks.at_or_before(40.06)
+    assert after.pos_ned_m == pytest.approx((5.0, 6.0, -40.0), abs=1e-6)
+    path.take_over(40.061, Trajectory(scenario))  # changed after the batch was computed
+    assert ticks.at_or_before(40.07).pos_ned_m == pytest.approx(path.state_at(40.07).pos_ned_m, abs=1e-6)
