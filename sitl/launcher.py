@@ -305,6 +305,7 @@ async def launch(opts: MissionOptions, *, camera_port: int = 5600, pilots: Seque
     sim_doc = json.loads((out / "sitl_up.json").read_text()) if (out / "sitl_up.json").exists() else {}
     metrics["mission"] = sim_doc.get("mission")
     metrics["render_ahead"] = sim_doc.get("render_ahead")
+    metrics["sim_cpu_s"] = {"process": sim_doc.get("process_cpu_s"), "threads": sim_doc.get("thread_cpu_s")}
     parts = frame_time_errors(out / "exposures.jsonl", session_db)
     metrics["frame_to_pose_ms"] = summarize_errors([p.total_ms for p in parts]) | {
         "camera_clock_part": summarize_errors([p.camera_ms for p in parts]),

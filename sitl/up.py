@@ -13,8 +13,9 @@ the ready line it writes into ``--out`` ``terrain.tif`` (the world's DEM, for th
 SIGTERM or SIGINT): ``truth.geojson`` (every vehicle near each exposure's footprint, with
 ``visible``), ``truth_errors.json`` (the error budget as realised), ``autopilot_truth.jsonl`` (the
 stub's true state), ``exposures.jsonl`` (each shared exposure: host-clock time, true
-``t_boot_ms``, the trigger tags of the cameras that took it) and ``sitl_up.json`` (counts, and
-``mission``: the flown mission as the stub saw it, :func:`sitl.mission.mission_summary`).
+``t_boot_ms``, the trigger tags of the cameras that took it) and ``sitl_up.json`` (counts,
+``mission``: the flown mission as the stub saw it, :func:`sitl.mission.mission_summary`, and the
+process's CPU seconds, in all and per thread).
 
 One difference from the in-process run: the scenario's exposure latency and jitter
 (``errors.exposure_latency_ms`` / ``exposure_jitter_ms``, the delay of a USB/CSI camera's exposure
@@ -40,6 +41,7 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     import numpy as np
 
+    from payload_app.sensors.events import EventArrays
     from sitl.cameras.rig import Exposure
 
 DEFAULT_CAMERA_PORT = 5600
@@ -57,6 +59,7 @@ def write_exposures(exposures: list[Exposure], boot_ms_of: Any, path: Path) -> i
 
 def run_up(args: argparse.Namespace) -> int:
     from payload_app.config import ConfigError, load_config
+    from payload_app.stage_timing import thread_cpu_s
     from sitl.autopilot.stub import AutopilotStub
     from sitl.cameras.rig import CameraRig
     from sitl.hub import UdpHub
@@ -106,13 +109,18 @@ def run_up(args: argparse.Namespace) -> int:
     scene = build_scene(scenario, cfg, stub, args.seed, world)
     latency_ns = round(scene.settings.latency_ms * 1e6)
 
-    def render(t_exposure_mono_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def render(t_exposure_mono_ns: int) -> tuple[np.ndarray, np.ndarray, EventArrays]:
         frame = scene.frame_for(t_exposure_mono_ns - latency_ns)  # the scene adds its latency back
-        return frame.rgb, frame.thermal_counts, frame.event
+        return frame.rgb, frame.thermal_counts, frame.events_about_exposure()
 
     ports = {"rgb": args.camera_port, "thermal": args.camera_port + 1, "event": args.camera_port + 2}
-    rig = CameraRig(render, shape_hw=(cfg.geo.height_px, cfg.geo.width_px), latency_ms=scene.settings.latency_ms,
-                    seed=args.seed, event_window_ms=cfg.sensors.event.window_ms,
+    dvs = scene.renderer.settings.events
+    shape_hw = (cfg.geo.height_px, cfg.geo.width_px)
+    # the event camera streams the simulated DVS's events of its window, and between windows
+    # background activity at the sensor's own daylight rate
+    rig = CameraRig(render, shape_hw=shape_hw, latency_ms=scene.settings.latency_ms,
+                    seed=args.seed, event_window_ms=dvs.window_s * 1000.0,
+                    background_hz=dvs.noise_rate_hz * shape_hw[0] * shape_hw[1],
                     ports=ports if args.camera_port else None, render_ahead=args.render_ahead,
                     world_revision=lambda: stub.trajectory.revision,
                     discard=lambda t_exposure_mono_ns: scene.forget(t_exposure_mono_ns - latency_ns))
@@ -140,6 +148,7 @@ def run_up(args: argparse.Namespace) -> int:
                       f"renders={rig.renders} (edges and their render ahead: {rig.ahead_edges})", flush=True)
                 next_status += args.status_every
     finally:
+        cpu = {"process_cpu_s": round(time.process_time(), 2), "thread_cpu_s": thread_cpu_s()}  # threads still live
         rig.stop()
         n = write_exposures(rig.exposures, stub.boot_ms_from_mono_ns, out / "exposures.jsonl")
         t_end_sim_s = stub.sim_time_from_mono_ns(time.monotonic_ns())
@@ -154,7 +163,7 @@ def run_up(args: argparse.Namespace) -> int:
                                                       "render_ahead": {"on": rig.render_ahead,
                                                                        "edges": rig.ahead_edges},
                                                       "duration_s": time.monotonic() - t0,
-                                                      "mission": mission_summary(stub)}) + "\n")
+                                                      "mission": mission_summary(stub)} | cpu) + "\n")
         print(f"sitl up: stopped after {time.monotonic() - t0:.0f} s; {n} exposures; truth in {out}", flush=True)
     return 0
 

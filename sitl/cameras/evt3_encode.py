@@ -39,30 +39,36 @@ class Evt3Encoder:
         n = int(t.shape[0])
         if n == 0:
             return b""
-        x = np.asarray(x, np.int64)
-        y = np.asarray(y, np.int64)
-        p = np.asarray(p, np.int64)
-        if np.any(np.diff(t) < 0) or (self._last_t is not None and t[0] < self._last_t):
+        if (n > 1 and bool((t[1:] < t[:-1]).any())) or (self._last_t is not None and int(t[0]) < self._last_t):
             raise ValueError("EVT 3.0 events must be time-ordered")
-        if np.any((x < 0) | (x >= 2048) | (y < 0) | (y >= 2048)):
+        x, y = np.asarray(x), np.asarray(y)
+        if int(x.min()) < 0 or int(x.max()) >= 2048 or int(y.min()) < 0 or int(y.max()) >= 2048:
             raise ValueError("EVT 3.0 addresses must be in 0..2047")
-        t24 = t % (1 << 24)
+        t24 = (t & 0xFFFFFF).astype(np.int32)
         high, low = t24 >> 12, t24 & 0xFFF
-        prev_high = np.concatenate([[-1 if self._high is None else self._high], high[:-1]])
-        prev_low = np.concatenate([[-1 if self._low is None else self._low], low[:-1]])
-        prev_y = np.concatenate([[-1 if self._y is None else self._y], y[:-1]])
-        new_high = high != prev_high
-        new_low = new_high | (low != prev_low)
-        new_y = y != prev_y
-        words = np.zeros((n, 4), np.uint16)
-        mask = np.zeros((n, 4), bool)
-        words[:, 0] = (TIME_HIGH << 12) | high
-        words[:, 1] = (TIME_LOW << 12) | low
-        words[:, 2] = (ADDR_Y << 12) | y
-        words[:, 3] = (ADDR_X << 12) | (x & 0x7FF) | ((p & 1) << 11)
-        mask[:, 0], mask[:, 1], mask[:, 2], mask[:, 3] = new_high, new_low, new_y, True
-        self._high, self._low, self._y, self._last_t = int(high[-1]), int(low[-1]), int(y[-1]), int(t[-1])
-        return words[mask].astype("<u2").tobytes()
+        y16 = y.astype(np.uint16)
+        # one row of candidate words per event (TIME_HIGH, TIME_LOW, ADDR_Y, ADDR_X) and which of
+        # them the stream needs: a time or row word only where it changes
+        words = np.empty((n, 4), "<u2")
+        words[:, 0] = high
+        words[:, 0] |= TIME_HIGH << 12
+        words[:, 1] = low
+        words[:, 1] |= TIME_LOW << 12
+        words[:, 2] = y16  # ADDR_Y is type 0
+        words[:, 3] = x
+        words[:, 3] |= (np.asarray(p, np.uint16) & 1) << 11
+        words[:, 3] |= ADDR_X << 12
+        need = np.empty((n, 4), bool)
+        need[0, 0] = self._high is None or int(high[0]) != self._high
+        np.not_equal(high[1:], high[:-1], out=need[1:, 0])
+        need[0, 1] = self._low is None or int(low[0]) != self._low
+        np.not_equal(low[1:], low[:-1], out=need[1:, 1])
+        need[:, 1] |= need[:, 0]
+        need[0, 2] = self._y is None or int(y16[0]) != self._y
+        np.not_equal(y16[1:], y16[:-1], out=need[1:, 2])
+        need[:, 3] = True
+        self._high, self._low, self._y, self._last_t = int(high[-1]), int(low[-1]), int(y16[-1]), int(t[-1])
+        return words[need].tobytes()
 
 
 def events_from_polarity_frame(frame: np.ndarray, t_start_us: int, t_end_us: int, rng: np.random.Generator,

@@ -9,8 +9,9 @@ Trigger line: a ``TRIGGER`` message starts an exposure at its receipt. The trigg
 exposure (one hardware line wired to all three), however late the slowest arrives: the scene
 is rendered once at the exposure mid-time ``receipt + latency`` of the first and each camera
 stamps that instant in its own clock. The event camera streams EVT 3.0 (time base: its clock in
-microseconds): for each exposure the rendered polarity frame becomes events spread over the
-``event_window_ms`` window centred on it, with background-activity noise in between.
+microseconds): for each exposure the simulated DVS's own events of the ``event_window_ms`` window
+centred on it (their times kept, in the camera's clock), with background-activity noise at
+``background_hz`` in between (the sensor is only simulated inside the windows).
 
 Delivery is physical, not the renderer's: a frame leaves the camera ``exposure_ms / 2 +
 readout_ms`` after its exposure mid-time, an event window 2 ms after it closes, never sooner.
@@ -46,13 +47,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from payload_app.sensors import rfp
+from payload_app.sensors.events import EventArrays
 from sitl.cameras.cadence import TriggerCadence
-from sitl.cameras.evt3_encode import Evt3Encoder, background_events, events_from_polarity_frame, metavision_header
+from sitl.cameras.evt3_encode import Evt3Encoder, background_events, metavision_header
 
 log = logging.getLogger(__name__)
 
-Render = Callable[[int], tuple[np.ndarray, np.ndarray, np.ndarray]]
-"""``render(t_exposure_mono_ns) -> (rgb (H, W, 3) uint8, thermal (H, W) uint16, event (H, W) uint8)``."""
+Render = Callable[[int], tuple[np.ndarray, np.ndarray, EventArrays]]
+"""``render(t_exposure_mono_ns) -> (rgb (H, W, 3) uint8, thermal (H, W) uint16, events)``; the
+events' ``t_us`` are microseconds from the exposure mid-time, within +- half the event window."""
 
 _MODALITY_CODE = {"rgb": 1, "thermal": 2, "event": 4}
 EVENT_TAIL_US = 2000
@@ -81,7 +84,7 @@ class Exposure:
     t_receipt_mono_ns: int
     t_exposure_mono_ns: int
     tags: dict[str, int] = field(default_factory=dict)
-    frames: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    frames: tuple[np.ndarray, np.ndarray, EventArrays] | None = None
     ready: threading.Event = field(default_factory=threading.Event)
     world_revision: object = None
     """What ``world_revision()`` said when a render ahead began (None otherwise)."""
@@ -222,7 +225,7 @@ class CameraRig:
         """Renders ahead that no edge could adopt (the edge rendered afresh)."""
         return self.ahead_edges["late"] + self.ahead_edges["early"] + self.ahead_edges["path_changed"]
 
-    def frames_of(self, exposure: Exposure) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def frames_of(self, exposure: Exposure) -> tuple[np.ndarray, np.ndarray, EventArrays]:
         """The rendered images of ``exposure`` (the first to ask renders; others wait)."""
         if exposure.ready.is_set():  # rendered (ahead): no need to wait for a render in progress
             assert exposure.frames is not None
@@ -292,16 +295,22 @@ class CameraRig:
             return exposure.t_exposure_mono_ns + (self.event_window_us // 2 + EVENT_TAIL_US) * 1000
         return exposure.t_exposure_mono_ns + self.exposure_ns // 2 + self.readout_ns
 
-    def event_batch(self, frame: np.ndarray, centre_cam_us: int, cursor_us: int) -> tuple[tuple[np.ndarray, ...], int]:
-        """Background noise from ``cursor_us`` to the window, the window's events, noise to its end
-        plus 2 ms; returns the time-sorted arrays and the new cursor."""
+    def event_batch(self, events: EventArrays, centre_cam_us: int, cursor_us: int
+                    ) -> tuple[tuple[np.ndarray, ...], int]:
+        """Background noise from ``cursor_us`` to the window, the window's ``events`` (``t_us``
+        relative to ``centre_cam_us``, the exposure in the camera's clock; those before the cursor,
+        already streamed time, are dropped), noise to its end plus 2 ms; returns the time-sorted
+        arrays and the new cursor."""
         start = centre_cam_us - self.event_window_us // 2
         end = start + self.event_window_us
+        t0 = max(start, cursor_us)
+        t = events.t_us.astype(np.int64) + centre_cam_us
+        keep = (t >= t0) & (t < max(t0 + 1, end))
+        win = (events.x[keep].astype(np.int64), events.y[keep].astype(np.int64), events.p[keep].astype(np.int64),
+               t[keep])
         with self._lock:
             rng = self._rng
-            lead = background_events(self.shape_hw, cursor_us, max(cursor_us, start), self.background_hz, rng)
-            t0 = max(start, cursor_us)
-            win = events_from_polarity_frame(frame, t0, max(t0 + 1, end), rng)
+            lead = background_events(self.shape_hw, cursor_us, t0, self.background_hz, rng)
             tail = background_events(self.shape_hw, max(t0 + 1, end), end + EVENT_TAIL_US, self.background_hz, rng)
         parts = [lead, win, tail]
         arrays = tuple(np.concatenate([p[i] for p in parts]) for i in range(4))
@@ -466,11 +475,11 @@ class _Connection:
 
     def _deliver(self, tag: int, t_trig_cam: int, exposure: Exposure) -> None:
         """Encode this camera's data of ``exposure``, then send it once it physically exists."""
-        rgb, thermal, event = self.rig.frames_of(exposure)
+        rgb, thermal, events = self.rig.frames_of(exposure)
         t_exp_cam = self.clock.cam_ns(exposure.t_exposure_mono_ns)
         if self.server.name == "event":
             assert self._cursor_us is not None
-            (x, y, p, t), self._cursor_us = self.rig.event_batch(event, t_exp_cam // 1000, self._cursor_us)
+            (x, y, p, t), self._cursor_us = self.rig.event_batch(events, t_exp_cam // 1000, self._cursor_us)
             message = rfp.pack(rfp.MsgType.EVENTS, self._encoder.encode(x, y, p, t))
         else:
             image = rgb if self.server.name == "rgb" else thermal

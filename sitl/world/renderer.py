@@ -16,8 +16,8 @@ temperatures and vehicle ids). Then, as the three sensors would:
   radiometric FLIR cores report) and 8 bits through the payload's percentile AGC.
 * Event: log-luminance change over the sub-steps (:mod:`sitl.world.event_sim`), continuing the
   sensor's per-pixel state from the previous render (a mission or a dataset sequence is one
-  continuous recording), binned with the payload's encoding (128 neutral, ON brighter, OFF
-  darker).
+  continuous recording): the events themselves (what a live event camera streams) and, on first
+  use, their frame binned with the payload's encoding (128 neutral, ON brighter, OFF darker).
 
 All images are in the common plane of the camera model (301 x 391 by default).
 """
@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -53,7 +54,8 @@ class RenderedFrame:
     """One tri-modal frame at sim time ``t_s``.
 
     ``rgb`` (H, W, 3) uint8; ``thermal_counts`` (H, W) uint16 centi-kelvin; ``thermal`` (H, W)
-    uint8 after AGC; ``event`` (H, W) uint8 polarity frame of ``events``; ``truth`` every vehicle
+    uint8 after AGC; ``events`` the DVS events of the window around ``t_s`` (``t_us``: sim
+    microseconds) and :attr:`event` their (H, W) uint8 polarity frame; ``truth`` every vehicle
     drawn; ``pose`` the camera pose at ``t_s``.
     """
 
@@ -62,10 +64,20 @@ class RenderedFrame:
     rgb: np.ndarray
     thermal_counts: np.ndarray
     thermal: np.ndarray
-    event: np.ndarray
     events: EventArrays
     truth: tuple[TruthBox, ...]
     pose: CameraPose
+
+    @cached_property
+    def event(self) -> np.ndarray:
+        """(H, W) uint8 polarity frame of :attr:`events` (the payload's binning), made on first use
+        (a live event camera streams the events themselves)."""
+        return bin_polarity(self.events, self.rgb.shape[:2])
+
+    def events_about_exposure(self) -> EventArrays:
+        """:attr:`events` with ``t_us`` relative to the exposure mid-time ``t_s`` (signed microseconds)."""
+        e = self.events
+        return EventArrays(e.x, e.y, e.p, e.t_us - round(self.t_s * 1e6))
 
     def stacked(self) -> np.ndarray:
         """The paper's 5-channel array (H, W, 5) uint8: RGB 0-2, thermal 3, event 4."""
@@ -80,8 +92,8 @@ RENDER_STAGES: tuple[str, ...] = ("scene", "full_pass", "event_subpasses", "even
                                   "thermal_sensor", "truth")
 """Stages of :meth:`Renderer.render`: poses and vehicle solids; the full pass (RGB radiance,
 temperature, ids; also the event camera's middle sub-frame); the event camera's other
-sub-frames; the DVS simulation and binning; the RGB and LWIR sensor models (thermal with its
-AGC); the truth boxes."""
+sub-frames; the DVS simulation (its binning is :attr:`RenderedFrame.event`, on first use); the
+RGB and LWIR sensor models (thermal with its AGC); the truth boxes."""
 
 
 def _no_clock() -> float:
@@ -208,7 +220,6 @@ class Renderer:
         log_frames = [self.events.log_intensity(_luminance(p.radiance)) for p in passes]
         times_us = np.round(times * 1e6).astype(np.int64)
         events = self.events.simulate(log_frames, times_us, rng, darkness=1.0 - min(illum.scene_light * 4, 1.0))
-        event = bin_polarity(events, self.shape_hw)
         c3 = clock()
 
         rgb = self._rgb(full, blur_poses[0], blur_poses[1], illum, rng)
@@ -228,7 +239,7 @@ class Renderer:
                 "scene": c1 - c0, "full_pass": full_pass_s, "event_subpasses": c2 - c1 - full_pass_s,
                 "event_sim": c3 - c2, "rgb_sensor": c4 - c3, "thermal_sensor": c5 - c4, "truth": c6 - c5,
             }
-        return RenderedFrame(t_s, time_of_day, rgb, counts, thermal, event, events, tuple(boxes), pose)
+        return RenderedFrame(t_s, time_of_day, rgb, counts, thermal, events, tuple(boxes), pose)
 
     @staticmethod
     def _vehicles_moved(built: list[tuple[SceneObject, list[LightPool], VehiclePose]], dt_s: float

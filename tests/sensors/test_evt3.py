@@ -95,3 +95,26 @@ def test_header_geometry_and_bad_formats() -> None:
         parse_header(["geometry big"], (640, 480))
     with pytest.raises(Evt3FormatError, match=r"only EVT 3\.0"):
         parse_header(["evt 2.0"], (640, 480))
+
+
+def test_the_simulated_cameras_encoder_writes_what_the_spec_encoder_writes_and_decodes_back() -> None:
+    """sitl's vectorised encoder, batch after batch of one stream (time words carried over, the
+    24-bit counter wrapping), against the spec encoder without vectors and the payload's decoder."""
+    from sitl.cameras.evt3_encode import Evt3Encoder
+    from sitl.cameras.evt3_encode import metavision_header as sim_header
+
+    rng = np.random.default_rng(4)
+    events = random_events(rng, 3000, 640, 480, (1 << 24) - 20_000, (1 << 24) + 40_000)  # wraps once
+    encoder = Evt3Encoder()
+    data = sim_header(640, 480)
+    for part in np.array_split(np.array(events, np.int64), 5):
+        data += encoder.encode(part[:, 0], part[:, 1], part[:, 2], part[:, 3])
+    assert data == encode_evt3(events, vectorize=False, header=metavision_header(640, 480))
+    decoded = _as_tuples(_decode_all(Evt3Reader(io.BytesIO(data))))
+    assert [e[:3] for e in decoded] == [e[:3] for e in events]
+    t0 = decoded[0][3] - events[0][3]  # the decoder's own time base; unwrapped across the wrap
+    assert [e[3] - t0 for e in decoded] == [e[3] for e in events]
+    with pytest.raises(ValueError, match="time-ordered"):
+        encoder.encode(np.array([1]), np.array([1]), np.array([1]), np.array([0]))
+    with pytest.raises(ValueError, match=r"0\.\.2047"):
+        Evt3Encoder().encode(np.array([2048]), np.array([1]), np.array([1]), np.array([0]))

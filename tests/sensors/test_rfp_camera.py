@@ -13,15 +13,17 @@ import pytest
 from payload_app.sensors import rfp
 from payload_app.sensors.camera import CameraError
 from payload_app.sensors.camera_clock import CameraClockFit
+from payload_app.sensors.events import EventArrays
 from payload_app.sensors.rfp_camera import RfpEventCamera, RfpFrameCamera
 from payload_app.sensors.settings import EventCameraSettings, NetworkCameraSettings
 from payload_app.types import Modality
+from sitl.cameras.evt3_encode import events_from_polarity_frame
 from sitl.cameras.rig import CameraRig, SimCameraClock
 
 H, W = 60, 80
 
 
-def _render(t_mono_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _render(t_mono_ns: int) -> tuple[np.ndarray, np.ndarray, EventArrays]:
     k = (t_mono_ns // 1_000_000) % 200
     rgb = np.zeros((H, W, 3), np.uint8)
     rgb[..., 0] = k
@@ -29,7 +31,9 @@ def _render(t_mono_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     event = np.full((H, W), 128, np.uint8)
     event[10:20, 10:40] = 255
     event[40:50, 30:70] = 1
-    return rgb, thermal, event
+    # an ON and an OFF block of events over the 20 ms window around the exposure
+    x, y, p, t = events_from_polarity_frame(event, -10_000, 10_000, np.random.default_rng(t_mono_ns))
+    return rgb, thermal, EventArrays(x, y, p, t)
 
 
 def _clocks() -> dict[str, SimCameraClock]:

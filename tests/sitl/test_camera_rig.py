@@ -12,6 +12,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import pytest
 
+from payload_app.sensors.events import EventArrays
 from payload_app.sensors.rfp_camera import RfpFrameCamera
 from payload_app.sensors.settings import NetworkCameraSettings
 from payload_app.types import Modality
@@ -31,13 +32,13 @@ class SlowRender:
         self.times: list[int] = []
         self.lock = threading.Lock()
 
-    def __call__(self, t_mono_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def __call__(self, t_mono_ns: int) -> tuple[np.ndarray, np.ndarray, EventArrays]:
         time.sleep(RENDER_S)
         with self.lock:
             self.times.append(t_mono_ns)
         rgb = np.zeros((H, W, 3), np.uint8)
         rgb[0, :8, 0] = np.frombuffer(int(t_mono_ns).to_bytes(8, "little"), np.uint8)
-        return rgb, np.full((H, W), 30_000, np.uint16), np.full((H, W), 128, np.uint8)
+        return rgb, np.full((H, W), 30_000, np.uint16), EventArrays.empty()
 
 
 def _rendered_for(image: np.ndarray) -> int:
@@ -153,9 +154,8 @@ def test_a_client_that_stops_reading_is_dropped_and_the_camera_serves_the_next()
 
     big_h, big_w = 600, 800  # 1.4 MB frames: a few fill the socket buffers
 
-    def render(t_mono_ns: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return (np.zeros((big_h, big_w, 3), np.uint8), np.zeros((big_h, big_w), np.uint16),
-                np.full((big_h, big_w), 128, np.uint8))
+    def render(t_mono_ns: int) -> tuple[np.ndarray, np.ndarray, EventArrays]:
+        return np.zeros((big_h, big_w, 3), np.uint8), np.zeros((big_h, big_w), np.uint16), EventArrays.empty()
 
     with CameraRig(render, shape_hw=(big_h, big_w), readout_ms=0.0, render_ahead=False) as rig:
         host, port = rig.urls["rgb"].split(":")[1:]
@@ -179,3 +179,21 @@ def test_a_client_that_stops_reading_is_dropped_and_the_camera_serves_the_next()
         finally:
             cam.close()
         assert frame.image.shape == (big_h, big_w, 3)
+
+
+def test_the_event_camera_streams_the_dvs_events_at_their_own_times() -> None:
+    """The window's events keep their times (moved into the camera clock), the already streamed
+    time before the cursor is not sent again, and only background noise lies outside the window."""
+    rel_us = np.array([-16_000, -5_000, -5_000, 0, 9_999, 16_000], np.int64)
+    events = EventArrays(np.array([1, 2, 3, 4, 5, 6], np.uint16), np.array([7, 8, 9, 10, 11, 12], np.uint16),
+                         np.array([1, 0, 1, 1, 0, 1], np.uint8), rel_us)
+    rig = CameraRig(SlowRender(), shape_hw=(H, W), event_window_ms=33.334, background_hz=0.0)
+    centre = 5_000_000
+    (x, y, p, t), cursor = rig.event_batch(events, centre, cursor_us=centre - 10_000)
+    assert t.tolist() == (centre + rel_us[1:]).tolist()  # the first lies before the cursor
+    assert x.tolist() == [2, 3, 4, 5, 6] and y.tolist() == [8, 9, 10, 11, 12] and p.tolist() == [0, 1, 1, 0, 1]
+    assert cursor == centre - 16_667 + 33_334 + 2_000  # the window's end plus the tail
+    noisy = CameraRig(SlowRender(), shape_hw=(H, W), event_window_ms=20.0, background_hz=50_000.0)
+    (x, y, p, t), _ = noisy.event_batch(EventArrays.empty(), centre, cursor_us=centre - 100_000)
+    assert len(t) > 1000 and np.all(np.diff(t) >= 0)  # noise from the cursor to past the window, in order
+    assert t.min() >= centre - 100_000 and t.max() < centre + 10_000 + 2_000
