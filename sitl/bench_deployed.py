@@ -75,7 +75,7 @@ def case_result(metrics: Mapping[str, Any], manifest: Mapping[str, Any], *, hog:
         "stages_ms": manifest.get("stages_ms"), "payload_process_cpu_s": cpu_s,
         "payload_thread_cpu_s": manifest.get("thread_cpu_s"), "gc_pauses_ms": manifest.get("gc_pauses_ms"),
         "frame_to_pose_ms": metrics.get("frame_to_pose_ms"), "render_ahead": metrics.get("render_ahead"),
-        "errors": metrics["errors"],
+        "sim_cpu_s": metrics.get("sim_cpu_s"), "errors": metrics["errors"],
     }
     if det is not None and lat.get("p95") is not None:
         out["latency_target_ms"] = round(latency_target_ms(det, hog), 1)

@@ -43,11 +43,12 @@ def _manifest(detector_median_ms: float) -> dict[str, object]:
 @pytest.mark.parametrize(("p95", "hog", "met"), [(170.0, False, True), (190.0, False, False), (240.0, True, True)])
 def test_a_case_is_judged_by_the_payloads_own_detector_median(p95: float, hog: bool, met: bool) -> None:
     metrics = {"trigger_to_report_latency_ms": {"median": 150.0, "p95": p95}, "frame_sets": 160,
-               "frames_dropped": 0, "errors": []}
+               "frames_dropped": 0, "errors": [], "sim_cpu_s": {"process": 40.0, "threads": {"render": 30.0}}}
     out = case_result(metrics, _manifest(80.0), hog=hog, duration_s=40.0, rate_hz=None)
     assert out["latency_target_met"] is met and out["detector_median_ms"] == 80.0
     assert out["trigger_rate_hz"] == 4.0 and out["processed_rate_hz"] == 3.75 and out["payload_process_cpu_s"] == 30.5
     assert out["stages_ms"] == {"total": {"median": 190.0}} and out["payload_thread_cpu_s"] == {"detector_0": 12.0}
+    assert out["sim_cpu_s"] == {"process": 40.0, "threads": {"render": 30.0}}
 
 
 def test_bench_pipeline_runs_both_cases_through_the_shared_code(monkeypatch: pytest.MonkeyPatch) -> None:
