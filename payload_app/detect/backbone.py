@@ -7,7 +7,8 @@ multiples of 32). Streams:
   architecture, independent weights;
 * ``triple``: RGB, thermal and event encoders (1 ch each for T and E); at a fused stage the
   thermal and event maps are fused first, then RGB with that result (two fusion blocks);
-* ``single``: RGB only (used for RGB-only models: the thermal+event stream is dropped).
+* ``single``, ``single_thermal``, ``single_event``: one encoder on RGB, thermal or event alone
+  (single-modality models: the other streams are dropped, there is nothing to fuse).
 
 Output: ``OrderedDict`` ``'0'..'3'`` of NCHW maps at strides 4/8/16/32 with the encoder's
 widths (what torchvision's FPN expects). Placement follows ``form``:
@@ -35,6 +36,8 @@ STREAM_LAYOUTS: dict[str, tuple[tuple[int, ...], ...]] = {
     "dual": ((0, 1, 2), (3, 4)),
     "triple": ((0, 1, 2), (3,), (4,)),
     "single": ((0, 1, 2),),
+    "single_thermal": ((3,),),
+    "single_event": ((4,),),
 }
 """Input channels of each stream, by layout name."""
 

@@ -20,6 +20,8 @@ MODALITY_SUBSETS: tuple[tuple[str, ...], ...] = (
     ("thermal", "event"),
     ("rgb", "event"),
     ("rgb",),
+    ("thermal",),
+    ("event",),
 )
 """The modality subsets a detector can be built for (order normalized to rgb, thermal, event)."""
 
@@ -100,8 +102,11 @@ class ModelConfig(Settings):
 
     @property
     def layout(self) -> str:
-        """Stream layout of the backbone: ``single`` for RGB-only, else ``streams``."""
-        return "single" if self.modalities == ("rgb",) else self.streams
+        """Stream layout of the backbone: one stream for a single modality (``single`` for RGB,
+        ``single_thermal``, ``single_event``), else ``streams``."""
+        if len(self.modalities) == 1:
+            return {"rgb": "single", "thermal": "single_thermal", "event": "single_event"}[self.modalities[0]]
+        return self.streams
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict of primitives and lists (safe for ``torch.load(weights_only=True)``)."""

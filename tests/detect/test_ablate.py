@@ -17,7 +17,7 @@ EXPECTED_RUNS = {
     "gaff_phase1": 8,
     "gaff_phase2": 11,
     "cssa": 21,
-    "modality": 4,
+    "modality": 7,
     "mage_bite": 3,
     "daynight": 3,
 }
@@ -31,8 +31,10 @@ def test_shipped_grids_validate(name: str) -> None:
     for run in grid.runs:
         grid.model_config(run)  # builds the fusion block once: options must be valid
         grid.train_config(run, Path("data"), Path("out"))
-        assert "map" in run.paper, run.name
-        assert 60.0 < run.paper["map"] < 90.0
+        if not run.paper:  # a row of ours (single-modality baselines): the note says so
+            assert "not in the paper" in run.note, run.name
+            continue
+        assert 60.0 < run.paper["map"] < 90.0, run.name
 
 
 def test_grids_hold_the_papers_numbers() -> None:

@@ -84,7 +84,9 @@ def _boxes(model: torch.nn.Module, images: list[torch.Tensor], **kw: object) -> 
 
 
 @pytest.mark.parametrize(
-    ("modalities", "absent"), [(("rgb", "thermal"), [4]), (("thermal", "event"), [0, 1, 2]), (("rgb",), [3, 4])]
+    ("modalities", "absent"),
+    [(("rgb", "thermal"), [4]), (("thermal", "event"), [0, 1, 2]), (("rgb",), [3, 4]),
+     (("thermal",), [0, 1, 2, 4]), (("event",), [0, 1, 2, 3])],
 )
 def test_configured_modalities_remove_absent_channels(modalities: tuple[str, ...], absent: list[int]) -> None:
     model = tiny_detector(modalities=modalities).eval()
@@ -94,9 +96,12 @@ def test_configured_modalities_remove_absent_channels(modalities: tuple[str, ...
     assert torch.equal(_boxes(model, images), _boxes(model, changed))
 
 
-def test_rgb_only_drops_the_thermal_event_stream() -> None:
-    model = tiny_detector(modalities=("rgb",))
-    assert len(model.backbone.body.encoders) == 1 and len(model.backbone.body.fusions) == 0
+@pytest.mark.parametrize(("modality", "in_channels"), [("rgb", 3), ("thermal", 1), ("event", 1)])
+def test_a_single_modality_model_has_one_stream_on_its_channels(modality: str, in_channels: int) -> None:
+    model = tiny_detector(modalities=(modality,))
+    body = model.backbone.body
+    assert len(body.encoders) == 1 and len(body.fusions) == 0
+    assert body.encoder(0).in_chans == in_channels
 
 
 def test_runtime_modality_mask_removes_a_failed_sensor() -> None:
@@ -127,7 +132,7 @@ def test_set_normalization_is_stored_in_state_dict() -> None:
         ({"fusion": "concat"}, "unknown fusion 'concat'"),
         ({"stages": (0, 5)}, "subset of"),
         ({"form": "mine"}, "form"),
-        ({"modalities": ("event",)}, "allowed subsets"),
+        ({"modalities": ("lidar",)}, "allowed subsets"),
         ({"num_classes": 1}, "num_classes"),
     ],
 )
