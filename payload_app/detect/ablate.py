@@ -21,11 +21,14 @@ A grid file (TOML, see ``config/ablations/``)::
 
 Each run trains into ``OUT/<run>/``, is evaluated on the test split (val if there is none)
 and appended to ``OUT/results.json`` and ``OUT/results.md`` beside the paper's numbers.
-Finished runs found in ``results.json`` are skipped, so an interrupted grid resumes.
+Finished runs found in ``results.json`` are skipped, so an interrupted grid resumes. Rows are
+merged into ``results.json`` under a lock, so grids run piecewise (``--only``) or by several
+processes at once (one ``--only`` set each, e.g. one per core) into one ``OUT`` keep every row.
 """
 
 from __future__ import annotations
 
+import fcntl
 import json
 import logging
 import re
@@ -223,11 +226,7 @@ def run_grid(
         for r in selected
     ]
     out.mkdir(parents=True, exist_ok=True)
-    results_path = out / "results.json"
-    done: dict[str, dict[str, Any]] = {}
-    if results_path.exists():
-        previous = json.loads(results_path.read_text()).get("runs", [])
-        done = {row["name"]: row for row in previous if row.get("status") == "ok"}
+    done = {row["name"]: row for row in _rows_on_disk(out / "results.json") if row.get("status") == "ok"}
     rows: list[dict[str, Any]] = []
     for run, model_cfg, train_cfg in plans:
         if run.name in done:
@@ -323,17 +322,47 @@ def results_markdown(grid: AblationGrid, rows: Sequence[Mapping[str, Any]]) -> s
 
 
 def write_results(grid: AblationGrid, rows: Sequence[Mapping[str, Any]], out_dir: Path) -> tuple[Path, Path]:
-    """Write ``results.json`` (grid metadata + rows) and ``results.md`` (the table)."""
-    doc = {
-        "grid": grid.name,
-        "title": grid.title,
-        "paper_table": grid.paper_table,
-        "source": grid.source,
-        "metrics": list(METRIC_NAMES),
-        "runs": list(rows),
-        "references": [{"name": r.name, "paper": dict(r.paper), "note": r.note} for r in grid.references],
-    }
+    """Merge ``rows`` into ``results.json`` (grid metadata + rows) and rewrite ``results.md``.
+
+    Rows already on disk whose run is not in ``rows`` are kept (another ``--only`` call or a
+    process running beside this one wrote them); the merged rows follow the grid's order. The
+    read-merge-write holds an exclusive lock on ``results.lock``.
+    """
     json_path, md_path = out_dir / "results.json", out_dir / "results.md"
-    json_path.write_text(json.dumps(doc, indent=2) + "\n")
-    md_path.write_text(results_markdown(grid, rows))
+    with (out_dir / "results.lock").open("a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        merged = {row["name"]: row for row in _rows_on_disk(json_path)}
+        merged.update({row["name"]: row for row in rows})
+        order = {run.name: i for i, run in enumerate(grid.runs)}
+        ordered = sorted(merged.values(), key=lambda row: order.get(row["name"], len(order)))
+        doc = {
+            "grid": grid.name,
+            "title": grid.title,
+            "paper_table": grid.paper_table,
+            "source": grid.source,
+            "metrics": list(METRIC_NAMES),
+            "runs": ordered,
+            "references": [{"name": r.name, "paper": dict(r.paper), "note": r.note} for r in grid.references],
+        }
+        tmp = json_path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(doc, indent=2) + "\n")
+        tmp.replace(json_path)
+        md_path.write_text(results_markdown(grid, ordered))
     return json_path, md_path
+
+
+def _rows_on_disk(json_path: Path) -> list[dict[str, Any]]:
+    """The rows of an earlier ``results.json`` ([] when there is none; a corrupt one is set aside
+    as ``results.json.corrupt`` with a warning, never silently overwritten)."""
+    if not json_path.exists():
+        return []
+    try:
+        rows = json.loads(json_path.read_text()).get("runs", [])
+        if not isinstance(rows, list) or not all(isinstance(r, dict) and "name" in r for r in rows):
+            raise ValueError("'runs' is not a list of named rows")
+        return rows
+    except (ValueError, AttributeError) as exc:
+        aside = json_path.with_suffix(".json.corrupt")
+        json_path.replace(aside)
+        log.warning("ablation results %s unreadable (%s): moved to %s", json_path, exc, aside)
+        return []

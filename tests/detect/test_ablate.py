@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from payload_app.cli import main
-from payload_app.detect.ablate import GridError, load_grid, results_markdown
+from payload_app.detect.ablate import GridError, load_grid, results_markdown, write_results
 from tests.detect.test_data_toy import make_toy_dataset
 
 GRIDS = Path(__file__).resolve().parents[2] / "config" / "ablations"
@@ -141,3 +141,24 @@ def test_failed_run_is_tabulated() -> None:
     rows = [{"name": "BiTE-only", "config": "x", "paper": {"map": 76.88}, "status": "failed", "error": "OOM"}]
     table = results_markdown(grid, rows)
     assert "failed: OOM" in table and "76.88" in table
+
+
+def test_rows_of_separate_calls_are_merged_in_grid_order(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    """Two processes (or two ``--only`` calls) writing into one OUT keep each other's rows."""
+    grid = load_grid(GRIDS / "modality.toml")
+    first, second = grid.runs[0].name, grid.runs[2].name
+
+    def row(name: str) -> dict[str, object]:
+        return {"name": name, "config": "x", "paper": {}, "status": "ok", "metrics": {"overall": {"map": 0.5}}}
+
+    write_results(grid, [row(second)], tmp_path)
+    write_results(grid, [row(first)], tmp_path)  # the other process, which knows nothing of `second`
+    doc = json.loads((tmp_path / "results.json").read_text())
+    assert [r["name"] for r in doc["runs"]] == [first, second]
+    assert f"| {first} |" in (tmp_path / "results.md").read_text()
+    # a corrupt file is set aside, not overwritten
+    (tmp_path / "results.json").write_text("{not json")
+    write_results(grid, [row(first)], tmp_path)
+    assert [r["name"] for r in json.loads((tmp_path / "results.json").read_text())["runs"]] == [first]
+    assert (tmp_path / "results.json.corrupt").read_text() == "{not json"
+    assert "unreadable" in caplog.text
