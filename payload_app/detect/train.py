@@ -472,21 +472,34 @@ class Trainer:
         loss = torch.stack([v for v in loss_dict.values()]).sum()
         self.optimizer.zero_grad(set_to_none=True)
         if not torch.isfinite(loss):
-            self.bad_steps += 1
-            log.warning("step %d: non-finite loss %s; step skipped", self.progress.step, float(loss))
-            if self.bad_steps >= MAX_CONSECUTIVE_BAD_STEPS:
-                raise TrainingError(f"loss diverged: {self.bad_steps} consecutive non-finite steps; lower the lr")
+            self._skip_step(f"non-finite loss {float(loss.detach())}")
             return None
-        self.bad_steps = 0
         self.scaler.scale(loss).backward()
+        grad_norm: torch.Tensor | None = None
         if self.cfg.grad_clip_norm is not None:
             self.scaler.unscale_(self.optimizer)
-            torch.nn.utils.clip_grad_norm_(self.net.parameters(), self.cfg.grad_clip_norm)
+            grad_norm = torch.nn.utils.clip_grad_norm_(self.net.parameters(), self.cfg.grad_clip_norm)
+        if not self.scaler.is_enabled():  # (with AMP the scaler skips such steps and lowers its scale itself)
+            if grad_norm is None:
+                grad_norm = torch.nn.utils.clip_grad_norm_(self.net.parameters(), math.inf)
+            if not torch.isfinite(grad_norm):  # one such step would make every weight NaN
+                self.optimizer.zero_grad(set_to_none=True)
+                self._skip_step(f"non-finite gradient norm {float(grad_norm)}")
+                return None
+        self.bad_steps = 0
         self.scaler.step(self.optimizer)
         self.scaler.update()
         self.scheduler.step()
         self.progress.step += 1
         return {"loss": float(loss.detach()), **{k: float(v.detach()) for k, v in loss_dict.items()}}
+
+    def _skip_step(self, why: str) -> None:
+        """Count a skipped step; :class:`TrainingError` after ``MAX_CONSECUTIVE_BAD_STEPS`` in a row."""
+        self.bad_steps += 1
+        log.warning("step %d: %s; step skipped", self.progress.step, why)
+        if self.bad_steps >= MAX_CONSECUTIVE_BAD_STEPS:
+            raise TrainingError(f"training diverged: {self.bad_steps} consecutive steps skipped (the last: {why}); "
+                                "lower the lr or check the model's numerics")
 
     def _log_step(self, epoch: int, values: dict[str, float], rate: float) -> None:
         values = ddp.mean_across_ranks(values, self.ctx, self.device)

@@ -123,3 +123,39 @@ def test_fine_tune_starts_from_the_checkpoint_weights_and_normalization(tmp_path
     assert all(torch.allclose(a[k].float(), b[k].float(), atol=1e-5) for k in a)
     with pytest.raises(TrainingError, match="init_from"):
         train(tiny_cpu_config(), _cfg(data, tmp_path / "c", init_from=tmp_path / "missing.pt"))
+
+
+@pytest.mark.parametrize("poisoned_steps", [1, 10**6])
+def test_a_non_finite_gradient_skips_its_step_instead_of_poisoning_the_weights(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture, poisoned_steps: int) -> None:
+    """An inf gradient (seen with BiTE-only fusion on raw streams) would make every weight NaN
+    after clipping: the step is skipped; only a run of such steps ends the training."""
+    import payload_app.detect.train as train_module
+
+    build = train_module.build_from_config
+    backward_calls = [0]
+
+    def poisoned(config: object) -> torch.nn.Module:
+        model = build(config)  # type: ignore[arg-type]
+        first = next(model.parameters())
+
+        def hook(grad: torch.Tensor) -> torch.Tensor:
+            backward_calls[0] += 1
+            return grad * math.inf if backward_calls[0] <= poisoned_steps else grad
+
+        first.register_hook(hook)
+        return model
+
+    monkeypatch.setattr(train_module, "build_from_config", poisoned)
+    monkeypatch.setattr(train_module, "MAX_CONSECUTIVE_BAD_STEPS", 3)
+    data = make_toy_dataset(tmp_path / "ds", n_frames=6)
+    cfg = _cfg(data, tmp_path / "run", epochs=3, validate_every_epoch=False)
+    if poisoned_steps > 1:
+        with pytest.raises(TrainingError, match=r"3 consecutive steps skipped.*non-finite gradient norm"):
+            train(tiny_cpu_config(), cfg)
+        return
+    result = train(tiny_cpu_config(), cfg)
+    assert "non-finite gradient norm inf; step skipped" in caplog.text
+    assert result.steps == 5  # 6 batches, the first skipped
+    weights = load_checkpoint(result.last_checkpoint).model.state_dict()
+    assert all(torch.isfinite(v).all() for v in weights.values() if v.is_floating_point())
