@@ -190,9 +190,11 @@ def load_grid(path: str | Path) -> AblationGrid:
 
 
 def _describe(config: ModelConfig) -> str:
+    mods = "+".join(m[0].upper() for m in config.modalities)
+    if len(config.modalities) == 1:  # one stream: there is no fusion to name
+        return f"{config.backbone} single stream {mods}"
     stages = "s" + "".join(str(s) for s in config.stages)
     options = ",".join(f"{k}={v}" for k, v in sorted(config.fusion_options.items()))
-    mods = "+".join(m[0].upper() for m in config.modalities)
     return f"{config.backbone} {config.fusion}{'(' + options + ')' if options else ''} {stages} {mods}"
 
 

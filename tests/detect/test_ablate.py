@@ -162,3 +162,12 @@ def test_rows_of_separate_calls_are_merged_in_grid_order(tmp_path: Path, caplog:
     assert [r["name"] for r in json.loads((tmp_path / "results.json").read_text())["runs"]] == [first]
     assert (tmp_path / "results.json.corrupt").read_text() == "{not json"
     assert "unreadable" in caplog.text
+
+
+def test_single_stream_runs_are_described_without_a_fusion() -> None:
+    from payload_app.detect.ablate import _describe
+
+    grid = load_grid(GRIDS / "modality.toml")
+    runs = {r.name: r for r in grid.runs}
+    assert _describe(grid.model_config(runs["Thermal"])) == "mit_b1 single stream T"
+    assert _describe(grid.model_config(runs["RGB+Event"])) == "mit_b1 mage_bite s1234 R+E"
