@@ -29,7 +29,7 @@ MATCHED_CEP50_M = 4.0
 """Reports that meet a true vehicle (within the scorer's 10 m gate) have a median error below this:
 a sanity bound for this short plumbing run (25 s of the uncalibrated field scenario, one hit
 confirms a track, the best 5 boxes a frame), which gives 2.7-3.2 m; the issue's field target
-(CEP50 <= 3 m) is measured on whole flights (BENCHMARKS.md headline: 2.16-2.57 m)."""
+(CEP50 <= 3 m) is measured on whole flights (BENCHMARKS.md headline: 2.32-2.74 m on four seeds)."""
 
 
 def _feature_collection(path: Path) -> list[dict]:
