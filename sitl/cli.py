@@ -145,7 +145,7 @@ def mission_options(args: argparse.Namespace) -> MissionOptions:
                           config_path=args.config, hub_port=args.port, seed=args.seed,
                           payload_terrain=args.payload_terrain, mission_path=args.mission,
                           use_mission_file=not args.scripted, config_overrides=overrides,
-                          render_ahead=args.render_ahead)
+                          render_ahead=args.render_ahead, start_at_sim_s=args.start_at)
 
 
 def _post_flight(args: argparse.Namespace, metrics: dict[str, Any]) -> None:
@@ -232,6 +232,11 @@ def add_run_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[typ
     p.add_argument("--post-flight-calibration", action="store_true",
                    help="after the flight: calibrate the boresight on its record, reprocess it with that "
                         "(payload-app reprocess) and score the result too (DIR/post_flight/)")
+    p.add_argument("--start-at", type=_positive, default=None, metavar="SIM_S",
+                   help="the pilot starts the flight (plan, or detection on) when the autopilot's sim clock reads "
+                        "SIM_S, so runs of one seed meet the same traffic however long the payload took to start "
+                        "(in-process against deployed, one machine against another); default: once the payload "
+                        "serves. metrics.json's 'start' says when it started")
     p.add_argument("--render-ahead", action=argparse.BooleanOptionalAction, default=True,
                    help="the sim renders each periodic trigger's exposure before it comes, so a camera's delivery "
                         "latency is its readout, not the render (default on; sitl up --no-render-ahead)")

@@ -37,8 +37,16 @@ from payload_app.missions.plan_file import Plan, read_plan
 from payload_app.missions.upload import attach, fly_plan
 from payload_app.report.gcs import GroundTool
 from sitl.cameras.timing import frame_time_errors, summarize_errors
-from sitl.mission import REPO_ROOT, MissionOptions, detection_summary, summarize, write_detections_geojson
+from sitl.mission import (
+    REPO_ROOT,
+    MissionOptions,
+    detection_summary,
+    start_summary,
+    summarize,
+    write_detections_geojson,
+)
 from sitl.scenario import load_scenario
+from sitl.start_gate import start_when
 from sitl.up import READY_LINE
 
 MAV_CMD_USER_1 = 31010
@@ -63,6 +71,8 @@ class LaunchedMission:
     payload_log: Path | None = None
     t_ready_unix_s: float | None = None
     """When the payload was first seen ready (UNIX s; the detection summary's zero, as in-process)."""
+    t_start_sim_s: float | None = None
+    """The autopilot's sim time (s) when the pilot started the flight (:func:`hold_start`)."""
 
 
 PAYLOAD_READY = "payload ready"
@@ -80,6 +90,12 @@ async def wait_payload_ready(m: LaunchedMission, timeout_s: float) -> bool:
             return True
         await asyncio.sleep(0.5)
     return False
+
+
+async def hold_start(m: LaunchedMission) -> None:
+    """What a default pilot does once the payload serves, before it starts the flight: wait for the
+    autopilot's sim clock to reach ``opts.start_at_sim_s`` (:mod:`sitl.start_gate`), noting when it started."""
+    m.t_start_sim_s = await start_when(m.gcs, load_scenario(m.opts.scenario_path), m.opts.start_at_sim_s)
 
 
 def payload_environ(opts: MissionOptions, camera_port: int) -> dict[str, str]:
@@ -171,6 +187,7 @@ async def switch_detection_on(m: LaunchedMission) -> None:
     # as the in-process run's pilot: once the payload serves (it would answer IN_PROGRESS while its
     # model loads), so the detection summary's intervals start at the same zero
     await wait_payload_ready(m, 180.0)
+    await hold_start(m)
     if await asyncio.to_thread(command_ack_accepted, m.opts.hub_port, supervisor_id, 180.0):
         print("ground tool: detection switched on (MAV_CMD_USER_1)", flush=True)
         m.detection_on.set()
@@ -192,6 +209,7 @@ class PlanPilot:
         if not await wait_payload_ready(m, self.ready_timeout_s):
             print("ground tool: the payload never came up; mission not uploaded", flush=True)
             return
+        await hold_start(m)
         await fly_plan(client, self.plan, say=lambda text: print(text, flush=True))
         m.started.set()
 
@@ -228,6 +246,7 @@ async def launch(opts: MissionOptions, *, camera_port: int = 5600, pilots: Seque
     sim_log, payload_log = out / "sitl_up.log", out / "payload.log"
     for log in (sim_log, payload_log):
         log.write_text("")
+    start_timeout_s += opts.start_at_sim_s or 0.0  # the pilot holds the start until then
     margin_s = start_timeout_s + 30.0  # the sim outlives the flight; it is stopped with SIGTERM
     sim = subprocess.Popen(sim_command(opts, camera_port, duration_s=opts.duration_s + margin_s, flies_plan=flies_plan),
                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -304,6 +323,7 @@ async def launch(opts: MissionOptions, *, camera_port: int = 5600, pilots: Seque
     metrics["detection"] = detection_summary(session_db, t_run_unix_s)
     sim_doc = json.loads((out / "sitl_up.json").read_text()) if (out / "sitl_up.json").exists() else {}
     metrics["mission"] = sim_doc.get("mission")
+    metrics["start"] = start_summary(opts, mission.t_start_sim_s)
     metrics["render_ahead"] = sim_doc.get("render_ahead")
     metrics["sim_cpu_s"] = {"process": sim_doc.get("process_cpu_s"), "threads": sim_doc.get("thread_cpu_s")}
     parts = frame_time_errors(out / "exposures.jsonl", session_db)

@@ -58,6 +58,7 @@ from sitl.paths import DEFAULT_CONFIG, DEFAULT_SCENARIO, REPO_ROOT
 from sitl.post_flight import summary_lines as post_flight_lines
 from sitl.run_truth import TruthRecordingScene, truth_errors, write_truth_errors, write_truth_geojson
 from sitl.scenario import Scenario, load_scenario
+from sitl.start_gate import start_when
 from sitl.world.dem import write_dem
 from sitl.world.live import synthetic_cameras
 from sitl.world.renderer import Renderer
@@ -92,6 +93,10 @@ class MissionOptions:
     render_ahead: bool = True
     """The separately running sim renders each periodic trigger's exposure ahead of it
     (:mod:`sitl.cameras.rig`); False: only after the trigger, the render time adding to latency."""
+    start_at_sim_s: float | None = None
+    """The pilot starts the flight (plan, or detection on) no earlier than this autopilot sim time,
+    so runs of one seed meet the same traffic whatever their start-up took (:mod:`sitl.start_gate`);
+    None: as soon as the payload serves."""
 
 
 
@@ -249,13 +254,20 @@ async def fly(
                 print(f"payload ready after {time.monotonic() - t0:.1f} s; flying {opts.duration_s:.0f} s", flush=True)
                 parts = MissionParts(opts, hub, stub, scene, cameras, service, gcs, time.monotonic())
                 t_run_unix_s = time.time()
-                pilot = switch_detection_on(gcs, service) if plan is None else _pilot_flies(gcs, plan)
+                start: dict[str, float | None] = {}
+
+                async def pilot() -> None:
+                    start["at_sim_s"] = await start_when(gcs, scenario, opts.start_at_sim_s)
+                    await (switch_detection_on(gcs, service) if plan is None else _pilot_flies(gcs, plan))
+
+                # the service runs for the flight's duration after the start the pilot holds for
+                hold_s = max(0.0, (opts.start_at_sim_s or 0.0) - stub.sim_time_from_mono_ns(time.monotonic_ns()))
                 helpers = [asyncio.create_task(_progress(service, gcs, opts.progress_every_s, t0)),
-                           asyncio.create_task(pilot)]
+                           asyncio.create_task(pilot())]
                 if script is not None:
                     helpers.append(asyncio.create_task(script(parts)))
                 try:
-                    await service.run(opts.duration_s)
+                    await service.run(opts.duration_s + hold_s)
                 except Exception as exc:  # reported with the result: the caller decides
                     errors.append(f"service.run: {type(exc).__name__}: {exc}")
                 finally:
@@ -282,8 +294,15 @@ async def fly(
     metrics = summarize(opts, gcs, stats.latencies_ms or [], source.sets, source.dropped_sets, session_db)
     metrics["detection"] = detection_summary(session_db, t_run_unix_s)
     metrics["mission"] = mission_summary(stub)
+    metrics["start"] = start_summary(opts, start.get("at_sim_s"))
     (opts.out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return MissionResult(metrics, parts, session_db, tuple(errors))
+
+
+def start_summary(opts: MissionOptions, at_sim_s: float | None) -> dict[str, float | None]:
+    """``metrics["start"]``: the autopilot sim time (s) at which the pilot started the flight and the
+    one asked for (``--start-at``; None: as soon as the payload served)."""
+    return {"at_sim_s": None if at_sim_s is None else round(at_sim_s, 3), "requested_sim_s": opts.start_at_sim_s}
 
 
 def write_roads_geojson(world: World, path: Path) -> Path:
@@ -391,9 +410,17 @@ HOTA {num(mot.get('HOTA'), '.3f')}
   frame sets               {metrics['frame_sets']} ({metrics['frames_dropped']} dropped)
   detection on             {_detection_text(metrics.get('detection', []))}
   mission                  {_mission_text(metrics.get('mission'))}
+  flight started at        {_start_text(metrics.get('start'))}
 {_refit_text(metrics.get("inflight_boresight"))}{post_flight_lines(metrics.get("post_flight"))}\
   outputs                  {out_dir}/ (truth.geojson, reports.geojson, map.png, metrics.json, state/)
 """)
+
+
+def _start_text(start: dict[str, Any] | None) -> str:
+    if not start or start.get("at_sim_s") is None:
+        return "n/a (no time-stamped autopilot message)"
+    asked = start.get("requested_sim_s")
+    return f"sim time {start['at_sim_s']:.2f} s" + ("" if asked is None else f" (--start-at {asked:g})")
 
 
 def _refit_text(refits: list[dict[str, Any]] | None) -> str:

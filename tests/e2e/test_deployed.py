@@ -125,7 +125,8 @@ def test_sitl_run_flies_a_plan_as_separate_processes(tmp_path: Path, free_udp_po
     t0 = time.monotonic()
     run = subprocess.run([sys.executable, "-m", "payload_app", "sitl", "run", "--mission", str(plan),
                           "--duration", "35", "--out", str(out), "--port", str(free_udp_port()),
-                          "--camera-port", str(free_tcp_port()), "--seed", "1", "--post-flight-calibration"],
+                          "--camera-port", str(free_tcp_port()), "--seed", "1", "--post-flight-calibration",
+                          "--start-at", "12"],
                          cwd=REPO, env=env, text=True, capture_output=True, timeout=240)
     print(f"wall {time.monotonic() - t0:.0f} s\n{run.stdout[-4000:]}")
     assert run.returncode == 0, (run.stdout[-3000:], run.stderr[-3000:], (out / "payload.log").read_text()[-3000:])
@@ -144,9 +145,13 @@ def test_sitl_run_flies_a_plan_as_separate_processes(tmp_path: Path, free_udp_po
     assert metrics["reports_received"] > 0, metrics
     assert metrics["frame_sets"] > 0
     assert {first_seq, last_seq} <= set(metrics["mission"]["items_reached"]), metrics["mission"]
+    # the pilot held the plan's start until the autopilot's sim clock read 12 s (or started at
+    # once, later, had the payload come up after that)
+    assert metrics["start"]["requested_sim_s"] == 12.0 and metrics["start"]["at_sim_s"] >= 12.0, metrics["start"]
     assert [(d["on_by"], d["off_by"]) for d in metrics["detection"]][:1] == [("mission", "mission")], metrics
     summary = run.stdout
-    for line in ("vehicles reported", "detection on             ", "mission                  10 items"):
+    for line in ("vehicles reported", "detection on             ", "mission                  10 items",
+                 "flight started at        sim time "):
         assert line in summary, line
     # after landing: too short a flight to calibrate on (refused, said so), or calibrated and reprocessed
     post = metrics["post_flight"]

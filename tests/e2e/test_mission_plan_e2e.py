@@ -24,6 +24,7 @@ import pytest
 from payload_app.missions.items import MavCmd, MavFrame, MissionItem
 from payload_app.missions.plan_file import plan_of_items, write_plan
 from payload_app.report.store import read_rows
+from sitl.autopilot.truth_log import read_truth_jsonl
 from sitl.faults import short_mission_options
 from sitl.mission import MissionParts, fly
 from sitl.scenario import load_scenario
@@ -31,6 +32,7 @@ from sitl.scenario import load_scenario
 REPO = Path(__file__).resolve().parents[2]
 SWITCH_MAX_S = 2.0
 TRIGGER_DISTANCE_M = 12.0
+START_AT_SIM_S = 6.0  # the pilot holds the start until then (the payload is up ~2 s into sim time)
 
 
 def _plan(tmp_path: Path) -> tuple[Path, int, int]:
@@ -58,7 +60,7 @@ def _plan(tmp_path: Path) -> tuple[Path, int, int]:
 def test_plan_switches_detection_on_and_off_at_its_waypoints(tmp_path: Path, free_udp_port: Any) -> None:
     plan, first_seq, last_seq = _plan(tmp_path)
     opts = short_mission_options(tmp_path / "out", free_udp_port(), 45.0)
-    opts = dataclasses.replace(opts, mission_path=plan)
+    opts = dataclasses.replace(opts, mission_path=plan, start_at_sim_s=START_AT_SIM_S)
     active: list[tuple[float, bool]] = []
 
     async def watch(parts: MissionParts) -> None:
@@ -77,6 +79,7 @@ def test_plan_switches_detection_on_and_off_at_its_waypoints(tmp_path: Path, fre
     assert not result.errors, result.errors
     mission = result.metrics["mission"]
     assert {first_seq, last_seq} <= set(mission["items_reached"]), mission
+    _held_until_the_start(result.metrics["start"], result.parts.opts.out_dir / "autopilot_truth.jsonl")
 
     session = result.session_db.parent
     events = read_rows(session, "mission_events")
@@ -107,3 +110,15 @@ def test_plan_switches_detection_on_and_off_at_its_waypoints(tmp_path: Path, fre
                                          frames[0]["lon_deg"], 0.0)[:2] for f in frames])
     gaps_m = np.linalg.norm(np.diff(ned, axis=0), axis=1)
     assert np.median(gaps_m) >= TRIGGER_DISTANCE_M - 1.0, gaps_m
+
+
+def _held_until_the_start(start: dict[str, Any], truth_path: Path) -> None:
+    """The vehicle stayed where it was until the pilot started the plan at ``start["at_sim_s"]``
+    (the requested sim time, or later when the payload came up after it) and flew off after."""
+    at_s = start["at_sim_s"]
+    assert start["requested_sim_s"] == START_AT_SIM_S and at_s >= START_AT_SIM_S, start
+    truth = read_truth_jsonl(truth_path)
+    before = [s.pos_ned_m for s in truth if s.t_s < at_s - 0.2]
+    after = next(s.pos_ned_m for s in truth if s.t_s >= at_s + 5.0)
+    assert len(before) > 100 and np.ptp(np.array(before), axis=0).max() < 1e-6, start
+    assert np.linalg.norm(np.subtract(after, before[0])) > 5.0, (after, before[0])
