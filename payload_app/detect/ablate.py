@@ -21,9 +21,14 @@ A grid file (TOML, see ``config/ablations/``)::
 
 Each run trains into ``OUT/<run>/``, is evaluated on the test split (val if there is none)
 and appended to ``OUT/results.json`` and ``OUT/results.md`` beside the paper's numbers.
-Finished runs found in ``results.json`` are skipped, so an interrupted grid resumes. Rows are
-merged into ``results.json`` under a lock, so grids run piecewise (``--only``) or by several
-processes at once (one ``--only`` set each, e.g. one per core) into one ``OUT`` keep every row.
+``also_eval`` (``ablate --also-eval NAME=DIR``) evaluates each run's best checkpoint on every
+frame of further datasets too (e.g. an unseen world), into the row's ``also_eval[NAME]`` and a
+column of results.md. Finished runs found in ``results.json`` are skipped, so an interrupted grid
+resumes; a finished run without a requested ``also_eval`` entry (or with a failed one) is
+evaluated, not retrained. Rows are merged into ``results.json`` under a lock, so grids run
+piecewise (``--only``) or by several processes at once (one ``--only`` set each, e.g. one per
+core) into one ``OUT`` keep every row. Each row records its training ``data``, the call's
+``setup`` (schedule and model overrides, preset, eval split) and when it finished.
 """
 
 from __future__ import annotations
@@ -209,13 +214,19 @@ def run_grid(
     only: Sequence[str] = (),
     eval_split: str = "test",
     eval_device: str = "cpu",
+    also_eval: Mapping[str, str | Path] | None = None,
 ) -> list[dict[str, Any]]:
     """Train and evaluate each run (or those named in ``only``); returns the result rows.
 
-    All configurations are validated before the first run trains. A run that fails is
-    recorded with its error and the grid goes on.
+    All configurations, and the ``also_eval`` datasets (name -> dataset directory, evaluated on
+    all their frames), are validated before the first run trains. A run that fails is recorded
+    with its error and the grid goes on.
     """
     out = Path(out_dir)
+    extra = {name: Path(d) for name, d in (also_eval or {}).items()}
+    for name, d in extra.items():
+        if not (d / "images").is_dir():
+            raise GridError(f"also_eval {name}={d}: not a dataset directory (no {d / 'images'})")
     selected = [r for r in grid.runs if not only or r.name in only or r.slug in only]
     if only and not selected:
         raise GridError(f"{grid.source}: no run named {list(only)}; runs: {[r.name for r in grid.runs]}")
@@ -227,17 +238,30 @@ def run_grid(
         )
         for r in selected
     ]
+    # what every row of this call shares, so a results.json merged from several calls says how each row was made
+    setup = {"schedule": dict(schedule_overrides or {}), "model": dict(model_overrides or {}),
+             "model_defaults": dict(model_defaults or {}), "eval_split": eval_split}
+    setup = json.loads(json.dumps(setup, default=str))
     out.mkdir(parents=True, exist_ok=True)
     done = {row["name"]: row for row in _rows_on_disk(out / "results.json") if row.get("status") == "ok"}
     rows: list[dict[str, Any]] = []
     for run, model_cfg, train_cfg in plans:
         if run.name in done:
-            log.info("ablation %s: %s already done, skipped", grid.name, run.name)
-            rows.append(done[run.name])
+            finished = done[run.name]
+            have = finished.get("also_eval") or {}
+            missing = {n: d for n, d in extra.items() if n not in have or "error" in have[n]}  # or failed before
+            log.info("ablation %s: %s already trained%s", grid.name, run.name,
+                     f"; evaluating it on {', '.join(missing)}" if missing else ", skipped")
+            if missing:
+                added = _evaluate_also(finished["checkpoint"], missing, eval_device, train_cfg.batch_size)
+                finished = {**finished, "also_eval": {**(finished.get("also_eval") or {}), **added}}
+                write_results(grid, [finished], out)
+            rows.append(finished)
             continue
         log.info("ablation %s: training %s (%s)", grid.name, run.name, _describe(model_cfg))
         t0 = time.perf_counter()
-        row: dict[str, Any] = {"name": run.name, "config": _describe(model_cfg), "paper": dict(run.paper)}
+        row: dict[str, Any] = {"name": run.name, "config": _describe(model_cfg), "paper": dict(run.paper),
+                               "data": str(data_dir), "setup": setup}
         try:
             trained = train(model_cfg, train_cfg)
             evaluated = evaluate_checkpoint(
@@ -256,14 +280,34 @@ def run_grid(
                 metrics=evaluated.result.to_dict(),
                 checkpoint=str(trained.best_checkpoint),
             )
+            if extra:
+                row["also_eval"] = _evaluate_also(trained.best_checkpoint, extra, eval_device, train_cfg.batch_size)
         except Exception as exc:  # one failed configuration must not lose the rest of the grid
             log.exception("ablation %s: run %s failed", grid.name, run.name)
             row.update(status="failed", error=f"{type(exc).__name__}: {exc}")
         row["wall_s"] = round(time.perf_counter() - t0, 1)
+        row["finished_utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
         rows.append(row)
         write_results(grid, rows, out)
     write_results(grid, rows, out)
     return rows
+
+
+def _evaluate_also(checkpoint: str | Path, datasets: Mapping[str, Path], device: str,
+                   batch_size: int) -> dict[str, dict[str, Any]]:
+    """``also_eval`` entries: every frame of each dataset (``split="all"``); a dataset that cannot
+    be evaluated gets its ``error`` (the grid goes on)."""
+    out: dict[str, dict[str, Any]] = {}
+    for name, data in datasets.items():
+        t0 = time.perf_counter()
+        try:
+            ev = evaluate_checkpoint(checkpoint, data, split="all", device=device, batch_size=batch_size)
+            out[name] = {"data": str(data), "split": "all", "frames": ev.frames, "metrics": ev.result.to_dict()}
+        except Exception as exc:  # recorded in the row, like a failed run; the grid goes on
+            log.exception("ablation: evaluating %s on %s failed", checkpoint, data)
+            out[name] = {"data": str(data), "error": f"{type(exc).__name__}: {exc}"}
+        out[name]["wall_s"] = round(time.perf_counter() - t0, 1)
+    return out
 
 
 def _measured(row: Mapping[str, Any], key: str) -> float | None:
@@ -283,6 +327,8 @@ def results_markdown(grid: AblationGrid, rows: Sequence[Mapping[str, Any]]) -> s
     head = ["run", "configuration", "params (M)"]
     for k in keys:
         head += [labels[k], f"paper {labels[k]}"]
+    also = list(dict.fromkeys(n for r in rows for n in (r.get("also_eval") or {})))
+    head += [f"{n} mAP50" for n in also]
     head += ["Δ mAP", "status"]
     lines = [
         f"## {grid.title or grid.name}" + (f" ({grid.paper_table})" if grid.paper_table else ""),
@@ -297,6 +343,10 @@ def results_markdown(grid: AblationGrid, rows: Sequence[Mapping[str, Any]]) -> s
         for k in keys:
             measured = _measured(row, k)
             cells += [format_percent(measured), "n/a" if k not in paper else f"{paper[k]:.2f}"]
+        for n in also:
+            entry = (row.get("also_eval") or {}).get(n) or {}
+            value = ((entry.get("metrics") or {}).get("overall") or {}).get("map50")
+            cells.append(format_percent(None if value is None else float(value)))
         measured_map = _measured(row, "map")
         delta = "n/a" if measured_map is None or "map" not in paper else f"{100 * measured_map - paper['map']:+.2f}"
         status = row.get("status", "")
@@ -312,13 +362,13 @@ def results_markdown(grid: AblationGrid, rows: Sequence[Mapping[str, Any]]) -> s
         ]
         for k in keys:
             cells += ["not run", "n/a" if k not in ref.paper else f"{ref.paper[k]:.2f}"]
-        cells += ["n/a", "reference"]
+        cells += ["not run"] * len(also) + ["n/a", "reference"]
         lines.append("| " + " | ".join(cells) + " |")
     lines.append("")
     lines.append(
-        "Measured: COCO bbox on the evaluated split, in %. Paper: the numbers reported in the paper for the "
-        "same configuration (its dataset and schedule); compare trends, not absolute values, unless data "
-        "and schedule match."
+        "Measured: COCO bbox on the evaluated split (NAME mAP50: every frame of that dataset), in %. "
+        "Paper: the numbers reported in the paper for the same configuration (its dataset and schedule); "
+        "compare trends, not absolute values, unless data and schedule match."
     )
     return "\n".join(lines) + "\n"
 

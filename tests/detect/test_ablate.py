@@ -129,6 +129,24 @@ paper = { map = 82.08 }
     assert main(["ablate", "--grid", str(grid), "--data", str(data), "--out", str(out)]) == 0
     assert (out / "CSSA_s1_tau_0.5" / "best.pt").stat().st_mtime_ns == mtime
     assert "Two tiny configurations" in capsys.readouterr().out
+    # --also-eval: the finished runs are evaluated on every frame of another dataset, not retrained
+    unseen = make_toy_dataset(tmp_path / "unseen", n_frames=5, seed=7)
+    assert main(["ablate", "--grid", str(grid), "--data", str(data), "--out", str(out),
+                 "--also-eval", f"unseen={unseen}"]) == 0
+    assert (out / "CSSA_s1_tau_0.5" / "best.pt").stat().st_mtime_ns == mtime
+    doc = json.loads((out / "results.json").read_text())
+    for r in doc["runs"]:
+        entry = r["also_eval"]["unseen"]
+        assert entry["data"] == str(unseen) and entry["split"] == "all" and entry["frames"] == 5, entry
+        assert 0.0 <= entry["metrics"]["overall"]["map50"] <= 1.0
+        assert r["data"] == str(data) and r["setup"]["schedule"] == {"max_iters": 2}, r["setup"]
+    assert "| unseen mAP50 |" in (out / "results.md").read_text()
+    assert main(["ablate", "--grid", str(grid), "--data", str(data), "--out", str(out),
+                 "--also-eval", f"gone={tmp_path / 'missing'}"]) == 2
+    assert "also_eval gone=" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["ablate", "--grid", str(grid), "--data", str(data), "--out", str(out), "--also-eval", "no-name"])
+    assert "expected NAME=DIR" in capsys.readouterr().err
     assert main(["ablate", "--grid", str(grid), "--data", str(data), "--out", str(out), "--only", "nope"]) == 2
     # fine-tuning would replace every run's model with the checkpoint's: refused
     assert main(["ablate", "--grid", str(grid), "--data", str(data), "--out", str(out),
