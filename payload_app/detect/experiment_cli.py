@@ -258,6 +258,8 @@ def _eval(args: argparse.Namespace) -> int:
     from payload_app.detect.distributed import resolve_device
     from payload_app.detect.evaluate import evaluate_checkpoint, write_eval_report
 
+    if args.lost_sensors:
+        return _eval_lost_sensors(args)
     try:
         device = resolve_device(args.device)
         evaluated = evaluate_checkpoint(
@@ -289,6 +291,40 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _eval_lost_sensors(args: argparse.Namespace) -> int:
+    """``eval --lost-sensors``: the table of :mod:`payload_app.detect.lost_sensors`, printed and
+    written as ``eval_<split>_lost_sensors.json`` / ``.md``."""
+    from payload_app.detect.distributed import resolve_device
+    from payload_app.detect.lost_sensors import lost_sensor_table
+
+    if args.without:
+        return _fail("--lost-sensors evaluates every --without condition itself; give one or the other")
+    try:
+        table = lost_sensor_table(args.checkpoint, args.data, split=args.split, device=resolve_device(args.device),
+                                  batch_size=args.batch_size, input_size_hw=args.input_size)
+    except _expected_errors() as exc:
+        return _fail(str(exc))
+    out = args.out or Path(args.checkpoint).parent
+    out.mkdir(parents=True, exist_ok=True)
+    stem = f"eval_{table.split}_lost_sensors"
+    doc = {"checkpoint": str(args.checkpoint), "data": str(args.data), **table.to_dict()}
+    (out / f"{stem}.json").write_text(json.dumps(doc, indent=2) + "\n")
+    markdown = table.to_markdown(f"{Path(args.checkpoint).name} on {args.data} {table.split} ({table.frames} frames), "
+                                 "sensors lost")
+    (out / f"{stem}.md").write_text(markdown)
+    print(markdown)
+    print(f"wrote {out / (stem + '.json')} and {out / (stem + '.md')}")
+    return 0
+
+
+def _named_dataset(text: str) -> tuple[str, Path]:
+    """``NAME=DIR`` of ``ablate --also-eval``."""
+    name, sep, path = text.partition("=")
+    if not sep or not name.strip() or not path.strip():
+        raise argparse.ArgumentTypeError(f"{text!r}: expected NAME=DIR, e.g. world21=data/synth_eval21")
+    return name.strip(), Path(path.strip())
+
+
 def _ablate(args: argparse.Namespace) -> int:
     from payload_app.detect.ablate import load_grid, run_grid
 
@@ -317,6 +353,7 @@ def _ablate(args: argparse.Namespace) -> int:
             model_defaults=defaults,
             only=args.only,
             eval_split=args.eval_split,
+            also_eval=dict(args.also_eval),
         )
     except _expected_errors() as exc:
         return _fail(str(exc))
@@ -351,6 +388,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         choices=["rgb", "thermal", "event"],
         help="blank this modality as a failed sensor (repeatable)",
     )
+    p.add_argument("--lost-sensors", action="store_true",
+                   help="evaluate with every modality, then with each one blanked, then RGB only: the table of "
+                        "mAP50 (all, day, night), the share each loss keeps and its night cost")
     p.add_argument("--out", type=Path, default=None, help="report directory (default: beside the checkpoint)")
     p.set_defaults(handler=_eval)
 
@@ -360,6 +400,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--only", action="append", default=[], metavar="RUN", help="run only this run (repeatable)")
     p.add_argument("--eval-split", default="test")
+    p.add_argument("--also-eval", action="append", default=[], type=_named_dataset, metavar="NAME=DIR",
+                   help="also evaluate each run's best checkpoint on every frame of dataset DIR (e.g. an unseen "
+                        "world), as results column NAME; finished runs are evaluated, not retrained (repeatable)")
     p.add_argument("--dry-run", action="store_true", help="validate and print every configuration, train nothing")
     _add_model_args(p)
     _add_schedule_args(p, defaults=False)

@@ -35,6 +35,19 @@ def test_train_then_eval_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     # Robustness to a failed sensor: the thermal stream blanked inside the model.
     assert main(["eval", "--data", str(data), "--checkpoint", str(run / "best.pt"), "--without", "thermal"]) == 0
     assert json.loads((run / "eval_test_without_thermal.json").read_text())["without"] == ["thermal"]
+    without_thermal = json.loads((run / "eval_test_without_thermal.json").read_text())["overall"]
+    # The lost-sensor table: every condition on the same frames, each the same as its own --without run.
+    assert main(["eval", "--data", str(data), "--checkpoint", str(run / "best.pt"), "--lost-sensors"]) == 0
+    table = json.loads((run / "eval_test_lost_sensors.json").read_text())
+    assert table["split"] == "test" and table["frames"] == 2
+    assert list(table["conditions"]) == ["all modalities", "without rgb", "without thermal", "without event",
+                                         "rgb only"]
+    assert table["conditions"]["all modalities"]["all"]["map50"] == report["overall"]["map50"]
+    assert table["conditions"]["without thermal"]["all"]["map50"] == without_thermal["map50"]
+    assert "| without thermal |" in capsys.readouterr().out
+    assert main(["eval", "--data", str(data), "--checkpoint", str(run / "best.pt"), "--lost-sensors",
+                 "--without", "rgb"]) == 2
+    assert "give one or the other" in capsys.readouterr().err
 
 
 def test_bad_cli_input_is_a_clear_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
