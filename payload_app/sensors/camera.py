@@ -86,8 +86,9 @@ class Camera(Protocol):
     ``read(t)`` once per trigger, then ``close()`` (idempotent, never raises). ``read`` blocks at
     most about one frame period; it returns the exposure belonging to trigger time ``t`` (for a
     free-running camera: the newest frame; for an event camera: the events binned over the window
-    centred at ``t``) and raises :class:`CameraError` when none is available. A camera may be
-    re-opened after ``close()`` (the frame source does so to recover from a disconnect).
+    centred at ``t``, or at ``t`` plus the offset a :class:`WindowedCamera` was aligned to) and
+    raises :class:`CameraError` when none is available. A camera may be re-opened after
+    ``close()`` (the frame source does so to recover from a disconnect).
     """
 
     modality: Modality
@@ -97,3 +98,16 @@ class Camera(Protocol):
     def read(self, t_trigger_mono_ns: int) -> RawFrame: ...
 
     def close(self) -> None: ...
+
+
+@runtime_checkable
+class WindowedCamera(Protocol):
+    """A camera that integrates over a time window it places itself (an event camera).
+
+    A frame camera's exposure lags its trigger (driver and sensor latency; a free-running or
+    render-ahead camera exposes when it does), so a window centred on the trigger would not cover
+    the instant the frame set's RGB and thermal images show. The frame source tells such a camera
+    by how much the frame cameras' exposures lag their triggers (recent median), and it centres
+    its window there: ``t_trigger + offset_ns``."""
+
+    def align_window(self, offset_ns: int) -> None: ...

@@ -1,7 +1,10 @@
 """The event camera as a :class:`~payload_app.sensors.camera.Camera`: EVT 3.0 in, polarity frames out.
 
-For each trigger the events of the window centred at the trigger time are binned into an
-(H, W) uint8 frame (encoding in :mod:`payload_app.sensors.events`).
+For each trigger the events of the window centred at the trigger time plus the window offset
+are binned into an (H, W) uint8 frame (encoding in :mod:`payload_app.sensors.events`). The offset
+(:meth:`EventCamera.align_window`, 0 until set) is how much the frame cameras' exposures lag their
+triggers, which the frame source measures: the window then covers the instant the frame set's RGB
+and thermal images show, and the frame's ``t_mono_ns`` is its centre.
 
 Sensor clock -> local time (``clock`` setting):
 
@@ -97,7 +100,12 @@ class EventCamera:
         self._eof = False
         self._seq = 0
         self._sensor_offset_ns = sensor_offset_ns
+        self._window_offset_ns = 0
         self.events_decoded = 0
+
+    def align_window(self, offset_ns: int) -> None:
+        """Centre the windows of the next reads ``offset_ns`` after their triggers (any thread)."""
+        self._window_offset_ns = int(offset_ns)
 
     def open(self) -> None:
         self.close()
@@ -156,9 +164,10 @@ class EventCamera:
                 break
         if self._sensor_offset_ns is not None and self._buffer.newest_us is not None:
             self._clock.offset_ns = self._sensor_offset_ns(self._buffer.newest_us)
+        t_centre_mono_ns = t_trigger_mono_ns + self._window_offset_ns
         if self._clock.offset_ns is None and self._buffer.oldest_us is not None:
-            self._clock.anchor_replay(self._buffer.oldest_us, t_trigger_mono_ns - self._window_us * 500)
-        centre_us = self._clock.sensor_us(t_trigger_mono_ns)
+            self._clock.anchor_replay(self._buffer.oldest_us, t_centre_mono_ns - self._window_us * 500)
+        centre_us = self._clock.sensor_us(t_centre_mono_ns)
         if centre_us is None:
             raise CameraError(f"{self.name}: no events received within {self._s.read_timeout_ms} ms")
         window = EventWindow.centred(centre_us, self._window_us)
@@ -171,6 +180,6 @@ class EventCamera:
         width, height = self._reader.size_wh
         image = bin_polarity(self._buffer.window(window), (height, width), self._s.normalize_percentile)
         self._buffer.drop_before(window.start_us)
-        frame = RawFrame(Modality.EVENT, t_trigger_mono_ns, image, self._seq)
+        frame = RawFrame(Modality.EVENT, t_centre_mono_ns, image, self._seq)
         self._seq += 1
         return frame

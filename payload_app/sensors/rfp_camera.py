@@ -259,6 +259,10 @@ class RfpEventCamera:
         local = clock.local_ns(cam_ns)
         return None if local is None else local - decoded_us * 1000
 
+    def align_window(self, offset_ns: int) -> None:
+        """See :class:`~payload_app.sensors.camera.WindowedCamera` (the EVT 3.0 windows)."""
+        self.events.align_window(offset_ns)
+
     def open(self) -> None:
         self._evt_base_us = None
         self.events.close()

@@ -113,6 +113,10 @@ class CaptureSettings(Settings):
     """The instant a frame set's pose and time stamps (``t_mono_ns``, ``t_boot_ms``, ``t_unix_s``)
     belong to: the trigger, or the mean exposure mid-time the RGB and thermal cameras stamped
     (cameras with their own clock; latencies are then counted from the exposure)."""
+    align_event_window: bool = True
+    """Centre each event window on the instant the RGB and thermal images show: the trigger plus
+    the median lag of their exposures behind their triggers over the last ``ALIGN_SETS`` frame sets
+    (:class:`~payload_app.sensors.camera.WindowedCamera`); False: on the trigger."""
 
     @model_validator(mode="after")
     def _backoff_order(self) -> CaptureSettings:

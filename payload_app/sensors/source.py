@@ -28,6 +28,7 @@ import collections
 import contextlib
 import dataclasses
 import logging
+import statistics
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -35,7 +36,7 @@ from types import TracebackType
 
 from payload_app.aio import cancel_and_wait
 from payload_app.sensors.assemble import Assembler
-from payload_app.sensors.camera import Camera, RawFrame
+from payload_app.sensors.camera import Camera, RawFrame, WindowedCamera
 from payload_app.sensors.capture import CameraHealth, CaptureThread
 from payload_app.sensors.frame_recorder import FrameRecorder, FrameRecorderStatus
 from payload_app.sensors.settings import CaptureSettings
@@ -45,6 +46,9 @@ from payload_app.types import FrameSet, FrameTiming, Modality, VehicleState
 log = logging.getLogger(__name__)
 
 _RECENT_TRIGGERS = 256
+ALIGN_SETS = 15
+"""Frame sets over which the frame cameras' exposure lag behind the trigger is a median
+(``CaptureSettings.align_event_window``)."""
 StateAt = Callable[[float], "VehicleState | None"]
 """``state_at(t_boot_ms)``: the interpolated vehicle state at an autopilot time (telemetry)."""
 
@@ -114,6 +118,7 @@ class FrameSource:
         self._sets = self._degraded = self._dropped = self._no_state = 0
         self._last_state_error = ""
         self._failure: Exception | None = None
+        self._exposure_lags_ns: collections.deque[int] = collections.deque(maxlen=ALIGN_SETS)
 
     # -- lifecycle ----------------------------------------------------------------------------
     async def __aenter__(self) -> FrameSource:
@@ -255,7 +260,19 @@ class FrameSource:
                 log.warning("no vehicle state at t_boot_ms %.1f: %s", trig.t_boot_ms, exc)
             return None
 
+    def _align_event_windows(self, pending: _Pending) -> None:
+        """Tell the windowed cameras (event) the frame cameras' median exposure lag behind the trigger."""
+        times = [f.t_mono_ns for m, f in pending.frames.items() if m in (Modality.RGB, Modality.THERMAL)]
+        windowed = [c for c in self._cameras if isinstance(c, WindowedCamera)]
+        if not times or not windowed or not self._s.align_event_window:
+            return
+        self._exposure_lags_ns.append(round(sum(times) / len(times)) - pending.trigger.t_mono_ns)
+        lag_ns = int(statistics.median(self._exposure_lags_ns))
+        for camera in windowed:
+            camera.align_window(lag_ns)
+
     def _assemble(self, pending: _Pending, t_taken_ns: int) -> FrameSet:
+        self._align_event_windows(pending)
         trig = self._frame_time(pending)
         state = self._state(trig)
         fs = self._assembler.assemble(
