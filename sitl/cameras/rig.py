@@ -11,7 +11,11 @@ is rendered once at the exposure mid-time ``receipt + latency`` of the first and
 stamps that instant in its own clock. The event camera streams EVT 3.0 (time base: its clock in
 microseconds): for each exposure the simulated DVS's own events of the ``event_window_ms`` window
 centred on it (their times kept, in the camera's clock), with background-activity noise at
-``background_hz`` in between (the sensor is only simulated inside the windows).
+``background_hz`` in between (the sensor is only simulated inside the windows). Between
+exposures it keeps streaming that noise as a DVS does, every ``BACKGROUND_PERIOD_S`` up to half
+a window plus 1 ms before now (no later exposure's window can start before that), so a reader
+whose window ends a little after an exposure's batch waits milliseconds, not for the next
+exposure.
 
 Delivery is physical, not the renderer's: a frame leaves the camera ``exposure_ms / 2 +
 readout_ms`` after its exposure mid-time, an event window 2 ms after it closes, never sooner.
@@ -60,6 +64,8 @@ events' ``t_us`` are microseconds from the exposure mid-time, within +- half the
 _MODALITY_CODE = {"rgb": 1, "thermal": 2, "event": 4}
 EVENT_TAIL_US = 2000
 """Noise events sent past each event window's end: the payload sees the window close."""
+BACKGROUND_PERIOD_S = 0.005
+"""Between exposures the event camera sends its background noise this often."""
 
 
 @dataclass(frozen=True)
@@ -295,6 +301,11 @@ class CameraRig:
             return exposure.t_exposure_mono_ns + (self.event_window_us // 2 + EVENT_TAIL_US) * 1000
         return exposure.t_exposure_mono_ns + self.exposure_ns // 2 + self.readout_ns
 
+    def background_batch(self, start_us: int, end_us: int) -> tuple[np.ndarray, ...]:
+        """Background noise alone over ``[start_us, end_us)`` (camera µs): the stream between windows."""
+        with self._lock:
+            return background_events(self.shape_hw, start_us, end_us, self.background_hz, self._rng)
+
     def event_batch(self, events: EventArrays, centre_cam_us: int, cursor_us: int
                     ) -> tuple[tuple[np.ndarray, ...], int]:
         """Background noise from ``cursor_us`` to the window, the window's ``events`` (``t_us``
@@ -458,20 +469,37 @@ class _Connection:
             self.sock.shutdown(socket.SHUT_RDWR)
 
     def _worker(self) -> None:
+        streams = self.server.name == "event"
         while True:
+            # before looking for work: a trigger that comes after this instant exposes after it,
+            # so its window starts after this instant less half a window
+            t_quiet_mono_ns = time.monotonic_ns() - (self.rig.event_window_us // 2 + 1000) * 1000
             with self._cond:
-                while not self._work and not self._closed:
-                    self._cond.wait()
+                if not self._work and not self._closed:
+                    self._cond.wait(BACKGROUND_PERIOD_S if streams else None)
                 if self._closed:
                     return
-                tag, t_trig_cam, exposure = self._work.pop(0)
+                job = self._work.pop(0) if self._work else None
                 if len(self._work) > 2:  # the client triggers faster than we render: newest wins
                     self._work = self._work[-2:]
             try:
-                self._deliver(tag, t_trig_cam, exposure)
+                if job is not None:
+                    self._deliver(*job)
+                elif streams:
+                    self._stream_background(t_quiet_mono_ns)
             except (OSError, ValueError) as exc:
                 self._drop_client(str(exc))
                 return
+
+    def _stream_background(self, t_until_mono_ns: int) -> None:
+        """The event camera's background noise from its cursor up to ``t_until_mono_ns`` (host clock)."""
+        until_us = self.clock.cam_ns(t_until_mono_ns) // 1000
+        if self._cursor_us is None or until_us <= self._cursor_us:
+            return
+        x, y, p, t = self.rig.background_batch(self._cursor_us, until_us)
+        self._cursor_us = until_us
+        if len(t):
+            self.send(rfp.pack(rfp.MsgType.EVENTS, self._encoder.encode(x, y, p, t)))
 
     def _deliver(self, tag: int, t_trig_cam: int, exposure: Exposure) -> None:
         """Encode this camera's data of ``exposure``, then send it once it physically exists."""

@@ -94,3 +94,30 @@ def test_a_window_centred_on_the_trigger_misses_the_exposures_last_milliseconds(
     same, offsets_ms = _fly(align=False, n_sets=8)
     assert len(same) >= 3 and float(np.median(same)) < 0.9, same  # the last 4.3 of its 28 ms (15 %) lost
     assert all(abs(o + LATENCY_MS) < 1.0 for o in offsets_ms), offsets_ms  # centred on the trigger
+
+
+def test_a_window_ending_after_the_exposures_batch_waits_milliseconds_not_for_the_next_exposure() -> None:
+    """Between exposures the simulated DVS keeps streaming its background activity, as a real one
+    does: a window centred 5 ms after the exposure (its end 3 ms past the exposure's batch) closes
+    within ~25 ms of real time, not when the next exposure's events come 250 ms later."""
+    import time
+
+    network = NetworkCameraSettings(clock_rate_hz=50.0)
+    event = EventCameraSettings(sensor_width_px=W, sensor_height_px=H, read_timeout_ms=2000.0, window_ms=33.334)
+    with CameraRig(Render(), shape_hw=(H, W), latency_ms=LATENCY_MS, clocks=_clocks(), event_window_ms=33.334,
+                   background_hz=20_000.0, render_ahead=False) as rig:
+        cam = RfpEventCamera(rig.urls["event"], network, event)
+        cam.open()
+        try:
+            cam.read(time.monotonic_ns())  # the clock exchange converges on the first window
+            time.sleep(0.25)
+            cam.align_window(round((LATENCY_MS + 5.0) * 1e6))
+            waits_ms = []
+            for _ in range(4):
+                t = time.monotonic_ns()
+                cam.read(t)
+                waits_ms.append((time.monotonic_ns() - t) / 1e6 - LATENCY_MS - 5.0 - 33.334 / 2)
+                time.sleep(0.25)
+        finally:
+            cam.close()
+    assert max(waits_ms) < 60.0, waits_ms  # past its window's end (the next exposure: ~230 ms)
