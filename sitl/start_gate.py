@@ -24,6 +24,9 @@ from typing import Any
 
 from sitl.scenario import Scenario
 
+NOTE_TIMEOUT_S = 1.0
+"""Without a hold, how long :func:`start_when` waits to note the sim time of the start."""
+
 
 @dataclass
 class AutopilotSimClock:
@@ -58,18 +61,21 @@ class AutopilotSimClock:
 async def start_when(gcs: Any, scenario: Scenario, t_sim_s: float | None, timeout_s: float = 30.0,
                      say: Any = print) -> float | None:
     """Wait until the autopilot's clock, read through ground tool ``gcs`` (its ``listeners``), reaches
-    ``t_sim_s`` (None: no wait). Returns the sim time (s) at which it returned, the flight's start
-    (None: no time-stamped autopilot message within ``timeout_s``). Already past ``t_sim_s``: returns
-    at once and says so (that run is not paired with runs that started on time)."""
+    ``t_sim_s``. Returns the sim time (s) at which it returned, the flight's start (None: no
+    time-stamped autopilot message within ``timeout_s``). Already past ``t_sim_s``: returns at once
+    and says so (that run is not paired with runs that started on time). ``t_sim_s`` None: no hold,
+    only the sim time now, waiting at most ``NOTE_TIMEOUT_S`` for a stamped message (a flight
+    without telemetry starts as before, with its start unknown)."""
     clock = AutopilotSimClock.of(scenario)
     gcs.listeners.append(clock.on_message)
     try:
-        deadline = time.monotonic() + timeout_s
+        wait_s = timeout_s if t_sim_s is not None else min(timeout_s, NOTE_TIMEOUT_S)
+        deadline = time.monotonic() + wait_s
         while (now := clock.sim_s()) is None:
             if time.monotonic() > deadline:
                 unpaired = "" if t_sim_s is None else f"; not waiting for sim time {t_sim_s:g} s"
                 say(f"ground tool: no time-stamped message from autopilot {clock.system_id}/{clock.component_id} "
-                    f"within {timeout_s:g} s{unpaired}")
+                    f"within {wait_s:g} s{unpaired}")
                 return None
             await asyncio.sleep(0.05)
         if t_sim_s is None:

@@ -67,11 +67,17 @@ def test_without_an_autopilot_the_start_goes_ahead_and_says_why(demo: Scenario,
                                                                 free_udp_port: Callable[[], int]) -> None:
     said: list[str] = []
 
-    async def fly() -> float | None:
+    async def fly() -> tuple[float | None, float | None, float]:
         async with GroundTool(f"udpout:127.0.0.1:{hub.port}") as gcs:
-            return await start_when(gcs, demo, 5.0, timeout_s=0.5, say=said.append)
+            held = await start_when(gcs, demo, 5.0, timeout_s=0.5, say=said.append)
+            t0 = time.monotonic()
+            noted = await start_when(gcs, demo, None, say=said.append)  # no hold: only notes the start
+            return held, noted, time.monotonic() - t0
 
     with UdpHub("127.0.0.1", free_udp_port()) as hub:
-        assert asyncio.run(fly()) is None
+        held, noted, waited_s = asyncio.run(fly())
+    assert held is None and noted is None
+    assert waited_s < 1.5  # a flight without telemetry is not held for the default 30 s
     assert said == ["ground tool: no time-stamped message from autopilot 1/1 within 0.5 s; "
-                    "not waiting for sim time 5 s"]
+                    "not waiting for sim time 5 s",
+                    "ground tool: no time-stamped message from autopilot 1/1 within 1 s"]
