@@ -121,4 +121,4 @@ def _held_until_the_start(start: dict[str, Any], truth_path: Path) -> None:
     before = [s.pos_ned_m for s in truth if s.t_s < at_s - 0.2]
     after = next(s.pos_ned_m for s in truth if s.t_s >= at_s + 5.0)
     assert len(before) > 100 and np.ptp(np.array(before), axis=0).max() < 1e-6, start
-    assert np.linalg.norm(np.subtract(after, before[0])) > 5.0, (after, before[0])
+    assert np.linalg.norm(np.subtract(after, before[0])) > 1.0, (after, before[0])  # climbing (85 -> 90 m) or on
