@@ -287,13 +287,29 @@ def evaluate_checkpoint(
     (e.g. ``["thermal"]``: robustness to a lost stream). Raises ``ValueError`` for an unknown
     split or modality name.
     """
+    return evaluate_checkpoint_without(checkpoint, data_dir, [without], split=split, device=device,
+                                       batch_size=batch_size, input_size_hw=input_size_hw)[0]
+
+
+def evaluate_checkpoint_without(
+    checkpoint: str | Path,
+    data_dir: str | Path,
+    conditions: Sequence[Sequence[str]],
+    *,
+    split: str = "test",
+    device: torch.device | str = "cpu",
+    batch_size: int = 2,
+    input_size_hw: tuple[int, int] | None = None,
+) -> list[CheckpointEval]:
+    """:func:`evaluate_checkpoint` once per entry of ``conditions`` (each the ``without`` of one
+    evaluation), loading the checkpoint and indexing the split once."""
     from payload_app.detect.augment import build_transform
     from payload_app.detect.checkpoint import load_checkpoint
     from payload_app.detect.data import SPLIT_NAMES, DatasetIndex, SplitSpec, resolve_splits
 
     if split not in (*SPLIT_NAMES, "all"):
         raise ValueError(f"split {split!r}; allowed: {', '.join((*SPLIT_NAMES, 'all'))}")
-    modality_mask = Modality.ALL & ~Modality.parse(list(without)) if without else None
+    masks = [Modality.ALL & ~Modality.parse(list(without)) if without else None for without in conditions]
     loaded = load_checkpoint(checkpoint, map_location=device)
     train_cfg = loaded.extra.get("train_config") or {}
     spec_data = dict(train_cfg.get("split") or {})
@@ -314,6 +330,7 @@ def evaluate_checkpoint(
     if not stems:
         raise ValueError(f"{data_dir}: split {split!r} has no usable frames")
     dataset = DetectionDataset(index, stems, build_transform(train=False, input_size_hw=input_size_hw))
-    result = evaluate_model(loaded.model, dataset, device=device, batch_size=batch_size, modality_mask=modality_mask)
     parameters = sum(p.numel() for p in loaded.model.parameters())
-    return CheckpointEval(result, split, len(stems), parameters)
+    return [CheckpointEval(evaluate_model(loaded.model, dataset, device=device, batch_size=batch_size,
+                                          modality_mask=mask), split, len(stems), parameters)
+            for mask in masks]

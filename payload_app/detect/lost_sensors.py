@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from payload_app.detect.evaluate import CheckpointEval, CocoMetrics, EvalResult, evaluate_checkpoint
+from payload_app.detect.evaluate import CocoMetrics, EvalResult, evaluate_checkpoint_without
 
 FULL = "all modalities"
 CONDITIONS: tuple[tuple[str, tuple[str, ...]], ...] = (
@@ -100,16 +100,13 @@ def lost_sensor_table(checkpoint: str | Path, data_dir: str | Path, *, split: st
                       device: Any = "cpu", batch_size: int = 2,
                       input_size_hw: tuple[int, int] | None = None) -> LostSensorTable:
     """Evaluate ``checkpoint`` on ``data_dir``'s ``split`` under every condition its modalities
-    allow (:func:`conditions_for`). Raises what :func:`evaluate_checkpoint` raises."""
+    allow (:func:`conditions_for`): the split indexed and the model built once for every condition
+    (its checkpoint read once more first, for its modalities). Raises what
+    :func:`~payload_app.detect.evaluate.evaluate_checkpoint` raises."""
     from payload_app.detect.checkpoint import load_checkpoint
 
-    modalities = load_checkpoint(checkpoint).config.modalities
-    results: dict[str, EvalResult] = {}
-    first: CheckpointEval | None = None
-    for name, lost in conditions_for(modalities):
-        ev = evaluate_checkpoint(checkpoint, data_dir, split=split, device=device, batch_size=batch_size,
-                                 input_size_hw=input_size_hw, without=lost)
-        first = first or ev
-        results[name] = ev.result
-    assert first is not None  # every model has the full condition
-    return LostSensorTable(results, first.split, first.frames)
+    conditions = conditions_for(load_checkpoint(checkpoint).config.modalities)
+    evals = evaluate_checkpoint_without(checkpoint, data_dir, [lost for _, lost in conditions], split=split,
+                                        device=device, batch_size=batch_size, input_size_hw=input_size_hw)
+    return LostSensorTable({name: ev.result for (name, _), ev in zip(conditions, evals, strict=True)},
+                           evals[0].split, evals[0].frames)
