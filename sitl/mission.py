@@ -45,7 +45,7 @@ from payload_app.geo.geolocate import build_camera
 from payload_app.geo.settings import GeoSettings
 from payload_app.mavlink.dialect import load_dialect
 from payload_app.missions.plan_file import Plan, read_plan
-from payload_app.missions.upload import attach, fly_plan
+from payload_app.missions.upload import MissionClient, attach, fly_plan
 from payload_app.report.gcs import GroundTool
 from payload_app.report.mission_log import detection_intervals, detection_switches
 from payload_app.sensors.camera import Camera
@@ -178,9 +178,8 @@ def payload_ids(scenario: Scenario, cfg: PayloadConfig) -> Scenario:
     return scenario.model_copy(update={"autopilot": ap})
 
 
-async def _pilot_flies(gcs: GroundTool, plan: Plan) -> None:
-    """The pilot's ground tool uploads the plan and starts it; progress joins the ground tool's table."""
-    client = attach(gcs, load_dialect("payload_app"))
+async def _pilot_flies(client: MissionClient, plan: Plan) -> None:
+    """The pilot's ground tool (``client``, attached to it) uploads the plan and starts it."""
     await fly_plan(client, plan, say=lambda text: print(text, flush=True))
 
 
@@ -257,8 +256,15 @@ async def fly(
                 start: dict[str, float | None] = {}
 
                 async def pilot() -> None:
+                    # the mission client listens before the start gate opens (as the launcher's
+                    # pilot does): attached after it, it waited for the autopilot's next 1 Hz
+                    # heartbeat, so an in-process flight started up to 1 s later than a deployed one
+                    client = None if plan is None else attach(gcs, load_dialect("payload_app"))
                     start["at_sim_s"] = await start_when(gcs, scenario, opts.start_at_sim_s)
-                    await (switch_detection_on(gcs, service) if plan is None else _pilot_flies(gcs, plan))
+                    if plan is None or client is None:
+                        await switch_detection_on(gcs, service)
+                    else:
+                        await _pilot_flies(client, plan)
 
                 # the service runs for the flight's duration after the start the pilot holds for
                 hold_s = max(0.0, (opts.start_at_sim_s or 0.0) - stub.sim_time_from_mono_ns(time.monotonic_ns()))

@@ -32,7 +32,9 @@ from sitl.scenario import load_scenario
 REPO = Path(__file__).resolve().parents[2]
 SWITCH_MAX_S = 2.0
 TRIGGER_DISTANCE_M = 12.0
-START_AT_SIM_S = 6.0  # the pilot holds the start until then (the payload is up ~2 s into sim time)
+START_AT_SIM_S = 6.5  # the pilot holds the start until then (the payload is up ~2 s into sim time); half a
+# second off the autopilot's 1 Hz heartbeat, which a mission client attached only after the hold waited for
+TAKE_OFF_AFTER_START_MAX_S = 0.45  # upload (~0.1 s for this plan), arm and start; not the next heartbeat
 
 
 def _plan(tmp_path: Path) -> tuple[Path, int, int]:
@@ -121,4 +123,6 @@ def _held_until_the_start(start: dict[str, Any], truth_path: Path) -> None:
     before = [s.pos_ned_m for s in truth if s.t_s < at_s - 0.2]
     after = next(s.pos_ned_m for s in truth if s.t_s >= at_s + 5.0)
     assert len(before) > 100 and np.ptp(np.array(before), axis=0).max() < 1e-6, start
+    moving_from_s = next(s.t_s for s in truth if np.abs(np.subtract(s.pos_ned_m, before[0])).max() > 1e-6)
+    assert moving_from_s - at_s < TAKE_OFF_AFTER_START_MAX_S, (moving_from_s, start)  # as a deployed flight does
     assert np.linalg.norm(np.subtract(after, before[0])) > 1.0, (after, before[0])  # climbing (85 -> 90 m) or on
