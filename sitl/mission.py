@@ -44,8 +44,8 @@ from payload_app.geo.frames import GeoOrigin, ned_to_geodetic
 from payload_app.geo.geolocate import build_camera
 from payload_app.geo.settings import GeoSettings
 from payload_app.mavlink.dialect import load_dialect
-from payload_app.missions.plan_file import Plan, read_plan
-from payload_app.missions.upload import MissionClient, attach, fly_plan
+from payload_app.missions.plan_file import read_plan
+from payload_app.missions.upload import attach, fly_plan
 from payload_app.report.gcs import GroundTool
 from payload_app.report.mission_log import detection_intervals, detection_switches
 from payload_app.sensors.camera import Camera
@@ -178,11 +178,6 @@ def payload_ids(scenario: Scenario, cfg: PayloadConfig) -> Scenario:
     return scenario.model_copy(update={"autopilot": ap})
 
 
-async def _pilot_flies(client: MissionClient, plan: Plan) -> None:
-    """The pilot's ground tool (``client``, attached to it) uploads the plan and starts it."""
-    await fly_plan(client, plan, say=lambda text: print(text, flush=True))
-
-
 async def _progress(service: PayloadService, gcs: GroundTool, every_s: float, t0: float) -> None:
     while True:
         await asyncio.sleep(every_s)
@@ -261,10 +256,10 @@ async def fly(
                     # heartbeat, so an in-process flight started up to 1 s later than a deployed one
                     client = None if plan is None else attach(gcs, load_dialect("payload_app"))
                     start["at_sim_s"] = await start_when(gcs, scenario, opts.start_at_sim_s)
-                    if plan is None or client is None:
+                    if client is None:
                         await switch_detection_on(gcs, service)
-                    else:
-                        await _pilot_flies(client, plan)
+                    else:  # upload the plan, arm, start; progress joins the ground tool's table
+                        await fly_plan(client, plan, say=lambda text: print(text, flush=True))
 
                 # the service runs for the flight's duration after the start the pilot holds for
                 hold_s = max(0.0, (opts.start_at_sim_s or 0.0) - stub.sim_time_from_mono_ns(time.monotonic_ns()))

@@ -30,13 +30,19 @@ NOTE_TIMEOUT_S = 1.0
 
 @dataclass
 class AutopilotSimClock:
-    """The stub's sim time (s) as a ground tool sees it; feed it every received message."""
+    """The stub's sim time (s) as a ground tool sees it; feed it every received message.
+
+    Each stamped message bounds the sim time from below: at its arrival the autopilot's clock read
+    at least its stamp. The clock keeps the tightest bound, the largest ``stamp - arrival`` seen
+    (the least-delayed message), so a message that waited in a socket or behind a busy event loop
+    cannot set it back.
+    """
 
     system_id: int
     component_id: int
     boot_offset_ms: float
-    _last: tuple[float, float] | None = field(default=None, repr=False)
-    """(sim time of the newest stamped message in s, ``time.monotonic()`` when it arrived)."""
+    _offset_s: float | None = field(default=None, repr=False)
+    """Largest (message sim time - ``time.monotonic()`` at its arrival) seen, s."""
 
     @classmethod
     def of(cls, scenario: Scenario) -> AutopilotSimClock:
@@ -48,14 +54,13 @@ class AutopilotSimClock:
             return
         boot_ms = getattr(msg, "time_boot_ms", None)
         if boot_ms is not None:
-            self._last = ((float(boot_ms) - self.boot_offset_ms) / 1000.0, time.monotonic())
+            offset_s = (float(boot_ms) - self.boot_offset_ms) / 1000.0 - time.monotonic()
+            if self._offset_s is None or offset_s > self._offset_s:
+                self._offset_s = offset_s
 
     def sim_s(self) -> float | None:
-        """Sim time now (s), extrapolated from the newest stamped message; None before any."""
-        if self._last is None:
-            return None
-        t_sim_s, t_mono_s = self._last
-        return t_sim_s + (time.monotonic() - t_mono_s)
+        """Sim time now (s), from the least-delayed stamped message; None before any."""
+        return None if self._offset_s is None else time.monotonic() + self._offset_s
 
 
 async def start_when(gcs: Any, scenario: Scenario, t_sim_s: float | None, timeout_s: float = 30.0,

@@ -115,7 +115,8 @@ def test_bad_settings() -> None:
         DetectorSettings(proposals=0)
 
 
-@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the no-GPU error")
+@pytest.mark.skipif(torch.cuda.is_available(),
+                    reason="checks the error of device=cuda without a GPU; with one, cuda is valid (no error)")
 def test_cuda_without_gpu_is_a_clear_error(checkpoint: Path) -> None:
     with pytest.raises(ValueError, match="CUDA is not available"):
         DetectorRuntime(_settings(checkpoint, device="cuda")).start()

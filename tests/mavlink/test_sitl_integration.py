@@ -18,11 +18,10 @@ from payload_app.mavlink.settings import LinkSettings, TelemetrySettings, TimeSy
 from payload_app.mavlink.telemetry import TelemetryHistory, TelemetryUnavailable
 from payload_app.mavlink.timesync import TimeSync
 from payload_app.tomlcompat import tomllib
+from sitl.autopilot import stub as stub_module
+from sitl.hub import UdpHub
+from sitl.scenario import scenario_from_mapping
 from tests.mavlink.peers import wait_for
-
-stub_module = pytest.importorskip("sitl.autopilot.stub")
-from sitl.hub import UdpHub  # noqa: E402
-from sitl.scenario import scenario_from_mapping  # noqa: E402
 
 DEMO = Path(__file__).resolve().parents[2] / "config" / "scenarios" / "demo.toml"
 

@@ -42,6 +42,16 @@ def test_the_clock_reads_the_autopilots_time_boot_ms_less_its_boot_offset_and_no
     assert t is not None and 7.25 <= t < 7.3
 
 
+def test_a_late_delivered_message_does_not_set_the_clock_back(demo: Scenario) -> None:
+    clock = AutopilotSimClock.of(demo)
+    fresh_ms = demo.autopilot.boot_offset_ms + 10_000.0
+    clock.on_message(_decoded(mavlink.MAVLink_attitude_message(int(fresh_ms), 0, 0, 0, 0, 0, 0), 1, 1))
+    # a message stamped a second earlier, delivered now (it waited in a socket or a busy loop)
+    clock.on_message(_decoded(mavlink.MAVLink_attitude_message(int(fresh_ms - 1000.0), 0, 0, 0, 0, 0, 0), 1, 1))
+    t = clock.sim_s()
+    assert t is not None and 10.0 <= t < 10.05, t
+
+
 def test_the_start_is_held_until_the_stubs_sim_clock_reads_it(demo: Scenario,
                                                               free_udp_port: Callable[[], int]) -> None:
     said: list[str] = []
