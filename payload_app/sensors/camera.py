@@ -108,6 +108,11 @@ class WindowedCamera(Protocol):
     render-ahead camera exposes when it does), so a window centred on the trigger would not cover
     the instant the frame set's RGB and thermal images show. The frame source tells such a camera
     by how much the frame cameras' exposures lag their triggers (recent median), and it centres
-    its window there: ``t_trigger + offset_ns``."""
+    its window there: ``t_trigger + offset_ns``. Where the frame cameras have already stamped this
+    trigger's exposure when the window is cut (``centre_window``, called as their frames arrive),
+    the window is centred on that instant instead: the lag of a camera that exposes when it can
+    varies from one trigger to the next."""
 
     def align_window(self, offset_ns: int) -> None: ...
+
+    def centre_window(self, t_trigger_mono_ns: int, t_centre_mono_ns: int) -> None: ...

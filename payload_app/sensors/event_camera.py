@@ -1,10 +1,18 @@
 """The event camera as a :class:`~payload_app.sensors.camera.Camera`: EVT 3.0 in, polarity frames out.
 
-For each trigger the events of the window centred at the trigger time plus the window offset
-are binned into an (H, W) uint8 frame (encoding in :mod:`payload_app.sensors.events`). The offset
-(:meth:`EventCamera.align_window`, 0 until set) is how much the frame cameras' exposures lag their
-triggers, which the frame source measures: the window then covers the instant the frame set's RGB
-and thermal images show, and the frame's ``t_mono_ns`` is its centre.
+For each trigger the events of one window are binned into an (H, W) uint8 frame (encoding in
+:mod:`payload_app.sensors.events`); the frame's ``t_mono_ns`` is the window's centre. The centre is,
+best first:
+
+* the exposure the frame cameras stamped for this very trigger
+  (:meth:`EventCamera.centre_window`, told by the frame source as their frames arrive, which is
+  before the window closes when their readout is shorter than half a window);
+* the trigger plus the offset of :meth:`EventCamera.align_window` (the frame cameras' recent
+  median exposure lag, which the frame source measures; 0 until set).
+
+A camera that exposes when it can rather than at a fixed lag (a free-running or render-ahead one:
+the lag varies by several milliseconds from one trigger to the next) thus still gets the events of
+the instant its RGB and thermal images show.
 
 Sensor clock -> local time (``clock`` setting):
 
@@ -21,7 +29,9 @@ Sensor clock -> local time (``clock`` setting):
 from __future__ import annotations
 
 import contextlib
+import threading
 import time
+from collections import OrderedDict
 from collections.abc import Callable
 from pathlib import Path
 from typing import BinaryIO
@@ -31,6 +41,9 @@ from payload_app.sensors.events import EventBuffer, EventWindow, bin_polarity
 from payload_app.sensors.evt3_stream import Evt3FormatError, Evt3Reader
 from payload_app.sensors.settings import EventCameraSettings
 from payload_app.types import Modality
+
+_CENTRES_KEPT = 16
+"""Exposure centres kept per event camera (the triggers in flight at once are far fewer)."""
 
 
 class SensorClock:
@@ -101,11 +114,29 @@ class EventCamera:
         self._seq = 0
         self._sensor_offset_ns = sensor_offset_ns
         self._window_offset_ns = 0
+        self._centres: OrderedDict[int, int] = OrderedDict()
+        """Trigger time -> exposure centre (local ns) of the triggers the frame cameras have answered."""
+        self._centres_lock = threading.Lock()
         self.events_decoded = 0
+        self.windows_recentred = 0
+        """Windows whose centre came from this trigger's own exposure stamp rather than the median lag."""
 
     def align_window(self, offset_ns: int) -> None:
         """Centre the windows of the next reads ``offset_ns`` after their triggers (any thread)."""
         self._window_offset_ns = int(offset_ns)
+
+    def centre_window(self, t_trigger_mono_ns: int, t_centre_mono_ns: int) -> None:
+        """Centre the window of trigger ``t_trigger_mono_ns`` at ``t_centre_mono_ns`` (local ns):
+        the exposure the frame cameras stamped for it (any thread; used while that read has not
+        binned yet)."""
+        with self._centres_lock:
+            self._centres[int(t_trigger_mono_ns)] = int(t_centre_mono_ns)
+            while len(self._centres) > _CENTRES_KEPT:
+                self._centres.popitem(last=False)
+
+    def _centre_of(self, t_trigger_mono_ns: int) -> int | None:
+        with self._centres_lock:
+            return self._centres.get(int(t_trigger_mono_ns))
 
     def open(self) -> None:
         self.close()
@@ -164,16 +195,17 @@ class EventCamera:
                 break
         if self._sensor_offset_ns is not None and self._buffer.newest_us is not None:
             self._clock.offset_ns = self._sensor_offset_ns(self._buffer.newest_us)
-        t_centre_mono_ns = t_trigger_mono_ns + self._window_offset_ns
+        told = self._centre_of(t_trigger_mono_ns)
+        t_centre_mono_ns = told if told is not None else t_trigger_mono_ns + self._window_offset_ns
         if self._clock.offset_ns is None and self._buffer.oldest_us is not None:
             self._clock.anchor_replay(self._buffer.oldest_us, t_centre_mono_ns - self._window_us * 500)
-        centre_us = self._clock.sensor_us(t_centre_mono_ns)
-        if centre_us is None:
-            raise CameraError(f"{self.name}: no events received within {self._s.read_timeout_ms} ms")
-        window = EventWindow.centred(centre_us, self._window_us)
-        while not self._eof and (self._buffer.newest_us or -1) < window.end_us:
-            if not self._pull(max(0.0, deadline - time.monotonic())) and time.monotonic() >= deadline:
-                break
+        window = self._window_at(t_centre_mono_ns)
+        self._pull_until(window.end_us, deadline)
+        exact = self._centre_of(t_trigger_mono_ns)  # the frame cameras may have answered meanwhile
+        if exact is not None and exact != t_centre_mono_ns:
+            t_centre_mono_ns, window = exact, self._window_at(exact)
+            self.windows_recentred += 1
+            self._pull_until(window.end_us, deadline)
         if self._eof and (self._buffer.newest_us or -1) < window.start_us:
             raise CameraError(f"{self.name}: event stream ended")
         assert self._reader is not None
@@ -183,3 +215,15 @@ class EventCamera:
         frame = RawFrame(Modality.EVENT, t_centre_mono_ns, image, self._seq)
         self._seq += 1
         return frame
+
+    def _window_at(self, t_centre_mono_ns: int) -> EventWindow:
+        centre_us = self._clock.sensor_us(t_centre_mono_ns)
+        if centre_us is None:
+            raise CameraError(f"{self.name}: no events received within {self._s.read_timeout_ms} ms")
+        return EventWindow.centred(centre_us, self._window_us)
+
+    def _pull_until(self, end_us: int, deadline: float) -> None:
+        """Decode until an event at or past ``end_us`` (the window is complete), EOF or ``deadline``."""
+        while not self._eof and (self._buffer.newest_us or -1) < end_us:
+            if not self._pull(max(0.0, deadline - time.monotonic())) and time.monotonic() >= deadline:
+                break

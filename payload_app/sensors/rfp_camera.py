@@ -263,6 +263,10 @@ class RfpEventCamera:
         """See :class:`~payload_app.sensors.camera.WindowedCamera` (the EVT 3.0 windows)."""
         self.events.align_window(offset_ns)
 
+    def centre_window(self, t_trigger_mono_ns: int, t_centre_mono_ns: int) -> None:
+        """See :class:`~payload_app.sensors.camera.WindowedCamera`."""
+        self.events.centre_window(t_trigger_mono_ns, t_centre_mono_ns)
+
     def open(self) -> None:
         self._evt_base_us = None
         self.events.close()

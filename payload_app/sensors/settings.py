@@ -114,9 +114,10 @@ class CaptureSettings(Settings):
     belong to: the trigger, or the mean exposure mid-time the RGB and thermal cameras stamped
     (cameras with their own clock; latencies are then counted from the exposure)."""
     align_event_window: bool = True
-    """Centre each event window on the instant the RGB and thermal images show: the trigger plus
-    the median lag of their exposures behind their triggers over the last ``ALIGN_SETS`` frame sets
-    (:class:`~payload_app.sensors.camera.WindowedCamera`); False: on the trigger."""
+    """Centre each event window on the instant the RGB and thermal images show: their own exposure
+    stamps for that trigger where they have arrived before the window is cut, otherwise the trigger
+    plus the median lag of their exposures behind their triggers over the last ``ALIGN_SETS`` frame
+    sets (:class:`~payload_app.sensors.camera.WindowedCamera`); False: on the trigger."""
 
     @model_validator(mode="after")
     def _backoff_order(self) -> CaptureSettings:

@@ -201,6 +201,8 @@ class FrameSource:
         if frame is not None:
             pending.frames[modality] = frame
             pending.arrived_ns[modality.names()[0]] = t_arrived_ns or time.monotonic_ns()
+            if modality in (Modality.RGB, Modality.THERMAL):
+                self._centre_event_windows(pending)
         pending.answered += 1
         if pending.answered >= pending.expected:
             pending.done.set()
@@ -259,6 +261,16 @@ class FrameSource:
                 self._last_state_error = str(exc)
                 log.warning("no vehicle state at t_boot_ms %.1f: %s", trig.t_boot_ms, exc)
             return None
+
+    def _centre_event_windows(self, pending: _Pending) -> None:
+        """Tell the windowed cameras (event) this trigger's exposure as the frame cameras stamped it
+        so far (their mean), for a window not yet cut."""
+        times = [f.t_mono_ns for m, f in pending.frames.items() if m in (Modality.RGB, Modality.THERMAL)]
+        if not times or not self._s.align_event_window:
+            return
+        for camera in self._cameras:
+            if isinstance(camera, WindowedCamera):
+                camera.centre_window(pending.trigger.t_mono_ns, round(sum(times) / len(times)))
 
     def _align_event_windows(self, pending: _Pending) -> None:
         """Tell the windowed cameras (event) the frame cameras' median exposure lag behind the trigger."""

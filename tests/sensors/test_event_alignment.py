@@ -47,19 +47,21 @@ class Render:
         return np.zeros((H, W, 3), np.uint8), np.full((H, W), 30_000, np.uint16), events
 
 
-def _fly(align: bool, n_sets: int = ALIGN_SETS // 2 + 6) -> tuple[list[float], list[float]]:
+def _fly(align: bool, n_sets: int = ALIGN_SETS // 2 + 6, render_ahead: bool = False
+         ) -> tuple[list[float], list[float], list[float]]:
     """Per full frame set (after the first few): the share of its exposure's event pixels that its
     event channel shows as the exposure's own binning does; and the event frame's centre minus the
-    exposure (ms)."""
+    exposure (ms); and that centre minus the trigger (ms). Without ``render_ahead`` the rig exposes
+    a fixed lag after each trigger; with it, anywhere in the 16 ms after."""
     render = Render()
     network = NetworkCameraSettings(clock_rate_hz=50.0, frame_timeout_ms=2000.0)
     event = EventCameraSettings(sensor_width_px=W, sensor_height_px=H, read_timeout_ms=2000.0, window_ms=33.334)
     capture = CaptureSettings(frame_timeout_ms=1500.0, frame_time="exposure", align_event_window=align)
     same: list[float] = []
     offsets_ms: list[float] = []
-    # a fixed exposure lag (no render ahead, whose exposures fall anywhere in 0-16 ms after it)
+    skews_ms: list[float] = []
     with CameraRig(render, shape_hw=(H, W), latency_ms=LATENCY_MS, clocks=_clocks(), event_window_ms=33.334,
-                   background_hz=2000.0, render_ahead=False) as rig:
+                   background_hz=2000.0, render_ahead=render_ahead) as rig:
         cameras = [RfpFrameCamera(rig.urls["rgb"], Modality.RGB, network),
                    RfpFrameCamera(rig.urls["thermal"], Modality.THERMAL, network),
                    RfpEventCamera(rig.urls["event"], network, event)]
@@ -76,24 +78,36 @@ def _fly(align: bool, n_sets: int = ALIGN_SETS // 2 + 6) -> tuple[list[float], l
                         lit = own != 128
                         same.append(float((fs.image[..., 4][lit] == own[lit]).mean()))
                         event_cam = next(c for c in source.health().cameras if c.modality == Modality.EVENT)
-                        offsets_ms.append(float(event_cam.last_skew_ms or 0.0) - LATENCY_MS)
+                        trigger_ns = source.trigger_of(fs.seq).t_mono_ns  # type: ignore[union-attr]
+                        lag_ms = (exposure.t_exposure_mono_ns - trigger_ns) / 1e6
+                        skews_ms.append(float(event_cam.last_skew_ms or 0.0))
+                        offsets_ms.append(skews_ms[-1] - lag_ms)
 
         asyncio.run(take())
-    return same, offsets_ms
+    return same, offsets_ms, skews_ms
 
 
 def test_event_windows_follow_the_frame_cameras_exposure() -> None:
-    same, offsets_ms = _fly(align=True)
+    same, offsets_ms, _ = _fly(align=True)
     # all but background noise landing on them; a set may lose a little to a camera-clock
     # estimate jolted by a delayed clock exchange on a loaded machine
     assert len(same) >= 6 and float(np.median(same)) > 0.98 and np.mean(np.array(same) > 0.9) >= 0.8, same
     assert max(abs(o) for o in offsets_ms) < 1.0, offsets_ms  # the window's centre is the exposure's
 
 
+def test_event_windows_follow_each_exposure_when_the_lag_varies() -> None:
+    """A render-ahead (or free-running) camera exposes anywhere in the 16 ms after its trigger, so
+    the median lag would miss up to half of that on either side: each window is centred on its
+    own trigger's exposure, which the frame cameras stamp before the window closes."""
+    same, offsets_ms, _ = _fly(align=True, n_sets=14, render_ahead=True)
+    assert len(same) >= 6 and float(np.median(same)) > 0.98 and np.mean(np.array(same) > 0.95) >= 0.8, same
+    assert max(abs(o) for o in offsets_ms) < 1.0, offsets_ms
+
+
 def test_a_window_centred_on_the_trigger_misses_the_exposures_last_milliseconds() -> None:
-    same, offsets_ms = _fly(align=False, n_sets=8)
+    same, _, skews_ms = _fly(align=False, n_sets=8)
     assert len(same) >= 3 and float(np.median(same)) < 0.9, same  # the last 4.3 of its 28 ms (15 %) lost
-    assert all(abs(o + LATENCY_MS) < 1.0 for o in offsets_ms), offsets_ms  # centred on the trigger
+    assert all(abs(o) < 1.0 for o in skews_ms), skews_ms  # centred on the trigger
 
 
 def test_a_window_ending_after_the_exposures_batch_waits_milliseconds_not_for_the_next_exposure() -> None:
