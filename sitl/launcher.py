@@ -36,7 +36,7 @@ from payload_app.mavlink.dialect import load_dialect
 from payload_app.missions.plan_file import Plan, read_plan
 from payload_app.missions.upload import attach, fly_plan
 from payload_app.report.gcs import GroundTool
-from sitl.cameras.timing import frame_time_errors, summarize_errors
+from sitl.cameras.timing import frame_to_pose_summary
 from sitl.mission import (
     REPO_ROOT,
     MissionOptions,
@@ -45,6 +45,7 @@ from sitl.mission import (
     summarize,
     write_detections_geojson,
 )
+from sitl.pose_error import pose_error_summary
 from sitl.scenario import load_scenario
 from sitl.start_gate import start_when
 from sitl.up import READY_LINE
@@ -326,10 +327,9 @@ async def launch(opts: MissionOptions, *, camera_port: int = 5600, pilots: Seque
     metrics["start"] = start_summary(opts, mission.t_start_sim_s)
     metrics["render_ahead"] = sim_doc.get("render_ahead")
     metrics["sim_cpu_s"] = {"process": sim_doc.get("process_cpu_s"), "threads": sim_doc.get("thread_cpu_s")}
-    parts = frame_time_errors(out / "exposures.jsonl", session_db)
-    metrics["frame_to_pose_ms"] = summarize_errors([p.total_ms for p in parts]) | {
-        "camera_clock_part": summarize_errors([p.camera_ms for p in parts]),
-        "timesync_part": summarize_errors([p.timesync_ms for p in parts])}
+    metrics["frame_to_pose_ms"] = frame_to_pose_summary(out / "exposures.jsonl", session_db)
+    metrics["pose_at_exposure_deg"] = pose_error_summary(out / "exposures.jsonl", out / "autopilot_truth.jsonl",
+                                                         session_db)
     metrics["processes"] = {"sim": "payload-app sitl up", "payload": f"payload-app run --config {opts.config_path}"}
     metrics["errors"] = errors
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")

@@ -17,6 +17,8 @@ Outputs in ``out_dir``: ``roads.geojson`` (the street centre lines, under ``map.
 ``truth.geojson`` (every vehicle within the camera footprint + 100 m per
 frame time, with ``visible``; see :mod:`sitl.run_truth`), ``terrain.tif`` (the world's DEM, which
 the payload is pointed at), ``truth_errors.json`` (the error budget as realised),
+``exposures.jsonl`` (each frame's true exposure, for the frame-to-pose time error; see
+:mod:`sitl.cameras.timing`),
 ``reports.geojson`` (every report as received), ``detections.geojson`` (single geolocated
 detections), ``state/sessions/*/record.sqlite`` (the flight record), ``map.png`` (truth vs
 reported tracks), ``track_eval.png`` (truth vs reports, error histograms), ``metrics.json`` and
@@ -53,8 +55,10 @@ from payload_app.service.payload_service import PayloadService, build_service
 from payload_app.track.evaluate import RECALL_CAUSES, evaluate_run_dir
 from payload_app.track.run_files import INTERVALS_FILE, write_intervals
 from sitl.autopilot.stub import AutopilotStub
+from sitl.cameras.timing import TrueExposure, frame_to_pose_summary, write_exposures
 from sitl.hub import UdpHub
 from sitl.paths import DEFAULT_CONFIG, DEFAULT_SCENARIO, REPO_ROOT
+from sitl.pose_error import pose_error_summary
 from sitl.post_flight import summary_lines as post_flight_lines
 from sitl.run_truth import TruthRecordingScene, truth_errors, write_truth_errors, write_truth_geojson
 from sitl.scenario import Scenario, load_scenario
@@ -285,6 +289,12 @@ async def fly(
             stats = service.pipeline.stats
             source = service.frames.health()
             t_end_sim_s = stub.sim_time_from_mono_ns(time.monotonic_ns())
+            # the synthetic cameras' true exposures (one render shared by the three), as sitl up
+            # logs its rig's: the frame-to-pose error of this form too
+            write_exposures((TrueExposure(f.t_exposure_mono_ns, dict.fromkeys(("rgb", "thermal", "event"),
+                                                                              f.t_trigger_mono_ns))
+                             for f in scene.truth_frames), stub.boot_ms_from_mono_ns,
+                            opts.out_dir / "exposures.jsonl")
         finally:
             stub.stop()
     write_truth_geojson(scene.truth_frames, opts.out_dir / "truth.geojson")
@@ -296,6 +306,9 @@ async def fly(
     metrics["detection"] = detection_summary(session_db, t_run_unix_s)
     metrics["mission"] = mission_summary(stub)
     metrics["start"] = start_summary(opts, start.get("at_sim_s"))
+    metrics["frame_to_pose_ms"] = frame_to_pose_summary(opts.out_dir / "exposures.jsonl", session_db)
+    metrics["pose_at_exposure_deg"] = pose_error_summary(opts.out_dir / "exposures.jsonl",
+                                                         opts.out_dir / "autopilot_truth.jsonl", session_db)
     (opts.out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return MissionResult(metrics, parts, session_db, tuple(errors))
 

@@ -57,6 +57,10 @@ class TruthFrame:
     latency_ms: float
     """True exposure latency after the stamped trigger of this frame."""
     vehicles: tuple[TruthVehicle, ...]
+    t_exposure_mono_ns: int = 0
+    """Host-clock time of the exposure (``time.monotonic_ns()``)."""
+    t_trigger_mono_ns: int = 0
+    """Host-clock time of the trigger it belongs to (the scene's cache key)."""
 
 
 class TruthRecordingScene(SyntheticScene):
@@ -103,7 +107,7 @@ class TruthRecordingScene(SyntheticScene):
         )
         exposure_ns = self.exposure_mono_ns(t_trigger_mono_ns)
         return TruthFrame(self._unix_of_mono_ns(exposure_ns), frame.t_s,
-                          (exposure_ns - t_trigger_mono_ns) / 1e6, vehicles)
+                          (exposure_ns - t_trigger_mono_ns) / 1e6, vehicles, exposure_ns, t_trigger_mono_ns)
 
 
 def write_truth_geojson(frames: list[TruthFrame], path: Path) -> None:

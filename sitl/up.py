@@ -36,25 +36,15 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     import numpy as np
 
     from payload_app.sensors.events import EventArrays
-    from sitl.cameras.rig import Exposure
 
 DEFAULT_CAMERA_PORT = 5600
 READY_LINE = "sitl up: ready"
-
-
-def write_exposures(exposures: list[Exposure], boot_ms_of: Any, path: Path) -> int:
-    """One JSON line per exposure (see the module doc); returns the count."""
-    with path.open("w") as f:
-        for e in list(exposures):
-            f.write(json.dumps({"t_exposure_mono_ns": e.t_exposure_mono_ns,
-                                "t_boot_ms": boot_ms_of(e.t_exposure_mono_ns), "tags": e.tags}) + "\n")
-    return len(exposures)
 
 
 def run_up(args: argparse.Namespace) -> int:
@@ -62,6 +52,7 @@ def run_up(args: argparse.Namespace) -> int:
     from payload_app.stage_timing import thread_cpu_s
     from sitl.autopilot.stub import AutopilotStub
     from sitl.cameras.rig import CameraRig
+    from sitl.cameras.timing import TrueExposure, write_exposures
     from sitl.hub import UdpHub
     from sitl.mission import build_scene, mission_summary, payload_ids, scenario_world, write_roads_geojson
     from sitl.run_truth import truth_errors, write_truth_errors, write_truth_geojson
@@ -150,7 +141,8 @@ def run_up(args: argparse.Namespace) -> int:
     finally:
         cpu = {"process_cpu_s": round(time.process_time(), 2), "thread_cpu_s": thread_cpu_s()}  # threads still live
         rig.stop()
-        n = write_exposures(rig.exposures, stub.boot_ms_from_mono_ns, out / "exposures.jsonl")
+        n = write_exposures((TrueExposure(e.t_exposure_mono_ns, e.tags) for e in list(rig.exposures)),
+                            stub.boot_ms_from_mono_ns, out / "exposures.jsonl")
         t_end_sim_s = stub.sim_time_from_mono_ns(time.monotonic_ns())
         stub.stop()
         if hub is not None:

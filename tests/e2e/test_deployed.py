@@ -144,6 +144,9 @@ def test_sitl_run_flies_a_plan_as_separate_processes(tmp_path: Path, free_udp_po
     assert metrics["errors"] == [], metrics["errors"]
     assert metrics["reports_received"] > 0, metrics
     assert metrics["frame_sets"] > 0
+    # the rig's cameras stamp their own exposures: the pose is off by the time sync's few ms only
+    assert metrics["frame_to_pose_ms"]["n"] > 0 and abs(metrics["frame_to_pose_ms"]["mean_ms"]) < 10.0, metrics
+    assert metrics["pose_at_exposure_deg"]["all"]["n"] > 0, metrics["pose_at_exposure_deg"]
     assert {first_seq, last_seq} <= set(metrics["mission"]["items_reached"]), metrics["mission"]
     # the pilot held the plan's start until the autopilot's sim clock read 12 s (or started at
     # once, later, had the payload come up after that)

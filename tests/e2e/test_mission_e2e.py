@@ -90,6 +90,14 @@ def test_short_mission_reports_reach_the_ground_tool_and_outputs_parse(tmp_path:
     assert "tracking" in metrics
     matched = metrics["tracking"]["reports"]
     assert matched["n"] >= 5 and matched["cep50_m"] < MATCHED_CEP50_M, matched
+    # the in-process cameras stamp the trigger; the field scenario exposes 20 +- 3 ms after it, so
+    # the frame-to-pose error (against exposures.jsonl) shows the poses about 20 ms early
+    f2p = metrics["frame_to_pose_ms"]
+    assert f2p["n"] >= 10 and abs(f2p["camera_clock_part"]["mean_ms"] + 20.0) < 2.5, f2p
+    assert -30.0 < f2p["mean_ms"] < -15.0, f2p
+    pose = metrics["pose_at_exposure_deg"]  # the field telemetry's attitude errors: under a degree or two
+    assert pose["all"]["n"] >= 10 and all(abs(pose["all"][a]["mean"]) < 3.0 for a in ("roll_deg", "pitch_deg",
+                                                                                       "yaw_deg")), pose
 
     # the session DB: every table filled, the manifest closed with the row counts
     session = run.session_db.parent
