@@ -420,7 +420,8 @@ SITL mission summary ({metrics['duration_s']:.0f} s, {Path(metrics['scenario']).
   tracking                 MOTA {num(mot.get('MOTA'), '.3f')}, IDF1 {num(mot.get('IDF1'), '.3f')}, \
 HOTA {num(mot.get('HOTA'), '.3f')}
   trigger-to-report        median {num(lat['median'], '.0f')} ms, p95 {num(lat['p95'], '.0f')} ms
-  frame-to-pose error      p95 {num(metrics.get('frame_to_pose_ms', {}).get('p95_abs_ms'))} ms
+  frame-to-pose error      {_frame_to_pose_text(metrics.get('frame_to_pose_ms'))}
+  heading at exposure      {_heading_text(metrics.get('pose_at_exposure_deg'))}
   frame sets               {metrics['frame_sets']} ({metrics['frames_dropped']} dropped)
   detection on             {_detection_text(metrics.get('detection', []))}
   mission                  {_mission_text(metrics.get('mission'))}
@@ -428,6 +429,22 @@ HOTA {num(mot.get('HOTA'), '.3f')}
 {_refit_text(metrics.get("inflight_boresight"))}{post_flight_lines(metrics.get("post_flight"))}\
   outputs                  {out_dir}/ (truth.geojson, reports.geojson, map.png, metrics.json, state/)
 """)
+
+
+def _frame_to_pose_text(f2p: dict[str, Any] | None) -> str:
+    if not f2p or not f2p.get("n"):
+        return "n/a (no true exposure matched)"
+    return f"mean {f2p['mean_ms']:+.1f} ms, p95 |error| {f2p['p95_abs_ms']:.2f} ms (negative: pose early)"
+
+
+def _heading_text(pose: dict[str, Any] | None) -> str:
+    """Mean heading error straight / turning right / turning left: a time error splits the turns."""
+    if not pose or not pose.get("all", {}).get("n"):
+        return "n/a (no true exposure matched)"
+    parts = [(name, pose.get(key, {})) for name, key in (("straight", "straight"), ("right turns", "turning_right"),
+                                                        ("left turns", "turning_left"))]
+    return "error " + ", ".join(f"{name} {p['yaw_deg']['mean']:+.2f} deg" for name, p in parts
+                                if p.get("n")) + " (mean; payload minus truth)"
 
 
 def _start_text(start: dict[str, Any] | None) -> str:

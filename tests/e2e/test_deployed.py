@@ -154,7 +154,8 @@ def test_sitl_run_flies_a_plan_as_separate_processes(tmp_path: Path, free_udp_po
     assert [(d["on_by"], d["off_by"]) for d in metrics["detection"]][:1] == [("mission", "mission")], metrics
     summary = run.stdout
     for line in ("vehicles reported", "detection on             ", "mission                  10 items",
-                 "flight started at        sim time "):
+                 "flight started at        sim time ", "frame-to-pose error      mean ",
+                 "heading at exposure      error "):
         assert line in summary, line
     # after landing: too short a flight to calibrate on (refused, said so), or calibrated and reprocessed
     post = metrics["post_flight"]
