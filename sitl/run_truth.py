@@ -57,9 +57,9 @@ class TruthFrame:
     latency_ms: float
     """True exposure latency after the stamped trigger of this frame."""
     vehicles: tuple[TruthVehicle, ...]
-    t_exposure_mono_ns: int = 0
+    t_exposure_mono_ns: int
     """Host-clock time of the exposure (``time.monotonic_ns()``)."""
-    t_trigger_mono_ns: int = 0
+    t_trigger_mono_ns: int
     """Host-clock time of the trigger it belongs to (the scene's cache key)."""
 
 

@@ -118,8 +118,6 @@ class EventCamera:
         """Trigger time -> exposure centre (local ns) of the triggers the frame cameras have answered."""
         self._centres_lock = threading.Lock()
         self.events_decoded = 0
-        self.windows_recentred = 0
-        """Windows whose centre came from this trigger's own exposure stamp rather than the median lag."""
 
     def align_window(self, offset_ns: int) -> None:
         """Centre the windows of the next reads ``offset_ns`` after their triggers (any thread)."""
@@ -204,7 +202,6 @@ class EventCamera:
         exact = self._centre_of(t_trigger_mono_ns)  # the frame cameras may have answered meanwhile
         if exact is not None and exact != t_centre_mono_ns:
             t_centre_mono_ns, window = exact, self._window_at(exact)
-            self.windows_recentred += 1
             self._pull_until(window.end_us, deadline)
         if self._eof and (self._buffer.newest_us or -1) < window.start_us:
             raise CameraError(f"{self.name}: event stream ended")
