@@ -17,7 +17,6 @@ decreasing) where the magnitude of the true heading rate at its exposure exceeds
 
 from __future__ import annotations
 
-import json
 import sqlite3
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +25,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
+from sitl.autopilot.truth_log import read_truth_jsonl
 from sitl.cameras.timing import nearest_exposure, read_exposures
 
 TURN_RATE_DEG_S = 5.0
@@ -55,11 +55,11 @@ def pose_errors(exposures_jsonl: Path, truth_jsonl: Path, record_sqlite: Path, *
     """Each recorded frame set with a pose, matched to the nearest true exposure within
     ``max_gap_ms`` (host clock) inside the span of the truth log."""
     truth_mono, truth_boot = read_exposures(exposures_jsonl)
-    rows = [json.loads(line) for line in Path(truth_jsonl).read_text().splitlines() if line.strip()]
-    t_truth, first = np.unique(np.array([r["t_boot_ms"] for r in rows], np.float64), return_index=True)
+    samples = read_truth_jsonl(truth_jsonl)
+    t_truth, first = np.unique(np.array([x.t_boot_ms for x in samples], np.float64), return_index=True)
     if not len(truth_mono) or len(t_truth) < 2:
         return []
-    q_wxyz = np.array([rows[i]["q_ned_frd"] for i in first], np.float64)
+    q_wxyz = np.array([samples[i].q_ned_frd for i in first], np.float64)
     truth = Slerp(t_truth, Rotation.from_quat(q_wxyz, scalar_first=True))
     con = sqlite3.connect(f"file:{record_sqlite}?mode=ro", uri=True)
     try:

@@ -102,6 +102,8 @@ class FrameSource:
         if len(set(modalities)) != len(modalities):
             raise ValueError(f"one camera per modality; got {[m.names()[0] for m in modalities]}")
         self._cameras = list(cameras)
+        self._windowed = [c for c in self._cameras if isinstance(c, WindowedCamera)]
+        """The cameras that place their own window (event), told where the exposures fall."""
         self.trigger = trigger
         self._assembler = assembler
         self._s = settings
@@ -266,21 +268,19 @@ class FrameSource:
         """Tell the windowed cameras (event) this trigger's exposure as the frame cameras stamped it
         so far (their mean), for a window not yet cut."""
         times = [f.t_mono_ns for m, f in pending.frames.items() if m in (Modality.RGB, Modality.THERMAL)]
-        if not times or not self._s.align_event_window:
+        if not times or not self._windowed or not self._s.align_event_window:
             return
-        for camera in self._cameras:
-            if isinstance(camera, WindowedCamera):
-                camera.centre_window(pending.trigger.t_mono_ns, round(sum(times) / len(times)))
+        for camera in self._windowed:
+            camera.centre_window(pending.trigger.t_mono_ns, round(sum(times) / len(times)))
 
     def _align_event_windows(self, pending: _Pending) -> None:
         """Tell the windowed cameras (event) the frame cameras' median exposure lag behind the trigger."""
         times = [f.t_mono_ns for m, f in pending.frames.items() if m in (Modality.RGB, Modality.THERMAL)]
-        windowed = [c for c in self._cameras if isinstance(c, WindowedCamera)]
-        if not times or not windowed or not self._s.align_event_window:
+        if not times or not self._windowed or not self._s.align_event_window:
             return
         self._exposure_lags_ns.append(round(sum(times) / len(times)) - pending.trigger.t_mono_ns)
         lag_ns = int(statistics.median(self._exposure_lags_ns))
-        for camera in windowed:
+        for camera in self._windowed:
             camera.align_window(lag_ns)
 
     def _assemble(self, pending: _Pending, t_taken_ns: int) -> FrameSet:

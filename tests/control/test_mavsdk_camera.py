@@ -6,7 +6,8 @@ import asyncio
 import time
 from pathlib import Path
 
-import pytest
+import mavsdk.asyncio as mavsdk_asyncio  # a project dependency: a broken install fails, not skips
+import mavsdk.asyncio.plugins.camera as camera_plugin
 
 from payload_app.control.parameters import ParameterTable, payload_parameters
 from payload_app.control.server import ControlServer
@@ -18,9 +19,6 @@ from sitl.hub import UdpHub
 from tests.control.harness import D, WarmingDetector, camera_payload
 from tests.control.timed_capture import TimedCapture
 from tests.ports import free_udp_port
-
-mavsdk_asyncio = pytest.importorskip("mavsdk.asyncio")
-camera_plugin = pytest.importorskip("mavsdk.asyncio.plugins.camera")
 
 
 async def _first_system(sdk: object, timeout_s: float) -> object:

@@ -19,8 +19,8 @@ from payload_app.sensors.settings import CaptureSettings, TriggerSettings
 from payload_app.sensors.source import FrameSource
 from payload_app.sensors.trigger import TriggerScheduler
 from payload_app.types import Modality
+from sitl.world import live
 
-live = pytest.importorskip("sitl.world.live")
 REPO = Path(__file__).resolve().parents[2]
 
 

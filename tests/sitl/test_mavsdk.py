@@ -7,14 +7,13 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import mavsdk  # a project dependency: a broken install fails here, it is not skipped
 import pytest
+from mavsdk.plugins.telemetry import Telemetry
 
 from sitl.autopilot.stub import AutopilotStub
 from sitl.hub import UdpHub
 from sitl.scenario import load_scenario
-
-mavsdk = pytest.importorskip("mavsdk")
-from mavsdk.plugins.telemetry import Telemetry  # noqa: E402
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "config" / "scenarios"
 

@@ -13,16 +13,15 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import mavsdk  # a project dependency: a broken install fails here, it is not skipped
 import pytest
+from mavsdk.plugins.mission_raw import MissionRaw
 
 from payload_app.missions.items import MavCmd, MissionItem
 from payload_app.missions.plan_file import read_plan
 from sitl.autopilot.stub import AutopilotStub
 from sitl.hub import UdpHub
 from sitl.scenario import load_scenario
-
-mavsdk = pytest.importorskip("mavsdk")
-from mavsdk.plugins.mission_raw import MissionRaw  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
 DEMO_PLAN = REPO / "config" / "missions" / "demo.plan"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import sqlite3
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from payload_app.report.record_schema import DDL
+from sitl.autopilot.truth_log import TruthSample
 from sitl.pose_error import pose_error_summary
 
 EPOCH_NS = 7_000_000_000
@@ -32,7 +34,9 @@ def _flight(tmp_path: Path, stamp_early_ms: float, heading_bias_deg: float) -> t
     t_truth = np.arange(0.0, 12_000.0, 20.0)
     with (tmp_path / "truth.jsonl").open("w") as f:
         for t, q in zip(t_truth, _q_wxyz(_yaw_deg(t_truth), roll_deg=-20.0), strict=True):
-            f.write(json.dumps({"t_boot_ms": float(t), "q_ned_frd": q.tolist()}) + "\n")
+            sample = TruthSample(t / 1000.0, EPOCH_NS + round(t * 1e6), float(t), 47.4, 8.5, 588.0, 100.0,
+                                 (0.0, 0.0, -100.0), (10.0, 0.0, 0.0), tuple(q.tolist()))  # type: ignore[arg-type]
+            f.write(json.dumps(asdict(sample)) + "\n")
     t_exp = np.arange(1_000.0, 11_000.0, 250.0)
     with (tmp_path / "exposures.jsonl").open("w") as f:
         for t in t_exp:
