@@ -105,9 +105,13 @@ class EventSettings(Settings):
     noise_rate_hz: float = Field(0.2, ge=0, le=100)
     """Background-activity events per pixel per second at daylight; grows in the dark."""
     hot_pixel_fraction: float = Field(0.0005, ge=0, le=0.05)
-    log_eps: float = Field(0.004, gt=0, le=1)
-    """Offset in ``log(I + eps)`` (I in 0..1, daylight white = 1): the dark-current floor; low
-    enough that street-lit and headlight-lit scenes still fire at night (a DVS's ~120 dB range)."""
+    log_eps: float = Field(2e-5, gt=0, le=1)
+    """Offset in ``log(I + eps)`` (I in 0..1, daylight white = 1): the pixel's dark-current floor,
+    below which its log response flattens. 2e-5 is 94 dB under daylight white, inside a DVS's
+    intra-scene range (86 dB for Sony's IMX636, 120 dB for the DAVIS346): unlit night ground
+    (ambient 0.0008 x reflectance) still fires under ego-motion, while the RGB camera's capped
+    gain leaves it dark. (A floor of 0.004, 48 dB, less than a frame camera's own range, kept
+    the unlit night silent.)"""
 
 
 class RenderSettings(Settings):

@@ -68,3 +68,26 @@ def test_platform_motion_gives_events(nadir_camera: CameraModel) -> None:
 def test_bad_event_settings_are_rejected() -> None:
     with pytest.raises(ValueError, match="substeps"):
         EventSettings(substeps=1)
+
+
+def test_unlit_night_ground_fires_under_ego_motion_as_by_day(nadir_camera: CameraModel) -> None:
+    """A DVS's log response spans ~90-120 dB: where the night frame camera sees nothing (unlit
+    ground, away from street lights and lamps), platform motion still fires the textured ground
+    about as much as by day. With the floor at 48 dB it fired 0.6 % of those pixels against 18 %."""
+    world = World(small_world_settings(empty=False))
+    quiet = RenderSettings(events=EventSettings(noise_rate_hz=0.0, hot_pixel_fraction=0.0))
+
+    def flying(t_s: float) -> CameraPose:
+        q = tuple(float(x) for x in quat_from_euler_deg(0.0, 0.0, 20.0 * t_s))
+        return CameraPose((12.0 * t_s - 240.0, 0.0, -80.0), q)  # type: ignore[arg-type]
+
+    frames = {}
+    for tod in ("day", "night"):
+        renderer = Renderer(world, nadir_camera, quiet)
+        renderer.render(flying, 19.95, tod, np.random.default_rng(1))  # the sensor was already running
+        frames[tod] = renderer.render(flying, 20.0, tod, np.random.default_rng(2))
+    unlit = frames["night"].rgb.mean(axis=2) < 15
+    assert unlit.mean() > 0.2  # a good part of the night frame is dark for the RGB camera
+    fired = {tod: float((f.event != NEUTRAL)[unlit].mean()) for tod, f in frames.items()}
+    assert fired["day"] > 0.05
+    assert fired["night"] > 0.5 * fired["day"], fired
