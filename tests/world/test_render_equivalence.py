@@ -3,10 +3,11 @@
 The reference (``data/render_reference.json``) was written by the renderer as it was before the
 speed work of issue 12 (commit 6ebf4ac), and written again for one intended change of the
 look: the event camera's dark floor at 94 dB instead of 48 dB (night events under ego-motion
-doubled; by day +3 %, in the shadows), which the round-5 detector was trained on. A faster renderer must give the same frames up to noise-level differences: per
-channel mean and standard deviation, the contrast of the vehicle boxes against the frame (RGB
-luma and thermal, in frame standard deviations), the event count and the event frame's activity,
-and the same labelled boxes. Regenerate (only for an intended change of the look) with
+doubled; by day +3 %, in the shadows), which detector rounds 5-7 were trained on. A faster
+renderer must give the same frames up to noise-level differences: per channel mean and standard
+deviation, the contrast of the vehicle boxes against the frame (RGB luma and thermal, in frame
+standard deviations), the event count and the event frame's activity, and the same labelled
+boxes. Regenerate (only for an intended change of the look) with
 ``PYTHONPATH=$PWD .venv/bin/python tests/world/test_render_equivalence.py``.
 """
 
