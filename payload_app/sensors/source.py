@@ -264,21 +264,29 @@ class FrameSource:
                 log.warning("no vehicle state at t_boot_ms %.1f: %s", trig.t_boot_ms, exc)
             return None
 
-    def _centre_event_windows(self, pending: _Pending) -> None:
-        """Tell the windowed cameras (event) this trigger's exposure as the frame cameras stamped it
-        so far (their mean), for a window not yet cut."""
+    def _frame_exposure_ns(self, pending: _Pending) -> int | None:
+        """Mean exposure stamp (local ns) of the trigger's RGB and thermal frames so far; None when
+        none has come, or when no windowed camera (event) is to be told."""
         times = [f.t_mono_ns for m, f in pending.frames.items() if m in (Modality.RGB, Modality.THERMAL)]
         if not times or not self._windowed or not self._s.align_event_window:
+            return None
+        return round(sum(times) / len(times))
+
+    def _centre_event_windows(self, pending: _Pending) -> None:
+        """Tell the windowed cameras (event) this trigger's exposure as the frame cameras stamped it
+        so far, for a window not yet cut."""
+        t_exposure_ns = self._frame_exposure_ns(pending)
+        if t_exposure_ns is None:
             return
         for camera in self._windowed:
-            camera.centre_window(pending.trigger.t_mono_ns, round(sum(times) / len(times)))
+            camera.centre_window(pending.trigger.t_mono_ns, t_exposure_ns)
 
     def _align_event_windows(self, pending: _Pending) -> None:
         """Tell the windowed cameras (event) the frame cameras' median exposure lag behind the trigger."""
-        times = [f.t_mono_ns for m, f in pending.frames.items() if m in (Modality.RGB, Modality.THERMAL)]
-        if not times or not self._windowed or not self._s.align_event_window:
+        t_exposure_ns = self._frame_exposure_ns(pending)
+        if t_exposure_ns is None:
             return
-        self._exposure_lags_ns.append(round(sum(times) / len(times)) - pending.trigger.t_mono_ns)
+        self._exposure_lags_ns.append(t_exposure_ns - pending.trigger.t_mono_ns)
         lag_ns = int(statistics.median(self._exposure_lags_ns))
         for camera in self._windowed:
             camera.align_window(lag_ns)

@@ -6,7 +6,7 @@ import asyncio
 import time
 from pathlib import Path
 
-import mavsdk.asyncio as mavsdk_asyncio  # a project dependency: a broken install fails, not skips
+import mavsdk.asyncio as mavsdk_asyncio
 import mavsdk.asyncio.plugins.camera as camera_plugin
 
 from payload_app.control.parameters import ParameterTable, payload_parameters

@@ -7,7 +7,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import mavsdk  # a project dependency: a broken install fails here, it is not skipped
+import mavsdk
 import pytest
 from mavsdk.plugins.telemetry import Telemetry
 
