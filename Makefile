@@ -38,9 +38,10 @@ $(MAVPROXY_STAMP): requirements-mavproxy.txt
 	       grep -v 'is ignored' $(MAVPROXY_VENV)/build.log | tail -n 3; } > $(MAVPROXY_VENV)/.build-failed; \
 	     echo "note: $(MAVPROXY_VENV) not built, its test will be skipped (see $(MAVPROXY_VENV)/.build-failed)"; fi
 
-# The whole suite (about 7 min on 2 quiet cores); test-fast leaves out the slow end-to-end runs.
+# The whole suite (about 7 min on 2 quiet cores, 13 on a machine 5x slower); test-fast leaves out
+# the slow end-to-end runs. The 25 longest tests are listed at the end, to see where time goes.
 test: lint system-deps mavproxy
-	$(BIN)/python -m pytest -n 2 $(PYTEST_ARGS)
+	$(BIN)/python -m pytest -n 2 --durations=25 $(PYTEST_ARGS)
 
 test-fast: lint mavproxy
 	$(BIN)/python -m pytest -n 2 -m "not slow" $(PYTEST_ARGS)

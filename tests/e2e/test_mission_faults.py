@@ -234,8 +234,13 @@ def test_thermal_camera_dead_for_10_s(tmp_path: Path, free_udp_port) -> None:
     # a set may also lack a late RGB/event frame (renderer starved of CPU), but most carry them
     others = [r for r in out if r["modalities"] & (Modality.RGB | Modality.EVENT)]
     assert len(others) >= len(out) // 2, [r["modalities"] for r in out]
+    # after it, thermal is back: in as many sets as the healthy cameras' frames, not in none. (Not
+    # "most sets whole": on a starved machine any late frame is left out of its set, so one CI run
+    # on a machine 5x slower had 4 whole sets of 19 while thermal was in more sets than RGB.)
     back = [r for r in rows if r["t_mono_ns"] > fault["t1_ns"] + 3e9]
-    assert back and sum(r["modalities"] == Modality.ALL for r in back) >= len(back) / 2, [r["modalities"] for r in back]
+    seen = {m: sum(bool(r["modalities"] & m) for r in back) for m in (Modality.RGB, Modality.THERMAL, Modality.EVENT)}
+    assert len(back) >= 3 and seen[Modality.THERMAL] >= max(3.0, 0.7 * max(seen.values())), (
+        seen, [r["modalities"] for r in back])
     assert during[-1].degraded_sets > during[0].degraded_sets
 
     # the pilot is told; detection continues on RGB + event meanwhile and recovers

@@ -22,6 +22,11 @@ from sitl.cameras.rig import CameraRig
 H, W = 40, 50
 RENDER_S = 0.12
 PERIOD_S = 0.25
+GUARD_MS = 20.0
+"""How late after its schedule a trigger may reach the rig and still adopt the render ahead. This
+test process paces the triggers itself, so their delivery jitter is the host's scheduling: < 6 ms
+on an idle or a training-loaded 2-core machine (measured 2026-12-24), but enough to make 4 of 9
+edges late at the rig's 6 ms default in one CI run on a machine 5x slower, beside an e2e mission."""
 
 
 class SlowRender:
@@ -101,14 +106,19 @@ def _fly(rig: CameraRig, n: int, on_edge: Callable[[int], None] | None = None) -
     return out
 
 
+def _delivery_delays_ms(rig: CameraRig, edges: list[tuple[int, int, int, int]]) -> list[float]:
+    """Per edge, how long after its schedule the first trigger reached the rig (ms): shown when an
+    adoption count falls short, to tell host jitter (late triggers) from a broken render ahead."""
+    return [round((e.t_receipt_mono_ns - t) / 1e6, 1) for e, (t, *_rest) in zip(rig.exposures, edges, strict=False)]
+
+
 def test_render_ahead_delivers_a_readout_after_the_exposure_never_before_the_trigger() -> None:
     render = SlowRender()
-    with CameraRig(render, shape_hw=(H, W), latency_ms=1.0, readout_ms=8.0, ahead_guard_ms=3.0,
+    with CameraRig(render, shape_hw=(H, W), latency_ms=1.0, readout_ms=8.0, ahead_guard_ms=GUARD_MS,
                    ahead_max_delay_ms=40.0) as rig:
         edges = _fly(rig, 20)
-    # most of the 12 edges from the 9th on (the cadence needs 8); a machine 5x slower than the
-    # usual CI one still misses 4 of them (measured 2026-12-24: 8 used, 4 late)
-    assert rig.ahead_used >= 6, rig.ahead_edges
+    # most of the 12 edges from the 9th on (the cadence needs 8)
+    assert rig.ahead_used >= 6, (rig.ahead_edges, _delivery_delays_ms(rig, edges))
     delays_ms = [(e.t_exposure_mono_ns - e.t_receipt_mono_ns) / 1e6 for e in rig.exposures]
     assert min(delays_ms) >= 1.0 - 1e-6  # an exposure never starts before its edge plus latency
     assert max(delays_ms) <= 40.0 + 1.0 + 1e-6
@@ -131,7 +141,7 @@ def test_a_changed_future_path_discards_the_render_ahead_and_renders_afresh() ->
     revision = [0]
     discarded: list[int] = []
     render = SlowRender()
-    with CameraRig(render, shape_hw=(H, W), latency_ms=1.0, ahead_max_delay_ms=40.0,
+    with CameraRig(render, shape_hw=(H, W), latency_ms=1.0, ahead_guard_ms=GUARD_MS, ahead_max_delay_ms=40.0,
                    world_revision=lambda: revision[0], discard=discarded.append) as rig:
 
         def take_over(k: int) -> None:
@@ -144,7 +154,7 @@ def test_a_changed_future_path_discards_the_render_ahead_and_renders_afresh() ->
     t10, _, stamp10, rendered10 = edges[10]
     assert abs(rendered10 - stamp10) < 1_000_000 and rendered10 not in discarded
     assert any(abs(d - t10) < 45_000_000 for d in discarded)
-    assert rig.ahead_used >= 6, rig.ahead_edges
+    assert rig.ahead_used >= 6, (rig.ahead_edges, _delivery_delays_ms(rig, edges))
 
 
 def test_a_client_that_stops_reading_is_dropped_and_the_camera_serves_the_next() -> None:
