@@ -7,7 +7,8 @@ street-light pools and vehicle lamps remain, at high gain (noisy).
 Thermal: every surface gets an *apparent* temperature in degrees C (what a radiometric LWIR
 camera reports, emissivity and sky reflection folded in): asphalt stays warm after sunset, roofs
 and car bodies radiate to the cold sky at night, glass mirrors the sky (cold), running engines
-and exhausts are hot and cool exponentially after the engine stops.
+and exhausts are hot and cool exponentially after the engine stops. Rain washes the contrasts
+out (:func:`washed_out_c`): the LWIR camera's failure case, where the other cameras must carry.
 """
 
 from __future__ import annotations
@@ -114,6 +115,31 @@ def paint_temp_c(time_of_day: str, paint_rgb: tuple[float, float, float]) -> flo
 def glass_temp_c(time_of_day: str) -> float:
     """Windows reflect the cold sky in LWIR."""
     return {"day": 12.0, "dusk": 5.0, "night": -6.0}[time_of_day]
+
+
+WET_WASHOUT_RANGE: tuple[float, float] = (0.96, 0.995)
+"""Fraction of every apparent-temperature contrast that rain takes away (drawn per wet sequence).
+A water film (emissivity ~0.96, the same on paint, glass and asphalt) that evaporates towards the
+wet-bulb temperature pulls every passive surface towards the air, and rain in the path adds its
+own radiance. A 20 degree C night contrast of glass against asphalt keeps 0.1-0.8 degrees C, a
+parked van's 5.6 degrees C against grass 0.03-0.22: a few times the core's NETD (0.06) at most,
+under its vignetting (0.8) and NUC drift (0.35), which the AGC then stretches as much as the
+scene. (Measured on the van of ``tests/world/test_modalities.py``: after the AGC its contrast is
+0.55 frame sigma dry, 0.57 / 0.50 / 0.11 at a wash-out of 0.95 / 0.97 / 0.99. Over whole
+scenes most vehicles stay visible after the AGC, the moving ones at night least: numbers in
+``config/models/README.md``.) Uniform: exhausts and engines, which keep more of their heat in
+real rain, are scaled as much as the passive surfaces."""
+
+
+def washed_out_c(temp_c: np.ndarray, ambient_c: float, washout: float) -> np.ndarray:
+    """Apparent temperatures (degrees C, any shape) of a wet scene: each contrast to the air
+    ``ambient_c`` scaled by ``1 - washout`` (0: dry, unchanged; 1: one uniform temperature)."""
+    if not 0.0 <= washout <= 1.0:
+        raise ValueError(f"thermal washout {washout} must lie in [0, 1]")
+    if washout == 0.0:
+        return temp_c
+    air = np.float32(ambient_c)
+    return (air + (temp_c - air) * np.float32(1.0 - washout)).astype(temp_c.dtype, copy=False)
 
 
 def vehicle_part_temp_c(role: str, time_of_day: str, paint_rgb: tuple[float, float, float],

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from payload_app.geo.camera import CameraModel
+from sitl.world.appearance import WET_WASHOUT_RANGE
 from sitl.world.poses import TrajectoryPoses, random_pass
 from sitl.world.rasterize import PoseAt
 from sitl.world.world import World
@@ -20,12 +21,14 @@ from sitl.world.world import World
 
 @dataclass(frozen=True)
 class SequencePlan:
-    """One contiguous block of dataset frames: pose function, frame times (s) and time of day."""
+    """One contiguous block of dataset frames: pose function, frame times (s), time of day, and
+    how much rain washes out its LWIR contrasts (0: dry)."""
 
     index: int
     pose_at: PoseAt
     times_s: tuple[float, ...]
     time_of_day: str
+    thermal_washout: float = 0.0
 
 
 def times_of_day(n_sequences: int, night_fraction: float, dusk_fraction: float, rng: np.random.Generator) -> list[str]:
@@ -36,6 +39,19 @@ def times_of_day(n_sequences: int, night_fraction: float, dusk_fraction: float, 
     n_dusk = round((n_sequences - n_night) * dusk_fraction)
     tods = ["night"] * n_night + ["dusk"] * n_dusk + ["day"] * (n_sequences - n_night - n_dusk)
     return [tods[i] for i in rng.permutation(n_sequences)]
+
+
+def wet_washouts(n_sequences: int, wet_fraction: float, rng: np.random.Generator) -> list[float]:
+    """Per sequence its LWIR wash-out: exactly ``round(n * wet_fraction)`` wet sequences, at random
+    (any time of day), each drawn from :data:`~sitl.world.appearance.WET_WASHOUT_RANGE`; 0 elsewhere."""
+    if not 0.0 <= wet_fraction <= 1.0:
+        raise ValueError(f"wet_fraction = {wet_fraction}: allowed range is [0, 1]")
+    n_wet = round(n_sequences * wet_fraction)
+    out = [0.0] * n_sequences
+    low, high = WET_WASHOUT_RANGE
+    for i in rng.permutation(n_sequences)[:n_wet]:
+        out[int(i)] = round(float(rng.uniform(low, high)), 4)
+    return out
 
 
 def random_passes(world: World, n_frames: int, seq_len: int, frame_interval_s: float, tods: Sequence[str],

@@ -58,13 +58,15 @@ def _synth(args: argparse.Namespace) -> int:
     try:
         summary = write_dataset(
             args.out, args.frames, renderer, seed=args.seed, night_fraction=args.night_fraction,
-            seq_len=args.seq_len, trajectory=trajectory, workers=args.workers, progress=not args.no_progress,
+            wet_fraction=args.wet_fraction, seq_len=args.seq_len, trajectory=trajectory, workers=args.workers,
+            progress=not args.no_progress,
         )
     except ValueError as exc:
         log.error("%s", exc)
         return 2
-    print(f"wrote {summary.frames} frames ({summary.night_frames} night, {summary.boxes} boxes) to {summary.out_dir} "
-          f"in {summary.wall_s:.1f} s: {summary.frames_per_s:.1f} frames/s wall, "
+    wet = f", {summary.wet_frames} wet" if summary.wet_frames else ""
+    print(f"wrote {summary.frames} frames ({summary.night_frames} night{wet}, {summary.boxes} boxes) "
+          f"to {summary.out_dir} in {summary.wall_s:.1f} s: {summary.frames_per_s:.1f} frames/s wall, "
           f"{summary.frames / max(summary.cpu_s, 1e-9):.1f} frames per CPU-second")
     return 0
 
@@ -105,6 +107,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--frames", type=_positive, required=True, help="number of frames")
     s.add_argument("--seed", type=int, default=0, help="world and sampling seed (same seed: same bytes)")
     s.add_argument("--night-fraction", type=_fraction, default=0.39, help="fraction of night sequences (paper 0.39)")
+    s.add_argument("--wet-fraction", type=_fraction, default=0.0,
+                   help="fraction of sequences in rain, any time of day: their LWIR contrasts washed out "
+                        "96-99.5 %% (the thermal camera's failure case; default 0, dry)")
     s.add_argument("--scenario", type=Path, default=None, help="fly the scenario's true trajectory instead")
     s.add_argument("--config", type=Path, default=None,
                    help="payload profile whose [geo] camera renders the frames (default: GeoSettings defaults)")

@@ -8,7 +8,8 @@
                                  blocks of whole sequences (80/10/10), so no near-duplicate
                                  neighbours leak across splits
     DIR/manifest.json            per frame: stem, sequence, split, t_s, time_of_day, night,
-                                 camera pose, vehicle ids and full truth boxes
+                                 thermal_washout (rain; 0 dry), camera pose, vehicle ids and
+                                 full truth boxes
 
 Frames come in sequences (``seq_len`` frames ``frame_interval_s`` apart, one camera pass and one
 time of day each). A sequence is one continuous recording: its frames are rendered in order by
@@ -20,6 +21,7 @@ with any number of worker processes.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import multiprocessing
 import os
@@ -34,7 +36,7 @@ from tqdm import tqdm
 
 from payload_app.geo.frames import ned_to_geodetic
 from payload_app.types import FRAME_HEIGHT_PX, FRAME_WIDTH_PX
-from sitl.world.camera_paths import SequencePlan, random_passes, times_of_day, trajectory_passes
+from sitl.world.camera_paths import SequencePlan, random_passes, times_of_day, trajectory_passes, wet_washouts
 from sitl.world.renderer import RenderedFrame, Renderer
 from sitl.world.world import World
 
@@ -46,7 +48,7 @@ EVENT_ENCODING = "128 = no event; 128 + 127 * net/scale: ON (brighter) > 128, OF
 
 @dataclass(frozen=True)
 class DatasetSummary:
-    """What :func:`write_dataset` wrote: frame count, labelled boxes, night frames and speed."""
+    """What :func:`write_dataset` wrote: frame count, labelled boxes, night frames, speed, wet frames."""
 
     out_dir: Path
     frames: int
@@ -54,6 +56,7 @@ class DatasetSummary:
     night_frames: int
     wall_s: float
     cpu_s: float
+    wet_frames: int = 0
 
     @property
     def frames_per_s(self) -> float:
@@ -92,6 +95,7 @@ def manifest_entry(frame: RenderedFrame, stem: str, sequence: int, split: str, w
         "t_s": _r(frame.t_s, 4),
         "time_of_day": frame.time_of_day,
         "night": frame.time_of_day == "night",
+        "thermal_washout": frame.thermal_washout,
         "camera": {
             "pos_ned_m": [_r(x, 3) for x in pose.pos_ned_m],
             "lat_deg": _r(float(lat), 8), "lon_deg": _r(float(lon), 8), "alt_amsl_m": _r(float(alt), 3),
@@ -150,7 +154,7 @@ def _render_one(index: int) -> tuple[int, dict[str, Any], int]:
     plan = plans[index // seq_len]
     t_s = plan.times_s[index % seq_len]
     rng = np.random.default_rng([seed, 3001, index])
-    frame = renderer.render(plan.pose_at, t_s, plan.time_of_day, rng)
+    frame = renderer.render(plan.pose_at, t_s, plan.time_of_day, rng, plan.thermal_washout)
     stem = frame_stem(index)
     np.save(out / "images" / f"{stem}.npy", frame.stacked())
     lines = yolo_lines(frame, renderer.shape_hw[1], renderer.shape_hw[0])
@@ -166,6 +170,7 @@ def write_dataset(
     seed: int = 0,
     night_fraction: float = 0.39,
     dusk_fraction: float = 0.15,
+    wet_fraction: float = 0.0,
     seq_len: int = 20,
     frame_interval_s: float = 0.5,
     trajectory: object | None = None,
@@ -177,7 +182,9 @@ def write_dataset(
 
     Without ``trajectory`` the camera flies random passes (:func:`random_passes`); with one (a
     scenario's :class:`~sitl.autopilot.trajectory.Trajectory`) frames follow its true flight.
-    ``workers > 1`` renders in that many forked processes (same bytes as one).
+    ``workers > 1`` renders in that many forked processes (same bytes as one). ``wet_fraction``
+    of the sequences are rained on: their LWIR contrasts washed out (:func:`wet_washouts`; 0
+    leaves every other byte as without it).
     """
     if frames < 1:
         raise ValueError(f"frames = {frames}: must be >= 1")
@@ -193,10 +200,12 @@ def write_dataset(
     (out / "labels").mkdir(parents=True, exist_ok=True)
     n_seq = (frames + seq_len - 1) // seq_len
     tods = times_of_day(n_seq, night_fraction, dusk_fraction, np.random.default_rng([seed, 2000]))
+    washouts = wet_washouts(n_seq, wet_fraction, np.random.default_rng([seed, 2001]))
     if trajectory is None:
         plans = random_passes(renderer.world, frames, seq_len, frame_interval_s, tods, seed)
     else:
         plans = trajectory_passes(trajectory, renderer.camera, frames, seq_len, tods)
+    plans = [dataclasses.replace(plan, thermal_washout=w) for plan, w in zip(plans, washouts, strict=True)]
     splits = split_of_sequences(n_seq)
     _JOB.update(renderer=renderer, plans=plans, splits=splits, out=out, seq_len=seq_len, seed=seed, frames=frames)
     entries: list[dict[str, Any] | None] = [None] * frames
@@ -253,4 +262,5 @@ def write_dataset(
     }
     (out / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
     night = sum(1 for e in done if e["night"])
-    return DatasetSummary(out, len(done), n_boxes, night, wall, cpu)
+    wet = sum(1 for e in done if e["thermal_washout"] > 0)
+    return DatasetSummary(out, len(done), n_boxes, night, wall, cpu, wet)

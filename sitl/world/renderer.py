@@ -67,6 +67,8 @@ class RenderedFrame:
     events: EventArrays
     truth: tuple[TruthBox, ...]
     pose: CameraPose
+    thermal_washout: float = 0.0
+    """Rain's wash-out of the LWIR contrasts in this frame (:func:`sitl.world.appearance.washed_out_c`)."""
 
     @cached_property
     def event(self) -> np.ndarray:
@@ -178,8 +180,12 @@ class Renderer:
         es = self.settings.events
         return t_s - es.window_s / 2 + np.arange(es.substeps) * (es.window_s / (es.substeps - 1))
 
-    def render(self, pose_at: PoseAt, t_s: float, time_of_day: str, rng: np.random.Generator) -> RenderedFrame:
+    def render(self, pose_at: PoseAt, t_s: float, time_of_day: str, rng: np.random.Generator,
+               thermal_washout: float = 0.0) -> RenderedFrame:
         """Render the frame at sim time ``t_s`` (the camera pose comes from ``pose_at``).
+
+        ``thermal_washout`` in [0, 1]: a wet scene, whose LWIR contrasts to the air rain has cut
+        by that fraction (:func:`sitl.world.appearance.washed_out_c`; RGB and events unchanged).
 
         With :attr:`time_stages` set, :attr:`last_stage_cpu_s` then holds the CPU seconds of
         each stage of this render (:data:`RENDER_STAGES`); off by default (reading the process
@@ -224,7 +230,8 @@ class Renderer:
 
         rgb = self._rgb(full, blur_poses[0], blur_poses[1], illum, rng)
         c4 = clock()
-        counts = self._thermal_counts(full, blur_poses[2], blur_poses[3], t_s, rng)
+        counts = self._thermal_counts(full, blur_poses[2], blur_poses[3], t_s, rng,
+                                      illum.ambient_c, thermal_washout)
         agc = self.settings.agc
         low, high = percentile_limits(counts, agc.low_percentile, agc.high_percentile)
         thermal = agc_linear(counts, low, high, agc.min_span_counts)
@@ -239,7 +246,7 @@ class Renderer:
                 "scene": c1 - c0, "full_pass": full_pass_s, "event_subpasses": c2 - c1 - full_pass_s,
                 "event_sim": c3 - c2, "rgb_sensor": c4 - c3, "thermal_sensor": c5 - c4, "truth": c6 - c5,
             }
-        return RenderedFrame(t_s, time_of_day, rgb, counts, thermal, events, tuple(boxes), pose)
+        return RenderedFrame(t_s, time_of_day, rgb, counts, thermal, events, tuple(boxes), pose, thermal_washout)
 
     @staticmethod
     def _vehicles_moved(built: list[tuple[SceneObject, list[LightPool], VehiclePose]], dt_s: float
@@ -303,9 +310,9 @@ class Renderer:
         return np.clip(img + 0.5, 0, 255).astype(np.uint8)
 
     def _thermal_counts(self, full: PassResult, lag_start: CameraPose, lag_end: CameraPose, t_s: float,
-                        rng: np.random.Generator) -> np.ndarray:
+                        rng: np.random.Generator, ambient_c: float, washout: float) -> np.ndarray:
         assert full.temperature_c is not None
-        temp: np.ndarray = full.temperature_c + self._thermal_fpn
+        temp: np.ndarray = ap.washed_out_c(full.temperature_c, ambient_c, washout) + self._thermal_fpn
         if self.settings.thermal_blur_px > 0:
             temp = cv2.GaussianBlur(temp, (0, 0), self.settings.thermal_blur_px)
         if self.settings.motion_blur:

@@ -99,6 +99,31 @@ def test_bad_arguments_are_rejected(renderer: Renderer, tmp_path: Path) -> None:
         write_dataset(tmp_path, 2, renderer, night_fraction=1.5, progress=False)
     with pytest.raises(ValueError, match="workers = 0"):
         write_dataset(tmp_path, 2, renderer, workers=0, progress=False)
+    with pytest.raises(ValueError, match=r"wet_fraction = -0\.1"):
+        write_dataset(tmp_path, 2, renderer, wet_fraction=-0.1, progress=False)
+
+
+def test_wet_sequences_wash_out_only_the_thermal_channel(renderer: Renderer, dataset: Path, tmp_path: Path) -> None:
+    """Half the sequences rained on: their frames carry a wash-out in the manifest and differ from
+    the dry dataset's only in the thermal channel; the dry frames are the dry dataset's bytes."""
+    wet = tmp_path / "wet"
+    summary = write_dataset(wet, N_FRAMES, renderer, seed=7, night_fraction=0.34, wet_fraction=0.5,
+                            seq_len=SEQ_LEN, progress=False)
+    entries = json.loads((wet / "manifest.json").read_text())["frames"]
+    dry_entries = json.loads((dataset / "manifest.json").read_text())["frames"]
+    washouts = {e["sequence"]: e["thermal_washout"] for e in entries}
+    assert sum(w > 0 for w in washouts.values()) == round(N_FRAMES / SEQ_LEN * 0.5)  # 3 sequences: 2 wet
+    assert all(w == 0.0 or 0.96 <= w <= 0.995 for w in washouts.values()), washouts
+    assert all(e["thermal_washout"] == 0.0 for e in dry_entries)
+    assert summary.wet_frames == sum(e["thermal_washout"] > 0 for e in entries)
+    for e, d in zip(entries, dry_entries, strict=True):
+        assert e["time_of_day"] == d["time_of_day"] and e["vehicles"] == d["vehicles"]  # same scene
+        a, b = np.load(wet / "images" / f"{e['stem']}.npy"), np.load(dataset / "images" / f"{e['stem']}.npy")
+        np.testing.assert_array_equal(a[..., [0, 1, 2, 4]], b[..., [0, 1, 2, 4]])  # RGB and events as dry
+        if e["thermal_washout"] > 0:
+            assert not np.array_equal(a[..., 3], b[..., 3])
+        else:
+            np.testing.assert_array_equal(a[..., 3], b[..., 3])
 
 
 def test_splits_are_contiguous_blocks() -> None:
@@ -124,6 +149,8 @@ def test_cli_synth_rejects_bad_files_before_rendering(tmp_path: Path) -> None:
     assert cli_main(["dataset", "synth", "--out", str(tmp_path / "b"), "--frames", "2",
                      "--scenario", str(tmp_path / "missing.toml")]) == 2
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+    with pytest.raises(SystemExit):  # argparse: "argument --wet-fraction: 1.5 is outside [0, 1]"
+        cli_main(["dataset", "synth", "--out", str(tmp_path / "c"), "--frames", "2", "--wet-fraction", "1.5"])
 
 
 @pytest.mark.slow
@@ -132,8 +159,10 @@ def test_cli_synth_with_demo_scenario(tmp_path: Path) -> None:
     out = tmp_path / "demo"
     profile = Path(__file__).resolve().parents[2] / "config" / "sitl.toml"
     rc = cli_main(["dataset", "synth", "--out", str(out), "--frames", "4", "--seed", "2", "--scenario", str(scenario),
-                   "--config", str(profile), "--seq-len", "2", "--no-progress", "--workers", "1"])
+                   "--config", str(profile), "--seq-len", "2", "--no-progress", "--workers", "1",
+                   "--wet-fraction", "0.5"])
     assert rc == 0
     frames = json.loads((out / "manifest.json").read_text())["frames"]
     assert len(frames) == 4
+    assert sorted(f["thermal_washout"] > 0 for f in frames) == [False, False, True, True]  # one of two sequences
     assert all(-110.0 < f["camera"]["pos_ned_m"][2] < -80.0 for f in frames)  # the demo flies at 100 m AGL

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pytest
 
 from payload_app.geo.camera import CameraModel
+from sitl.world.rasterize import PoseAt
 from sitl.world.renderer import RenderedFrame, Renderer
 from sitl.world.world import World
 from tests.world.conftest import small_world_settings, static_pose
@@ -20,22 +23,32 @@ def _contrast(image: np.ndarray, box: tuple[float, float, float, float]) -> floa
     return abs(float(inner.mean()) - float(np.nanmean(outer)))
 
 
+@dataclass(frozen=True)
+class VanScene:
+    """A renderer over a small world with a white van parked two minutes ago (lamps off, engine
+    still hot) in the middle of a block (grass), and the static nadir pose 60 m above it."""
+
+    renderer: Renderer
+    pose: PoseAt
+    van_id: int
+
+
 @pytest.fixture(scope="module")
-def frames() -> dict[str, tuple[RenderedFrame, int]]:
-    world = World(small_world_settings(seed=5))
-    grid_n, grid_e = world.roads.grid_north_m, world.roads.grid_east_m
-    north, east = float(grid_n[:2].mean()), float(grid_e[:2].mean())  # middle of a block (grass)
-    # parked two minutes ago: lamps off, engine still hot
-    vid = world.add_parked_vehicle("van", north, east, 0.3, parked_for_s=120.0, paint_rgb=(0.92, 0.92, 0.9))
+def van() -> VanScene:
     from payload_app.geo.camera import CameraIntrinsics, CameraMount
 
+    world = World(small_world_settings(seed=5))
+    grid_n, grid_e = world.roads.grid_north_m, world.roads.grid_east_m
+    north, east = float(grid_n[:2].mean()), float(grid_e[:2].mean())
+    vid = world.add_parked_vehicle("van", north, east, 0.3, parked_for_s=120.0, paint_rgb=(0.92, 0.92, 0.9))
     camera = CameraModel(CameraIntrinsics.from_hfov(60.0), CameraMount(pitch_deg=-90.0))
-    renderer = Renderer(world, camera)
-    out = {}
-    for tod in ("day", "night"):
-        frame = renderer.render(static_pose(north, east, 60.0), 10.0, tod, np.random.default_rng(4))
-        out[tod] = (frame, vid)
-    return out
+    return VanScene(Renderer(world, camera), static_pose(north, east, 60.0), vid)
+
+
+@pytest.fixture(scope="module")
+def frames(van: VanScene) -> dict[str, tuple[RenderedFrame, int]]:
+    return {tod: (van.renderer.render(van.pose, 10.0, tod, np.random.default_rng(4)), van.van_id)
+            for tod in ("day", "night")}
 
 
 def test_night_rgb_contrast_falls_thermal_stays(frames: dict[str, tuple[RenderedFrame, int]]) -> None:
@@ -68,6 +81,27 @@ def test_night_rgb_is_dark_and_noisy(frames: dict[str, tuple[RenderedFrame, int]
     day, night = frames["day"][0].rgb.astype(float), frames["night"][0].rgb.astype(float)
     assert night.mean() < 0.35 * day.mean()
     assert frames["night"][0].time_of_day == "night"
+
+
+def test_rain_washes_the_thermal_contrast_out_and_leaves_rgb_and_events(
+        frames: dict[str, tuple[RenderedFrame, int]], van: VanScene) -> None:
+    """At a wash-out of 0.99 the van's LWIR contrast falls to about 1 %: after the AGC it sinks
+    from 0.55 frame sigma to ~0.1, under the core's own artefacts, while RGB and events stay the
+    same bytes (same scene, same random draws)."""
+    dry, vid = frames["night"]
+    wet = van.renderer.render(van.pose, 10.0, "night", np.random.default_rng(4), 0.99)
+    (box,) = [b for b in dry.truth if b.vehicle_id == vid]
+    kelvin = {name: _contrast(f.thermal_counts.astype(float), box.box_xyxy_px) / 100.0 for name, f in
+              (("dry", dry), ("wet", wet))}
+    sigmas = {name: _contrast(f.thermal, box.box_xyxy_px) / float(f.thermal.std()) for name, f in
+              (("dry", dry), ("wet", wet))}
+    assert kelvin["dry"] > 4.0 and kelvin["wet"] < 0.03 * kelvin["dry"], kelvin
+    assert sigmas["dry"] > 0.4 and sigmas["wet"] < 0.3 * sigmas["dry"], sigmas
+    assert wet.thermal_washout == 0.99 and dry.thermal_washout == 0.0
+    np.testing.assert_array_equal(wet.rgb, dry.rgb)
+    np.testing.assert_array_equal(wet.event, dry.event)
+    with pytest.raises(ValueError, match=r"washout 1\.5 must lie in \[0, 1\]"):
+        van.renderer.render(van.pose, 10.0, "night", np.random.default_rng(4), 1.5)
 
 
 def test_unknown_time_of_day_is_rejected(nadir_camera: CameraModel) -> None:
