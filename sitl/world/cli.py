@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -84,6 +85,18 @@ def _preview(args: argparse.Namespace) -> int:
     return 0
 
 
+def _stats(args: argparse.Namespace) -> int:
+    from sitl.world.sensor_stats import dataset_contrast_report
+
+    try:
+        report = dataset_contrast_report(args.dir, args.channel, args.min_sigma)
+    except ValueError as exc:
+        log.error("%s", exc)
+        return 2
+    print(json.dumps(report, indent=1))
+    return 0
+
+
 def _fraction(text: str) -> float:
     value = float(text)
     if not 0.0 <= value <= 1.0:
@@ -99,7 +112,7 @@ def _positive(text: str) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("dataset", help="synthetic tri-modal datasets: write and preview")
+    p = sub.add_parser("dataset", help="synthetic tri-modal datasets: write, preview and measure")
     dsub = p.add_subparsers(dest="dataset_command", metavar="ACTION", required=True)
 
     s = dsub.add_parser("synth", help="render a synthetic dataset in the paper's layout")
@@ -109,7 +122,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--night-fraction", type=_fraction, default=0.39, help="fraction of night sequences (paper 0.39)")
     s.add_argument("--wet-fraction", type=_fraction, default=0.0,
                    help="fraction of sequences in rain, any time of day: their LWIR contrasts washed out "
-                        "96-99.5 %% (the thermal camera's failure case; default 0, dry)")
+                        "96-99.5 %% (the LWIR's hard case; default 0, dry)")
     s.add_argument("--scenario", type=Path, default=None, help="fly the scenario's true trajectory instead")
     s.add_argument("--config", type=Path, default=None,
                    help="payload profile whose [geo] camera renders the frames (default: GeoSettings defaults)")
@@ -124,3 +137,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     v.add_argument("--out", type=Path, default=None, help="PNG file (default DIR/preview.png)")
     v.add_argument("--frames", type=_positive, default=8, help="frames in the mosaic")
     v.set_defaults(handler=_preview)
+
+    st = dsub.add_parser("stats", help="JSON: how well a channel shows the labelled vehicles (box contrast in "
+                                       "frame sigmas, by day / night, wet / dry, moving / parked)")
+    st.add_argument("dir", type=Path, help="dataset directory")
+    st.add_argument("--channel", choices=("red", "green", "blue", "thermal", "event"), default="thermal",
+                    help="channel of the 5-channel frames (default thermal)")
+    st.add_argument("--min-sigma", type=float, default=0.3,
+                    help="|contrast| at which a frame or box counts as showing its vehicles (default 0.3)")
+    st.set_defaults(handler=_stats)

@@ -126,6 +126,43 @@ def test_wet_sequences_wash_out_only_the_thermal_channel(renderer: Renderer, dat
             np.testing.assert_array_equal(a[..., 3], b[..., 3])
 
 
+def test_cli_stats_reports_box_contrast_by_condition(dataset: Path, tmp_path: Path,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    """``dataset stats``: JSON of how well a channel shows the labelled vehicles; the frame and
+    box counts add up to the manifest's, and a frame's score is its boxes' mean |contrast|."""
+    from sitl.world.sensor_stats import box_contrasts
+
+    capsys.readouterr()
+    assert cli_main(["dataset", "stats", str(dataset)]) == 0
+    report = json.loads(capsys.readouterr().out)
+    entries = [e for e in json.loads((dataset / "manifest.json").read_text())["frames"]
+               if any(v["labelled"] for v in e["vehicles"])]
+    frames = report["frames"]
+    assert report["channel"] == "thermal" and frames["all"]["n"] == len(entries) > 0
+    assert frames["day"]["n"] + frames["night"]["n"] == frames["all"]["n"] == frames["dry"]["n"]
+    assert frames["wet"] == {"n": 0, "shown_fraction": None, "median_sigma": None}
+    labelled = sum(v["labelled"] for e in entries for v in e["vehicles"])
+    assert sum(b["n"] for b in report["boxes"].values()) == labelled
+    scores = []
+    for e in entries:
+        image = np.load(dataset / "images" / f"{e['stem']}.npy")[..., 3]
+        scores.append(float(np.mean(np.abs(box_contrasts(image, [v["box_xyxy_px"] for v in e["vehicles"]
+                                                                  if v["labelled"]])))))
+    assert frames["all"]["median_sigma"] == pytest.approx(float(np.median(scores)), abs=1e-4)
+    assert frames["all"]["shown_fraction"] == pytest.approx(float(np.mean(np.array(scores) >= 0.3)), abs=1e-4)
+
+    assert cli_main(["dataset", "stats", str(dataset), "--channel", "event", "--min-sigma", "0.1"]) == 0
+    assert json.loads(capsys.readouterr().out)["min_sigma"] == 0.1
+    assert cli_main(["dataset", "stats", str(tmp_path / "missing")]) == 2  # no manifest: a clear error, no trace
+    (tmp_path / "broken").mkdir()
+    (tmp_path / "broken" / "manifest.json").write_text("{not json")
+    assert cli_main(["dataset", "stats", str(tmp_path / "broken")]) == 2
+    from sitl.world.sensor_stats import dataset_contrast_report
+
+    with pytest.raises(ValueError, match="channel 'uv' is unknown; allowed: red, green"):
+        dataset_contrast_report(dataset, "uv")
+
+
 def test_splits_are_contiguous_blocks() -> None:
     assert split_of_sequences(10) == ["train"] * 8 + ["val"] + ["test"]
     assert split_of_sequences(2) == ["train", "train"]
