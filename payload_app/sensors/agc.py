@@ -4,7 +4,9 @@ A percentile (histogram-clipping) linear AGC in the manner of FLIR's default "li
 the counts between the ``low_percentile`` and ``high_percentile`` of the frame are stretched
 linearly to 0..255 and the tails saturate. The limits are smoothed over time (EMA) so the
 brightness does not pump from frame to frame, and the span never drops below
-``min_span_counts`` so that a uniform scene does not blow sensor noise up to full contrast.
+``min_span_counts`` so that a uniform scene does not blow sensor noise up to full contrast. A
+frame whose raw span is under ``washout_span_counts`` (rain, fog) is :attr:`ThermalAgc.washed_out`:
+the assembler then keeps its image but clears its bit, so the detector masks it as a lost camera.
 
 The synthetic world renders its training frames through the same :func:`agc_linear` so that
 live and training thermal channels share one mapping.
@@ -58,6 +60,8 @@ class ThermalAgc:
     def __init__(self, settings: AgcSettings | None = None) -> None:
         self._s = settings or AgcSettings()
         self._limits: tuple[float, float] | None = None
+        self.last_span_counts: float | None = None
+        """High less low percentile of the last 16-bit frame's raw counts (before smoothing)."""
 
     @property
     def limits(self) -> tuple[float, float] | None:
@@ -67,10 +71,22 @@ class ThermalAgc:
     def reset(self) -> None:
         self._limits = None
 
+    @property
+    def washout_span_counts(self) -> float:
+        """Raw span under which a frame is washed out (``AgcSettings.washout_span_counts``; 0: never)."""
+        return self._s.washout_span_counts
+
+    @property
+    def washed_out(self) -> bool:
+        """Whether the last 16-bit frame's raw span was under ``washout_span_counts``."""
+        return self.last_span_counts is not None and self.last_span_counts < self._s.washout_span_counts
+
     def __call__(self, image: np.ndarray) -> np.ndarray:
         if image.dtype == np.uint8:
+            self.last_span_counts = None
             return image
         low, high = percentile_limits(image, self._s.low_percentile, self._s.high_percentile)
+        self.last_span_counts = high - low
         if self._limits is not None:
             a = self._s.smoothing
             low = a * low + (1.0 - a) * self._limits[0]

@@ -8,7 +8,9 @@ homography; with distortion, undistortion and the homography are composed into o
 
 Channel layout (uint8): RGB 0-2, thermal 3 (16-bit counts go through the AGC first), event 4.
 A modality without a frame (camera down, timed out, wrong size) is left zero and its bit is
-cleared from ``FrameSet.modalities``: the frame set is passed on degraded, never held back.
+cleared from ``FrameSet.modalities``: the frame set is passed on degraded, never held back. A
+washed-out thermal image (:attr:`~payload_app.sensors.agc.ThermalAgc.washed_out`) keeps its pixels
+(the flight record has them) but loses its bit, so the detector masks it as a lost camera.
 """
 
 from __future__ import annotations
@@ -126,6 +128,9 @@ class Assembler:
                 continue
             try:
                 image[:, :, channels] = self._channel(frame)
+                if modality == Modality.THERMAL and self._agc.washed_out:
+                    raise ValueError(f"image washed out: scene span under {self._agc.washout_span_counts:.0f} counts "
+                                     "(sensors.agc.washout_span_counts)")
             except ValueError as exc:
                 if self.last_error[modality] != str(exc):
                     log.warning("frame set %d: %s dropped: %s", seq, modality.names()[0], exc)

@@ -98,6 +98,12 @@ class AgcSettings(Settings):
     """Smallest count range stretched to 0..255 (keeps a uniform scene from amplifying noise)."""
     smoothing: float = Field(0.2, gt=0, le=1)
     """EMA weight of the newest frame's limits (1 = no temporal smoothing)."""
+    washout_span_counts: float = Field(0.0, ge=0, le=65535)
+    """A frame whose scene span (counts between the two percentiles) is under this is washed out
+    (rain, fog, a lens cap, a core at crossover with nothing warm in view): it is left out of its
+    frame set like a lost camera, so the detector runs on RGB and events, an input its modality
+    dropout trained it for, instead of on a stretched image of the core's own non-uniformity.
+    Counts are the core's units (centi-kelvin Y16: 400 = 4 K); 0: never."""
 
 
 class CaptureSettings(Settings):

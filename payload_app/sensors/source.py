@@ -72,6 +72,12 @@ class SourceHealth:
     def all_connected(self) -> bool:
         return all(c.connected for c in self.cameras)
 
+    @property
+    def unusable(self) -> list[str]:
+        """Names of the cameras detection goes without now: disconnected, or delivering frames
+        the assembler leaves out (``assembly_errors``: a washed-out thermal image, a wrong size)."""
+        return [c.name for c in self.cameras if not c.connected or c.modality.names()[0] in self.assembly_errors]
+
 
 @dataclass(eq=False)
 class _Pending:

@@ -264,7 +264,7 @@ class PayloadService:
             return None
 
     def _missing_inputs(self) -> list[str]:
-        missing = [cam.name for cam in self.frames.health().cameras if not cam.connected]
+        missing = self.frames.health().unusable
         if not self.link.connected:
             missing.append("telemetry")
         elif not self.timesync.converged:

@@ -8,8 +8,9 @@
                                  blocks of whole sequences (80/10/10), so no near-duplicate
                                  neighbours leak across splits
     DIR/manifest.json            per frame: stem, sequence, split, t_s, time_of_day, night,
-                                 thermal_washout (rain; 0 dry), camera pose, vehicle ids and
-                                 full truth boxes
+                                 thermal_washout (rain; 0 dry), thermal_span_k (the AGC's
+                                 percentile span of the Y16 counts), camera pose, vehicle ids
+                                 and full truth boxes
 
 Frames come in sequences (``seq_len`` frames ``frame_interval_s`` apart, one camera pass and one
 time of day each). A sequence is one continuous recording: its frames are rendered in order by
@@ -96,6 +97,7 @@ def manifest_entry(frame: RenderedFrame, stem: str, sequence: int, split: str, w
         "time_of_day": frame.time_of_day,
         "night": frame.time_of_day == "night",
         "thermal_washout": frame.thermal_washout,
+        "thermal_span_k": _r(frame.thermal_span_counts / 100.0, 2),
         "camera": {
             "pos_ned_m": [_r(x, 3) for x in pose.pos_ned_m],
             "lat_deg": _r(float(lat), 8), "lon_deg": _r(float(lon), 8), "alt_amsl_m": _r(float(alt), 3),

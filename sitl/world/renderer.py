@@ -69,6 +69,8 @@ class RenderedFrame:
     pose: CameraPose
     thermal_washout: float = 0.0
     """Rain's wash-out of the LWIR contrasts in this frame (:func:`sitl.world.appearance.washed_out_c`)."""
+    thermal_span_counts: float = 0.0
+    """High less low percentile of ``thermal_counts`` (the AGC's, before it stretches them)."""
 
     @cached_property
     def event(self) -> np.ndarray:
@@ -246,7 +248,8 @@ class Renderer:
                 "scene": c1 - c0, "full_pass": full_pass_s, "event_subpasses": c2 - c1 - full_pass_s,
                 "event_sim": c3 - c2, "rgb_sensor": c4 - c3, "thermal_sensor": c5 - c4, "truth": c6 - c5,
             }
-        return RenderedFrame(t_s, time_of_day, rgb, counts, thermal, events, tuple(boxes), pose, thermal_washout)
+        return RenderedFrame(t_s, time_of_day, rgb, counts, thermal, events, tuple(boxes), pose, thermal_washout,
+                             high - low)
 
     @staticmethod
     def _vehicles_moved(built: list[tuple[SceneObject, list[LightPool], VehiclePose]], dt_s: float

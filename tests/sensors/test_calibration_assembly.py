@@ -168,3 +168,33 @@ def test_assembly_channels_and_degraded_sets() -> None:
     fs = asm.assemble(bad, seq=9, t_mono_ns=3)
     assert fs.modalities == Modality.NONE and "10x10" in (asm.last_error[Modality.RGB] or "")
     assert Assembler(identity_rig()).assemble({}, seq=0, t_mono_ns=0).modalities == Modality.NONE
+
+
+def test_a_washed_out_thermal_frame_keeps_its_pixels_but_loses_its_bit() -> None:
+    """Under ``washout_span_counts`` of raw scene span the thermal image is recorded (its AGC'd
+    pixels stay in channel 3) but its bit is cleared, so the detector masks it as a lost camera;
+    the reason is the modality's ``last_error``; a frame with contrast again restores the bit."""
+    from payload_app.sensors.agc import ThermalAgc
+    from payload_app.sensors.settings import AgcSettings
+
+    asm = Assembler(identity_rig(), ThermalAgc(AgcSettings(washout_span_counts=300, smoothing=1.0)))
+    rng = np.random.default_rng(0)
+    rgb = np.full((301, 391, 3), 90, np.uint8)
+
+    def thermal(span_counts: int) -> np.ndarray:
+        img = np.full((301, 391), 28_400, np.int64) + rng.integers(0, 6, (301, 391))  # ~0.06 K NETD
+        img[:, 195:] += span_counts
+        return img.astype(np.uint16)
+
+    def assemble(counts: np.ndarray, seq: int):  # type: ignore[no-untyped-def]
+        return asm.assemble({Modality.RGB: RawFrame(Modality.RGB, 1, rgb, 0),
+                             Modality.THERMAL: RawFrame(Modality.THERMAL, 1, counts, 0)}, seq=seq, t_mono_ns=seq)
+
+    wet = assemble(thermal(150), 1)  # a 1.5 K step: rain
+    assert wet.modalities == Modality.RGB and wet.image[:, :, 3].std() > 50  # stretched, recorded
+    assert "washed out" in (asm.last_error[Modality.THERMAL] or "") and "300 counts" in asm.last_error[Modality.THERMAL]
+    dry = assemble(thermal(1_500), 2)  # 15 K: a dry scene
+    assert dry.modalities == Modality.RGB | Modality.THERMAL and asm.last_error[Modality.THERMAL] is None
+    default = Assembler(identity_rig())  # washout_span_counts 0 (the default): never washed out
+    flat = {Modality.THERMAL: RawFrame(Modality.THERMAL, 1, thermal(20), 0)}
+    assert default.assemble(flat, seq=3, t_mono_ns=3).modalities == Modality.THERMAL

@@ -216,3 +216,56 @@ def test_frame_sets_carry_when_each_camera_answered_and_when_they_were_assembled
         assert all(t.t_trigger_mono_ns <= v <= t.t_taken_mono_ns for v in t.t_frames_mono_ns.values())
         assert t.t_frames_mono_ns["event"] - t.t_trigger_mono_ns >= 50_000_000  # the slow camera
         assert t.t_taken_mono_ns <= t.t_assembled_mono_ns
+
+
+class RainyThermalCamera:
+    """A Y16 thermal camera (centi-kelvin counts) over a scene with a 15 K step; while ``raining``
+    the step is 1.5 K, as after the scene has been washed out."""
+
+    modality = Modality.THERMAL
+    name = "thermal"
+
+    def __init__(self) -> None:
+        self.raining = threading.Event()
+        self._rng = np.random.default_rng(0)
+
+    def open(self) -> None:
+        pass
+
+    def read(self, t_trigger_mono_ns: int) -> RawFrame:
+        img = 28_400 + self._rng.integers(0, 6, (PLANE[1], PLANE[0]))
+        img[:, PLANE[0] // 2:] += 150 if self.raining.is_set() else 1_500
+        return RawFrame(Modality.THERMAL, t_trigger_mono_ns, img.astype(np.uint16), 0)
+
+    def close(self) -> None:
+        pass
+
+
+def test_a_washed_out_thermal_camera_is_unusable_while_connected() -> None:
+    """Rain on the LWIR: the camera stays connected and its images are recorded, but its frame sets
+    lose the thermal bit and health names it unusable (the pilot's "Detection degraded: no
+    thermal"); when the scene has contrast again, both come back."""
+    from payload_app.sensors.agc import ThermalAgc
+    from payload_app.sensors.settings import AgcSettings
+
+    thermal = RainyThermalCamera()
+    cams: list[Camera] = [PatternCamera(Modality.RGB, PLANE), thermal, PatternCamera(Modality.EVENT, PLANE)]
+    assembler = Assembler(identity_rig(), ThermalAgc(AgcSettings(washout_span_counts=300, smoothing=1.0)))
+
+    async def main() -> None:
+        trigger = TriggerScheduler(TriggerSettings(rate_hz=50))
+        async with FrameSource(cams, trigger, assembler, FAST_RETRY) as source:
+            assert all(fs.modalities == Modality.ALL for fs in await _take(source, 3))
+            assert source.health().unusable == []
+            thermal.raining.set()
+            wet = (await _take(source, 8))[-4:]
+            assert all(fs.modalities == Modality.RGB | Modality.EVENT for fs in wet), [fs.modalities for fs in wet]
+            assert all(fs.image[..., 3].std() > 50 for fs in wet)  # the washed-out image is kept
+            health = source.health()
+            assert health.all_connected and health.unusable == ["thermal"], health
+            thermal.raining.clear()
+            dry = (await _take(source, 8))[-4:]
+            assert all(fs.modalities == Modality.ALL for fs in dry)
+            assert source.health().unusable == []
+
+    asyncio.run(main())

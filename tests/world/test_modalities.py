@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -102,6 +103,32 @@ def test_rain_washes_the_thermal_contrast_out_and_leaves_rgb_and_events(
     np.testing.assert_array_equal(wet.event, dry.event)
     with pytest.raises(ValueError, match=r"washout 1\.5 must lie in \[0, 1\]"):
         van.renderer.render(van.pose, 10.0, "night", np.random.default_rng(4), 1.5)
+
+
+def test_the_sitl_profile_masks_a_rained_out_thermal_frame_and_keeps_a_dry_one(
+        frames: dict[str, tuple[RenderedFrame, int]], van: VanScene) -> None:
+    """The payload's assembler with ``config/sitl.toml``'s AGC, on the renderer's own Y16 counts:
+    the dry night frame keeps its thermal bit, the same frame in rain (wash-out 0.97) loses it."""
+    from payload_app.config import load_config
+    from payload_app.sensors.agc import ThermalAgc
+    from payload_app.sensors.assemble import Assembler
+    from payload_app.sensors.calibration import identity_rig
+    from payload_app.sensors.camera import RawFrame
+    from payload_app.types import Modality
+
+    agc = load_config(Path(__file__).resolve().parents[2] / "config" / "sitl.toml").sensors.agc
+    assert agc.washout_span_counts == 300
+    dry = frames["night"][0]
+    wet = van.renderer.render(van.pose, 10.0, "night", np.random.default_rng(4), 0.97)
+    h, w = dry.thermal_counts.shape
+    rig = identity_rig((w, h))
+    kept = {}
+    for name, frame in (("dry", dry), ("wet", wet)):
+        asm = Assembler(rig, ThermalAgc(agc))
+        raw = RawFrame(Modality.THERMAL, 1, frame.thermal_counts, 0)
+        fs = asm.assemble({Modality.THERMAL: raw}, seq=0, t_mono_ns=0)
+        kept[name] = (fs.modalities, round(frame.thermal_span_counts / 100.0, 2))
+    assert kept["dry"][0] == Modality.THERMAL and kept["wet"][0] == Modality.NONE, kept
 
 
 def test_unknown_time_of_day_is_rejected(nadir_camera: CameraModel) -> None:
