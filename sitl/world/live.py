@@ -100,7 +100,8 @@ class SyntheticScene:
             if frame is None:
                 t_s = self.exposure_time_s(key)
                 rng = np.random.default_rng([self.seed, 4001, key & 0x7FFFFFFFFFFFFFFF])
-                frame = self.renderer.render(self.poses, t_s, self.time_of_day, rng)
+                frame = self.renderer.render(self.poses, t_s, self.time_of_day, rng,
+                                             self.world.settings.thermal_washout)
                 self.renders += 1
                 self._cache[key] = frame
                 while len(self._cache) > self.settings.cache_frames:

@@ -176,6 +176,9 @@ class WorldSettings(Settings):
     """Side of the square world, centred on the origin (north and east from -size/2 to +size/2)."""
     time_of_day: Literal["day", "dusk", "night"] = "day"
     """Illumination of the live cameras (the dataset writer draws its own per sequence)."""
+    thermal_washout: float = Field(0.0, ge=0, le=1)
+    """Rain on the live cameras: the fraction of every LWIR contrast to the air it takes away
+    (0 dry; 0.96-0.995 as the dataset writer's wet sequences; :mod:`sitl.world.appearance`)."""
     terrain: TerrainSettings = Field(default_factory=TerrainSettings)
     roads: RoadSettings = Field(default_factory=RoadSettings)
     traffic: TrafficSettings = Field(default_factory=TrafficSettings)

@@ -112,3 +112,27 @@ def test_camera_errors(setup: tuple[Scenario, Renderer, Trajectory]) -> None:
         cam.read(T0_NS)
     with pytest.raises(ValueError, match="RGB, THERMAL or EVENT"):
         SyntheticCamera(scene, Modality.ALL)
+
+
+def test_rain_in_the_world_settings_washes_out_the_live_thermal_camera(
+        setup: tuple[Scenario, Renderer, Trajectory]) -> None:
+    """``[world] thermal_washout`` of a scenario: the live thermal camera's Y16 frames lose their
+    contrast (span under the payload's 3 K gate of config/sitl.toml) while RGB stays as dry."""
+    scenario, renderer, trajectory = setup
+    wet_world = World(scenario.world.model_copy(update={"thermal_washout": 0.98}))
+    frames = {}
+    for name, rend in (("dry", renderer), ("wet", Renderer(wet_world, renderer.camera))):
+        scene = SyntheticScene(rend, trajectory, _sim_time)
+        rgb, thermal = (SyntheticCamera(scene, m) for m in (Modality.RGB, Modality.THERMAL))
+        rgb.open()
+        thermal.open()
+        frames[name] = (rgb.read(T0_NS).image, thermal.read(T0_NS).image, scene.frame_for(T0_NS))
+    dry_rgb, dry_counts, dry_frame = frames["dry"]
+    wet_rgb, wet_counts, wet_frame = frames["wet"]
+    np.testing.assert_array_equal(wet_rgb, dry_rgb)
+    assert dry_frame.thermal_washout == 0.0 and wet_frame.thermal_washout == 0.98
+    assert dry_frame.thermal_span_counts > 500 > 300 > wet_frame.thermal_span_counts, (
+        dry_frame.thermal_span_counts, wet_frame.thermal_span_counts)
+    assert float(np.ptp(wet_counts)) < 0.2 * float(np.ptp(dry_counts))
+    with pytest.raises(ValueError, match="thermal_washout"):
+        scenario.world.model_validate({**scenario.world.model_dump(), "thermal_washout": 1.5})
