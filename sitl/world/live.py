@@ -65,6 +65,8 @@ class SyntheticScene:
         """The true camera pose source (one batched trajectory call per rendered frame)."""
         self.sim_time_of = sim_time_of
         self.time_of_day = time_of_day or renderer.world.settings.time_of_day
+        self.thermal_washout = renderer.world.settings.thermal_washout
+        """Rain on the cameras now (``WorldSettings.thermal_washout``; a fault script may change it in flight)."""
         self.seed = seed
         self.renders = 0
         self._cache: OrderedDict[int, RenderedFrame] = OrderedDict()
@@ -100,8 +102,7 @@ class SyntheticScene:
             if frame is None:
                 t_s = self.exposure_time_s(key)
                 rng = np.random.default_rng([self.seed, 4001, key & 0x7FFFFFFFFFFFFFFF])
-                frame = self.renderer.render(self.poses, t_s, self.time_of_day, rng,
-                                             self.world.settings.thermal_washout)
+                frame = self.renderer.render(self.poses, t_s, self.time_of_day, rng, self.thermal_washout)
                 self.renders += 1
                 self._cache[key] = frame
                 while len(self._cache) > self.settings.cache_frames:

@@ -13,6 +13,7 @@ import itertools
 import socket
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -128,6 +129,15 @@ def _between(samples: list[HealthSample], t0_s: float, t1_s: float) -> list[Heal
     return [s for s in samples if t0_s <= s.t_s <= t1_s]
 
 
+def _thermal_is_back(back: list[Any]) -> None:
+    """Thermal is in as many of the frame sets ``back`` (record rows) as the healthy cameras' frames,
+    and in at least 3. (Not "most sets whole": on a starved machine any late frame is left out of
+    its set, so one CI run on a machine 5x slower had 4 whole sets of 19 after a thermal outage,
+    while thermal was in more sets than RGB.)"""
+    seen = {m: sum(bool(r["modalities"] & m) for r in back) for m in (Modality.RGB, Modality.THERMAL, Modality.EVENT)}
+    assert seen[Modality.THERMAL] >= max(3.0, 0.7 * max(seen.values())), (seen, [r["modalities"] for r in back])
+
+
 def _grows(samples: list[HealthSample]) -> None:
     """Rows committed to the flight record never decrease from one sample to the next."""
     for a, b in itertools.pairwise(samples):
@@ -234,13 +244,7 @@ def test_thermal_camera_dead_for_10_s(tmp_path: Path, free_udp_port) -> None:
     # a set may also lack a late RGB/event frame (renderer starved of CPU), but most carry them
     others = [r for r in out if r["modalities"] & (Modality.RGB | Modality.EVENT)]
     assert len(others) >= len(out) // 2, [r["modalities"] for r in out]
-    # after it, thermal is back: in as many sets as the healthy cameras' frames, not in none. (Not
-    # "most sets whole": on a starved machine any late frame is left out of its set, so one CI run
-    # on a machine 5x slower had 4 whole sets of 19 while thermal was in more sets than RGB.)
-    back = [r for r in rows if r["t_mono_ns"] > fault["t1_ns"] + 3e9]
-    seen = {m: sum(bool(r["modalities"] & m) for r in back) for m in (Modality.RGB, Modality.THERMAL, Modality.EVENT)}
-    assert len(back) >= 3 and seen[Modality.THERMAL] >= max(3.0, 0.7 * max(seen.values())), (
-        seen, [r["modalities"] for r in back])
+    _thermal_is_back([r for r in rows if r["t_mono_ns"] > fault["t1_ns"] + 3e9])
     assert during[-1].degraded_sets > during[0].degraded_sets
 
     # the pilot is told; detection continues on RGB + event meanwhile and recovers
@@ -253,6 +257,49 @@ def test_thermal_camera_dead_for_10_s(tmp_path: Path, free_udp_port) -> None:
     assert any(d["frame_seq"] in out_seqs and not d["modalities"] & Modality.THERMAL for d in dets)
     assert samples[-1].detection_state == "active"
     assert samples[-1].detected > during[-1].detected
+    _grows(samples)
+
+
+@pytest.mark.slow
+def test_rain_washes_the_thermal_camera_out_for_10_s(tmp_path: Path, free_udp_port) -> None:
+    """Rain (a wash-out of 0.98 on the live world) for 10 s: the thermal camera stays connected and
+    its frames are recorded, but config/sitl.toml's AGC gate (3 K) masks them, the pilot hears
+    "Detection degraded: no thermal", detection goes on with RGB and events and recovers after."""
+    fault: dict[str, float] = {}
+
+    async def script(m: MissionHandles) -> None:
+        await m.sleep_until(1.0)
+        while not m.service.detector.detection_active():
+            await asyncio.sleep(0.2)
+        await asyncio.sleep(5.0)  # past the start-up transient
+        fault["t0_ns"], fault["t0_s"] = time.monotonic_ns(), m.elapsed_s()
+        m.scene.thermal_washout = 0.98
+        await asyncio.sleep(10.0)
+        m.scene.thermal_washout = 0.0
+        fault["t1_ns"], fault["t1_s"] = time.monotonic_ns(), m.elapsed_s()
+
+    run = _fly(tmp_path, free_udp_port(), 30.0, script)
+    samples, h = run.samples, run.handles
+    assert "t1_s" in fault, "the fault script did not get to make it rain"
+    during = _between(samples, fault["t0_s"] + 2.0, fault["t1_s"])
+    assert during and all(s.cameras_connected["thermal"] for s in during)  # connected throughout
+
+    rows = read_rows(run.session_db.parent, "frame_sets")
+    # frames rendered in the rain: the sim renders a trigger's frame when a camera first asks for
+    # it, up to ~1.5 s after the trigger on a starved machine, so a frame exposed (triggered) just
+    # before the rain began or ended may be rendered after it: 2 s margins
+    wet = [r for r in rows if fault["t0_ns"] + 2e9 <= r["t_mono_ns"] <= fault["t1_ns"] - 2e9]
+    assert len(wet) >= 3, "too few frame sets in the rain"
+    assert not any(r["modalities"] & Modality.THERMAL for r in wet), [
+        (round((r["t_mono_ns"] - fault["t0_ns"]) / 1e9, 2), r["modalities"]) for r in wet]
+    assert any(r["modalities"] & (Modality.RGB | Modality.EVENT) for r in wet)
+    _thermal_is_back([r for r in rows if r["t_mono_ns"] > fault["t1_ns"] + 3e9])
+
+    texts = list(h.gcs.statustexts)
+    assert "Detection degraded: no thermal" in texts, texts
+    assert "Detection active" in texts[texts.index("Detection degraded: no thermal"):], texts
+    assert during[-1].detected > during[0].detected, "the detector stopped in the rain"
+    assert samples[-1].detection_state == "active"
     _grows(samples)
 
 
