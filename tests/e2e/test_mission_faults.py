@@ -129,6 +129,14 @@ def _between(samples: list[HealthSample], t0_s: float, t1_s: float) -> list[Heal
     return [s for s in samples if t0_s <= s.t_s <= t1_s]
 
 
+async def _detection_steady(m: MissionHandles) -> None:
+    """Wait until detection is on (the ground switches it on at once) and 5 s past its start-up."""
+    await m.sleep_until(1.0)
+    while not m.service.detector.detection_active():
+        await asyncio.sleep(0.2)
+    await asyncio.sleep(5.0)
+
+
 def _thermal_is_back(back: list[Any]) -> None:
     """Thermal is in as many of the frame sets ``back`` (record rows) as the healthy cameras' frames,
     and in at least 3. (Not "most sets whole": on a starved machine any late frame is left out of
@@ -213,10 +221,7 @@ def test_thermal_camera_dead_for_10_s(tmp_path: Path, free_udp_port) -> None:
     fault: dict[str, float] = {}
 
     async def script(m: MissionHandles) -> None:
-        await m.sleep_until(1.0)
-        while not m.service.detector.detection_active():
-            await asyncio.sleep(0.2)
-        await asyncio.sleep(5.0)  # past the start-up transient
+        await _detection_steady(m)
         fault["t0_ns"], fault["t0_s"] = time.monotonic_ns(), m.elapsed_s()
         m.camera(Modality.THERMAL).kill(10.0)
         await asyncio.sleep(10.0)
@@ -268,10 +273,7 @@ def test_rain_washes_the_thermal_camera_out_for_10_s(tmp_path: Path, free_udp_po
     fault: dict[str, float] = {}
 
     async def script(m: MissionHandles) -> None:
-        await m.sleep_until(1.0)
-        while not m.service.detector.detection_active():
-            await asyncio.sleep(0.2)
-        await asyncio.sleep(5.0)  # past the start-up transient
+        await _detection_steady(m)
         fault["t0_ns"], fault["t0_s"] = time.monotonic_ns(), m.elapsed_s()
         m.scene.thermal_washout = 0.98
         await asyncio.sleep(10.0)
