@@ -100,10 +100,11 @@ class AgcSettings(Settings):
     """EMA weight of the newest frame's limits (1 = no temporal smoothing)."""
     washout_span_counts: float = Field(0.0, ge=0, le=65535)
     """A frame whose scene span (counts between the two percentiles) is under this is washed out
-    (rain, fog, a lens cap, a core at crossover with nothing warm in view): it is left out of its
-    frame set like a lost camera, so the detector runs on RGB and events, an input its modality
-    dropout trained it for, instead of on a stretched image of the core's own non-uniformity.
-    Counts are the core's units (centi-kelvin Y16: 400 = 4 K); 0: never."""
+    (rain, fog, a lens cap, a core at crossover with nothing warm in view): its pixels stay in the
+    frame set (and the record) but its bit is cleared, so the detector masks it like a lost camera
+    and runs on RGB and events, an input its modality dropout trained it for, instead of on a
+    stretched image of the core's own non-uniformity. Counts are the core's units (centi-kelvin
+    Y16: 300 = 3 K, as in config/sitl.toml); 0: never."""
 
 
 class CaptureSettings(Settings):
