@@ -168,7 +168,8 @@ def test_attached_to_link_takes_only_the_autopilot() -> None:
                 assert hist.stats().samples["ATTITUDE_QUATERNION"] == 11
                 st = hist.state_at(1550.0)
                 assert traj.position_error_m(st.lat_deg, st.lon_deg, st.alt_amsl_m, 1.55) < 0.2
-                assert link.health().other_system_rx >= 11
+                # the intruder's datagrams may still be on their way (one CI run had 10 of 11 here)
+                assert await wait_for(lambda: link.health().other_system_rx >= 11, 2.0), link.health()
                 hist.detach()
         finally:
             ap.close()
