@@ -250,6 +250,10 @@ class HealthSample:
     bad_crc: int
     garbage_bytes: int
     truncated: int
+    rx_overflows: int
+    """Datagrams the kernel dropped before the payload's link read them (its buffer full)."""
+    hub_drops: int
+    """Datagrams the kernel dropped at the hub (the router) before it could forward them."""
     record_rows: dict[str, int]
     """Rows committed in the flight record (read from the database file)."""
 
@@ -294,7 +298,8 @@ class MissionHandles(MissionParts):
             degraded_sets=src.degraded_sets, no_state_sets=src.no_state_sets, detected=svc.pipeline.stats.detected,
             detection_state=svc.control.detection.state.value, reports_received=len(self.gcs.reports),
             gcs_heartbeats=self.gcs.message_counts["HEARTBEAT"], bad_crc=link.bad_crc,
-            garbage_bytes=link.garbage_bytes, truncated=link.truncated, record_rows=rows,
+            garbage_bytes=link.garbage_bytes, truncated=link.truncated, rx_overflows=link.rx_overflows,
+            hub_drops=self.hub.kernel_drops, record_rows=rows,
         )
         self.samples.append(s)
         return s

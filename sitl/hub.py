@@ -22,6 +22,8 @@ from dataclasses import dataclass
 from types import TracebackType
 from typing import Any
 
+from payload_app.mavlink.udp_buffer import grow_receive_buffer, socket_inode, udp_kernel_drops
+
 log = logging.getLogger(__name__)
 
 Address = tuple[str, int]
@@ -65,11 +67,12 @@ class UdpHub:
     """UDP datagram hub bound to ``host:port`` (``port=0`` picks a free port; see :attr:`port`).
 
     ``peer_timeout_s``: peers silent this long are dropped (a restarted program comes back as a
-    new peer as soon as it sends again).
+    new peer as soon as it sends again). ``rx_buffer_bytes``: the receive buffer asked of the
+    kernel, as a router sized for bursts would (datagrams it still drops: :attr:`kernel_drops`).
     """
 
     def __init__(self, host: str = "127.0.0.1", port: int = 14550, *, peer_timeout_s: float = 10.0,
-                 routing: str = "copy") -> None:
+                 routing: str = "copy", rx_buffer_bytes: int = 4 * 1024 * 1024) -> None:
         if not 0 <= port <= 65535:
             raise ValueError(f"port={port}: allowed 0..65535")
         if peer_timeout_s <= 0:
@@ -79,6 +82,8 @@ class UdpHub:
         self.host = host
         self.port = port
         self.peer_timeout_s = peer_timeout_s
+        self.rx_buffer_bytes = rx_buffer_bytes
+        self._inode: int | None = None
         self._routing: Any = None
         if routing == "targeted":
             from sitl.routing import TargetedRouting
@@ -138,6 +143,12 @@ class UdpHub:
                 for a, p in self._peers.items()
             }
 
+    @property
+    def kernel_drops(self) -> int:
+        """Datagrams the kernel dropped at the hub's socket (its receive buffer full) since it
+        was bound; 0 before, or where ``/proc/net/udp`` is not readable."""
+        return (udp_kernel_drops(self._inode) or 0) if self._inode is not None else 0
+
     # -- asyncio lifecycle ------------------------------------------------------------------
     async def start_async(self) -> UdpHub:
         """Bind the socket on the running loop; afterwards :attr:`port` is the bound port."""
@@ -147,6 +158,10 @@ class UdpHub:
         )
         self._transport = transport
         self.port = int(transport.get_extra_info("sockname")[1])
+        sock = transport.get_extra_info("socket")
+        if sock is not None:
+            grow_receive_buffer(sock, self.rx_buffer_bytes, f"hub {self.host}:{self.port}")
+            self._inode = socket_inode(sock)
         log.info("hub: listening on udp %s:%d", self.host, self.port)
         return self
 

@@ -38,6 +38,9 @@ class LinkHealth:
     """Tx queue overflow plus packets dropped on a full OS send buffer (TCP peer not reading)."""
     rx_rejected_peers: int
     """Datagrams dropped unparsed: sender outside ``allowed_peers`` (udpin) or not the remote (udpout)."""
+    rx_overflows: int
+    """Datagrams the kernel dropped before we read them (UDP receive buffer full: a starved host
+    under a flood); 0 for TCP and serial links."""
     tx_failed: int
     callback_errors: int
     autopilot_losses: int

@@ -100,6 +100,7 @@ class MavlinkLink:
                 self.url,
                 allowed_peers=PeerFilter(settings.allowed_peers),
                 tx_buffer_max_bytes=settings.tx_buffer_max_bytes,
+                rx_buffer_bytes=settings.rx_buffer_bytes,
             )
         )
 
@@ -543,6 +544,7 @@ class MavlinkLink:
             other_system_rx=self._counts["other_system_rx"],
             tx_dropped=self._tx.dropped + self._transport.tx_dropped,
             rx_rejected_peers=self._transport.rx_rejected,
+            rx_overflows=self._transport.rx_overflows,
             tx_failed=self._counts["tx_failed"],
             callback_errors=self._dispatcher.callback_errors,
             autopilot_losses=self._watch.losses,

@@ -36,6 +36,10 @@ class LinkSettings(Settings):
     """Most bytes left waiting in the OS-side send buffer (a TCP peer that stops reading, a full UDP
     socket) or, on a serial link, for its writer thread (capped at one second of line time,
     ``baud / 10`` bytes); packets beyond it are dropped and counted in ``tx_dropped``."""
+    rx_buffer_bytes: int = Field(4 * 1024 * 1024, ge=64 * 1024, le=256 * 1024 * 1024)
+    """UDP only: the socket receive buffer asked of the kernel (granted up to its
+    ``net.core.rmem_max``); datagrams arriving while it is full are dropped by the kernel and
+    counted in ``rx_overflows``. 4 MiB holds seconds of a 1,000-datagram/s flood."""
     allowed_peers: tuple[str, ...] = ()
     """``udpin`` only: networks (CIDR, e.g. ``127.0.0.0/8``, ``192.168.1.10``) whose datagrams are
     read; others are dropped unparsed. Empty: any sender (the reply address still moves only on a

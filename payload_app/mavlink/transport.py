@@ -9,6 +9,11 @@ because the OS-side send buffer (serial: the writer thread's queue) already hold
 ``tx_buffer_max_bytes`` (counted in ``tx_dropped``). None of them raises on network trouble:
 they log, count and retry.
 
+A UDP socket asks the kernel for a ``rx_buffer_bytes`` receive buffer (4 MiB: about four
+thousand small datagrams, seconds of a flood queued while a busy host does not read), and counts
+the datagrams the kernel still dropped on a full buffer (``rx_overflows``, from
+``/proc/net/udp``; 0 where that is not readable).
+
 ``udpin`` answers the latest sender whose datagram was *accepted*: a datagram that does not
 parse (or, with signing on, does not verify) never moves the reply address, and with an
 allow-list (:mod:`.peer_filter`) senders outside it are dropped before parsing
@@ -29,6 +34,7 @@ from typing import Any, Protocol
 
 from payload_app.aio import cancel_and_wait
 from payload_app.mavlink.peer_filter import PeerFilter
+from payload_app.mavlink.udp_buffer import grow_receive_buffer, socket_inode, udp_kernel_drops
 from payload_app.mavlink.urls import LinkUrl
 
 _log = logging.getLogger(__name__)
@@ -39,6 +45,7 @@ True or False; None (a tool that authenticates nothing, such as the ground tool)
 
 RECONNECT_DELAY_S = 1.0
 DEFAULT_TX_BUFFER_MAX_BYTES = 256 * 1024
+DEFAULT_RX_BUFFER_BYTES = 4 * 1024 * 1024
 
 
 class Transport(Protocol):
@@ -49,6 +56,11 @@ class Transport(Protocol):
     """Packets dropped because the OS-side send buffer was full."""
     rx_rejected: int
     """Datagrams dropped unparsed because their sender is not allowed."""
+
+    @property
+    def rx_overflows(self) -> int:
+        """Datagrams the OS dropped before we read them (a full receive buffer); 0 for streams."""
+        ...
 
     async def open(self, on_bytes: OnBytes) -> None: ...
 
@@ -81,6 +93,7 @@ class UdpTransport:
         *,
         allowed_peers: PeerFilter | None = None,
         tx_buffer_max_bytes: int = DEFAULT_TX_BUFFER_MAX_BYTES,
+        rx_buffer_bytes: int = DEFAULT_RX_BUFFER_BYTES,
     ) -> None:
         if url.kind not in ("udpin", "udpout"):
             raise ValueError(f"UdpTransport cannot serve {url}")
@@ -91,8 +104,13 @@ class UdpTransport:
         self.write_errors = 0
         self.tx_dropped = 0
         self.rx_rejected = 0
+        self.rx_buffer_bytes_asked = rx_buffer_bytes
+        self.rx_buffer_bytes: int | None = None
+        """The receive buffer the kernel granted (Linux reports twice the bytes asked, capped by
+        ``net.core.rmem_max``); None until open."""
         self._transport: asyncio.DatagramTransport | None = None
         self._on_bytes: OnBytes | None = None
+        self._inode: int | None = None
 
     @property
     def local_address(self) -> tuple[str, int] | None:
@@ -128,6 +146,19 @@ class UdpTransport:
                 local = ("127.0.0.1" if loopback else "0.0.0.0", 0)
         transport, _ = await loop.create_datagram_endpoint(lambda: _DatagramProtocol(self), local_addr=local)
         self._transport = transport
+        sock = transport.get_extra_info("socket")
+        if sock is not None:
+            self.rx_buffer_bytes = grow_receive_buffer(sock, self.rx_buffer_bytes_asked, f"MAVLink {self.url}")
+            self._inode = socket_inode(sock)
+
+
+    @property
+    def rx_overflows(self) -> int:
+        """Datagrams the kernel dropped on this socket (its receive buffer full), from
+        ``/proc/net/udp`` and ``udp6``; 0 when closed or where those are not readable."""
+        if self._inode is None or self._transport is None:
+            return 0
+        return udp_kernel_drops(self._inode) or 0
 
     def _received(self, data: bytes, addr: tuple[Any, int]) -> None:
         sender = (str(addr[0]), int(addr[1]))
@@ -180,6 +211,7 @@ class TcpTransport:
         self.write_errors = 0
         self.tx_dropped = 0
         self.rx_rejected = 0
+        self.rx_overflows = 0  # a stream loses nothing before we read it
         self.connects = 0
         self._writer: asyncio.StreamWriter | None = None
         self._task: asyncio.Task[None] | None = None
@@ -259,6 +291,7 @@ class SerialTransport:
         self.write_errors = 0
         self.tx_dropped = 0
         self.rx_rejected = 0
+        self.rx_overflows = 0  # UART overruns are the driver's; pyserial does not report them
         self._port: Any = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -386,11 +419,16 @@ class SerialTransport:
 
 
 def make_transport(
-    url: LinkUrl, *, allowed_peers: PeerFilter | None = None, tx_buffer_max_bytes: int = DEFAULT_TX_BUFFER_MAX_BYTES
+    url: LinkUrl,
+    *,
+    allowed_peers: PeerFilter | None = None,
+    tx_buffer_max_bytes: int = DEFAULT_TX_BUFFER_MAX_BYTES,
+    rx_buffer_bytes: int = DEFAULT_RX_BUFFER_BYTES,
 ) -> UdpTransport | TcpTransport | SerialTransport:
-    """The transport for a parsed URL (``allowed_peers`` applies to ``udpin`` only)."""
+    """The transport for a parsed URL (``allowed_peers`` and ``rx_buffer_bytes`` apply to UDP only)."""
     if url.kind in ("udpin", "udpout"):
-        return UdpTransport(url, allowed_peers=allowed_peers, tx_buffer_max_bytes=tx_buffer_max_bytes)
+        return UdpTransport(url, allowed_peers=allowed_peers, tx_buffer_max_bytes=tx_buffer_max_bytes,
+                            rx_buffer_bytes=rx_buffer_bytes)
     if url.kind == "tcp":
         return TcpTransport(url, tx_buffer_max_bytes=tx_buffer_max_bytes)
     return SerialTransport(url, tx_buffer_max_bytes=tx_buffer_max_bytes)

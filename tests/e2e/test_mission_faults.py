@@ -306,19 +306,39 @@ def test_rain_washes_the_thermal_camera_out_for_10_s(tmp_path: Path, free_udp_po
     _grows(samples)
 
 
+FLOOD_RATE_HZ = 1000.0
+
+
 @pytest.mark.slow
 def test_garbage_flood_of_1000_datagrams_per_s(tmp_path: Path, free_udp_port) -> None:
+    """5 s of 1,000 garbage datagrams a second into the hub (the router the payload hangs on): none
+    is decoded, each bad-CRC frame is counted (by the parser or, on a full buffer, by the kernel),
+    heartbeats, reports and frames go on, and the autopilot link holds wherever the payload kept up."""
     port = free_udp_port()
-    fault: dict[str, object] = {}
+    fault: dict[str, object] = {"max_backlog_s": 0.0}
+
+    async def watch_backlog(m: MissionHandles, flooder: GarbageFlooder, before: HealthSample) -> None:
+        """How far the payload's reading fell behind the flood, in seconds of bad-CRC frames sent but
+        neither parsed nor dropped yet (this task runs on the link's loop, between its reads)."""
+        per_s = FLOOD_RATE_HZ / 3  # one datagram in three is a bad-CRC frame
+        while True:
+            h = m.service.link.health()
+            dropped = h.rx_overflows - before.rx_overflows + m.hub.kernel_drops - before.hub_drops
+            unread = flooder.counts.bad_crc - (h.bad_crc - before.bad_crc) - dropped
+            fault["max_backlog_s"] = max(float(fault["max_backlog_s"]), unread / per_s)  # type: ignore[arg-type]
+            await asyncio.sleep(0.25)
 
     async def script(m: MissionHandles) -> None:
         await m.sleep_until(1.0)
         while not m.service.detector.detection_active():
             await asyncio.sleep(0.2)
         await asyncio.sleep(3.0)
-        fault["before"] = await m.sample()
-        flooder = GarbageFlooder(port, rate_hz=1000.0, duration_s=5.0, max_datagrams=5000, seed=3).start()
+        before = fault["before"] = await m.sample()
+        flooder = GarbageFlooder(port, rate_hz=FLOOD_RATE_HZ, duration_s=5.0, max_datagrams=5000, seed=3).start()
+        watcher = asyncio.create_task(watch_backlog(m, flooder, before))
         counts = await asyncio.to_thread(flooder.join, 15.0)
+        await asyncio.sleep(1.0)  # the backlog, if any, shows its peak after the last send
+        watcher.cancel()
         fault["counts"] = counts
         fault["after"] = await m.sample()
 
@@ -327,26 +347,36 @@ def test_garbage_flood_of_1000_datagrams_per_s(tmp_path: Path, free_udp_port) ->
     assert "after" in fault, "the fault script did not finish the flood"
     before, after, counts = fault["before"], fault["after"], fault["counts"]
     assert isinstance(before, HealthSample) and isinstance(after, HealthSample)
-    print(f"flood: {counts}; payload link bad_crc +{after.bad_crc - before.bad_crc}, garbage bytes "
-          f"+{after.garbage_bytes - before.garbage_bytes}, truncated +{after.truncated - before.truncated}")
+    end = samples[-1]
+    overflows = end.rx_overflows - before.rx_overflows + end.hub_drops - before.hub_drops
+    backlog_s = float(fault["max_backlog_s"])  # type: ignore[arg-type]
+    print(f"flood: {counts}; payload link bad_crc +{end.bad_crc - before.bad_crc}, garbage bytes "
+          f"+{end.garbage_bytes - before.garbage_bytes}, truncated +{end.truncated - before.truncated}, "
+          f"kernel drops +{overflows} (hub +{end.hub_drops - before.hub_drops}); "
+          f"reading fell {backlog_s:.2f} s behind at most")
     assert counts.total >= 4000 and counts.send_errors == 0  # type: ignore[attr-defined]
 
-    # the payload's link counted the garbage and decoded none of it
-    health = h.service.link.health()
-    # the kernel drops datagrams a starved receiver does not read in time: one CI run on a machine
-    # 5x slower counted 785 of 1,665 bad-CRC frames, so a quarter must arrive and be counted
-    assert after.bad_crc - before.bad_crc >= counts.bad_crc // 4  # type: ignore[attr-defined]
-    assert after.garbage_bytes - before.garbage_bytes > 10_000
-    assert health.bad_crc >= after.bad_crc
+    # the payload's link counted the garbage and decoded none of it; what the kernel dropped on a
+    # full receive buffer (4 MiB at the hub and the payload: seconds of this flood) is counted
+    # too, so none is lost unseen
+    assert end.bad_crc - before.bad_crc + overflows >= counts.bad_crc  # type: ignore[attr-defined]
+    assert end.garbage_bytes - before.garbage_bytes > 10_000
+    assert h.service.link.health().bad_crc >= end.bad_crc
 
-    # heartbeats and reports went on during and after the flood; the link never dropped
-    flood = _between(samples, before.t_s, after.t_s)
-    assert all(s.link_connected for s in flood)
+    # heartbeats and reports went on during and after the flood
     # 5 components at 1 Hz; a machine 5x slower than the usual CI one served 2.2 a second (2026-12-24)
     assert after.gcs_heartbeats - before.gcs_heartbeats >= 1.5 * (after.t_s - before.t_s)
     assert after.reports_received > before.reports_received
     assert after.frame_sets > before.frame_sets
-    end = samples[-1]
+    # the autopilot's heartbeats wait behind the unread garbage: read at a fraction r of the
+    # flood's rate they parse 1/r seconds apart, and after its 5 s the reading is 5 (1 - r) s
+    # behind. At r >= 1/2 (at most 2.5 s behind) they come at most 2 s apart, under the 3 s loss
+    # timeout, so the link must never drop, unless the kernel dropped datagrams (heartbeats among
+    # them). A host too starved for that (a CI run on a shared 2-core machine) may see the link
+    # drop while the backlog drains, and it must be back by the end.
+    flood = _between(samples, before.t_s, after.t_s)
+    if backlog_s <= 2.5 and overflows == 0:
+        assert all(s.link_connected for s in flood), [(round(s.t_s, 1), s.link_connected) for s in flood]
     assert end.link_connected and end.detection_state == "active"
     assert end.reports_received > after.reports_received and end.gcs_heartbeats > after.gcs_heartbeats
     _grows(samples)

@@ -6,6 +6,7 @@ import asyncio
 import socket
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import pytest
 
@@ -116,3 +117,31 @@ def test_peer_list_expires_without_traffic(short_memory_hub: UdpHub) -> None:
     time.sleep(0.6)
     assert hub.peers() == {}
     a.close()
+
+
+@pytest.mark.skipif(not Path("/proc/net/udp").is_file(), reason="needs Linux /proc/net/udp")
+@pytest.mark.parametrize(("rx_buffer_bytes", "dropping"), [(64 * 1024, True), (4 * 1024 * 1024, False)])
+def test_the_hub_counts_what_the_kernel_drops_on_its_full_buffer(free_udp_port: Callable[[], int],
+                                                                  rx_buffer_bytes: int, dropping: bool) -> None:
+    """3,000 datagrams sent while the hub's loop is blocked: a 64 KiB buffer drops some, and those
+    are counted (read + dropped = sent); the default 4 MiB holds them all (where the kernel grants
+    2 MiB or more)."""
+    if not dropping and int(Path("/proc/sys/net/core/rmem_max").read_text()) < 2 * 1024 * 1024:
+        pytest.skip("net.core.rmem_max is under 2 MiB")
+
+    async def main() -> tuple[int, int]:
+        async with UdpHub("127.0.0.1", free_udp_port(), rx_buffer_bytes=rx_buffer_bytes) as h:
+            with _client() as c:
+                for i in range(3000):  # the hub's loop reads none of them meanwhile
+                    c.sendto(i.to_bytes(4, "little") * 8, ("127.0.0.1", h.port))
+            deadline = time.monotonic() + 10.0
+            while time.monotonic() < deadline:
+                read = sum(p.rx_datagrams for p in h.peers().values())
+                if read + h.kernel_drops >= 3000:
+                    break
+                await asyncio.sleep(0.05)
+            return sum(p.rx_datagrams for p in h.peers().values()), h.kernel_drops
+
+    read, drops = asyncio.run(main())
+    assert read + drops == 3000
+    assert (drops > 0) == dropping, (read, drops)
