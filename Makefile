@@ -39,12 +39,13 @@ $(MAVPROXY_STAMP): requirements-mavproxy.txt
 	     echo "note: $(MAVPROXY_VENV) not built, its test will be skipped (see $(MAVPROXY_VENV)/.build-failed)"; fi
 
 # The whole suite (about 7 min on 2 quiet cores, 13 on a machine 5x slower); test-fast leaves out
-# the slow end-to-end runs. The 25 longest tests are listed at the end, to see where time goes.
+# the slow end-to-end runs. The missions (tests/e2e, tests/system) run one at a time on one worker
+# (tests/conftest.py). The 25 longest tests are listed at the end, to see where time goes.
 test: lint system-deps mavproxy
-	$(BIN)/python -m pytest -n 2 --durations=25 $(PYTEST_ARGS)
+	$(BIN)/python -m pytest -n 2 --dist loadgroup --durations=25 $(PYTEST_ARGS)
 
 test-fast: lint mavproxy
-	$(BIN)/python -m pytest -n 2 -m "not slow" $(PYTEST_ARGS)
+	$(BIN)/python -m pytest -n 2 --dist loadgroup -m "not slow" $(PYTEST_ARGS)
 
 # The systemd system test boots the unit under systemd-nspawn (Debian: systemd-container).
 # Installed when we are root on a Debian-like machine; elsewhere that test skips with the reason.

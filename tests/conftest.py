@@ -1,4 +1,5 @@
-"""Shared fixtures: free loopback ports, deterministic seeds, one torch thread per worker."""
+"""Shared fixtures: free loopback ports, deterministic seeds, one torch thread per worker; the
+missions run one at a time."""
 
 from __future__ import annotations
 
@@ -38,3 +39,16 @@ def _seeded() -> None:
         return
     torch.manual_seed(0)
     torch.set_num_threads(1)
+
+
+MISSION_DIRS = ("e2e", "system")
+"""Test folders whose tests fly whole missions or boot systemd units: several processes each, on
+real time. ``make test`` runs them one after another on one worker (``--dist loadgroup``), so no
+two share the cores; on a 2-core CI machine two at once starved each other's cameras, links and
+clocks, and each full run failed a different pair of their real-time bounds."""
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        if item.path.parent.name in MISSION_DIRS and item.path.parent.parent.name == "tests":
+            item.add_marker(pytest.mark.xdist_group("missions"))
