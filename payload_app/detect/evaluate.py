@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import logging
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,10 +23,14 @@ from faster_coco_eval import COCO, COCOeval_faster
 from torch import nn
 from torch.utils.data import DataLoader
 
-from payload_app.detect.data import DetectionDataset, collate_detection
+from payload_app.detect.data import DetectionDataset, FrameRecord, collate_detection
 from payload_app.types import Modality
 
 log = logging.getLogger(__name__)
+
+FrameMask = Callable[[FrameRecord], Modality]
+"""The modalities a frame's own sensors delivered usable (e.g. :func:`thermal_washout_gate`);
+ANDed with the call's ``modality_mask``."""
 
 CATEGORY_NAMES: dict[int, str] = {1: "vehicle"}
 METRIC_NAMES: tuple[str, ...] = ("map", "map50", "map75", "map_small", "map_medium", "map_large")
@@ -174,6 +178,30 @@ def evaluate_detections(truths: Sequence[FrameTruth], predictions: Sequence[Fram
 
 
 @torch.no_grad()
+def thermal_washout_gate(min_span_k: float) -> FrameMask:
+    """The payload's wash-out gate (``[sensors.agc] washout_span_counts``) on recorded frames: a
+    frame whose manifest ``thermal_span_k`` (the LWIR scene span between the AGC percentiles, K)
+    is under ``min_span_k`` has no usable thermal; frames without that tag keep every modality."""
+    if not (math.isfinite(min_span_k) and min_span_k > 0):
+        raise ValueError(f"thermal wash-out gate {min_span_k} K: must be finite and > 0")
+
+    def gate(record: FrameRecord) -> Modality:
+        span = record.tags.get("thermal_span_k")
+        if isinstance(span, (int, float)) and math.isfinite(span) and span < min_span_k:
+            return Modality.ALL & ~Modality.THERMAL
+        return Modality.ALL
+
+    return gate
+
+
+def _masked_groups(masks: Sequence[Modality | None]) -> dict[Modality | None, list[int]]:
+    """Batch positions grouped by their mask, in first-seen order."""
+    groups: dict[Modality | None, list[int]] = {}
+    for i, mask in enumerate(masks):
+        groups.setdefault(mask, []).append(i)
+    return groups
+
+
 def predict_dataset(
     model: nn.Module,
     dataset: DetectionDataset,
@@ -182,12 +210,14 @@ def predict_dataset(
     batch_size: int = 2,
     workers: int = 0,
     modality_mask: Modality | None = None,
+    frame_mask: FrameMask | None = None,
 ) -> tuple[list[FrameTruth], list[FramePrediction]]:
     """Run ``model`` (torchvision detection API, eval mode) on every frame of ``dataset``.
 
     Ground truth comes from the dataset index (native pixels); predictions are scaled from
     the model input size back to native pixels. Frames that cannot be read are left out.
-    ``modality_mask`` (the detector's per-call failed-sensor mask) is passed only when given.
+    ``modality_mask`` (the detector's per-call failed-sensor mask) is passed only when given;
+    ``frame_mask`` narrows it per frame (a batch runs once per distinct mask in it).
     """
     device = torch.device(device)
     was_training = model.training
@@ -202,7 +232,17 @@ def predict_dataset(
             if not images:
                 continue
             batch = [im.to(device) for im in images]
-            outputs = model(batch) if modality_mask is None else model(batch, modality_mask=modality_mask)
+            masks: list[Modality | None] = [modality_mask] * len(batch)
+            if frame_mask is not None:
+                records = [dataset.index.records[dataset.stems[int(t["image_id"])]] for t in targets]
+                masks = [(modality_mask if modality_mask is not None else Modality.ALL) & frame_mask(r)
+                         for r in records]
+            outputs: list[Any] = [None] * len(batch)
+            for mask, where in _masked_groups(masks).items():
+                part = [batch[i] for i in where]
+                for i, out in zip(where, model(part) if mask is None else model(part, modality_mask=mask),
+                                  strict=True):
+                    outputs[i] = out
             for image, target, out in zip(images, targets, outputs, strict=True):
                 i = int(target["image_id"])
                 record = dataset.index.records[dataset.stems[i]]
@@ -235,10 +275,12 @@ def evaluate_model(
     batch_size: int = 2,
     workers: int = 0,
     modality_mask: Modality | None = None,
+    frame_mask: FrameMask | None = None,
 ) -> EvalResult:
     """COCO metrics of ``model`` on ``dataset`` (overall and per day/night tag)."""
     truths, predictions = predict_dataset(
-        model, dataset, device=device, batch_size=batch_size, workers=workers, modality_mask=modality_mask
+        model, dataset, device=device, batch_size=batch_size, workers=workers, modality_mask=modality_mask,
+        frame_mask=frame_mask,
     )
     if not truths:
         raise ValueError("evaluation: no readable frame in the split")
@@ -265,6 +307,8 @@ class CheckpointEval:
     split: str
     frames: int
     parameters: int
+    gated_frames: int = 0
+    """Frames whose own ``frame_mask`` took a modality away (e.g. a washed-out thermal image)."""
 
 
 def evaluate_checkpoint(
@@ -276,6 +320,7 @@ def evaluate_checkpoint(
     batch_size: int = 2,
     input_size_hw: tuple[int, int] | None = None,
     without: Sequence[str] = (),
+    frame_mask: FrameMask | None = None,
 ) -> CheckpointEval:
     """Evaluate a saved detector on one split of ``data_dir``.
 
@@ -285,10 +330,12 @@ def evaluate_checkpoint(
     every usable frame. An empty test split falls back to ``val`` (logged). The input size
     defaults to the training one. ``without`` names modalities to blank as failed sensors
     (e.g. ``["thermal"]``: robustness to a lost stream). Raises ``ValueError`` for an unknown
-    split or modality name.
+    split or modality name. ``frame_mask`` blanks what each frame's own sensors could not deliver
+    (:func:`thermal_washout_gate`), as the payload does live.
     """
     return evaluate_checkpoint_without(checkpoint, data_dir, [without], split=split, device=device,
-                                       batch_size=batch_size, input_size_hw=input_size_hw)[0]
+                                       batch_size=batch_size, input_size_hw=input_size_hw,
+                                       frame_mask=frame_mask)[0]
 
 
 def evaluate_checkpoint_without(
@@ -300,6 +347,7 @@ def evaluate_checkpoint_without(
     device: torch.device | str = "cpu",
     batch_size: int = 2,
     input_size_hw: tuple[int, int] | None = None,
+    frame_mask: FrameMask | None = None,
 ) -> list[CheckpointEval]:
     """:func:`evaluate_checkpoint` once per entry of ``conditions`` (each the ``without`` of one
     evaluation), loading the checkpoint and indexing the split once."""
@@ -331,6 +379,8 @@ def evaluate_checkpoint_without(
         raise ValueError(f"{data_dir}: split {split!r} has no usable frames")
     dataset = DetectionDataset(index, stems, build_transform(train=False, input_size_hw=input_size_hw))
     parameters = sum(p.numel() for p in loaded.model.parameters())
+    gated = 0 if frame_mask is None else sum(frame_mask(index.records[s]) != Modality.ALL for s in stems)
     return [CheckpointEval(evaluate_model(loaded.model, dataset, device=device, batch_size=batch_size,
-                                          modality_mask=mask), split, len(stems), parameters)
+                                          modality_mask=mask, frame_mask=frame_mask),
+                           split, len(stems), parameters, gated)
             for mask in masks]

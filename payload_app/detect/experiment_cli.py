@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -270,11 +271,12 @@ def _eval(args: argparse.Namespace) -> int:
             batch_size=args.batch_size,
             input_size_hw=args.input_size,
             without=args.without,
+            frame_mask=_frame_mask(args),
         )
     except _expected_errors() as exc:
         return _fail(str(exc))
     out = args.out or Path(args.checkpoint).parent
-    stem = f"eval_{evaluated.split}" + "".join(f"_without_{m}" for m in args.without)
+    stem = f"eval_{evaluated.split}" + "".join(f"_without_{m}" for m in args.without) + _gate_suffix(args)
     extra = {
         "checkpoint": str(args.checkpoint),
         "data": str(args.data),
@@ -282,6 +284,8 @@ def _eval(args: argparse.Namespace) -> int:
         "frames": evaluated.frames,
         "parameters": evaluated.parameters,
         "without": list(args.without),
+        "thermal_min_span_k": args.thermal_min_span_k,
+        "thermal_gated_frames": evaluated.gated_frames,
     }
     json_path, md_path = write_eval_report(evaluated.result, out, stem=stem, extra=extra)
     print(
@@ -289,6 +293,17 @@ def _eval(args: argparse.Namespace) -> int:
     )
     print(f"wrote {json_path} and {md_path}")
     return 0
+
+
+def _frame_mask(args: argparse.Namespace) -> Any:
+    """The ``--thermal-min-span-k`` gate of ``eval`` (None when not asked)."""
+    from payload_app.detect.evaluate import thermal_washout_gate
+
+    return None if args.thermal_min_span_k is None else thermal_washout_gate(args.thermal_min_span_k)
+
+
+def _gate_suffix(args: argparse.Namespace) -> str:
+    return "" if args.thermal_min_span_k is None else f"_gated_{args.thermal_min_span_k:g}k"
 
 
 def _eval_lost_sensors(args: argparse.Namespace) -> int:
@@ -301,13 +316,15 @@ def _eval_lost_sensors(args: argparse.Namespace) -> int:
         return _fail("--lost-sensors evaluates every --without condition itself; give one or the other")
     try:
         table = lost_sensor_table(args.checkpoint, args.data, split=args.split, device=resolve_device(args.device),
-                                  batch_size=args.batch_size, input_size_hw=args.input_size)
+                                  batch_size=args.batch_size, input_size_hw=args.input_size,
+                                  frame_mask=_frame_mask(args))
     except _expected_errors() as exc:
         return _fail(str(exc))
     out = args.out or Path(args.checkpoint).parent
     out.mkdir(parents=True, exist_ok=True)
-    stem = f"eval_{table.split}_lost_sensors"
-    doc = {"checkpoint": str(args.checkpoint), "data": str(args.data), **table.to_dict()}
+    stem = f"eval_{table.split}_lost_sensors" + _gate_suffix(args)
+    doc = {"checkpoint": str(args.checkpoint), "data": str(args.data),
+           "thermal_min_span_k": args.thermal_min_span_k, **table.to_dict()}
     (out / f"{stem}.json").write_text(json.dumps(doc, indent=2) + "\n")
     markdown = table.to_markdown(f"{Path(args.checkpoint).name} on {args.data} {table.split} ({table.frames} frames), "
                                  "sensors lost")
@@ -315,6 +332,16 @@ def _eval_lost_sensors(args: argparse.Namespace) -> int:
     print(markdown)
     print(f"wrote {out / (stem + '.json')} and {out / (stem + '.md')}")
     return 0
+
+
+def _positive_kelvin(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a number of kelvin, e.g. 3") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: must be finite and > 0 K")
+    return value
 
 
 def _named_dataset(text: str) -> tuple[str, Path]:
@@ -391,6 +418,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--lost-sensors", action="store_true",
                    help="evaluate with every modality, then with each one blanked, then RGB only: the table of "
                         "mAP50 (all, day, night), the share each loss keeps and its night cost")
+    p.add_argument("--thermal-min-span-k", type=_positive_kelvin, default=None, metavar="K",
+                   help="blank thermal in each frame whose manifest thermal_span_k is under K, as the payload's AGC "
+                        "wash-out gate ([sensors.agc] washout_span_counts; config/sitl.toml: 300 counts = 3 K) does "
+                        "live (default: off)")
     p.add_argument("--out", type=Path, default=None, help="report directory (default: beside the checkpoint)")
     p.set_defaults(handler=_eval)
 

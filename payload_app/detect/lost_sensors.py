@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from payload_app.detect.evaluate import CocoMetrics, EvalResult, evaluate_checkpoint_without
+from payload_app.detect.evaluate import CocoMetrics, EvalResult, FrameMask, evaluate_checkpoint_without
 
 FULL = "all modalities"
 CONDITIONS: tuple[tuple[str, tuple[str, ...]], ...] = (
@@ -54,6 +54,8 @@ class LostSensorTable:
     results: dict[str, EvalResult]
     split: str
     frames: int
+    gated_frames: int = 0
+    """Frames evaluated without a modality their own sensor could not deliver (``frame_mask``)."""
 
     def kept_share(self, name: str) -> float | None:
         """mAP50 of ``name`` over the full model's (all frames); None where either is undefined."""
@@ -76,7 +78,7 @@ class LostSensorTable:
                           "night": cell(result.by_condition.get("night"))}
             if name != FULL:
                 rows[name] |= {"kept_share": self.kept_share(name), "night_cost": self.night_cost(name)}
-        return {"split": self.split, "frames": self.frames, "conditions": rows}
+        return {"split": self.split, "frames": self.frames, "gated_frames": self.gated_frames, "conditions": rows}
 
     def to_markdown(self, title: str) -> str:
         def pct(v: float | None) -> str:
@@ -98,15 +100,18 @@ class LostSensorTable:
 
 def lost_sensor_table(checkpoint: str | Path, data_dir: str | Path, *, split: str = "test",
                       device: Any = "cpu", batch_size: int = 2,
-                      input_size_hw: tuple[int, int] | None = None) -> LostSensorTable:
+                      input_size_hw: tuple[int, int] | None = None,
+                      frame_mask: FrameMask | None = None) -> LostSensorTable:
     """Evaluate ``checkpoint`` on ``data_dir``'s ``split`` under every condition its modalities
     allow (:func:`conditions_for`): the split indexed and the model built once for every condition
-    (its checkpoint read once more first, for its modalities). Raises what
+    (its checkpoint read once more first, for its modalities). ``frame_mask`` applies under every
+    condition (a frame's own unusable sensor). Raises what
     :func:`~payload_app.detect.evaluate.evaluate_checkpoint` raises."""
     from payload_app.detect.checkpoint import load_checkpoint
 
     conditions = conditions_for(load_checkpoint(checkpoint).config.modalities)
     evals = evaluate_checkpoint_without(checkpoint, data_dir, [lost for _, lost in conditions], split=split,
-                                        device=device, batch_size=batch_size, input_size_hw=input_size_hw)
+                                        device=device, batch_size=batch_size, input_size_hw=input_size_hw,
+                                        frame_mask=frame_mask)
     return LostSensorTable({name: ev.result for (name, _), ev in zip(conditions, evals, strict=True)},
-                           evals[0].split, evals[0].frames)
+                           evals[0].split, evals[0].frames, evals[0].gated_frames)
