@@ -30,8 +30,9 @@ def grow_receive_buffer(sock: socket.socket, asked_bytes: int, name: str) -> int
         _log.warning("%s: cannot size the receive buffer: %s", name, exc)
         return None
     if granted < asked_bytes:
-        _log.info("%s: receive buffer %d KiB (asked %d KiB; the kernel caps it at net.core.rmem_max)",
-                  name, granted // 1024, asked_bytes // 1024)
+        _log.warning("%s: receive buffer %d KiB, asked %d KiB: the kernel caps it at net.core.rmem_max "
+                     "(install-units ships /etc/sysctl.d/60-payload.conf to raise it)",
+                     name, granted // 1024, asked_bytes // 1024)
     return granted
 
 

@@ -8,7 +8,9 @@ needs beyond that is rendered from the profile itself into the drop-in
 ``payload@PROFILE.service.d/profile.conf`` (:func:`render_profile_dropin`): ``IPAddressAllow=``
 for the hosts of ``link.url`` and ``report.adsb_mirror_url`` and ``DeviceAllow=`` for the
 configured camera devices and the serial autopilot port. Re-run ``install-units`` after
-changing those keys (``systemctl daemon-reload`` is part of it).
+changing those keys (``systemctl daemon-reload`` is part of it). ``sysctl.d/60-payload.conf``
+raises ``net.core.rmem_max`` for the link's UDP receive buffer; systemd applies it at boot (it is
+not applied here: a container may not write the host's ``/proc/sys``; ``sysctl --system`` does).
 """
 
 from __future__ import annotations
@@ -51,6 +53,7 @@ class InstallPlan:
             out[self.unit_dir / name] = text.replace(UNIT_VENV_PLACEHOLDER, str(self.venv))
         out[self.root / "etc/sysusers.d/payload.conf"] = (SYSTEMD_DIR / "payload.sysusers.conf").read_text()
         out[self.root / "etc/tmpfiles.d/payload.conf"] = (SYSTEMD_DIR / "payload.tmpfiles.conf").read_text()
+        out[self.root / "etc/sysctl.d/60-payload.conf"] = (SYSTEMD_DIR / "payload.sysctl.conf").read_text()
         return out
 
 
@@ -179,7 +182,7 @@ def _handle(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("install-units", help="install systemd units, sysusers and tmpfiles snippets")
+    p = sub.add_parser("install-units", help="install systemd units, sysusers, tmpfiles and sysctl snippets")
     p.add_argument("--root", type=Path, default=Path("/"), help="install below this root (default /)")
     p.add_argument("--profile", default="sitl", help="profile whose config to create if missing")
     p.add_argument("--no-reload", action="store_true", help="do not run sysusers/tmpfiles/daemon-reload")

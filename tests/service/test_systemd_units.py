@@ -71,9 +71,11 @@ def test_install_below_a_root(tmp_path: Path) -> None:
     assert "/venv/bin/payload-app run --config /etc/payload/%i.toml" in unit
     assert (tmp_path / "etc/sysusers.d/payload.conf").read_text().startswith("#")
     assert (tmp_path / "etc/payload/sitl.toml").exists()
+    sysctl = (tmp_path / "etc/sysctl.d/60-payload.conf").read_text()
+    assert "net.core.rmem_max = 4194304" in sysctl.splitlines()  # the link's default rx_buffer_bytes
     dropin = (tmp_path / "etc/systemd/system/payload@sitl.service.d/profile.conf").read_text()
     assert dropin.splitlines()[-1] == "[Service]"  # the example profile: loopback UDP, synthetic cameras
-    assert len(done) == 6
+    assert len(done) == 7
 
 
 UNIT_TEXT = (REPO / "systemd" / "payload@.service").read_text()
