@@ -5,14 +5,14 @@
   its boxes reaches ``min_sigma`` (0.3 sigma, either sign);
 * event rate: events per pixel per second of a rendered window.
 
-Works on :class:`~sitl.world.renderer.RenderedFrame` objects or on a written dataset directory.
+Works on images (``box_contrasts``) or on a written dataset directory (``dataset_contrast_report``,
+the JSON of ``payload-app dataset stats``).
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -39,53 +39,6 @@ def _box_contrasts_or_none(image: np.ndarray, boxes_xyxy_px: Sequence[Sequence[f
         c1, r1 = min(int(np.ceil(x1)), w), min(int(np.ceil(y1)), h)
         out.append(None if c1 <= c0 or r1 <= r0 else (float(img[r0:r1, c0:c1].mean()) - mean) / max(sigma, 1e-6))
     return out
-
-
-@dataclass(frozen=True)
-class ContrastSummary:
-    """Frames with vehicles, the fraction of them whose mean ``|contrast|`` >= ``min_sigma``, and
-    the median of that per-frame mean; split by day (day + dusk) and night."""
-
-    frames: int
-    fraction: float
-    median_sigma: float
-    day_fraction: float
-    night_fraction: float
-    min_sigma: float
-
-    def as_dict(self) -> dict[str, float]:
-        return {k: round(float(v), 4) for k, v in self.__dict__.items()}
-
-
-def contrast_summary(frames: Iterable[tuple[np.ndarray, Sequence[Sequence[float]], bool]],
-                     min_sigma: float = 0.3) -> ContrastSummary:
-    """``frames``: (image (H, W), labelled boxes xyxy px, night) per frame; frames without boxes are skipped."""
-    per_frame: list[tuple[float, bool]] = []
-    for image, boxes, night in frames:
-        c = box_contrasts(image, boxes)
-        if c:
-            per_frame.append((float(np.mean(np.abs(c))), bool(night)))
-    if not per_frame:
-        return ContrastSummary(0, float("nan"), float("nan"), float("nan"), float("nan"), min_sigma)
-    vals = np.array([v for v, _ in per_frame])
-    is_night = np.array([n for _, n in per_frame], dtype=bool)
-
-    def frac(sel: np.ndarray) -> float:
-        return float((vals[sel] >= min_sigma).mean()) if sel.any() else float("nan")
-
-    return ContrastSummary(len(vals), frac(np.ones(len(vals), dtype=bool)), float(np.median(vals)), frac(~is_night),
-                           frac(is_night), min_sigma)
-
-
-def dataset_frames(data_dir: str | Path, channel: int = THERMAL_CHANNEL
-                   ) -> Iterable[tuple[np.ndarray, list[list[float]], bool]]:
-    """(channel image, labelled boxes, night) of every frame of a dataset written by :mod:`sitl.world.dataset`."""
-    root = Path(data_dir)
-    manifest = json.loads((root / "manifest.json").read_text(encoding="utf-8"))
-    for entry in manifest["frames"]:
-        image = np.load(root / "images" / f"{entry['stem']}.npy", mmap_mode="r")[..., channel]
-        boxes = [v["box_xyxy_px"] for v in entry["vehicles"] if v["labelled"]]
-        yield np.asarray(image), boxes, bool(entry["night"])
 
 
 CHANNELS: dict[str, int] = {"red": 0, "green": 1, "blue": 2, "thermal": THERMAL_CHANNEL, "event": 4}

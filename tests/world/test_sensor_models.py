@@ -13,7 +13,7 @@ from sitl.world.dataset import write_dataset
 from sitl.world.event_sim import EventSimulator
 from sitl.world.rasterize import CameraPose
 from sitl.world.renderer import Renderer
-from sitl.world.sensor_stats import box_contrasts, contrast_summary, dataset_frames, event_rate_hz_px
+from sitl.world.sensor_stats import box_contrasts, dataset_contrast_report, event_rate_hz_px
 from sitl.world.settings import EventSettings, RenderSettings
 from sitl.world.world import World
 from tests.world.conftest import small_world_settings, static_pose
@@ -159,10 +159,10 @@ def stats_dataset(tmp_path_factory: pytest.TempPathFactory) -> str:
 
 def test_thermal_vehicle_contrast_in_most_frames(stats_dataset: str) -> None:
     """Issue 12 target: |box - frame| >= 0.3 sigma (either sign) in >= 70 % of frames with vehicles."""
-    summary = contrast_summary(dataset_frames(stats_dataset, channel=3))
-    assert summary.frames >= 8
-    assert summary.fraction >= 0.7, summary
-    assert summary.night_fraction >= 0.7 and summary.day_fraction >= 0.7
+    frames = dataset_contrast_report(stats_dataset, "thermal", min_sigma=0.3)["frames"]
+    assert frames["all"]["n"] >= 8
+    assert frames["all"]["shown_fraction"] >= 0.7, frames
+    assert frames["night"]["shown_fraction"] >= 0.7 and frames["day"]["shown_fraction"] >= 0.7
 
 
 def test_box_contrast_measure() -> None:
