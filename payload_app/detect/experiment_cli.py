@@ -13,9 +13,12 @@ import logging
 import math
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from payload_app.tomlcompat import tomllib
+
+if TYPE_CHECKING:
+    from payload_app.detect.evaluate import FrameMask
 
 log = logging.getLogger(__name__)
 
@@ -295,7 +298,7 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
-def _frame_mask(args: argparse.Namespace) -> Any:
+def _frame_mask(args: argparse.Namespace) -> FrameMask | None:
     """The ``--thermal-min-span-k`` gate of ``eval`` (None when not asked)."""
     from payload_app.detect.evaluate import thermal_washout_gate
 

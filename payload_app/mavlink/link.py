@@ -520,6 +520,11 @@ class MavlinkLink:
             _log.log(level, "message rate %s @ %.1f Hz: %s", name, rate, ack.result_name)
 
     # ----------------------------------------------------------------- health
+    def byte_counts(self) -> tuple[int, int]:
+        """(tx bytes, rx bytes) since the link started: the link-rate counters alone, without the
+        full :meth:`health` snapshot (which reads the kernel's socket table)."""
+        return self._counts["tx_bytes"], self._counts["rx_bytes"]
+
     def health(self) -> LinkHealth:
         """A frozen snapshot of the link's state and counters."""
         c = self._parser.counters

@@ -212,7 +212,7 @@ class PayloadService:
         self.companion = CompanionReporter(
             cfg.companion, self.link, self.dialect, component_id=cfg.link.supervisor_component_id,
             storage_dir=state_dir, post_warning=lambda text: self.control.outbox.post(text, SEVERITY_WARNING),
-            link_bytes=self._link_bytes,
+            link_bytes=self.link.byte_counts,
             link_type=LINK_TYPE_UART if self.link.url.kind == "serial" else LINK_TYPE_WIRED,
         )
 
@@ -224,9 +224,6 @@ class PayloadService:
         h = self.frames.health()
         return {"sets": h.sets, "degraded": h.degraded_sets, "dropped": h.dropped_sets}
 
-    def _link_bytes(self) -> tuple[int, int]:
-        h = self.link.health()
-        return h.tx_bytes, h.rx_bytes
 
     @staticmethod
     def _mirror_link_settings(cfg: PayloadConfig) -> LinkSettings:

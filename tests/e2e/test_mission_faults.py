@@ -319,7 +319,9 @@ def test_garbage_flood_of_1000_datagrams_per_s(tmp_path: Path, free_udp_port) ->
 
     async def watch_backlog(m: MissionHandles, flooder: GarbageFlooder, before: HealthSample) -> None:
         """How far the payload's reading fell behind the flood, in seconds of bad-CRC frames sent but
-        neither parsed nor dropped yet (this task runs on the link's loop, between its reads)."""
+        neither parsed nor dropped yet (this task runs on the link's loop, between its reads). A
+        random-bytes datagram that happens to parse as a bad-CRC frame adds to the parsed count
+        (about 4 %), so this slightly understates the backlog."""
         per_s = FLOOD_RATE_HZ / 3  # one datagram in three is a bad-CRC frame
         while True:
             h = m.service.link.health()

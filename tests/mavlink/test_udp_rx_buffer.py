@@ -15,7 +15,10 @@ from payload_app.mavlink.link import MavlinkLink
 from payload_app.mavlink.settings import LinkSettings
 from tests.mavlink.peers import mavcommon, wait_for
 
-pytestmark = pytest.mark.skipif(not Path("/proc/net/udp").is_file(), reason="needs Linux /proc/net/udp")
+pytestmark = pytest.mark.skipif(
+    not Path("/proc/net/udp").is_file(),
+    reason="the kernel's drop counts and SO_RCVBUF grant rules tested here are Linux's (/proc/net/udp); "
+           "elsewhere rx_overflows is 0 by design")
 
 
 def _bad_crc_datagram() -> bytes:
@@ -61,10 +64,19 @@ def test_a_small_buffer_overflows_and_every_dropped_datagram_is_counted(free_udp
     assert bad_crc + overflows == 3000  # each one either parsed (and counted bad) or counted dropped
 
 
-def test_the_default_buffer_holds_seconds_of_a_flood(free_udp_port: Callable[[], int]) -> None:
-    if _rmem_max() < 2 * 1024 * 1024:
-        pytest.skip(f"net.core.rmem_max is {_rmem_max()} bytes: the kernel grants less than 2 MiB")
+def test_the_default_buffer_holds_seconds_of_a_flood_or_says_why_not(
+        free_udp_port: Callable[[], int], caplog: pytest.LogCaptureFixture) -> None:
+    """Linux grants twice the bytes asked, capped at net.core.rmem_max: where that allows the
+    default 4 MiB, 2,000 unread datagrams (two seconds of the fault test's flood) all arrive; where
+    the kernel caps it, the link says so in a warning that names the fix."""
     default_bytes = LinkSettings(url="udpin:0.0.0.0:1").rx_buffer_bytes
-    granted, bad_crc, overflows = _flood_while_blocked(free_udp_port(), default_bytes, 2000)
-    assert granted >= 2 * 1024 * 1024
-    assert (bad_crc, overflows) == (2000, 0)  # two seconds of the fault test's 1,000/s flood, unread
+    with caplog.at_level("WARNING", logger="payload_app.mavlink.udp_buffer"):
+        granted, bad_crc, overflows = _flood_while_blocked(free_udp_port(), default_bytes, 2000)
+    assert granted == 2 * min(default_bytes, _rmem_max())
+    capped = [r.getMessage() for r in caplog.records if "net.core.rmem_max" in r.getMessage()]
+    if _rmem_max() >= default_bytes:
+        assert (bad_crc, overflows) == (2000, 0)
+        assert not capped
+    else:  # e.g. the 208 KiB most kernels default to
+        assert bad_crc + overflows == 2000
+        assert capped and "60-payload.conf" in capped[0], capped

@@ -119,15 +119,15 @@ def test_peer_list_expires_without_traffic(short_memory_hub: UdpHub) -> None:
     a.close()
 
 
-@pytest.mark.skipif(not Path("/proc/net/udp").is_file(), reason="needs Linux /proc/net/udp")
-@pytest.mark.parametrize(("rx_buffer_bytes", "dropping"), [(64 * 1024, True), (4 * 1024 * 1024, False)])
+@pytest.mark.skipif(not Path("/proc/net/udp").is_file(),
+                    reason="the kernel's per-socket drop count is Linux's /proc/net/udp; elsewhere it reads 0")
+@pytest.mark.parametrize("rx_buffer_bytes", [64 * 1024, 4 * 1024 * 1024])
 def test_the_hub_counts_what_the_kernel_drops_on_its_full_buffer(free_udp_port: Callable[[], int],
-                                                                  rx_buffer_bytes: int, dropping: bool) -> None:
-    """3,000 datagrams sent while the hub's loop is blocked: a 64 KiB buffer drops some, and those
-    are counted (read + dropped = sent); the default 4 MiB holds them all (where the kernel grants
-    2 MiB or more)."""
-    if not dropping and int(Path("/proc/sys/net/core/rmem_max").read_text()) < 2 * 1024 * 1024:
-        pytest.skip("net.core.rmem_max is under 2 MiB")
+                                                                  rx_buffer_bytes: int) -> None:
+    """3,000 datagrams sent while the hub's loop is blocked: every one is either read or counted
+    dropped; a 64 KiB buffer drops some, the default 4 MiB none where the kernel grants it
+    (net.core.rmem_max >= 2 MiB; a capped kernel grants about 416 KiB, which drops some)."""
+    holds_all = rx_buffer_bytes > 1024 * 1024 and int(Path("/proc/sys/net/core/rmem_max").read_text()) >= 2 << 20
 
     async def main() -> tuple[int, int]:
         async with UdpHub("127.0.0.1", free_udp_port(), rx_buffer_bytes=rx_buffer_bytes) as h:
@@ -144,4 +144,4 @@ def test_the_hub_counts_what_the_kernel_drops_on_its_full_buffer(free_udp_port: 
 
     read, drops = asyncio.run(main())
     assert read + drops == 3000
-    assert (drops > 0) == dropping, (read, drops)
+    assert (drops == 0) == holds_all, (read, drops)
