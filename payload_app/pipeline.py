@@ -34,8 +34,9 @@ log = logging.getLogger(__name__)
 class Detector(Protocol):
     """The switched detector (:class:`payload_app.service.detection_switch.DetectionSwitch`)."""
 
-    def detection_active(self) -> bool:
-        """Whether detection runs now (the pilot's switch and the model's readiness)."""
+    def detects(self, frame_set: FrameSet) -> bool:
+        """Whether ``frame_set`` goes to the detector: detection runs now (the pilot's switch and the
+        model's readiness) and the set was taken while it was switched on."""
         ...
 
     async def detect(self, frame_set: FrameSet) -> list[Detection]: ...
@@ -154,7 +155,7 @@ class Pipeline:
             self.reporter.on_frame_set(frame_set)
             self.stats.frame_sets += 1
             self.health.beat("frames")
-            if self.detector.detection_active():
+            if self.detector.detects(frame_set):
                 await self.process(frame_set)
             elif self._tracking:
                 self.end_tracking()

@@ -41,7 +41,7 @@ class FakeDetector:
     active: bool = True
     seen: list[FrameSet] = field(default_factory=list)
 
-    def detection_active(self) -> bool:
+    def detects(self, frame_set: FrameSet) -> bool:
         return self.active
 
     async def detect(self, frame_set: FrameSet) -> list[Detection]:
@@ -200,7 +200,7 @@ class SwitchedDetector(FakeDetector):
 
     on_for: int = 0
 
-    def detection_active(self) -> bool:
+    def detects(self, frame_set: FrameSet) -> bool:
         self.on_for -= 1
         return self.on_for >= 0
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import threading
+import time
 from collections.abc import Callable, Sequence
 
 from payload_app.detect.runtime import DetectorRuntime
@@ -41,6 +42,8 @@ class DetectionSwitch:
         self.runtime = runtime
         self._missing_inputs = missing_inputs
         self._enabled = enabled
+        self._on_since_mono_ns = 0 if enabled else None
+        """``time.monotonic_ns()`` of the last switch-on (0 when on from the start); None while off."""
         self._ready = threading.Event()
         self._profile = 0
         self.load_error: str | None = None
@@ -59,6 +62,7 @@ class DetectionSwitch:
     def set_detection_enabled(self, enabled: bool) -> None:
         if enabled != self._enabled:
             log.info("detection %s", "on" if enabled else "off")
+            self._on_since_mono_ns = time.monotonic_ns() if enabled else None
         self._enabled = enabled
 
     def detector_ready(self) -> bool:
@@ -87,6 +91,15 @@ class DetectionSwitch:
 
     def detection_active(self) -> bool:
         return self._enabled and self._ready.is_set()
+
+    def detects(self, frame_set: FrameSet) -> bool:
+        """Whether ``frame_set`` is to be detected: detection is active now and the set was taken
+        (``t_mono_ns``) after the switch went on. A set taken before the switch-on but assembled or
+        delivered after it (it waited for a late camera, or behind a busy loop) is not: the
+        pilot's switch says from when on frames are looked at, and the detector's time goes to the
+        fresh ones."""
+        since = self._on_since_mono_ns
+        return self.detection_active() and since is not None and frame_set.t_mono_ns >= since
 
     async def detect(self, frame_set: FrameSet) -> list[Detection]:
         mask = PROFILES[self.profile_name]

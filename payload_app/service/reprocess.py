@@ -189,8 +189,8 @@ class RecordReplay:
             self._clock.mono_s += TICK_S
             self._tick()
 
-    def detection_active(self) -> bool:
-        return self._current is not None and self._current.processed
+    def detects(self, frame_set: FrameSet) -> bool:
+        return self._current is not None and self._current.frame_set is frame_set and self._current.processed
 
     async def detect(self, frame_set: FrameSet) -> list[Detection]:
         assert self._current is not None and self._current.frame_set is frame_set

@@ -103,8 +103,14 @@ def test_plan_switches_detection_on_and_off_at_its_waypoints(tmp_path: Path, fre
 
     tracks = [r for r in result.parts.gcs.reports if r.msg_type == "PAYLOAD_TRACK_REPORT"]
     assert tracks, "no track report while detection was on"
-    for r in tracks:  # the frame behind each report was taken while detection was on
-        assert on_at - 0.5 <= r.t_unix_s <= off_at + 0.5, (r.t_unix_s - on_at, off_at - on_at)
+    # the frame set behind each report (its UTC time, to the report's microsecond) was taken between the
+    # payload's receipt of the two USER_1 commands, on the payload's own clock: not a watcher's poll
+    on_ns, off_ns = (e["t_mono_ns"] for e in user_1)
+    taken = [(f["t_unix_s"], f["t_mono_ns"]) for f in read_rows(session, "frame_sets") if f["t_unix_s"] is not None]
+    for r in tracks:
+        t_unix_s, t_ns = min(taken, key=lambda f: abs(f[0] - r.t_unix_s))
+        assert abs(t_unix_s - r.t_unix_s) < 1e-3, f"report of track {r.track_id} at {r.t_unix_s} has no frame set"
+        assert on_ns - 0.05e9 <= t_ns <= off_ns, ((t_ns - on_ns) / 1e9, (off_ns - on_ns) / 1e9)
 
     # while DO_SET_CAM_TRIGG_DIST is in force frame sets are taken every TRIGGER_DISTANCE_M flown
     frames = [f for f in read_rows(session, "frame_sets")
