@@ -5,8 +5,11 @@ For each trigger the events of one window are binned into an (H, W) uint8 frame 
 best first:
 
 * the exposure the frame cameras stamped for this very trigger
-  (:meth:`EventCamera.centre_window`, told by the frame source as their frames arrive, which is
-  before the window closes when their readout is shorter than half a window);
+  (:meth:`EventCamera.centre_window`, told by the frame source as their frames arrive). A read
+  whose window closed before they answered waits for that stamp until its own deadline while the
+  frame cameras are answering (one stamp told within the last ``TELLING_S``): the frame set
+  cannot be complete before they answer anyway, so the wait costs the set no latency, and a
+  loaded host that delivers a readout late still gets the right events;
 * the trigger plus the offset of :meth:`EventCamera.align_window` (the frame cameras' recent
   median exposure lag, which the frame source measures; 0 until set).
 
@@ -44,6 +47,9 @@ from payload_app.types import Modality
 
 _CENTRES_KEPT = 16
 """Exposure centres kept per event camera (the triggers in flight at once are far fewer)."""
+TELLING_S = 1.0
+"""The frame cameras count as answering while their last exposure stamp is this recent (s): a read
+waits for its own stamp only then, so dead frame cameras do not slow the event camera down."""
 
 
 class SensorClock:
@@ -116,7 +122,8 @@ class EventCamera:
         self._window_offset_ns = 0
         self._centres: OrderedDict[int, int] = OrderedDict()
         """Trigger time -> exposure centre (local ns) of the triggers the frame cameras have answered."""
-        self._centres_lock = threading.Lock()
+        self._centres_told = threading.Condition()
+        self._last_told_mono_ns: int | None = None
         self.events_decoded = 0
 
     def align_window(self, offset_ns: int) -> None:
@@ -127,14 +134,28 @@ class EventCamera:
         """Centre the window of trigger ``t_trigger_mono_ns`` at ``t_centre_mono_ns`` (local ns):
         the exposure the frame cameras stamped for it (any thread; used while that read has not
         binned yet)."""
-        with self._centres_lock:
+        with self._centres_told:
             self._centres[int(t_trigger_mono_ns)] = int(t_centre_mono_ns)
             while len(self._centres) > _CENTRES_KEPT:
                 self._centres.popitem(last=False)
+            self._last_told_mono_ns = time.monotonic_ns()
+            self._centres_told.notify_all()
 
     def _centre_of(self, t_trigger_mono_ns: int) -> int | None:
-        with self._centres_lock:
+        with self._centres_told:
             return self._centres.get(int(t_trigger_mono_ns))
+
+    def _await_centre(self, t_trigger_mono_ns: int, deadline: float) -> int | None:
+        """The stamped centre of trigger ``t_trigger_mono_ns``, waiting for it until ``deadline``
+        (``time.monotonic()``) while the frame cameras are answering; None when none comes."""
+        with self._centres_told:
+            while (centre := self._centres.get(int(t_trigger_mono_ns))) is None:
+                last = self._last_told_mono_ns
+                remaining_s = deadline - time.monotonic()
+                if last is None or remaining_s <= 0 or time.monotonic_ns() - last > TELLING_S * 1e9:
+                    return None
+                self._centres_told.wait(remaining_s)
+            return centre
 
     def open(self) -> None:
         self.close()
@@ -199,7 +220,7 @@ class EventCamera:
             self._clock.anchor_replay(self._buffer.oldest_us, t_centre_mono_ns - self._window_us * 500)
         window = self._window_at(t_centre_mono_ns)
         self._pull_until(window.end_us, deadline)
-        exact = self._centre_of(t_trigger_mono_ns)  # the frame cameras may have answered meanwhile
+        exact = self._await_centre(t_trigger_mono_ns, deadline)  # they may have answered meanwhile
         if exact is not None and exact != t_centre_mono_ns:
             t_centre_mono_ns, window = exact, self._window_at(exact)
             self._pull_until(window.end_us, deadline)

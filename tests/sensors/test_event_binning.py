@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import io
 import os
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from payload_app.sensors import event_camera
 from payload_app.sensors.camera import CameraError
 from payload_app.sensors.event_camera import EventCamera
 from payload_app.sensors.events import NEUTRAL, EventArrays, EventBuffer, EventWindow, bin_polarity
@@ -81,6 +84,41 @@ def test_event_camera_replays_a_raw_recording_window_by_window(tmp_path: Path) -
     cam.close()
 
 
+def test_a_read_waits_for_the_exposure_the_frame_cameras_stamp_after_its_window_closed(tmp_path: Path) -> None:
+    """A loaded host delivers a frame camera's readout after the event window around the trigger
+    closed: the read waits (while the frame cameras are answering) and bins the stamped window."""
+    cam = EventCamera(EventCameraSettings(device=str(_recording(tmp_path)), window_ms=10.0, clock="replay",
+                                          read_timeout_ms=2000))
+    cam.open()
+    t0 = 1_000_000_000
+    cam.centre_window(t0, t0)
+    assert cam.read(t0).image[0, 0] == 255
+    trigger_ns, exposure_ns = t0 + 10_000_000, t0 + 20_000_000  # exposed 10 ms after its trigger
+    teller = threading.Timer(0.1, cam.centre_window, (trigger_ns, exposure_ns))
+    teller.start()
+    frame = cam.read(trigger_ns)  # the trigger's own window (event 1) closed long ago
+    teller.join()
+    cam.close()
+    assert frame.t_mono_ns == exposure_ns and frame.image[0, 2] == 255 and frame.image[0, 1] == NEUTRAL
+
+
+def test_a_read_does_not_wait_for_frame_cameras_that_stopped_answering(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(event_camera, "TELLING_S", 0.05)
+    cam = EventCamera(EventCameraSettings(device=str(_recording(tmp_path)), window_ms=10.0, clock="replay",
+                                          read_timeout_ms=5000))
+    cam.open()
+    t0 = 1_000_000_000
+    cam.centre_window(t0, t0)
+    cam.read(t0)
+    time.sleep(0.1)  # the frame cameras fall silent
+    started = time.monotonic()
+    frame = cam.read(t0 + 10_000_000)
+    cam.close()
+    assert time.monotonic() - started < 2.0  # not the 5 s read deadline
+    assert frame.t_mono_ns == t0 + 10_000_000 and frame.image[0, 1] == 255  # the trigger's own window
+
+
 def test_event_camera_missing_device_and_silent_stream() -> None:
     cam = EventCamera(EventCameraSettings(device="/nonexistent/evt.raw"))
     with pytest.raises(CameraError, match="does not exist"):
@@ -106,9 +144,6 @@ def test_event_camera_rejects_other_formats() -> None:
 
 def test_live_stream_arrival_clock_maps_sensor_time_to_local_time() -> None:
     """A writer streams one event column per 10 ms in real time (sensor clock 5 s ahead)."""
-    import threading
-    import time
-
     r_fd, w_fd = os.pipe()
     base_ns = time.monotonic_ns()
     sensor_offset_us = 5_000_000
