@@ -6,10 +6,10 @@ best first:
 
 * the exposure the frame cameras stamped for this very trigger
   (:meth:`EventCamera.centre_window`, told by the frame source as their frames arrive). A read
-  whose window closed before they answered waits for that stamp until its own deadline while the
-  frame cameras are answering (one stamp told within the last ``TELLING_S``): the frame set
-  cannot be complete before they answer anyway, so the wait costs the set no latency, and a
-  loaded host that delivers a readout late still gets the right events;
+  whose window closed before they answered waits up to ``CENTRE_WAIT_S`` (and its own deadline)
+  for that stamp while the frame cameras are answering (one stamp told within the last
+  ``TELLING_S``): the frame set cannot be complete before they answer anyway, so the wait costs
+  the set no latency, and a loaded host that delivers a readout late still gets the right events;
 * the trigger plus the offset of :meth:`EventCamera.align_window` (the frame cameras' recent
   median exposure lag, which the frame source measures; 0 until set).
 
@@ -47,6 +47,10 @@ from payload_app.types import Modality
 
 _CENTRES_KEPT = 16
 """Exposure centres kept per event camera (the triggers in flight at once are far fewer)."""
+CENTRE_WAIT_S = 0.1
+"""How long a read whose window is complete waits for its trigger's exposure stamp (s): well over a
+readout delayed by a loaded host, well under a trigger period, so a trigger the frame cameras
+miss costs the event camera no next trigger."""
 TELLING_S = 1.0
 """The frame cameras count as answering while their last exposure stamp is this recent (s): a read
 waits for its own stamp only then, so dead frame cameras do not slow the event camera down."""
@@ -151,10 +155,11 @@ class EventCamera:
         with self._centres_told:
             while (centre := self._centres.get(int(t_trigger_mono_ns))) is None:
                 last = self._last_told_mono_ns
-                remaining_s = deadline - time.monotonic()
-                if last is None or remaining_s <= 0 or time.monotonic_ns() - last > TELLING_S * 1e9:
+                telling_s = -1.0 if last is None else TELLING_S - (time.monotonic_ns() - last) / 1e9
+                wait_s = min(deadline - time.monotonic(), telling_s)
+                if wait_s <= 0:
                     return None
-                self._centres_told.wait(remaining_s)
+                self._centres_told.wait(wait_s)
             return centre
 
     def open(self) -> None:
@@ -220,7 +225,8 @@ class EventCamera:
             self._clock.anchor_replay(self._buffer.oldest_us, t_centre_mono_ns - self._window_us * 500)
         window = self._window_at(t_centre_mono_ns)
         self._pull_until(window.end_us, deadline)
-        exact = self._await_centre(t_trigger_mono_ns, deadline)  # they may have answered meanwhile
+        # the frame cameras may have answered meanwhile, or may be about to
+        exact = self._await_centre(t_trigger_mono_ns, min(deadline, time.monotonic() + CENTRE_WAIT_S))
         if exact is not None and exact != t_centre_mono_ns:
             t_centre_mono_ns, window = exact, self._window_at(exact)
             self._pull_until(window.end_us, deadline)

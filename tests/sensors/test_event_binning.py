@@ -84,9 +84,11 @@ def test_event_camera_replays_a_raw_recording_window_by_window(tmp_path: Path) -
     cam.close()
 
 
-def test_a_read_waits_for_the_exposure_the_frame_cameras_stamp_after_its_window_closed(tmp_path: Path) -> None:
+def test_a_read_waits_for_the_exposure_the_frame_cameras_stamp_after_its_window_closed(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """A loaded host delivers a frame camera's readout after the event window around the trigger
     closed: the read waits (while the frame cameras are answering) and bins the stamped window."""
+    monkeypatch.setattr(event_camera, "CENTRE_WAIT_S", 5.0)  # a host slower than this one's timer
     cam = EventCamera(EventCameraSettings(device=str(_recording(tmp_path)), window_ms=10.0, clock="replay",
                                           read_timeout_ms=2000))
     cam.open()
@@ -102,20 +104,27 @@ def test_a_read_waits_for_the_exposure_the_frame_cameras_stamp_after_its_window_
     assert frame.t_mono_ns == exposure_ns and frame.image[0, 2] == 255 and frame.image[0, 1] == NEUTRAL
 
 
-def test_a_read_does_not_wait_for_frame_cameras_that_stopped_answering(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(event_camera, "TELLING_S", 0.05)
+@pytest.mark.parametrize("silent_s", [0.0, 0.1])
+def test_a_read_does_not_wait_long_for_a_stamp_that_is_not_coming(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, silent_s: float) -> None:
+    """The frame cameras missed one trigger (0 s: they are answering; the wait is CENTRE_WAIT_S)
+    or fell silent (0.1 s > TELLING_S here: no wait): never the read's 5 s deadline."""
+    if silent_s:  # only the silence may end the wait
+        monkeypatch.setattr(event_camera, "TELLING_S", 0.05)
+        monkeypatch.setattr(event_camera, "CENTRE_WAIT_S", 10.0)
+    else:  # only CENTRE_WAIT_S may end it
+        monkeypatch.setattr(event_camera, "TELLING_S", 30.0)
     cam = EventCamera(EventCameraSettings(device=str(_recording(tmp_path)), window_ms=10.0, clock="replay",
                                           read_timeout_ms=5000))
     cam.open()
     t0 = 1_000_000_000
     cam.centre_window(t0, t0)
     cam.read(t0)
-    time.sleep(0.1)  # the frame cameras fall silent
+    time.sleep(silent_s)
     started = time.monotonic()
     frame = cam.read(t0 + 10_000_000)
     cam.close()
-    assert time.monotonic() - started < 2.0  # not the 5 s read deadline
+    assert time.monotonic() - started < 2.0
     assert frame.t_mono_ns == t0 + 10_000_000 and frame.image[0, 1] == 255  # the trigger's own window
 
 
