@@ -2,7 +2,8 @@
 
 The autopilot is the first HEARTBEAT with ``autopilot != MAV_AUTOPILOT_INVALID`` from
 ``component_id`` (and from ``system_id`` when that is set, 0 = any). After that only its
-heartbeats count: it is LOST after ``timeout_s`` without one and RECOVERED at the next one.
+heartbeats count: it is LOST after ``timeout_s`` without one (up to twice that while received
+datagrams still wait unread: the heartbeat may be behind them) and RECOVERED at the next one.
 Its messages carrying ``time_boot_ms`` are checked for a step back (REBOOTED).
 Times are local ``time.monotonic_ns()``.
 """
@@ -71,10 +72,15 @@ class AutopilotWatch:
         _log.warning("autopilot %d rebooted (%s time_boot_ms went back to %s)", self.sysid, msg.get_type(), t_boot_ms)
         return AutopilotState.REBOOTED
 
-    def check(self, now_ns: int) -> AutopilotState | None:
-        """LOST when connected and the last heartbeat is older than the timeout."""
+    def check(self, now_ns: int, *, rx_backlog: bool = False) -> AutopilotState | None:
+        """LOST when connected and the last heartbeat is older than the timeout. While received
+        datagrams wait unread (``rx_backlog``: a flood the loop is still working through, one a
+        turn) a heartbeat may be among them, so the loss waits up to a second timeout."""
         last = self.last_heartbeat_ns
-        if not self.connected or last is None or now_ns - last <= self.timeout_ns:
+        if not self.connected or last is None:
+            return None
+        silent_ns = now_ns - last
+        if silent_ns <= self.timeout_ns or (rx_backlog and silent_ns <= 2 * self.timeout_ns):
             return None
         self.connected = False
         self.losses += 1

@@ -25,9 +25,12 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
+import fcntl
 import ipaddress
 import logging
 import socket
+import sys
+import termios
 import threading
 from collections.abc import Callable
 from typing import Any, Protocol
@@ -60,6 +63,12 @@ class Transport(Protocol):
     @property
     def rx_overflows(self) -> int:
         """Datagrams the OS dropped before we read them (a full receive buffer); 0 for streams."""
+        ...
+
+    @property
+    def rx_backlog(self) -> bool:
+        """Whether received datagrams wait unread in the OS (the event loop reads one a turn, so a
+        heartbeat may sit behind a flood); False for streams."""
         ...
 
     async def open(self, on_bytes: OnBytes) -> None: ...
@@ -160,6 +169,19 @@ class UdpTransport:
             return 0
         return udp_kernel_drops(self._inode) or 0
 
+    @property
+    def rx_backlog(self) -> bool:
+        """A datagram waits unread in the socket (``FIONREAD``: the size of the next one; an empty
+        datagram reads 0 and is missed, which costs nothing here); False when closed."""
+        sock = None if self._transport is None else self._transport.get_extra_info("socket")
+        if sock is None:
+            return False
+        try:
+            pending = fcntl.ioctl(sock.fileno(), termios.FIONREAD, b"\0\0\0\0")
+        except OSError:
+            return False
+        return bool(int.from_bytes(pending, sys.byteorder))
+
     def _received(self, data: bytes, addr: tuple[Any, int]) -> None:
         sender = (str(addr[0]), int(addr[1]))
         if self.url.kind == "udpout":
@@ -212,6 +234,7 @@ class TcpTransport:
         self.tx_dropped = 0
         self.rx_rejected = 0
         self.rx_overflows = 0  # a stream loses nothing before we read it
+        self.rx_backlog = False  # read in chunks of up to 64 KiB a turn, not one datagram
         self.connects = 0
         self._writer: asyncio.StreamWriter | None = None
         self._task: asyncio.Task[None] | None = None
@@ -292,6 +315,7 @@ class SerialTransport:
         self.tx_dropped = 0
         self.rx_rejected = 0
         self.rx_overflows = 0  # UART overruns are the driver's; pyserial does not report them
+        self.rx_backlog = False  # a reader thread drains the port
         self._port: Any = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None

@@ -38,6 +38,17 @@ def test_found_lost_recovered_and_rebooted() -> None:
     assert (w.losses, w.reboots) == (1, 1)
 
 
+def test_unread_datagrams_hold_the_loss_back_for_one_more_timeout_only() -> None:
+    """A flood that never ends must not keep a dead autopilot alive."""
+    w = AutopilotWatch(component_id=1, timeout_s=3.0, backstep_ms=500.0)
+    assert w.on_heartbeat(_hb(), 0) is AutopilotState.FOUND
+    assert w.check(5 * S, rx_backlog=True) is None
+    assert w.check(6 * S, rx_backlog=True) is None
+    assert w.check(6 * S + 1, rx_backlog=True) is AutopilotState.LOST
+    assert w.on_heartbeat(_hb(), 7 * S) is AutopilotState.RECOVERED
+    assert w.check(10 * S + 1, rx_backlog=False) is AutopilotState.LOST  # no backlog: no grace
+
+
 def test_fixed_system_id_and_bad_timeout() -> None:
     w = AutopilotWatch(component_id=1, system_id=7, timeout_s=1.0, backstep_ms=0.0)
     assert w.on_heartbeat(_hb(sysid=1), 0) is None

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import asyncio
 import itertools
+import socket
+import time
 from collections import defaultdict
 from typing import Any
 
@@ -86,6 +88,37 @@ def test_autopilot_lost_after_timeout_and_recovered() -> None:
         finally:
             ap.close()
         assert [s for s, _ in events] == [AutopilotState.FOUND, AutopilotState.LOST, AutopilotState.RECOVERED]
+
+    asyncio.run(main())
+
+
+def test_a_heartbeat_behind_a_flood_of_unread_datagrams_keeps_the_autopilot(free_udp_port: Any) -> None:
+    """The event loop is held up past the timeout while a flood and then the autopilot's heartbeat
+    queue in the socket. The loop reads one datagram a turn, so the watchdog runs before the
+    heartbeat is read: the unread backlog holds the loss back, and the heartbeat comes in time."""
+    bad_crc = bytearray(mavcommon.MAVLink(None, 9, 9).statustext_encode(6, b"flood", 0, 0).pack(
+        mavcommon.MAVLink(None, 9, 9)))
+    bad_crc[-1] ^= 0xFF
+
+    async def main() -> None:
+        port = free_udp_port()
+        async with MavlinkLink(_settings(f"udpin:127.0.0.1:{port}", autopilot_timeout_s=1.0)) as link:
+            ap = await UdpPeer(sysid=1, remote=("127.0.0.1", port)).start()
+            try:
+                ap.heartbeat()
+                assert await link.wait_autopilot(2.0)
+                with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+                    time.sleep(1.3)  # the loop is held up: no heartbeat read for longer than the timeout
+                    for _ in range(500):
+                        tx.sendto(bytes(bad_crc), ("127.0.0.1", port))
+                    ap.heartbeat()  # sent at once: nothing else is queued on the peer's socket
+                assert link.transport.rx_backlog
+                assert await wait_for(lambda: link.health().bad_crc >= 500, 5.0)
+                await asyncio.sleep(0.2)
+                assert link.connected and link.health().autopilot_losses == 0
+                assert not link.transport.rx_backlog
+            finally:
+                ap.close()
 
     asyncio.run(main())
 
