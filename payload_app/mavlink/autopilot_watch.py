@@ -11,6 +11,7 @@ Times are local ``time.monotonic_ns()``.
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from typing import Any
 
 from payload_app.mavlink.health import AutopilotState
@@ -72,15 +73,16 @@ class AutopilotWatch:
         _log.warning("autopilot %d rebooted (%s time_boot_ms went back to %s)", self.sysid, msg.get_type(), t_boot_ms)
         return AutopilotState.REBOOTED
 
-    def check(self, now_ns: int, *, rx_backlog: bool = False) -> AutopilotState | None:
+    def check(self, now_ns: int, *, rx_backlog: Callable[[], bool] = lambda: False) -> AutopilotState | None:
         """LOST when connected and the last heartbeat is older than the timeout. While received
-        datagrams wait unread (``rx_backlog``: a flood the loop is still working through, one a
-        turn) a heartbeat may be among them, so the loss waits up to a second timeout."""
+        datagrams wait unread (``rx_backlog()``, asked only once the heartbeat is overdue: a flood
+        the loop is still working through, one a turn) a heartbeat may be among them, so the loss
+        waits up to a second timeout."""
         last = self.last_heartbeat_ns
         if not self.connected or last is None:
             return None
         silent_ns = now_ns - last
-        if silent_ns <= self.timeout_ns or (rx_backlog and silent_ns <= 2 * self.timeout_ns):
+        if silent_ns <= self.timeout_ns or (silent_ns <= 2 * self.timeout_ns and rx_backlog()):
             return None
         self.connected = False
         self.losses += 1

@@ -434,7 +434,7 @@ class MavlinkLink:
         period = min(0.1, self.settings.autopilot_timeout_s / 10)
         while True:
             await asyncio.sleep(period)
-            self._transition(self._watch.check(time.monotonic_ns(), rx_backlog=self._transport.rx_backlog))
+            self._transition(self._watch.check(time.monotonic_ns(), rx_backlog=lambda: self._transport.rx_backlog))
             if self._signing_clock is not None:
                 self._signing_clock.refresh_receiver()
 

@@ -145,18 +145,15 @@ class EventCamera:
             self._last_told_mono_ns = time.monotonic_ns()
             self._centres_told.notify_all()
 
-    def _centre_of(self, t_trigger_mono_ns: int) -> int | None:
-        with self._centres_told:
-            return self._centres.get(int(t_trigger_mono_ns))
-
-    def _await_centre(self, t_trigger_mono_ns: int, deadline: float) -> int | None:
-        """The stamped centre of trigger ``t_trigger_mono_ns``, waiting for it until ``deadline``
-        (``time.monotonic()``) while the frame cameras are answering; None when none comes."""
+    def _centre_of(self, t_trigger_mono_ns: int, wait_until: float = 0.0) -> int | None:
+        """The stamped centre of trigger ``t_trigger_mono_ns``, waiting for it until ``wait_until``
+        (``time.monotonic()``; the default: no wait) while the frame cameras are answering; None
+        when none comes."""
         with self._centres_told:
             while (centre := self._centres.get(int(t_trigger_mono_ns))) is None:
                 last = self._last_told_mono_ns
                 telling_s = -1.0 if last is None else TELLING_S - (time.monotonic_ns() - last) / 1e9
-                wait_s = min(deadline - time.monotonic(), telling_s)
+                wait_s = min(wait_until - time.monotonic(), telling_s)
                 if wait_s <= 0:
                     return None
                 self._centres_told.wait(wait_s)
@@ -226,7 +223,7 @@ class EventCamera:
         window = self._window_at(t_centre_mono_ns)
         self._pull_until(window.end_us, deadline)
         # the frame cameras may have answered meanwhile, or may be about to
-        exact = self._await_centre(t_trigger_mono_ns, min(deadline, time.monotonic() + CENTRE_WAIT_S))
+        exact = self._centre_of(t_trigger_mono_ns, min(deadline, time.monotonic() + CENTRE_WAIT_S))
         if exact is not None and exact != t_centre_mono_ns:
             t_centre_mono_ns, window = exact, self._window_at(exact)
             self._pull_until(window.end_us, deadline)

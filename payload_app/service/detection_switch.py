@@ -41,8 +41,7 @@ class DetectionSwitch:
     ) -> None:
         self.runtime = runtime
         self._missing_inputs = missing_inputs
-        self._enabled = enabled
-        self._on_since_mono_ns = 0 if enabled else None
+        self._on_since_mono_ns: int | None = 0 if enabled else None
         """``time.monotonic_ns()`` of the last switch-on (0 when on from the start); None while off."""
         self._ready = threading.Event()
         self._profile = 0
@@ -60,10 +59,9 @@ class DetectionSwitch:
 
     # ---- DetectionSwitchProtocol (mission control) --------------------------------------------------
     def set_detection_enabled(self, enabled: bool) -> None:
-        if enabled != self._enabled:
+        if enabled != self.enabled:
             log.info("detection %s", "on" if enabled else "off")
             self._on_since_mono_ns = time.monotonic_ns() if enabled else None
-        self._enabled = enabled
 
     def detector_ready(self) -> bool:
         return self._ready.is_set()
@@ -87,10 +85,10 @@ class DetectionSwitch:
     # ---- Detector (pipeline) -----------------------------------------------------------------
     @property
     def enabled(self) -> bool:
-        return self._enabled
+        return self._on_since_mono_ns is not None
 
     def detection_active(self) -> bool:
-        return self._enabled and self._ready.is_set()
+        return self.enabled and self._ready.is_set()
 
     def detects(self, frame_set: FrameSet) -> bool:
         """Whether ``frame_set`` is to be detected: detection is active now and the set was taken

@@ -42,11 +42,18 @@ def test_unread_datagrams_hold_the_loss_back_for_one_more_timeout_only() -> None
     """A flood that never ends must not keep a dead autopilot alive."""
     w = AutopilotWatch(component_id=1, timeout_s=3.0, backstep_ms=500.0)
     assert w.on_heartbeat(_hb(), 0) is AutopilotState.FOUND
-    assert w.check(5 * S, rx_backlog=True) is None
-    assert w.check(6 * S, rx_backlog=True) is None
-    assert w.check(6 * S + 1, rx_backlog=True) is AutopilotState.LOST
+    asked: list[int] = []
+
+    def backlog() -> bool:
+        asked.append(1)
+        return True
+
+    assert w.check(3 * S, rx_backlog=backlog) is None and not asked  # not overdue: the socket is not asked
+    assert w.check(5 * S, rx_backlog=backlog) is None
+    assert w.check(6 * S, rx_backlog=backlog) is None
+    assert w.check(6 * S + 1, rx_backlog=backlog) is AutopilotState.LOST
     assert w.on_heartbeat(_hb(), 7 * S) is AutopilotState.RECOVERED
-    assert w.check(10 * S + 1, rx_backlog=False) is AutopilotState.LOST  # no backlog: no grace
+    assert w.check(10 * S + 1, rx_backlog=lambda: False) is AutopilotState.LOST  # no backlog: no grace
 
 
 def test_fixed_system_id_and_bad_timeout() -> None:
