@@ -4,11 +4,12 @@ For a frame at sim time ``t_s`` the scene is rendered at ``events.substeps`` sub
 the event window centred at ``t_s`` (the middle one, at ``t_s``, is a full pass with
 temperatures and vehicle ids). Then, as the three sensors would:
 
-* RGB: radiance through the optics (motion blur along the image motion during the exposure,
-  a slight defocus), auto exposure (the analogue gain that brings the mean level to a target,
-  capped per time of day, so night frames stay dark), shot noise (sqrt of the photo-electrons)
-  and read noise scaled by that gain, a square-root tone curve (close to sRGB gamma, cheaper)
-  and a little readout noise; uint8 (H, W, 3).
+* RGB: radiance through the optics (motion blur along the image motion during the exposure:
+  the camera's own over the whole frame, each moving vehicle's over it and its lamps, by
+  :mod:`sitl.world.motion_blur`; a slight defocus), auto exposure (the analogue gain that
+  brings the mean level to a target, capped per time of day, so night frames stay dark), shot
+  noise (sqrt of the photo-electrons) and read noise scaled by that gain, a square-root tone
+  curve (close to sRGB gamma, cheaper) and a little readout noise; uint8 (H, W, 3).
 * Thermal: apparent temperature through the LWIR optics (blur, bolometer lag), then the core's
   own non-uniformities: fixed-pattern noise (columns and pixels), vignetting (warm housing:
   offset growing to the corners), the residual non-uniformity that drifts after each shutter
@@ -37,6 +38,7 @@ from payload_app.sensors.events import EventArrays, bin_polarity
 from payload_app.types import FRAME_CHANNELS
 from sitl.world import appearance as ap
 from sitl.world.event_sim import EventSimulator
+from sitl.world.motion_blur import MovingLayer, blur_moving_layers, line_kernel
 from sitl.world.ortho import OrthoRasters
 from sitl.world.rasterize import CameraPose, PassResult, PoseAt, Rasterizer, poses_at
 from sitl.world.scene import LightPool, SceneObject
@@ -109,18 +111,6 @@ def _luminance(radiance: np.ndarray) -> np.ndarray:
     if radiance.ndim == 2:
         return radiance
     return cv2.transform(radiance, LUMA[None, :])
-
-
-def _line_kernel(d_px: np.ndarray) -> np.ndarray | None:
-    length = float(np.hypot(*d_px))
-    if length < 0.4:
-        return None
-    half = int(np.ceil(length / 2)) + 1
-    k = np.zeros((2 * half + 1, 2 * half + 1), np.float32)
-    c = np.array([half, half], float)
-    a, b = np.round((c - d_px / 2) * 8).astype(int), np.round((c + d_px / 2) * 8).astype(int)
-    cv2.line(k, (int(a[0]), int(a[1])), (int(b[0]), int(b[1])), 1.0, 1, cv2.LINE_AA, 3)
-    return k / max(float(k.sum()), 1e-9)
 
 
 class Renderer:
@@ -230,7 +220,7 @@ class Renderer:
         events = self.events.simulate(log_frames, times_us, rng, darkness=1.0 - min(illum.scene_light * 4, 1.0))
         c3 = clock()
 
-        rgb = self._rgb(full, blur_poses[0], blur_poses[1], illum, rng)
+        rgb = self._rgb(full, blur_poses[0], blur_poses[1], illum, rng, [p for _, _, p in built])
         c4 = clock()
         counts = self._thermal_counts(full, blur_poses[2], blur_poses[3], t_s, rng,
                                       illum.ambient_c, thermal_washout)
@@ -267,12 +257,6 @@ class Renderer:
                 pools.extend(obj_pools)
         return objects, pools
 
-    def image_motion_px(self, pose_at: PoseAt, t_s: float, span_s: float, point: np.ndarray) -> np.ndarray:
-        """Image displacement (du, dv) of the ground ``point`` (3,) NED over ``span_s`` around ``t_s``."""
-        if not np.isfinite(point).all() or span_s <= 0:
-            return np.zeros(2)
-        return self._motion_between(pose_at(t_s - span_s / 2), pose_at(t_s + span_s / 2), point)
-
     def _motion_between(self, start: CameraPose, end: CameraPose, point: np.ndarray) -> np.ndarray:
         """Image displacement (du, dv) of the ground ``point`` (3,) NED from pose ``start`` to ``end``."""
         if not np.isfinite(point).all():
@@ -292,14 +276,37 @@ class Renderer:
         window = self._noise_bank[r0:r0 + h, c0:c0 + w, ch:ch + channels]
         return window[::-1] if rng.random() < 0.5 else window
 
+    def _moving_layers(self, full: PassResult, vehicles: list[VehiclePose], start: CameraPose, end: CameraPose,
+                       exposure_s: float) -> list[MovingLayer]:
+        """The moving vehicles drawn in ``full``, each with its image motion over the exposure
+        (from ``start`` to ``end``, ``exposure_s`` long; the camera's motion included)."""
+        layers = []
+        for v in vehicles:
+            uv = full.silhouettes.get(v.vehicle_id)
+            if v.speed_m_s <= 0 or uv is None or not np.isfinite(uv).all():
+                continue
+            centre = np.array([v.north_m, v.east_m, float(self.world.ground_down_m(v.north_m, v.east_m)) - 0.8])
+            half_move = 0.5 * v.speed_m_s * exposure_s * np.array([np.cos(v.heading_rad), np.sin(v.heading_rad), 0.0])
+            ends = [self.camera.project_ned(p[None], pose.pos_ned_m, pose.q_ned_frd, pose.gimbal_q_ned_cam)[0][0]
+                    for p, pose in ((centre - half_move, start), (centre + half_move, end))]
+            lo, hi = np.floor(uv.min(axis=0)), np.ceil(uv.max(axis=0)) + 1
+            layers.append(MovingLayer(v.vehicle_id + 1, (int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1])),
+                                      ends[1] - ends[0]))
+        return layers
+
     def _rgb(self, full: PassResult, exposure_start: CameraPose, exposure_end: CameraPose, illum: ap.Illumination,
-             rng: np.random.Generator) -> np.ndarray:
+             rng: np.random.Generator, vehicles: list[VehiclePose]) -> np.ndarray:
         s = self.settings
         lin: np.ndarray = full.radiance
         if s.motion_blur and illum.exposure_s > 0:
-            kernel = _line_kernel(self._motion_between(exposure_start, exposure_end, full.centre_ground_ned_m))
+            frame_motion = self._motion_between(exposure_start, exposure_end, full.centre_ground_ned_m)
+            kernel = line_kernel(frame_motion)
             if kernel is not None:
                 lin = cv2.filter2D(lin, -1, kernel, borderType=cv2.BORDER_REFLECT)
+            layers = self._moving_layers(full, vehicles, exposure_start, exposure_end, illum.exposure_s)
+            if layers and full.ids is not None:
+                lin = blur_moving_layers(lin if kernel is not None else lin.copy(), full.radiance, full.ids, layers,
+                                         frame_motion)
         if s.rgb_defocus_px > 0:
             lin = cv2.GaussianBlur(lin, (0, 0), s.rgb_defocus_px)
         gain = self.auto_exposure_gain(lin, illum)
@@ -319,7 +326,7 @@ class Renderer:
         if self.settings.thermal_blur_px > 0:
             temp = cv2.GaussianBlur(temp, (0, 0), self.settings.thermal_blur_px)
         if self.settings.motion_blur:
-            kernel = _line_kernel(self._motion_between(lag_start, lag_end, full.centre_ground_ned_m))
+            kernel = line_kernel(self._motion_between(lag_start, lag_end, full.centre_ground_ned_m))
             if kernel is not None:
                 temp = cv2.filter2D(temp, -1, kernel, borderType=cv2.BORDER_REFLECT)
         temp += self._vignette * np.float32(self.settings.thermal_vignetting_c) + self.nuc_residual_c(t_s)

@@ -1,9 +1,12 @@
 """The renderer's look is pinned: statistics of fixed-seed frames against a stored reference.
 
 The reference (``data/render_reference.json``) was written by the renderer as it was before the
-speed work of issue 12 (commit 6ebf4ac), and written again for one intended change of the
+speed work of issue 12 (commit 6ebf4ac), and written again for two intended changes of the
 look: the event camera's dark floor at 94 dB instead of 48 dB (night events under ego-motion
-doubled; by day +3 %, in the shadows), which detector rounds 5-7 were trained on. A faster
+doubled; by day +3 %, in the shadows), which detector rounds 5-7 were trained on, and
+(2026-12-25) the frame camera's per-vehicle motion blur (:mod:`sitl.world.motion_blur`:
+the day and dusk frames here unchanged, at night the lamps' streaks raise the RGB box contrast
+from 1.46-1.82 to 1.54-1.89 frame sigma). A faster
 renderer must give the same frames up to noise-level differences: per channel mean and standard
 deviation, the contrast of the vehicle boxes against the frame (RGB luma and thermal, in frame
 standard deviations), the event count and the event frame's activity, and the same labelled
