@@ -4,7 +4,10 @@ Five tables, one row per item, all times kept in the time base they came in:
 
 * ``frame_sets``: the interpolated vehicle pose of every assembled frame set (``t_boot_ms`` is
   autopilot boot time in ms, ``t_mono_ns`` local ``time.monotonic_ns()``; quaternion ``q_ned_frd``
-  scalar first; velocity NED m/s; altitudes AMSL / above home in m).
+  scalar first; velocity NED m/s; altitudes AMSL / above home in m) and the body rates about
+  FRD (roll, pitch, yaw rate, rad/s; NULL when telemetry had none), with which geolocation widened
+  its timing uncertainty in turns, so a reprocessing locates with the flight's uncertainty
+  (since schema 3).
 * ``detections``: detector boxes in common-plane pixels (x_min, y_min, x_max, y_max) with their
   geolocation when known (WGS84 degrees, AMSL m, horizontal accuracy m).
 * ``tracks``: track snapshots (local NED metres, covariance m^2, WGS84 position); ``updated`` is 1
@@ -27,14 +30,14 @@ from typing import Any
 
 from payload_app.types import Detection, FrameSet, GeoTarget, Modality, Track, VehicleState
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 
 DDL: tuple[str, ...] = (
     """CREATE TABLE IF NOT EXISTS frame_sets (
         seq INTEGER NOT NULL, t_mono_ns INTEGER NOT NULL, t_boot_ms REAL, t_unix_s REAL,
         modalities INTEGER NOT NULL, lat_deg REAL, lon_deg REAL, alt_amsl_m REAL, alt_rel_home_m REAL,
         q_w REAL, q_x REAL, q_y REAL, q_z REAL, vel_n_m_s REAL, vel_e_m_s REAL, vel_d_m_s REAL,
-        stale INTEGER)""",
+        stale INTEGER, rate_roll_rad_s REAL, rate_pitch_rad_s REAL, rate_yaw_rad_s REAL)""",
     """CREATE TABLE IF NOT EXISTS detections (
         frame_seq INTEGER, t_boot_ms REAL, x_min_px REAL NOT NULL, y_min_px REAL NOT NULL,
         x_max_px REAL NOT NULL, y_max_px REAL NOT NULL, score REAL NOT NULL, class_id INTEGER NOT NULL,
@@ -55,7 +58,7 @@ DDL: tuple[str, ...] = (
     "CREATE INDEX IF NOT EXISTS tracks_by_id ON tracks (track_id, t_boot_ms)",
 )
 
-COLUMNS: dict[str, int] = {"frame_sets": 17, "detections": 13, "tracks": 23, "reports": 6, "mission_events": 11}
+COLUMNS: dict[str, int] = {"frame_sets": 20, "detections": 13, "tracks": 23, "reports": 6, "mission_events": 11}
 """Number of columns of each table (the row tuples below match them)."""
 
 
@@ -74,12 +77,22 @@ def _i(value: Any) -> int | None:
     return None if value is None else int(value)
 
 
+ADDED_COLUMNS: dict[str, tuple[str, ...]] = {
+    "frame_sets": ("rate_roll_rad_s REAL", "rate_pitch_rad_s REAL", "rate_yaw_rad_s REAL"),
+}
+"""Columns appended since schema 2, per table: a record of an older schema that is opened to be
+written gets them added (``ALTER TABLE ... ADD COLUMN``; NULL in its older rows)."""
+
+_RATE_COLUMNS = ("rate_roll_rad_s", "rate_pitch_rad_s", "rate_yaw_rad_s")
+
+
 def frame_set_row(frame_set: FrameSet) -> tuple[Any, ...]:
     s = frame_set.state
-    pose: tuple[Any, ...] = (None,) * 12
+    pose: tuple[Any, ...] = (None,) * 15
     if s is not None:
+        rates = s.rate_frd_rad_s if s.rate_frd_rad_s is not None else (None,) * 3
         pose = (*map(_f, (s.lat_deg, s.lon_deg, s.alt_amsl_m, s.alt_rel_home_m, *s.q_ned_frd, *s.vel_ned_m_s)),
-                int(s.stale))
+                int(s.stale), *map(_f, rates))
     return (_i(frame_set.seq), _i(frame_set.t_mono_ns), _f(frame_set.t_boot_ms), _f(frame_set.t_unix_s),
             int(frame_set.modalities), *pose)
 
@@ -91,13 +104,20 @@ _POSE_COLUMNS = ("t_boot_ms", "lat_deg", "lon_deg", "alt_amsl_m", "alt_rel_home_
 def pose_from_row(row: sqlite3.Row | Mapping[str, Any]) -> VehicleState | None:
     """The recorded pose of a ``frame_sets`` row (the inverse of :func:`frame_set_row`'s pose part);
     None where any of its values is missing or not finite. Only what the record keeps comes back
-    (no home altitude, gimbal, range to ground or body rates)."""
+    (no home altitude, gimbal or range to ground; body rates from schema 3 on, where the flight
+    had them)."""
     values = [row[k] for k in _POSE_COLUMNS]
     if not all(v is not None and math.isfinite(v) for v in values):
         return None
     t, lat, lon, alt, rel, qw, qx, qy, qz, vn, ve, vd = map(float, values)
+    keys = row.keys()
+    rates = [row[k] for k in _RATE_COLUMNS if k in keys]
+    rate = None
+    if len(rates) == 3 and all(v is not None and math.isfinite(v) for v in rates):
+        rate = (float(rates[0]), float(rates[1]), float(rates[2]))
     return VehicleState(t_boot_ms=t, lat_deg=lat, lon_deg=lon, alt_amsl_m=alt, alt_rel_home_m=rel,
-                        vel_ned_m_s=(vn, ve, vd), q_ned_frd=(qw, qx, qy, qz), stale=bool(row["stale"]))
+                        vel_ned_m_s=(vn, ve, vd), q_ned_frd=(qw, qx, qy, qz), stale=bool(row["stale"]),
+                        rate_frd_rad_s=rate)
 
 
 def detection_from_row(row: sqlite3.Row | Mapping[str, Any]) -> Detection:

@@ -285,6 +285,11 @@ class SessionStore:
             db.execute(f"PRAGMA synchronous={'FULL' if durability == 'full' else 'NORMAL'}")
             for ddl in schema.DDL:
                 db.execute(ddl)
+            for table, added in schema.ADDED_COLUMNS.items():
+                have = {r[1] for r in db.execute(f"PRAGMA table_info({table})")}
+                for column in added:
+                    if column.split()[0] not in have:
+                        db.execute(f"ALTER TABLE {table} ADD COLUMN {column}")
         except sqlite3.Error as exc:
             self._error = str(exc)
             self._ready.set()

@@ -27,10 +27,14 @@ What runs is the production :class:`~payload_app.pipeline.Pipeline` itself, fed 
 Output: ``DIR/reports.geojson`` (the ground tool's form, :func:`~payload_app.report.received.reports_geojson`,
 which ``eval-track`` scores) and ``DIR/reprocess.json`` (what was used and counted).
 
-Limits: the record keeps the pose, not the telemetry behind it, so terrain must come from a DEM
-or a flat plane (a TERRAIN_REPORT or range-to-ground the flight used is not recorded); gimbal
-attitudes are not recorded either (a fixed mount is assumed). The tracker's associations are
-recomputed, so they may differ from the flight's where a calibration moves a detection across a gate.
+Limits: the record keeps the pose (and, from flight-record schema 3 on, the body rates with which
+geolocation widens its timing uncertainty in turns), not the telemetry behind it, so terrain must
+come from a DEM or a flat plane (a TERRAIN_REPORT or range-to-ground the flight used is not
+recorded); gimbal attitudes are not recorded either (a fixed mount is assumed). The tracker's
+associations are recomputed, so they may differ from the flight's where a calibration moves a
+detection across a gate, and, in records before schema 3, where the missing rates made a target's
+uncertainty smaller than in flight (a few millimetres to centimetres of h_acc, enough to flip an
+association at the gate's edge and give a track id to another vehicle from then on).
 """
 
 from __future__ import annotations

@@ -136,3 +136,63 @@ def test_numpy_values_are_stored_and_bad_rows_are_dropped_not_raised(tmp_path: P
         assert store.stats().dropped == 1 and "tracks" in (store.last_row_error or "")
     rows = read_rows(tmp_path / "s", "tracks")
     assert [(r["track_id"], r["hits"]) for r in rows] == [(5, 3)]
+
+
+def test_body_rates_are_recorded_so_a_replay_locates_with_the_flights_uncertainty(tmp_path: Path) -> None:
+    """Geolocation widens a target's uncertainty for timing error by the body rates (a turn);
+    the record keeps them with the pose (schema 3), so a reprocessing gets the flight's h_acc."""
+    import dataclasses
+
+    from payload_app.geo.geolocate import Geolocator
+    from payload_app.geo.settings import GeoSettings
+    from payload_app.report.record_schema import pose_from_row
+
+    turning = dataclasses.replace(make_frame_set(0), state=dataclasses.replace(
+        make_frame_set(0).state, rate_frd_rad_s=(0.05, -0.02, 0.35)))
+    store = SessionStore(ReportSettings(), tmp_path / "s").open()
+    store.record_frame_set(turning)
+    store.record_frame_set(make_frame_set(1))  # telemetry without rates
+    store.close()
+    rows = read_rows(tmp_path / "s", "frame_sets")
+    replayed = [pose_from_row(r) for r in rows]
+    assert replayed[0] is not None and replayed[0].rate_frd_rad_s == (0.05, -0.02, 0.35)
+    assert replayed[1] is not None and replayed[1].rate_frd_rad_s is None
+
+    geo = GeoSettings(sigma_timing_ms=25.0)
+    box = [Detection((180.0, 140.0, 210.0, 160.0), 0.9)]
+    assert turning.state is not None
+    (flown,), _ = Geolocator(geo).locate_all(box, turning.state)
+    (again,), _ = Geolocator(geo).locate_all(box, replayed[0])
+    (no_rates,), _ = Geolocator(geo).locate_all(box, dataclasses.replace(replayed[0], rate_frd_rad_s=None))
+    assert again.h_acc_m == pytest.approx(flown.h_acc_m, rel=1e-9)
+    assert no_rates.h_acc_m < flown.h_acc_m - 0.005  # what the replay got before schema 3
+
+
+def test_a_record_of_an_older_schema_gets_the_new_columns_and_keeps_its_rows(tmp_path: Path) -> None:
+    """A schema-2 record (frame_sets without the body-rate columns) opened to be written again:
+    the columns are added, its old rows read back without rates, new rows with them."""
+    import dataclasses
+
+    from payload_app.report.record_schema import pose_from_row
+
+    session = tmp_path / "old"
+    session.mkdir()
+    with sqlite3.connect(session / "record.sqlite") as db:
+        db.execute("CREATE TABLE frame_sets (seq INTEGER NOT NULL, t_mono_ns INTEGER NOT NULL, t_boot_ms REAL, "
+                   "t_unix_s REAL, modalities INTEGER NOT NULL, lat_deg REAL, lon_deg REAL, alt_amsl_m REAL, "
+                   "alt_rel_home_m REAL, q_w REAL, q_x REAL, q_y REAL, q_z REAL, vel_n_m_s REAL, vel_e_m_s REAL, "
+                   "vel_d_m_s REAL, stale INTEGER)")
+        db.execute("INSERT INTO frame_sets VALUES (0, 1, 10000.0, 1.0, 7, 47.4, 8.5, 588.0, 100.0, 1.0, 0.0, 0.0, "
+                   "0.0, 5.0, 0.0, 0.0, 0)")
+    old = read_rows(session, "frame_sets")[0]
+    assert pose_from_row(old) is not None and pose_from_row(old).rate_frd_rad_s is None  # type: ignore[union-attr]
+    store = SessionStore(ReportSettings(), session).open()
+    frame = make_frame_set(1)
+    assert frame.state is not None
+    store.record_frame_set(dataclasses.replace(frame, state=dataclasses.replace(frame.state,
+                                                                               rate_frd_rad_s=(0.0, 0.0, 0.2))))
+    store.close()
+    assert store.stats().dropped == 0
+    rows = read_rows(session, "frame_sets")
+    assert [r["seq"] for r in rows] == [0, 1]
+    assert [None if (p := pose_from_row(r)) is None else p.rate_frd_rad_s for r in rows] == [None, (0.0, 0.0, 0.2)]
