@@ -75,21 +75,23 @@ def blur_moving_layers(blurred: np.ndarray, sharp: np.ndarray, ids: np.ndarray, 
             continue
         crop = sharp[y0:y1, x0:x1]
         ground = 1.0 - cover
-        # the background the layer hid: filled from the pixels around it
+        seen_ground = crop * ground[..., None]
+        smeared = crop - seen_ground  # the layer's own pixels, 0 elsewhere
+        # the background the layer hid: filled from the pixels around it (normalised convolution;
+        # where none lie within reach, the mean of the ground in the crop)
         den = cv2.GaussianBlur(ground, (0, 0), fill_sigma)
-        num = cv2.GaussianBlur(crop * ground[..., None], (0, 0), fill_sigma)
-        seen = ground > 0
-        fallback = crop[seen].mean(axis=0) if seen.any() else crop.mean(axis=(0, 1))
-        fill = np.where((den > 1e-3)[..., None], num / np.maximum(den, 1e-3)[..., None], fallback)
-        background = crop * ground[..., None] + fill.astype(np.float32) * cover[..., None]
+        fill = cv2.GaussianBlur(seen_ground, (0, 0), fill_sigma) / np.maximum(den, np.float32(1e-3))[..., None]
+        far = den <= 1e-3
+        if far.any():
+            fill[far] = seen_ground.sum(axis=(0, 1)) / max(float(ground.sum()), 1.0)
+        background = seen_ground + fill * cover[..., None]
         if frame_kernel is not None:
             background = cv2.filter2D(background, -1, frame_kernel, borderType=cv2.BORDER_REFLECT)
-        smeared = crop * cover[..., None]
         share = cover
         if kernel is not None:
             smeared = cv2.filter2D(smeared, -1, kernel, borderType=cv2.BORDER_REFLECT)
             share = cv2.filter2D(cover, -1, kernel, borderType=cv2.BORDER_REFLECT)
         out = background * (1.0 - share)[..., None] + smeared
         touched = (share > 1e-4) | (cover > 0)
-        blurred[y0:y1, x0:x1][touched] = out[touched]
+        np.copyto(blurred[y0:y1, x0:x1], out, where=touched[..., None])
     return blurred

@@ -280,18 +280,23 @@ class Renderer:
                        exposure_s: float) -> list[MovingLayer]:
         """The moving vehicles drawn in ``full``, each with its image motion over the exposure
         (from ``start`` to ``end``, ``exposure_s`` long; the camera's motion included)."""
+        moving = [(v, uv) for v in vehicles
+                  if v.speed_m_s > 0 and (uv := full.silhouettes.get(v.vehicle_id)) is not None
+                  and np.isfinite(uv).all()]
+        if not moving:
+            return []
+        north = np.array([v.north_m for v, _ in moving])
+        east = np.array([v.east_m for v, _ in moving])
+        heading = np.array([v.heading_rad for v, _ in moving])
+        half = 0.5 * exposure_s * np.array([v.speed_m_s for v, _ in moving])
+        centre = np.column_stack([north, east, np.asarray(self.world.ground_down_m(north, east), float) - 0.8])
+        step = np.column_stack([half * np.cos(heading), half * np.sin(heading), np.zeros(len(moving))])
+        uv0, _ = self.camera.project_ned(centre - step, start.pos_ned_m, start.q_ned_frd, start.gimbal_q_ned_cam)
+        uv1, _ = self.camera.project_ned(centre + step, end.pos_ned_m, end.q_ned_frd, end.gimbal_q_ned_cam)
         layers = []
-        for v in vehicles:
-            uv = full.silhouettes.get(v.vehicle_id)
-            if v.speed_m_s <= 0 or uv is None or not np.isfinite(uv).all():
-                continue
-            centre = np.array([v.north_m, v.east_m, float(self.world.ground_down_m(v.north_m, v.east_m)) - 0.8])
-            half_move = 0.5 * v.speed_m_s * exposure_s * np.array([np.cos(v.heading_rad), np.sin(v.heading_rad), 0.0])
-            ends = [self.camera.project_ned(p[None], pose.pos_ned_m, pose.q_ned_frd, pose.gimbal_q_ned_cam)[0][0]
-                    for p, pose in ((centre - half_move, start), (centre + half_move, end))]
+        for (v, uv), motion in zip(moving, uv1 - uv0, strict=True):
             lo, hi = np.floor(uv.min(axis=0)), np.ceil(uv.max(axis=0)) + 1
-            layers.append(MovingLayer(v.vehicle_id + 1, (int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1])),
-                                      ends[1] - ends[0]))
+            layers.append(MovingLayer(v.vehicle_id + 1, (int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1])), motion))
         return layers
 
     def _rgb(self, full: PassResult, exposure_start: CameraPose, exposure_end: CameraPose, illum: ap.Illumination,
