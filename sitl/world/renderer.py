@@ -49,6 +49,8 @@ from sitl.world.world import World
 
 LUMA = np.array([0.2126, 0.7152, 0.0722], np.float32)
 BOLOMETER_LAG_S = 0.008
+VEHICLE_MID_HEIGHT_M = 0.8
+"""Height above the ground of the point whose image motion a moving vehicle's blur follows."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -289,7 +291,8 @@ class Renderer:
         east = np.array([v.east_m for v, _ in moving])
         heading = np.array([v.heading_rad for v, _ in moving])
         half = 0.5 * exposure_s * np.array([v.speed_m_s for v, _ in moving])
-        centre = np.column_stack([north, east, np.asarray(self.world.ground_down_m(north, east), float) - 0.8])
+        centre = np.column_stack([north, east, np.asarray(self.world.ground_down_m(north, east), float)
+                                  - VEHICLE_MID_HEIGHT_M])
         step = np.column_stack([half * np.cos(heading), half * np.sin(heading), np.zeros(len(moving))])
         uv0, _ = self.camera.project_ned(centre - step, start.pos_ned_m, start.q_ned_frd, start.gimbal_q_ned_cam)
         uv1, _ = self.camera.project_ned(centre + step, end.pos_ned_m, end.q_ned_frd, end.gimbal_q_ned_cam)
