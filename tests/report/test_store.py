@@ -184,8 +184,8 @@ def test_a_record_of_an_older_schema_gets_the_new_columns_and_keeps_its_rows(tmp
                    "vel_d_m_s REAL, stale INTEGER)")
         db.execute("INSERT INTO frame_sets VALUES (0, 1, 10000.0, 1.0, 7, 47.4, 8.5, 588.0, 100.0, 1.0, 0.0, 0.0, "
                    "0.0, 5.0, 0.0, 0.0, 0)")
-    old = read_rows(session, "frame_sets")[0]
-    assert pose_from_row(old) is not None and pose_from_row(old).rate_frd_rad_s is None  # type: ignore[union-attr]
+    old = pose_from_row(read_rows(session, "frame_sets")[0])
+    assert old is not None and old.rate_frd_rad_s is None
     store = SessionStore(ReportSettings(), session).open()
     frame = make_frame_set(1)
     assert frame.state is not None
